@@ -85,15 +85,25 @@ class GridWorldVectorEnv(VectorEnv[NDArray[Any], NDArray[np.int64], NDArray[np.i
     def step(
         self, actions: NDArray[np.int64]
     ) -> tuple[NDArray[Any], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
+        a = self._check_actions(actions, N_MOVES)
+        moves = self.world.sample_moves(a, self.np_random.random(self.num_envs))
+        return self._advance(moves)
+
+    def _check_actions(self, actions: NDArray[np.int64], n_actions: int) -> NDArray[np.int64]:
         if self._needs_reset:
             raise RuntimeError("call reset() before step()")
         a = np.asarray(actions)
         if a.shape != (self.num_envs,) or not np.issubdtype(a.dtype, np.integer):
             raise ValueError(f"actions must be {self.num_envs} integers, got shape {a.shape} of {a.dtype}")
-        if a.min() < 0 or a.max() >= N_MOVES:
-            raise ValueError(f"actions must be in 0..{N_MOVES - 1}")
+        if a.min() < 0 or a.max() >= n_actions:
+            raise ValueError(f"actions must be in 0..{n_actions - 1}")
+        return a
+
+    def _advance(
+        self, moves: NDArray[np.int64]
+    ) -> tuple[NDArray[Any], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
+        """Make the given (already slipped or unslipped) moves in every copy."""
         w = self.world
-        moves = w.sample_moves(a, self.np_random.random(self.num_envs))
         s = self.states
         nxt = w.move_next[s, moves]
         reward = w.move_reward[s, moves]
@@ -112,8 +122,12 @@ class GridWorldVectorEnv(VectorEnv[NDArray[Any], NDArray[np.int64], NDArray[np.i
             nxt[done] = fresh
             obs[done] = w.observation_table[fresh]
             self.lengths[done] = 0
+            self._on_episode_end(done)
         self.states = nxt
         return obs, reward, terminated, truncated, infos
+
+    def _on_episode_end(self, done: NDArray[np.bool_]) -> None:
+        """Hook for subclasses that keep per-episode state."""
 
     def render(self) -> tuple[Any, ...] | None:
         if self.render_mode == "ansi":
@@ -121,3 +135,59 @@ class GridWorldVectorEnv(VectorEnv[NDArray[Any], NDArray[np.int64], NDArray[np.i
         if self.render_mode == "rgb_array":
             return tuple(render_rgb(self.world, int(s)) for s in self.states)
         return None
+
+
+class ExpertCallVectorEnv(GridWorldVectorEnv):
+    """The vectorized world with a fifth action that calls the scripted expert.
+
+    Action 4 makes the expert's move (a shortest safe path to the goal) without slip and
+    subtracts ``call_cost`` from that step's reward (the paper's penalty ``c`` is
+    ``-call_cost``). ``budget`` limits calls per episode and copy (``None``: unlimited); calling
+    with none left raises ``ValueError``. ``calls`` counts each copy's calls this episode,
+    ``total_calls`` all calls since construction.
+    """
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        world: str | World | None = None,
+        call_cost: float = 0.0,
+        budget: int | None = None,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(num_envs, world, **kwargs)
+        if not isinstance(call_cost, int | float) or not np.isfinite(call_cost):
+            raise ValueError(f"call_cost must be a finite number, got {call_cost!r}")
+        if budget is not None and (not isinstance(budget, int) or budget < 0):
+            raise ValueError(f"budget must be a non-negative integer or None, got {budget!r}")
+        self.call_cost = float(call_cost)
+        self.budget = budget
+        self.single_action_space = spaces.Discrete(N_MOVES + 1)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self.calls = np.zeros(num_envs, dtype=np.int64)
+        self.total_calls = 0
+
+    def reset(
+        self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[NDArray[Any], dict[str, Any]]:
+        self.calls[:] = 0
+        return super().reset(seed=seed, options=options)
+
+    def step(
+        self, actions: NDArray[np.int64]
+    ) -> tuple[NDArray[Any], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
+        a = self._check_actions(actions, N_MOVES + 1)
+        call = a == N_MOVES
+        if self.budget is not None and (call & (self.calls >= self.budget)).any():
+            raise ValueError(f"expert called with its budget of {self.budget} calls spent")
+        u = self.np_random.random(self.num_envs)
+        moves = self.world.sample_moves(np.where(call, 0, a), u)
+        moves[call] = self.world.expert_action[self.states[call]]
+        self.calls += call
+        self.total_calls += int(call.sum())
+        obs, reward, terminated, truncated, infos = self._advance(moves)
+        reward[call] -= self.call_cost
+        return obs, reward, terminated, truncated, infos
+
+    def _on_episode_end(self, done: NDArray[np.bool_]) -> None:
+        self.calls[done] = 0

@@ -1,0 +1,300 @@
+"""HULA's grid worlds as a single-agent Gymnasium environment.
+
+## Description
+The agent walks on a grid of free cells (``.``), obstacles (``#``), traps (``T``) and goals
+(``G``) until it enters a goal or a trap. Moves are slippery: with probability ``slip`` the chosen
+move is replaced by one drawn uniformly from all four (possibly the chosen one), so with the
+default ``slip=0.45`` the intended move happens with probability 0.55 + 0.45 / 4 = 0.6625.
+
+Three worlds of the HULA paper are built in and registered:
+
+- ``hula/TrapWorld-v0`` (10 x 10, slip 0.45): the agent must go around two blocks of traps.
+- ``hula/ShortcutWorld-v0`` (10 x 10, slip 0.45): a narrow alley between traps is the short way.
+- ``hula/PartialWorld-v0`` (11 x 16, deterministic): the agent sees only a 5 x 5 window, and two
+  corridors look alike from inside it.
+
+``hula/GridWorld-v0`` takes any map: ``gymnasium.make("hula/GridWorld-v0", map_text=...)``.
+
+The world (:class:`hula_envs.World`) builds its transition table ``P[s][a]`` once, like
+FrozenLake's ``P``; ``step`` only samples from it, so what an agent experiences is exactly what
+exact evaluation of the table solves.
+
+## Action Space
+``Discrete(4)``:
+
+- 0: up
+- 1: down
+- 2: left
+- 3: right
+
+## Observation Space
+Position worlds (trap, shortcut): ``MultiDiscrete([rows, cols])``, the agent's ``(row, col)``.
+
+Window worlds (partial): a float32 ``Box`` of shape ``(window, window)``, the cells centred on
+the agent, coded obstacle -1, free 0, goal 1, trap -2, outside the map -5. The agent's position
+is not part of it (``info["state"]`` has it, for analysis only).
+
+## Starting State
+Uniform over the world's start cells: the cells marked ``S`` if the map has any, otherwise
+every free cell (the shortcut world starts at the 26 free cells of rows 0-2).
+
+## Rewards
+Each move's reward is the total the agent receives (defaults of :class:`hula_envs.Rewards`):
+
+- moving onto a free cell: -2
+- bumping the map's edge: -2 (the agent stays)
+- bumping an obstacle: -5 (the agent stays)
+- entering a trap: -102 (the episode ends)
+- entering a goal: +98 (+198 in the partial world; the episode ends)
+
+## Episode End
+- Termination: the agent enters a goal or a trap.
+- Truncation (by the ``TimeLimit`` wrapper that ``gymnasium.make`` adds): after 200 steps in the
+  trap, shortcut and custom worlds, 25 in the partial world.
+
+## Information
+``step`` and ``reset`` return ``{"state": s, "prob": p}``: the true state ``row * cols + col``
+and the probability of the outcome that happened (the table entry sampled by ``step``, the
+start probability at ``reset``).
+
+## Arguments
+```python
+import gymnasium as gym
+import hula_envs
+
+gym.make("hula/TrapWorld-v0", render_mode=None, slip=0.45)
+gym.make("hula/GridWorld-v0", map_text="S..\\n.#G\\n", slip=0.1)
+```
+
+* ``world``: a built-in name (``"trap"``, ``"shortcut"``, ``"partial"``), a map file's path,
+  map text, or a :class:`hula_envs.World`; default ``"trap"``.
+* ``map_text``: map text, instead of ``world`` (``.`` free, ``#`` obstacle, ``T`` trap,
+  ``G`` goal, ``S`` start).
+* ``render_mode``: ``None``, ``"ansi"`` (text) or ``"rgb_array"`` (16 pixels a cell).
+* ``**world_kwargs``: passed to the world: ``slip``, ``rewards`` (a :class:`hula_envs.Rewards`
+  or a dict of its fields), ``observation`` (``"position"`` or ``"window"``), ``window``,
+  ``starts``, ``name``.
+
+## Version History
+* v0: Initial version release.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import logger, spaces
+from numpy.typing import NDArray
+
+from hula_envs.rendering import render_ansi, render_rgb
+from hula_envs.spaces import observation_space
+from hula_envs.world import N_MOVES, Rewards, World, load_world
+
+UNIFORM_BLOCK = 4096
+"""How many uniforms ``step`` draws from ``np_random`` at a time."""
+
+StepResult = tuple[NDArray[Any], float, bool, bool, dict[str, Any]]
+Action = int | np.integer[Any]
+"""What ``step`` accepts: a Python or numpy integer."""
+
+
+def as_action(action: Any, n: int) -> int:
+    """``action`` as a Python int in ``0..n-1``; ``ValueError`` for anything else.
+
+    Accepts Python and numpy integers and 0-d integer arrays; rejects booleans and floats.
+    """
+    value = action
+    if isinstance(value, np.ndarray) and value.ndim == 0:
+        value = value[()]
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
+        raise ValueError(
+            f"action must be an integer in 0..{n - 1}, "
+            f"got {action!r} of type {type(action).__name__}"
+        )
+    result = int(value)
+    if not 0 <= result < n:
+        raise ValueError(f"action must be an integer in 0..{n - 1}, got {result}")
+    return result
+
+
+def make_world(
+    world: str | World | Any | None, map_text: str | None, world_kwargs: dict[str, Any]
+) -> World:
+    """The world of an environment's ``world=`` / ``map_text=`` / ``**world_kwargs`` arguments."""
+    if world is not None and map_text is not None:
+        raise ValueError("give either world or map_text, not both")
+    kwargs = dict(world_kwargs)
+    rewards = kwargs.get("rewards")
+    if isinstance(rewards, Mapping):
+        kwargs["rewards"] = Rewards.from_dict(rewards)
+    if isinstance(world, World):
+        if kwargs:
+            raise ValueError(
+                f"world is already a World; cannot also apply {sorted(kwargs)} to it "
+                f"(build the World with them instead)"
+            )
+        return world
+    source = map_text if map_text is not None else ("trap" if world is None else world)
+    return load_world(source, **kwargs)
+
+
+class GridWorldEnv(gymnasium.Env[NDArray[Any], Action]):
+    """A HULA grid world; see this module's docstring for the full description."""
+
+    # Gymnasium declares metadata an instance attribute, so it cannot be a ClassVar here.
+    metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}  # noqa: RUF012
+
+    def __init__(
+        self,
+        world: str | World | Any | None = None,
+        *,
+        map_text: str | None = None,
+        render_mode: str | None = None,
+        **world_kwargs: Any,
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be None or one of {self.metadata['render_modes']}, "
+                f"got {render_mode!r}"
+            )
+        self.world: World = make_world(world, map_text, world_kwargs)
+        self.render_mode = render_mode
+        self.observation_space = observation_space(self.world)
+        self.action_space = spaces.Discrete(N_MOVES)
+        w = self.world
+        # Plain-Python copies of the world's move arrays: indexing lists is several times faster
+        # than indexing numpy arrays one element at a time. They are the same numbers.
+        self._next: list[list[int]] = w.move_next.tolist()
+        self._reward: list[list[float]] = w.move_reward.tolist()
+        self._terminated: list[list[bool]] = w.move_terminated.tolist()
+        self._is_terminal: list[bool] = w.terminal.tolist()
+        self._probs: list[list[float]] = w.action_move_probs.tolist()
+        # Views of the world's observation rows; each step returns a fresh copy of one.
+        self._obs_rows: list[NDArray[Any]] = list(w.observation_table)
+        self._state = -1
+        self._exact_next = False
+        self._uniforms: list[float] = []
+        self._u_pos = 0
+        self._u_rng: np.random.Generator | None = None
+
+    # --- state ----------------------------------------------------------------------------------
+
+    @property
+    def state(self) -> int:
+        """The agent's true state ``row * cols + col`` (``-1`` before the first reset)."""
+        return self._state
+
+    @state.setter
+    def state(self, value: int) -> None:
+        if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
+            raise ValueError(f"state must be an integer, got {value!r}")
+        if not 0 <= int(value) < self.world.n_states:
+            raise ValueError(f"state must be in 0..{self.world.n_states - 1}, got {value}")
+        self._state = int(value)
+
+    # --- Gymnasium API --------------------------------------------------------------------------
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[NDArray[Any], dict[str, Any]]:
+        super().reset(seed=seed)
+        rng = self.np_random
+        starts = self.world.start_states
+        s = int(starts[int(rng.integers(len(starts)))])
+        if seed is not None or rng is not self._u_rng:
+            self._refill()
+        self._state = s
+        self._exact_next = False
+        return self._obs_rows[s].copy(), {
+            "state": s,
+            "prob": float(self.world.start_distribution[s]),
+        }
+
+    def _refill(self) -> None:
+        self._u_rng = self.np_random
+        self._uniforms = self._u_rng.random(UNIFORM_BLOCK).tolist()
+        self._u_pos = 0
+
+    def step(self, action: Action) -> StepResult:
+        s = self._state
+        if s < 0:
+            raise ValueError("call reset() before step()")
+        if type(action) is not int or not 0 <= action < N_MOVES:
+            action = as_action(action, N_MOVES)
+        if self._exact_next:
+            self._exact_next = False
+            k = action
+            prob = 1.0
+        else:
+            i = self._u_pos
+            if i >= UNIFORM_BLOCK or self._u_rng is not self._np_random:
+                self._refill()
+                i = 0
+            self._u_pos = i + 1
+            k = self.world.sample_move(action, self._uniforms[i])
+            prob = self._probs[action][k]
+        if self._is_terminal[s]:
+            prob = 1.0
+        nxt = self._next[s][k]
+        self._state = nxt
+        return (
+            self._obs_rows[nxt].copy(),
+            self._reward[s][k],
+            self._terminated[s][k],
+            False,
+            {"state": nxt, "prob": prob},
+        )
+
+    def render(self) -> str | NDArray[np.uint8] | None:
+        if self.render_mode is None:
+            logger.warn(
+                "render() was called without a render_mode; pass render_mode='ansi' or "
+                "'rgb_array' when making the environment"
+            )
+            return None
+        if self._state < 0:
+            raise ValueError("call reset() before render()")
+        if self.render_mode == "ansi":
+            return render_ansi(self.world, self._state)
+        return render_rgb(self.world, self._state)
+
+    # --- unslipped moves (the expert's) ---------------------------------------------------------
+
+    def exact_next_step(self) -> None:
+        """Make the next :meth:`step` carry out its move exactly, without slip.
+
+        The expert's move never slips. Going through ``step`` (rather than :meth:`apply_move`)
+        lets the wrappers above this environment, ``TimeLimit`` among them, see the move.
+        ``reset`` cancels it.
+        """
+        if self._state < 0:
+            raise ValueError("call reset() before exact_next_step()")
+        self._exact_next = True
+
+    def cancel_exact_next_step(self) -> None:
+        """Undo :meth:`exact_next_step` if the step it was meant for did not happen."""
+        self._exact_next = False
+
+    def apply_move(self, move: Action) -> StepResult:
+        """Carry out ``move`` (0 up, 1 down, 2 left, 3 right) without slip, here and now.
+
+        This bypasses any wrapper (a ``TimeLimit`` does not count it); to make an unslipped move
+        that wrappers see, call :meth:`exact_next_step` and then ``step`` through them.
+        Returns ``(obs, reward, terminated, False, info)`` like ``step``, with ``info["prob"]`` 1.
+        """
+        s = self._state
+        if s < 0:
+            raise ValueError("call reset() before apply_move()")
+        k = as_action(move, N_MOVES)
+        nxt = self._next[s][k]
+        self._state = nxt
+        return (
+            self._obs_rows[nxt].copy(),
+            self._reward[s][k],
+            self._terminated[s][k],
+            False,
+            {"state": nxt, "prob": 1.0},
+        )

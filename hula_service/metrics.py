@@ -1,0 +1,66 @@
+"""Agreement between an estimated and a true variance map (paper Table 1), and rank correlation."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.stats import spearmanr
+
+
+def top_n(values: NDArray[np.float64], candidates: NDArray[np.int64], n: int) -> NDArray[np.int64]:
+    """The ``n`` candidates of highest value; ties go to the earlier cell in row-major order."""
+    cand = np.sort(np.asarray(candidates, dtype=np.int64))
+    order = np.lexsort((cand, -values[cand]))
+    return cand[order[:n]]
+
+
+def tied_at_cut(values: NDArray[np.float64], candidates: NDArray[np.int64], n: int) -> int:
+    """How many candidates share the value of the ``n``-th highest (1 means no tie)."""
+    vals = np.sort(values[candidates])[::-1]
+    if n > len(vals):
+        return 0
+    cut = vals[n - 1]
+    return int(np.isclose(vals, cut, rtol=1e-9, atol=1e-12).sum())
+
+
+@dataclass(frozen=True)
+class TopNAgreement:
+    """Share of the ``n`` highest-variance states that both maps put in their top ``n``."""
+
+    n: int
+    overlap: float
+    tied_estimated: int
+    tied_true: int
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def top_n_agreement(
+    estimated: NDArray[np.float64],
+    true: NDArray[np.float64],
+    candidates: NDArray[np.int64],
+    n: int,
+) -> TopNAgreement:
+    if not isinstance(n, int) or n < 1:
+        raise ValueError(f"n must be a positive integer, got {n!r}")
+    if n > len(candidates):
+        raise ValueError(f"top-{n} needs at least {n} states; the map has {len(candidates)}")
+    a = set(top_n(estimated, candidates, n).tolist())
+    b = set(top_n(true, candidates, n).tolist())
+    return TopNAgreement(
+        n=n,
+        overlap=len(a & b) / n,
+        tied_estimated=tied_at_cut(estimated, candidates, n),
+        tied_true=tied_at_cut(true, candidates, n),
+    )
+
+
+def spearman(estimated: NDArray[np.float64], true: NDArray[np.float64]) -> float:
+    """Spearman rank correlation (``nan`` if either side is constant)."""
+    if np.ptp(estimated) == 0 or np.ptp(true) == 0:
+        return float("nan")
+    return float(spearmanr(estimated, true).statistic)
