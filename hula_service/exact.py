@@ -123,7 +123,9 @@ def deployment(
     if budget is not None and (not isinstance(budget, int) or budget < 0):
         raise ValueError(f"budget must be a non-negative integer or None, got {budget!r}")
     q = _check_rule(world, probs, ask)
-    b_max = horizon if budget is None else min(budget, horizon)
+    # Column b holds "b calls left"; with no budget one column suffices: asking is never refused.
+    unlimited = budget is None
+    b_max = 0 if budget is None else min(budget, horizon)
     nxt, rew, term = world.move_next, world.move_reward, world.move_terminated
     live = ~term
     goal = term & (world.grid.reshape(-1)[nxt] == GOAL)
@@ -133,15 +135,19 @@ def deployment(
     own_g, exp_g = (probs * goal).sum(1), (e_probs * goal).sum(1)
     own_w, exp_w = probs * live, e_probs * live  # continuation weights (S, 4)
     can_ask = np.zeros((world.n_states, b_max + 1))
-    can_ask[:, 1:] = q[:, None]
+    can_ask[:, 0 if unlimited else 1 :] = q[:, None]
 
     def backup(x: NDArray[np.float64], own_now: NDArray[np.float64], exp_now: NDArray[np.float64]) -> NDArray[np.float64]:
         """One more step of look-ahead: ``own_now``/``exp_now`` are the immediate terms."""
-        spent = np.zeros_like(x)
-        spent[:, 1:] = x[:, :-1]  # after a call, one call less is left
+        if unlimited:
+            spent = x
+        else:
+            spent = np.zeros_like(x)
+            spent[:, 1:] = x[:, :-1]  # after a call, one call less is left
         own = own_now[:, None] + np.einsum("sk,skb->sb", own_w, x[nxt])
         expert = exp_now[:, None] + np.einsum("sk,skb->sb", exp_w, spent[nxt])
-        return (1.0 - can_ask) * own + can_ask * expert
+        out: NDArray[np.float64] = (1.0 - can_ask) * own + can_ask * expert
+        return out
 
     zero, one = np.zeros(world.n_states), np.ones(world.n_states)
     ret = np.zeros((world.n_states, b_max + 1))

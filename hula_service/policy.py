@@ -219,7 +219,8 @@ class TabularPolicy(Policy):
                 f"position is outside the {self.world.rows}x{self.world.cols} map "
                 f"(row in 0..{self.world.rows - 1}, col in 0..{self.world.cols - 1})"
             )
-        return (rows * self.world.cols + cols).astype(np.int64)
+        states: NDArray[np.int64] = (rows * self.world.cols + cols).astype(np.int64)
+        return states
 
     def _q_and_var(self, batch: NDArray[Any]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         s = self._states(batch)
@@ -302,7 +303,8 @@ def load_policy(path: str | Path) -> Policy:
     if kind == "dqn":
         from hula_service.dqn_policy import DQNPolicy
 
-        return DQNPolicy.from_artifact(meta, tensors, **common)
+        policy: Policy = DQNPolicy.from_artifact(meta, tensors, **common)
+        return policy
     raise PolicyError(f"{root / POLICY_FILE}: unknown policy kind {kind!r}")
 
 

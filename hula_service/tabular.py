@@ -44,7 +44,7 @@ class TabularConfig:
     """Discount factor."""
     episodes: int = 150_000
     """Training stops once this many episodes have ended, over all copies."""
-    num_envs: int = 512
+    num_envs: int = 2048
     """Copies of the world stepped at once."""
     step_size: float | None = None
     """Constant step size for Q and M; ``None`` uses the visit-count schedule below."""
@@ -106,8 +106,8 @@ def make_world(config: TabularConfig) -> World:
     return world
 
 
-def _greedy(q: NDArray[np.float64], states: NDArray[np.int64]) -> NDArray[np.int64]:
-    return np.argmax(q[states], axis=1)
+def _state_index(obs: NDArray[np.int64], cols: int) -> NDArray[np.int64]:
+    return obs[:, 0] * cols + obs[:, 1]
 
 
 def train(config: TabularConfig, *, progress: bool = True) -> TabularPolicy:
@@ -123,44 +123,49 @@ def train(config: TabularConfig, *, progress: bool = True) -> TabularPolicy:
     n_cells = world.n_states * n_actions
     q = np.zeros((world.n_states, n_actions))
     second = np.zeros((world.n_states, n_actions))  # M, or the variance when direct
+    q_flat, second_flat = q.reshape(-1), second.reshape(-1)
+    greedy = np.zeros(world.n_states, dtype=np.int64)  # argmax of Q, kept up to date per state
     visits = np.zeros(n_cells)
     obs, _ = env.reset(seed=config.seed)
-    states = obs[:, 0] * world.cols + obs[:, 1]
+    states = _state_index(obs, world.cols)
     episodes = steps = 0
     g, g2 = config.gamma, config.gamma**2
     start = time.perf_counter()
     with progress_bar(total=config.episodes, desc=f"{config.algo} {world.name}", enabled=progress) as bar:
         while episodes < config.episodes:
-            eps = config.epsilon(episodes)
-            actions = _greedy(q, states)
-            explore = rng.random(config.num_envs) < eps
-            actions[explore] = rng.integers(0, n_actions, size=int(explore.sum()))
+            actions = greedy[states]
+            explore = np.flatnonzero(rng.random(config.num_envs) < config.epsilon(episodes))
+            actions[explore] = rng.integers(0, n_actions, size=len(explore))
             obs, reward, terminated, truncated, infos = env.step(actions)
-            nxt = np.where(infos["_final_obs"][:, None], infos["final_obs"], obs) if infos else obs
-            nxt_states = nxt[:, 0] * world.cols + nxt[:, 1]
-            a_next = _greedy(q, nxt_states)
+            nxt_states = _state_index(obs, world.cols)
+            if infos:  # copies that ended were reset: bootstrap from where they ended
+                ended = infos["_final_obs"]
+                nxt_states[ended] = _state_index(infos["final_obs"][ended], world.cols)
+            nxt_cells = nxt_states * n_actions + greedy[nxt_states]
             live = ~terminated
-            q_next = np.where(live, q[nxt_states, a_next], 0.0)
-            m_next = np.where(live, second[nxt_states, a_next], 0.0)
+            q_next = q_flat[nxt_cells] * live
+            m_next = second_flat[nxt_cells] * live
             q_target = reward + g * q_next
             cells = states * n_actions + actions
             if config.variance == "moment":
-                m_target = reward**2 + 2.0 * g * reward * q_next + g2 * m_next
+                m_target = reward * reward + 2.0 * g * reward * q_next + g2 * m_next
             else:
-                delta = q_target - q[states, actions]
-                m_target = delta**2 + g2 * m_next
+                delta = q_target - q_flat[cells]
+                m_target = delta * delta + g2 * m_next
             counts = np.bincount(cells, minlength=n_cells)
             hit = np.flatnonzero(counts)
-            visits[hit] += counts[hit]
+            n_hit = counts[hit]
+            visits[hit] += n_hit
             if config.step_size is None:
-                alpha = np.minimum(1.0, counts[hit] * visits[hit] ** -config.step_size_power)
+                alpha = np.minimum(1.0, n_hit * visits[hit] ** -config.step_size_power)
             else:
-                alpha = 1.0 - (1.0 - config.step_size) ** counts[hit]
-            for table, target in ((q, q_target), (second, m_target)):
-                mean = np.bincount(cells, weights=target, minlength=n_cells)[hit] / counts[hit]
-                flat = table.reshape(-1)
+                alpha = 1.0 - (1.0 - config.step_size) ** n_hit
+            for flat, target in ((q_flat, q_target), (second_flat, m_target)):
+                mean = np.bincount(cells, weights=target, minlength=n_cells)[hit] / n_hit
                 flat[hit] += alpha * (mean - flat[hit])
-            states = obs[:, 0] * world.cols + obs[:, 1]
+            touched = hit // n_actions
+            greedy[touched] = np.argmax(q[touched], axis=1)
+            states = _state_index(obs, world.cols)
             done = int(np.count_nonzero(terminated | truncated))
             episodes += done
             steps += config.num_envs

@@ -15,7 +15,7 @@ from hula_envs.spaces import observation_space
 from hula_envs.world import N_MOVES, World, load_world
 
 
-class GridWorldVectorEnv(VectorEnv[NDArray[Any], NDArray[np.int64], NDArray[np.int64]]):
+class GridWorldVectorEnv(VectorEnv[NDArray[Any], NDArray[np.int64], NDArray[Any]]):
     """``num_envs`` copies of one world, sampled from the world's transition table.
 
     Made by ``gymnasium.make_vec(id, num_envs=n, vectorization_mode="vector_entry_point")``.

@@ -302,7 +302,8 @@ class World:
     def sample_moves(self, actions: NDArray[np.int64], u: NDArray[np.float64]) -> NDArray[np.int64]:
         """Vectorized :meth:`sample_move`."""
         cdf = self.action_move_cdf[actions]
-        return np.minimum((u[:, None] >= cdf).sum(axis=1), N_MOVES - 1)
+        moves: NDArray[np.int64] = np.minimum((u[:, None] >= cdf).sum(axis=1), N_MOVES - 1)
+        return moves
 
     # --- observations ---------------------------------------------------------------------------
 
@@ -312,7 +313,8 @@ class World:
 
     def observe(self, state: int) -> NDArray[Any]:
         """The observation of ``state``, always a fresh array."""
-        return self.observation_table[state].copy()
+        obs: NDArray[Any] = self.observation_table[state].copy()
+        return obs
 
     def state_of(self, row: int, col: int) -> int:
         return row * self.cols + col
@@ -369,7 +371,7 @@ class World:
             rewards=Rewards.from_dict(spec.get("rewards", {})),
             observation=spec.get("observation", "position"),
             window=spec.get("window", 5),
-            starts=tuple(tuple(c) for c in starts) if starts else None,  # type: ignore[misc]
+            starts=tuple(tuple(c) for c in starts) if starts else None,
             name=str(spec.get("name", "custom")),
         )
 

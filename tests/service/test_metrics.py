@@ -1,0 +1,30 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hula_service.metrics import spearman, tied_at_cut, top_n, top_n_agreement
+
+
+def test_top_n_breaks_ties_by_row_major_order() -> None:
+    values = np.array([0.0, 5.0, 3.0, 5.0, 3.0, 1.0])
+    cand = np.array([5, 4, 3, 2, 1, 0])
+    assert top_n(values, cand, 3).tolist() == [1, 3, 2]
+    assert tied_at_cut(values, cand, 3) == 2
+    assert tied_at_cut(values, cand, 2) == 2
+    assert tied_at_cut(values, cand, 1) == 2
+
+
+def test_agreement_counts_overlap() -> None:
+    est = np.array([9.0, 8.0, 7.0, 6.0, 0.0])
+    true = np.array([9.0, 0.0, 7.0, 6.0, 8.0])
+    a = top_n_agreement(est, true, np.arange(5), 2)
+    assert a.overlap == 0.5 and a.tied_true == 1
+    with pytest.raises(ValueError, match="at least"):
+        top_n_agreement(est, true, np.arange(5), 6)
+
+
+def test_spearman() -> None:
+    x = np.arange(10.0)
+    assert spearman(x, x**3) == pytest.approx(1.0)
+    assert np.isnan(spearman(np.ones(5), x[:5]))
