@@ -31,7 +31,9 @@ def gamma_of(policy: Policy) -> float:
 def true_moments(policy: Policy) -> exact.Moments:
     """Exact return moments of the policy's greedy moves, acting alone, at its own gamma."""
     _, move, _ = policy.per_state()
-    return exact.return_moments(policy.world, exact.move_probs(policy.world, move), gamma_of(policy))
+    return exact.return_moments(
+        policy.world, exact.move_probs(policy.world, move), gamma_of(policy)
+    )
 
 
 def agreement(policy: Policy, ns: tuple[int, ...] = (5, 10)) -> dict[str, Any]:

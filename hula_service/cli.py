@@ -142,8 +142,10 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         print(json.dumps(result, indent=2))
         return 0
     budget = "unlimited" if args.budget is None else str(args.budget)
-    print(f"{policy.algo} on {policy.world.name}: rule {rule.name}, budget {budget}, "
-          f"horizon {horizon}, {result['method'].replace('_', ' ')}")
+    print(
+        f"{policy.algo} on {policy.world.name}: rule {rule.name}, budget {budget}, "
+        f"horizon {horizon}, {result['method'].replace('_', ' ')}"
+    )
     print(f"  mean return        {_fmt(result['mean_return'])}")
     print(f"  calls per episode  {_fmt(result['mean_calls'])}")
     print(f"  success rate       {_fmt(result['success_rate'])}")
@@ -151,7 +153,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         a = result["agreement"]
         for key in ("top5", "top10"):
             if key in a:
-                tie = "" if a[key]["tied_true"] <= 1 else f" ({a[key]['tied_true']} tied at the cut)"
+                tie = (
+                    "" if a[key]["tied_true"] <= 1 else f" ({a[key]['tied_true']} tied at the cut)"
+                )
                 print(f"  {key:<18} {a[key]['overlap']:.2f}{tie}")
         print(f"  spearman           {a['spearman']:.3f}")
     return 0
@@ -171,8 +175,10 @@ def cmd_show(args: argparse.Namespace) -> int:
     print(f"{'learned variance':<{width}}   exact variance of its greedy policy")
     for a, b in zip(left, right, strict=True):
         print(f"{a:<{width}}   {b}")
-    print(f"0-9: tenths of each map's maximum (learned {est.max():.0f}, exact {true.max():.0f}); "
-          "# obstacle, T trap, G goal")
+    print(
+        f"0-9: tenths of each map's maximum (learned {est.max():.0f}, exact {true.max():.0f}); "
+        "# obstacle, T trap, G goal"
+    )
     return 0
 
 
@@ -233,14 +239,26 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("evaluate", help="deployment return, calls and success of a policy")
     p.add_argument("policy", help="artifact directory")
     rule = p.add_mutually_exclusive_group()
-    rule.add_argument("--calls", type=_non_negative_int, metavar="N",
-                      help="call the expert in the N states of highest estimated variance")
-    rule.add_argument("--threshold", type=_finite_float, metavar="EPS",
-                      help="call the expert where the estimated variance >= EPS")
-    p.add_argument("--budget", type=_non_negative_int, help="expert calls per episode (default: unlimited)")
+    rule.add_argument(
+        "--calls",
+        type=_non_negative_int,
+        metavar="N",
+        help="call the expert in the N states of highest estimated variance",
+    )
+    rule.add_argument(
+        "--threshold",
+        type=_finite_float,
+        metavar="EPS",
+        help="call the expert where the estimated variance >= EPS",
+    )
+    p.add_argument(
+        "--budget", type=_non_negative_int, help="expert calls per episode (default: unlimited)"
+    )
     how = p.add_mutually_exclusive_group()
     how.add_argument("--exact", action="store_true", help="exact dynamic programming (default)")
-    how.add_argument("--episodes", type=_positive_int, metavar="K", help="Monte Carlo with K episodes")
+    how.add_argument(
+        "--episodes", type=_positive_int, metavar="K", help="Monte Carlo with K episodes"
+    )
     p.add_argument("--horizon", type=_positive_int, help="steps per episode (default: the world's)")
     p.add_argument("--seed", type=_non_negative_int, default=0, help="Monte Carlo seed")
     p.add_argument("--json", action="store_true", help="print JSON")

@@ -28,16 +28,14 @@ class Rule:
         return np.flatnonzero(self.ask > 0)
 
 
-def hula_rule(
-    policy: Policy, *, threshold: float | None = None, calls: int | None = None
-) -> Rule:
+def hula_rule(policy: Policy, *, threshold: float | None = None, calls: int | None = None) -> Rule:
     """Call where the estimated variance is ``>= threshold``, or in the ``calls`` highest states.
 
     With neither given, the agent never calls.
     """
     if threshold is not None and calls is not None:
         raise ValueError("give a variance threshold or a number of states to call in, not both")
-    greedy, move, var = policy.per_state()
+    _, move, var = policy.per_state()
     free = policy.world.free_states
     ask = np.zeros(policy.world.n_states)
     if threshold is not None:
@@ -61,10 +59,14 @@ def penalty_rule(policy: Policy) -> Rule:
     return Rule(name="penalty", moves=move, ask=(greedy == CALL_ACTION).astype(np.float64))
 
 
-def policy_rule(policy: Policy, *, threshold: float | None = None, calls: int | None = None) -> Rule:
+def policy_rule(
+    policy: Policy, *, threshold: float | None = None, calls: int | None = None
+) -> Rule:
     """The natural rule of a policy: its own call action for the penalty baseline, else HULA's."""
     if policy.algo == "penalty":
         if threshold is not None or calls is not None:
-            raise ValueError("a penalty policy decides its own calls: --threshold/--calls apply to HULA")
+            raise ValueError(
+                "a penalty policy decides its own calls: --threshold/--calls apply to HULA"
+            )
         return penalty_rule(policy)
     return hula_rule(policy, threshold=threshold, calls=calls)

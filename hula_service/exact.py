@@ -95,7 +95,9 @@ class DeploymentResult:
         }
 
 
-def _check_rule(world: World, probs: NDArray[np.float64], ask: NDArray[np.float64]) -> NDArray[np.float64]:
+def _check_rule(
+    world: World, probs: NDArray[np.float64], ask: NDArray[np.float64]
+) -> NDArray[np.float64]:
     if probs.shape != (world.n_states, N_MOVES):
         raise ValueError(f"move probabilities must have shape {(world.n_states, N_MOVES)}")
     q = np.asarray(ask, dtype=np.float64)
@@ -137,7 +139,9 @@ def deployment(
     can_ask = np.zeros((world.n_states, b_max + 1))
     can_ask[:, 0 if unlimited else 1 :] = q[:, None]
 
-    def backup(x: NDArray[np.float64], own_now: NDArray[np.float64], exp_now: NDArray[np.float64]) -> NDArray[np.float64]:
+    def backup(
+        x: NDArray[np.float64], own_now: NDArray[np.float64], exp_now: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
         """One more step of look-ahead: ``own_now``/``exp_now`` are the immediate terms."""
         if unlimited:
             spent = x

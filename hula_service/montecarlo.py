@@ -136,7 +136,7 @@ def return_moments(
     Episodes are cut once ``gamma ** t`` falls below ``tolerance``.
     """
     rng = np.random.default_rng(seed)
-    max_steps = int(math.ceil(math.log(tolerance) / math.log(gamma))) if gamma > 0 else 1
+    max_steps = math.ceil(math.log(tolerance) / math.log(gamma)) if gamma > 0 else 1
     cdf = np.cumsum(probs, axis=1)
     cdf[:, -1] = 1.0
     s0 = np.repeat(np.asarray(states, dtype=np.int64), episodes)

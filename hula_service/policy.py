@@ -7,7 +7,6 @@ No pickle anywhere: weights are plain tensors in safetensors, everything else is
 from __future__ import annotations
 
 import json
-import math
 import os
 import tempfile
 from abc import ABC, abstractmethod
@@ -117,7 +116,9 @@ class Policy(ABC):
         v = np.maximum(var[np.arange(len(q)), np.argmax(q, axis=1)], 0.0)
         return float(v[0]) if single else v
 
-    def decide(self, obs: Any) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+    def decide(
+        self, obs: Any
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
         """For a batch: greedy action, best move (0-3), variance and Q-values in one pass."""
         batch, _ = self._batch(obs)
         q, var = self._q_and_var(batch)
@@ -197,7 +198,9 @@ class TabularPolicy(Policy):
         expected = (world.n_states, self.n_actions)
         for name, table in (("q", q), ("second", second)):
             if table.shape != expected:
-                raise PolicyError(f"{name} table has shape {list(table.shape)}, expected {list(expected)}")
+                raise PolicyError(
+                    f"{name} table has shape {list(table.shape)}, expected {list(expected)}"
+                )
             if not np.isfinite(table).all():
                 raise PolicyError(f"{name} table contains NaN or infinite values")
         if variance_kind not in ("moment", "direct"):
@@ -212,9 +215,12 @@ class TabularPolicy(Policy):
         rows, cols = batch[:, 0], batch[:, 1]
         if not (np.equal(np.mod(batch, 1), 0).all()):
             raise ValueError("position observations must be whole numbers (row, col)")
-        if (rows < 0).any() or (rows >= self.world.rows).any() or (cols < 0).any() or (
-            cols >= self.world.cols
-        ).any():
+        if (
+            (rows < 0).any()
+            or (rows >= self.world.rows).any()
+            or (cols < 0).any()
+            or (cols >= self.world.cols).any()
+        ):
             raise ValueError(
                 f"position is outside the {self.world.rows}x{self.world.cols} map "
                 f"(row in 0..{self.world.rows - 1}, col in 0..{self.world.cols - 1})"
@@ -268,7 +274,8 @@ def load_policy(path: str | Path) -> Policy:
     version = meta.get("format_version")
     if version != FORMAT_VERSION:
         raise PolicyError(
-            f"{root / POLICY_FILE}: format_version {version!r} is not supported (expected {FORMAT_VERSION})"
+            f"{root / POLICY_FILE}: format_version {version!r} is not supported "
+            f"(expected {FORMAT_VERSION})"
         )
     for key in ("kind", "algorithm", "world", "settings", "training"):
         if key not in meta:
@@ -281,7 +288,10 @@ def load_policy(path: str | Path) -> Policy:
     if algo not in ("hula", "penalty"):
         raise PolicyError(f"{root / POLICY_FILE}: unknown algorithm {algo!r}")
     obs_spec = meta.get("observation", {})
-    if isinstance(obs_spec, dict) and obs_spec.get("shape") not in (None, list(world.observation_shape)):
+    if isinstance(obs_spec, dict) and obs_spec.get("shape") not in (
+        None,
+        list(world.observation_shape),
+    ):
         raise PolicyError(
             f"{root / POLICY_FILE}: observation shape {obs_spec.get('shape')} does not match "
             f"the world's {list(world.observation_shape)}"
@@ -293,7 +303,9 @@ def load_policy(path: str | Path) -> Policy:
         variance_kind = meta.get("variance", "moment")
         name = "m" if variance_kind == "moment" else "variance"
         if set(tensors) != {"q", name}:
-            raise PolicyError(f"{root / WEIGHTS_FILE}: expected tensors ['q', {name!r}], got {sorted(tensors)}")
+            raise PolicyError(
+                f"{root / WEIGHTS_FILE}: expected tensors ['q', {name!r}], got {sorted(tensors)}"
+            )
         return TabularPolicy(
             q=tensors["q"].astype(np.float64),
             second=tensors[name].astype(np.float64),
@@ -306,5 +318,3 @@ def load_policy(path: str | Path) -> Policy:
         policy: Policy = DQNPolicy.from_artifact(meta, tensors, **common)
         return policy
     raise PolicyError(f"{root / POLICY_FILE}: unknown policy kind {kind!r}")
-
-

@@ -131,7 +131,9 @@ def train(config: TabularConfig, *, progress: bool = True) -> TabularPolicy:
     episodes = steps = 0
     g, g2 = config.gamma, config.gamma**2
     start = time.perf_counter()
-    with progress_bar(total=config.episodes, desc=f"{config.algo} {world.name}", enabled=progress) as bar:
+    with progress_bar(
+        total=config.episodes, desc=f"{config.algo} {world.name}", enabled=progress
+    ) as bar:
         while episodes < config.episodes:
             actions = greedy[states]
             explore = np.flatnonzero(rng.random(config.num_envs) < config.epsilon(episodes))

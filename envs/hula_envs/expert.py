@@ -40,8 +40,8 @@ def shortest_safe_moves(grid: NDArray[np.uint8]) -> tuple[NDArray[np.int64], NDA
             continue
         for d, (dr, dc) in enumerate(DELTAS):
             nr, nc = r + dr, c + dc
-            if 0 <= nr < rows and 0 <= nc < cols and grid[nr, nc] in (FREE, GOAL):
-                if dist[nr * cols + nc] == dist[s] - 1:
-                    action[s] = d
-                    break
+            inside = 0 <= nr < rows and 0 <= nc < cols
+            if inside and grid[nr, nc] in (FREE, GOAL) and dist[nr * cols + nc] == dist[s] - 1:
+                action[s] = d
+                break
     return action, dist

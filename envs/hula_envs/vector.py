@@ -33,7 +33,10 @@ class GridWorldVectorEnv(VectorEnv[NDArray[Any], NDArray[np.int64], NDArray[Any]
         **world_kwargs: passed to the world (``slip``, ``rewards``, ...).
     """
 
-    metadata = {"render_modes": ["ansi", "rgb_array"], "autoreset_mode": AutoresetMode.SAME_STEP}
+    metadata = {  # noqa: RUF012 (gymnasium declares it an instance attribute)
+        "render_modes": ["ansi", "rgb_array"],
+        "autoreset_mode": AutoresetMode.SAME_STEP,
+    }
 
     def __init__(
         self,
@@ -47,11 +50,17 @@ class GridWorldVectorEnv(VectorEnv[NDArray[Any], NDArray[np.int64], NDArray[Any]
         if not isinstance(num_envs, int) or isinstance(num_envs, bool) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if max_episode_steps is not None and (
-            not isinstance(max_episode_steps, int) or max_episode_steps < 1
+            not isinstance(max_episode_steps, int)
+            or isinstance(max_episode_steps, bool)
+            or max_episode_steps < 1
         ):
-            raise ValueError(f"max_episode_steps must be a positive integer or None, got {max_episode_steps!r}")
+            raise ValueError(
+                f"max_episode_steps must be a positive integer or None, got {max_episode_steps!r}"
+            )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
+            raise ValueError(
+                f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}"
+            )
         if world is not None and map_text is not None:
             raise ValueError("give either world or map_text, not both")
         source = map_text if map_text is not None else (world if world is not None else "trap")
@@ -84,24 +93,30 @@ class GridWorldVectorEnv(VectorEnv[NDArray[Any], NDArray[np.int64], NDArray[Any]
 
     def step(
         self, actions: NDArray[np.int64]
-    ) -> tuple[NDArray[Any], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
+    ) -> tuple[
+        NDArray[Any], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]
+    ]:
         a = self._check_actions(actions, N_MOVES)
         moves = self.world.sample_moves(a, self.np_random.random(self.num_envs))
         return self._advance(moves)
 
     def _check_actions(self, actions: NDArray[np.int64], n_actions: int) -> NDArray[np.int64]:
         if self._needs_reset:
-            raise RuntimeError("call reset() before step()")
+            raise ValueError("call reset() before step()")
         a = np.asarray(actions)
         if a.shape != (self.num_envs,) or not np.issubdtype(a.dtype, np.integer):
-            raise ValueError(f"actions must be {self.num_envs} integers, got shape {a.shape} of {a.dtype}")
+            raise ValueError(
+                f"actions must be {self.num_envs} integers, got shape {a.shape} of {a.dtype}"
+            )
         if a.min() < 0 or a.max() >= n_actions:
             raise ValueError(f"actions must be in 0..{n_actions - 1}")
         return a
 
     def _advance(
         self, moves: NDArray[np.int64]
-    ) -> tuple[NDArray[Any], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
+    ) -> tuple[
+        NDArray[Any], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]
+    ]:
         """Make the given (already slipped or unslipped) moves in every copy."""
         w = self.world
         s = self.states
@@ -156,9 +171,15 @@ class ExpertCallVectorEnv(GridWorldVectorEnv):
         **kwargs: Any,
     ) -> None:
         super().__init__(num_envs, world, **kwargs)
-        if not isinstance(call_cost, int | float) or not np.isfinite(call_cost):
+        if (
+            not isinstance(call_cost, int | float)
+            or isinstance(call_cost, bool)
+            or not np.isfinite(call_cost)
+        ):
             raise ValueError(f"call_cost must be a finite number, got {call_cost!r}")
-        if budget is not None and (not isinstance(budget, int) or budget < 0):
+        if budget is not None and (
+            not isinstance(budget, int) or isinstance(budget, bool) or budget < 0
+        ):
             raise ValueError(f"budget must be a non-negative integer or None, got {budget!r}")
         self.call_cost = float(call_cost)
         self.budget = budget
@@ -175,14 +196,19 @@ class ExpertCallVectorEnv(GridWorldVectorEnv):
 
     def step(
         self, actions: NDArray[np.int64]
-    ) -> tuple[NDArray[Any], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
+    ) -> tuple[
+        NDArray[Any], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]
+    ]:
         a = self._check_actions(actions, N_MOVES + 1)
         call = a == N_MOVES
         if self.budget is not None and (call & (self.calls >= self.budget)).any():
             raise ValueError(f"expert called with its budget of {self.budget} calls spent")
         u = self.np_random.random(self.num_envs)
         moves = self.world.sample_moves(np.where(call, 0, a), u)
-        moves[call] = self.world.expert_action[self.states[call]]
+        expert = self.world.expert_action[self.states[call]]
+        if (expert < 0).any():
+            raise ValueError("the expert was called in a state with no safe path to a goal")
+        moves[call] = expert
         self.calls += call
         self.total_calls += int(call.sum())
         obs, reward, terminated, truncated, infos = self._advance(moves)

@@ -146,11 +146,17 @@ class World:
     name: str = "custom"
 
     def __post_init__(self) -> None:
-        if not isinstance(self.slip, int | float) or not 0.0 <= self.slip <= 1.0:
+        if (
+            not isinstance(self.slip, int | float)
+            or isinstance(self.slip, bool)
+            or not 0.0 <= self.slip <= 1.0
+        ):
             raise ValueError(f"slip must be a probability in [0, 1], got {self.slip!r}")
         self.slip = float(self.slip)
         if self.observation not in ("position", "window"):
-            raise ValueError(f"observation must be 'position' or 'window', got {self.observation!r}")
+            raise ValueError(
+                f"observation must be 'position' or 'window', got {self.observation!r}"
+            )
         if (
             not isinstance(self.window, int)
             or isinstance(self.window, bool)
@@ -200,7 +206,9 @@ class World:
                     raise ValueError(f"start cell must be (row, col), got {cell!r}")
                 r, c = int(cell[0]), int(cell[1])
                 if not (0 <= r < self.rows and 0 <= c < self.cols):
-                    raise ValueError(f"start cell {(r, c)} is outside the {self.rows}x{self.cols} map")
+                    raise ValueError(
+                        f"start cell {(r, c)} is outside the {self.rows}x{self.cols} map"
+                    )
                 if self.grid[r, c] != FREE:
                     raise ValueError(f"{lines.where(r, c)}: start cell {(r, c)} is not a free cell")
                 cells.append((r, c))
@@ -384,9 +392,7 @@ def builtin_world(name: str, **overrides: Any) -> World:
     grid, _ = _parse_grid(b.map_text)
     starts: Iterable[tuple[int, int]] | None = None
     if b.start_rows is not None:
-        starts = [
-            (r, c) for r in b.start_rows for c in range(grid.shape[1]) if grid[r, c] == FREE
-        ]
+        starts = [(r, c) for r in b.start_rows for c in range(grid.shape[1]) if grid[r, c] == FREE]
     kwargs: dict[str, Any] = {
         "map_text": b.map_text,
         "slip": b.slip,
@@ -402,6 +408,10 @@ def builtin_world(name: str, **overrides: Any) -> World:
 def load_world(source: str | Path | World, **overrides: Any) -> World:
     """A world from a built-in name, a map file's path, map text, or a :class:`World` itself."""
     if isinstance(source, World):
+        if overrides:
+            raise ValueError(
+                f"cannot apply {sorted(overrides)} to an existing World; build a new one instead"
+            )
         return source
     if isinstance(source, Path) or (isinstance(source, str) and "\n" not in source):
         name = str(source)

@@ -59,7 +59,7 @@ def test_registration(env_id: str) -> None:
     assert spec.vector_entry_point == "hula_envs.vector:GridWorldVectorEnv"
     env = gymnasium.make(env_id)
     assert isinstance(env.unwrapped, GridWorldEnv)
-    assert env.unwrapped.world.name == name
+    assert grid(env).world.name == name
     assert isinstance(env, gymnasium.wrappers.TimeLimit)
     assert env.action_space == gymnasium.spaces.Discrete(4)
 
@@ -67,14 +67,14 @@ def test_registration(env_id: str) -> None:
 def test_generic_registration() -> None:
     assert gymnasium.spec("hula/GridWorld-v0").max_episode_steps == 200
     env = gymnasium.make("hula/GridWorld-v0", map_text=USER_MAP, slip=0.0, max_episode_steps=7)
-    assert env.unwrapped.world.slip == 0.0
+    assert grid(env).world.slip == 0.0
     assert isinstance(env, gymnasium.wrappers.TimeLimit)
     env.reset(seed=0)
     for t in range(7):
         _, _, terminated, truncated, _ = env.step(0)  # bump the top edge
         assert not terminated and truncated == (t == 6)
     # With no map, the generic id gives the trap world.
-    assert gymnasium.make("hula/GridWorld-v0").unwrapped.world.name == "trap"
+    assert grid(gymnasium.make("hula/GridWorld-v0")).world.name == "trap"
 
 
 def test_observation_spaces() -> None:
@@ -112,6 +112,12 @@ def test_episode_ends_at_goal_and_trap() -> None:
     env.reset()
     _, reward, terminated, _, _ = env.step(2)
     assert terminated and reward == -102.0
+
+
+def grid(env: gymnasium.Env[Any, Any]) -> GridWorldEnv:
+    inner = env.unwrapped
+    assert isinstance(inner, GridWorldEnv)
+    return inner
 
 
 def run_episode(env: gymnasium.Env[Any, Any], seed: int, actions: list[int]) -> list[Any]:
@@ -209,7 +215,7 @@ def test_render(env_id: str, mode: str) -> None:
     env = gymnasium.make(env_id, render_mode=mode)
     env.reset(seed=0)
     frame = env.render()
-    world: World = env.unwrapped.world
+    world: World = grid(env).world
     if mode == "ansi":
         assert isinstance(frame, str)
         lines = frame.rstrip("\n").split("\n")
@@ -245,7 +251,7 @@ def test_accepted_action_types() -> None:
     env = GridWorldEnv("trap")
     env.reset(seed=0)
     for action in (2, np.int64(2), np.int32(2), np.uint8(2), np.array(2)):
-        env.step(action)
+        env.step(action)  # type: ignore[arg-type]
 
 
 def test_step_before_reset() -> None:
@@ -290,7 +296,7 @@ def test_world_and_rewards_arguments() -> None:
     world = builtin_world("shortcut")
     assert GridWorldEnv(world).world is world
     env = gymnasium.make("hula/TrapWorld-v0", rewards={"goal": 50.0})
-    assert env.unwrapped.world.rewards.goal == 50.0
+    assert grid(env).world.rewards.goal == 50.0
     assert GridWorldEnv().world.name == "trap"
 
 

@@ -160,9 +160,7 @@ def expected_next_counts(w: World, s: int, a: int, n: int) -> dict[int, float]:
         ("shortcut", (8, 4), 1),  # next to the goal
     ],
 )
-def test_env_step_matches_table_chisquare(
-    name: str, cell: tuple[int, int], action: int
-) -> None:
+def test_env_step_matches_table_chisquare(name: str, cell: tuple[int, int], action: int) -> None:
     env = GridWorldEnv(name)
     w = env.world
     s = w.state_of(*cell)
@@ -206,10 +204,10 @@ def bfs_distances(grid: np.ndarray) -> dict[tuple[int, int], int]:
         r, c = queue.popleft()
         for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
             nr, nc = r + dr, c + dc
-            if 0 <= nr < rows and 0 <= nc < cols and grid[nr, nc] == FREE:
-                if (nr, nc) not in dist:
-                    dist[(nr, nc)] = dist[(r, c)] + 1
-                    queue.append((nr, nc))
+            inside = 0 <= nr < rows and 0 <= nc < cols
+            if inside and grid[nr, nc] == FREE and (nr, nc) not in dist:
+                dist[(nr, nc)] = dist[(r, c)] + 1
+                queue.append((nr, nc))
     return dist
 
 

@@ -13,14 +13,30 @@ from hula_service.cli import main
 @pytest.fixture(scope="module")
 def artifact(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("cli") / "trap"
-    assert main(["train", "--world", "trap", "--episodes", "4000", "--quiet", "--out", str(out)]) == 0
+    assert (
+        main(["train", "--world", "trap", "--episodes", "4000", "--quiet", "--out", str(out)]) == 0
+    )
     return out
 
 
 def test_train_prints_summary(artifact: Path, capsys) -> None:
     out = artifact.parent / "pen"
-    rc = main(["train", "--world", "trap", "--algo", "penalty", "--call-cost", "5",
-               "--episodes", "2000", "--quiet", "--out", str(out)])
+    rc = main(
+        [
+            "train",
+            "--world",
+            "trap",
+            "--algo",
+            "penalty",
+            "--call-cost",
+            "5",
+            "--episodes",
+            "2000",
+            "--quiet",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0
     line = capsys.readouterr().out.strip()
     assert line.startswith("trained penalty on trap") and "expert calls in training" in line

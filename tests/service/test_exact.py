@@ -26,7 +26,9 @@ def test_exact_variance_matches_monte_carlo_on_trap_world(trap_policy) -> None:
 def test_deployment_dp_inside_monte_carlo_interval(trap_policy, budget) -> None:
     world = trap_policy.world
     rule = hula_rule(trap_policy, calls=15)
-    dp = exact.deployment(world, exact.move_probs(world, rule.moves), rule.ask, budget=budget, horizon=200)
+    dp = exact.deployment(
+        world, exact.move_probs(world, rule.moves), rule.ask, budget=budget, horizon=200
+    )
     mc = montecarlo.deployment(world, rule, budget=budget, horizon=200, episodes=20_000, seed=7)
     assert mc.mean_return.contains(dp.mean_return), (dp, mc)
     assert mc.mean_calls.contains(dp.mean_calls) or budget == 0, (dp, mc)
@@ -42,7 +44,9 @@ def test_deployment_with_random_asks_matches_monte_carlo() -> None:
     dp = exact.deployment(world, exact.move_probs(world, moves), ask, budget=2, horizon=60)
     from hula_service.deployment import Rule
 
-    mc = montecarlo.deployment(world, Rule("random", moves, ask), budget=2, horizon=60, episodes=20_000, seed=3)
+    mc = montecarlo.deployment(
+        world, Rule("random", moves, ask), budget=2, horizon=60, episodes=20_000, seed=3
+    )
     assert mc.mean_return.contains(dp.mean_return)
     assert mc.mean_calls.contains(dp.mean_calls)
 
@@ -53,7 +57,9 @@ def test_horizon_cuts_episodes_and_validation() -> None:
     none = np.zeros(world.n_states)
     short = exact.deployment(world, exact.move_probs(world, moves), none, budget=0, horizon=1)
     assert short.mean_return == pytest.approx(
-        float(world.start_distribution @ (exact.move_probs(world, moves) * world.move_reward).sum(1))
+        float(
+            world.start_distribution @ (exact.move_probs(world, moves) * world.move_reward).sum(1)
+        )
     )
     with pytest.raises(ValueError, match="horizon"):
         exact.deployment(world, exact.move_probs(world, moves), none, budget=0, horizon=0)
@@ -61,14 +67,17 @@ def test_horizon_cuts_episodes_and_validation() -> None:
         exact.deployment(world, exact.move_probs(world, moves), none, budget=-1, horizon=5)
     with pytest.raises(ValueError, match="probability"):
         exact.deployment(world, exact.move_probs(world, moves), none + 2, budget=1, horizon=5)
-    with pytest.raises(ValueError, match="moves 0..3"):
+    with pytest.raises(ValueError, match=r"moves 0\.\.3"):
         exact.move_probs(world, moves + 4)
 
 
 def test_penalty_rule_calls_where_call_action_is_greedy(small_trap_policy) -> None:
     from hula_service.tabular import TabularConfig, train
 
-    p = train(TabularConfig(world="trap", algo="penalty", call_cost=-5.0, episodes=3_000, num_envs=64), progress=False)
+    p = train(
+        TabularConfig(world="trap", algo="penalty", call_cost=-5.0, episodes=3_000, num_envs=64),
+        progress=False,
+    )
     rule = penalty_rule(p)
     greedy, _, _ = p.per_state()
     np.testing.assert_array_equal(rule.ask, (greedy == 4).astype(float))

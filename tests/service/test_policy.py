@@ -73,7 +73,7 @@ def test_validation_errors(saved: Path, tmp_path: Path) -> None:
     with pytest.raises(PolicyError, match="no policy directory"):
         load_policy(tmp_path / "missing")
     (saved / WEIGHTS_FILE).rename(tmp_path / "w")
-    with pytest.raises(PolicyError, match="weights.safetensors is missing"):
+    with pytest.raises(PolicyError, match=r"weights\.safetensors is missing"):
         load_policy(saved)
     (tmp_path / "w").rename(saved / WEIGHTS_FILE)
     _edit(saved, format_version=99)

@@ -50,7 +50,7 @@ def test_exact_variance_matches_long_monte_carlo(chain_policy) -> None:
 
 
 def _paper_second_moment(world: World, probs: np.ndarray, mean: np.ndarray) -> np.ndarray:
-    """Fixed point of the paper's printed update M' = r^2 + 2 gamma Q(s', a') + gamma^2 M(s', a')."""
+    """Fixed point of the paper's printed update M' = r^2 + 2 g Q(s', a') + g^2 M(s', a')."""
     free = world.free_states
     index = np.full(world.n_states, -1)
     index[free] = np.arange(len(free))

@@ -13,7 +13,9 @@ from hula_service.tabular import TabularConfig, train
 
 @pytest.mark.parametrize("world", ["trap", "shortcut"])
 def test_default_settings_agree_with_exact_variance(world) -> None:
-    results = [agreement(train(TabularConfig(world=world, seed=s), progress=False)) for s in range(5)]
+    results = [
+        agreement(train(TabularConfig(world=world, seed=s), progress=False)) for s in range(5)
+    ]
     top5 = np.median([r["top5"]["overlap"] for r in results])
     top10 = np.median([r["top10"]["overlap"] for r in results])
     rho = np.median([r["spearman"] for r in results])
@@ -36,12 +38,16 @@ def test_direct_variance_option_learns_a_similar_map() -> None:
 
 
 def test_constant_step_size_option_trains() -> None:
-    p = train(TabularConfig(world="trap", step_size=0.1, episodes=20_000, num_envs=64), progress=False)
+    p = train(
+        TabularConfig(world="trap", step_size=0.1, episodes=20_000, num_envs=64), progress=False
+    )
     assert np.isfinite(p.q).all() and agreement(p)["spearman"] > 0.5
 
 
 def _exact(world, rule, budget=None):
-    return exact.deployment(world, exact.move_probs(world, rule.moves), rule.ask, budget=budget, horizon=200)
+    return exact.deployment(
+        world, exact.move_probs(world, rule.moves), rule.ask, budget=budget, horizon=200
+    )
 
 
 @pytest.mark.parametrize("world", ["trap", "shortcut"])
@@ -58,7 +64,9 @@ def test_hula_within_ten_percent_of_penalty_at_equal_calls(trap_policy) -> None:
     curve = [_exact(world, hula_rule(trap_policy, calls=n)) for n in range(0, 81)]
     for cost in (5.0, 10.0):
         pen = train(
-            TabularConfig(world="trap", algo="penalty", call_cost=cost, eps_start=0.6, eps_end=0.07),
+            TabularConfig(
+                world="trap", algo="penalty", call_cost=cost, eps_start=0.6, eps_end=0.07
+            ),
             progress=False,
         )
         ref = _exact(world, penalty_rule(pen))
