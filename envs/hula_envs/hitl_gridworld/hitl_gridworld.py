@@ -92,6 +92,7 @@ not allowed with a `World` instance.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any, ClassVar
 
 import gymnasium
@@ -137,8 +138,8 @@ def env(**kwargs: Any) -> AECEnv:
 
     Takes the arguments of :class:`raw_env`. The wrappers are subclasses of PettingZoo's
     ``AssertOutOfBoundsWrapper`` and ``OrderEnforcingWrapper``: an action outside the acting
-    agent's action space raises ``ValueError`` (not ``AssertionError``), and ``last()`` skips the
-    wrappers' attribute forwarding once the environment has been reset.
+    agent's action space raises ``ValueError`` (not ``AssertionError``), and ``last()`` and
+    ``step()`` skip the wrappers' attribute forwarding once the environment has been reset.
     """
     environment: AECEnv = raw_env(**kwargs)
     environment = OutOfBoundsValueErrorWrapper(environment)
@@ -175,11 +176,19 @@ class OutOfBoundsValueErrorWrapper(wrappers.AssertOutOfBoundsWrapper):  # type: 
 
 
 class FastOrderEnforcingWrapper(wrappers.OrderEnforcingWrapper):  # type: ignore[misc]
-    """:class:`~pettingzoo.utils.wrappers.OrderEnforcingWrapper` with a direct ``last()``.
+    """:class:`~pettingzoo.utils.wrappers.OrderEnforcingWrapper` with direct ``last`` and ``step``.
 
-    Before the first reset ``last()`` behaves as PettingZoo's (it raises); after it, it asks the
-    wrapped environment directly instead of forwarding five attributes through ``__getattr__``.
+    Before the first reset, and for ``step`` once no agent is left, they behave as PettingZoo's
+    (raise or warn); otherwise they call the wrapped environment directly instead of forwarding
+    each attribute through ``__getattr__``.
     """
+
+    def step(self, action: Action | None) -> None:
+        if self._has_reset and self.env.agents:
+            self._has_updated = True
+            self.env.step(action)
+        else:  # PettingZoo's errors and warnings
+            super().step(action)
 
     def last(self, observe: bool = True) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         if not self._has_reset:
@@ -208,7 +217,7 @@ class raw_env(AECEnv):  # type: ignore[misc]  # PettingZoo's naming
 
     def __init__(
         self,
-        world: str | World | Any = "trap",
+        world: str | Path | World = "trap",
         budget: int = 3,
         call_cost: float = 0.0,
         max_cycles: int = 200,
@@ -376,7 +385,11 @@ class raw_env(AECEnv):  # type: ignore[misc]  # PettingZoo's naming
         }
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> None:
-        """Start an episode from a start cell drawn uniformly; ``seed`` reseeds ``np_random``."""
+        """Start an episode from a start cell drawn uniformly.
+
+        ``seed`` reseeds ``np_random`` (the only randomness: start cells and slip); without it
+        the generator goes on. ``options`` is accepted for the API and not used.
+        """
         if seed is not None:
             self.np_random, self.np_random_seed = seeding.np_random(seed)
         starts = self.world.start_states
@@ -412,7 +425,11 @@ class raw_env(AECEnv):  # type: ignore[misc]  # PettingZoo's naming
 
     def step(self, action: Action | None) -> None:
         agent = self.agent_selection
-        if self.terminations[agent] or self.truncations[agent]:
+        try:
+            done = self.terminations[agent] or self.truncations[agent]
+        except KeyError:
+            raise ValueError("no agent is left to act: the episode is over, call reset()") from None
+        if done:
             self._was_dead_step(action)
             return
         a = self._check_action(agent, action)  # raises before anything changes
