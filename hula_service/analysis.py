@@ -8,7 +8,7 @@ import numpy as np
 
 from hula_envs.maps import BUILTIN_WORLDS
 from hula_envs.world import World
-from hula_service import exact, montecarlo
+from hula_service import exact, montecarlo, partial_truth
 from hula_service.deployment import Rule
 from hula_service.metrics import spearman, top_n_agreement
 from hula_service.policy import Policy
@@ -36,11 +36,27 @@ def true_moments(policy: Policy) -> exact.Moments:
     )
 
 
+def true_variance(policy: Policy) -> np.ndarray:
+    """The ground-truth variance of each cell under the policy's greedy moves, acting alone.
+
+    Fully observable worlds: the exact variance of the discounted return. Window worlds: the
+    variance of the return-to-go pooled over the cells that share each window, over greedy
+    rollouts of the evaluation horizon (:mod:`hula_service.partial_truth`).
+    """
+    if policy.world.observation == "position":
+        return true_moments(policy).variance
+    _, move, _ = policy.per_state()
+    pooled = partial_truth.pooled_variance(
+        policy.world, move, horizon=default_horizon(policy.world), gamma=gamma_of(policy)
+    )
+    return pooled.cell_variance()
+
+
 def agreement(policy: Policy, ns: tuple[int, ...] = (5, 10)) -> dict[str, Any]:
-    """Top-N agreement and Spearman of the learned against the exact variance (free states)."""
+    """Top-N agreement and Spearman of the learned against the true variance (free states)."""
     free = policy.world.free_states
     _, _, est = policy.per_state()
-    true = true_moments(policy).variance
+    true = true_variance(policy)
     out: dict[str, Any] = {
         f"top{n}": top_n_agreement(est, true, free, n).as_dict() for n in ns if n <= len(free)
     }

@@ -73,14 +73,11 @@ def cmd_worlds(args: argparse.Namespace) -> int:
 
 def cmd_train(args: argparse.Namespace) -> int:
     world = load_world(args.world)
+    overrides: dict[str, Any] = {"world": args.world, "algo": args.algo, "seed": args.seed}
     if world.observation == "window":
-        raise CLIError(
-            f"world {args.world!r} is partially observable and needs DQN training, "
-            "which is not available in this version yet"
-        )
+        return _train_dqn(args, overrides)
     from hula_service.tabular import TabularConfig, train
 
-    overrides: dict[str, Any] = {"world": args.world, "algo": args.algo, "seed": args.seed}
     if args.episodes is not None:
         overrides["episodes"] = args.episodes
     if args.call_cost is not None:
@@ -92,10 +89,29 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.variance is not None:
         overrides["variance"] = args.variance
     policy = train(TabularConfig(**overrides), progress=not args.quiet)
-    out = policy.save(args.out)
+    return _saved(policy, args.out)
+
+
+def _train_dqn(args: argparse.Namespace, overrides: dict[str, Any]) -> int:
+    from hula_service.dqn import DQNConfig, train
+
+    if args.variance is not None:
+        raise CLIError("--variance applies to tabular worlds; DQN learns the second moment")
+    if args.episodes is not None:
+        overrides["episodes"] = args.episodes
+    if args.call_cost is not None:
+        if args.algo != "penalty":
+            raise CLIError("--call-cost applies to --algo penalty only")
+        overrides["call_cost"] = args.call_cost
+    policy = train(DQNConfig(**overrides), progress=not args.quiet)
+    return _saved(policy, args.out)
+
+
+def _saved(policy: Any, path: str) -> int:
+    out = policy.save(path)
     s = policy.stats
     print(
-        f"trained {policy.algo} on {world.name}: {s['episodes']} episodes, {s['env_steps']} steps "
+        f"trained {policy.algo} on {policy.world.name}: {s['episodes']} episodes, {s['env_steps']} steps "
         f"in {s['wall_time_s']:.1f} s, {s['expert_calls']} expert calls in training -> {out}"
     )
     return 0
@@ -136,7 +152,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             seed=args.seed,
         ),
     }
-    if policy.world.observation == "position" and policy.algo == "hula":
+    if policy.algo == "hula":
         result["agreement"] = agreement(policy)
     if args.json:
         print(json.dumps(result, indent=2))
@@ -162,21 +178,20 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def cmd_show(args: argparse.Namespace) -> int:
-    from hula_service.analysis import true_moments, variance_map
+    from hula_service.analysis import true_variance, variance_map
 
     policy = _load(args.policy)
-    if policy.world.observation != "position":
-        raise CLIError("hula show draws fully observable worlds only")
     _, _, est = policy.per_state()
-    true = true_moments(policy).variance
+    true = true_variance(policy)
     left = variance_map(policy.world, est).splitlines()
     right = variance_map(policy.world, true).splitlines()
     width = max(len(line) for line in left)
-    print(f"{'learned variance':<{width}}   exact variance of its greedy policy")
+    truth = "exact" if policy.world.observation == "position" else "pooled by window"
+    print(f"{'learned variance':<{width}}   true variance of its greedy policy ({truth})")
     for a, b in zip(left, right, strict=True):
         print(f"{a:<{width}}   {b}")
     print(
-        f"0-9: tenths of each map's maximum (learned {est.max():.0f}, exact {true.max():.0f}); "
+        f"0-9: tenths of each map's maximum (learned {est.max():.0f}, true {true.max():.0f}); "
         "# obstacle, T trap, G goal"
     )
     return 0

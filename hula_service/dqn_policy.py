@@ -1,0 +1,209 @@
+"""The Q/M networks of DQN HULA and the policy that serves them.
+
+Training uses the torch :class:`Network`; a saved policy answers with a numpy forward pass of
+the same weights (read from safetensors), so serving needs no torch and a batch of one is cheap.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from torch import nn
+
+from hula_envs.cells import OUTSIDE_CODE, WINDOW_CODES
+from hula_envs.world import World
+from hula_service.policy import Policy, PolicyError
+
+WINDOW_VALUES = np.array(sorted({OUTSIDE_CODE, *WINDOW_CODES.values()}), dtype=np.float64)
+
+
+def _mlp(sizes: list[int]) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 1):
+        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
+        if i < len(sizes) - 2:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+class Network(nn.Module):
+    """Q and M heads over a flattened window: two MLPs, or one trunk with two linear heads."""
+
+    def __init__(
+        self,
+        obs_size: int,
+        hidden: tuple[int, ...] | list[int],
+        n_actions: int,
+        *,
+        shared_trunk: bool,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        super().__init__()
+        self.shared_trunk = shared_trunk
+        sizes = [obs_size, *hidden]
+        if shared_trunk:
+            self.trunk = nn.Sequential(_mlp(sizes), nn.ReLU())
+            self.q_head = nn.Linear(sizes[-1], n_actions)
+            self.m_head = nn.Linear(sizes[-1], n_actions)
+        else:
+            self.q_net = _mlp([*sizes, n_actions])
+            self.m_net = _mlp([*sizes, n_actions])
+        with torch.no_grad():  # PyTorch's default bounds, drawn from our generator
+            for module in self.modules():
+                if isinstance(module, nn.Linear):
+                    bound = 1.0 / math.sqrt(module.in_features)
+                    nn.init.uniform_(module.weight, -bound, bound, generator=generator)
+                    nn.init.uniform_(module.bias, -bound, bound, generator=generator)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.shared_trunk:
+            h = self.trunk(x)
+            return self.q_head(h), self.m_head(h)
+        return self.q_net(x), self.m_net(x)
+
+    def q(self, x: torch.Tensor) -> torch.Tensor:
+        if self.shared_trunk:
+            out: torch.Tensor = self.q_head(self.trunk(x))
+            return out
+        out = self.q_net(x)
+        return out
+
+
+def _layers(tensors: dict[str, NDArray[Any]], prefix: str) -> list[tuple[NDArray[Any], NDArray[Any]]]:
+    """The (weight, bias) pairs of a Sequential stored under ``prefix``, in order."""
+    idx = sorted({int(k[len(prefix) :].split(".")[0]) for k in tensors if k.startswith(prefix)})
+    return [(tensors[f"{prefix}{i}.weight"], tensors[f"{prefix}{i}.bias"]) for i in idx]
+
+
+def _forward(layers: list[tuple[NDArray[Any], NDArray[Any]]], x: NDArray[Any], relu_last: bool) -> NDArray[Any]:
+    for i, (w, b) in enumerate(layers):
+        x = x @ w.T + b
+        if i < len(layers) - 1 or relu_last:
+            x = np.maximum(x, 0.0)
+    return x
+
+
+class DQNPolicy(Policy):
+    """A DQN HULA or penalty policy over window observations."""
+
+    kind = "dqn"
+
+    def __init__(
+        self,
+        *,
+        world: World,
+        algo: str,
+        settings: dict[str, Any],
+        stats: dict[str, Any],
+        tensors: dict[str, NDArray[Any]],
+        architecture: dict[str, Any],
+    ) -> None:
+        super().__init__(world=world, algo=algo, settings=settings, stats=stats)
+        if world.observation != "window":
+            raise PolicyError("a DQN policy needs a world with window observations")
+        self.architecture = architecture
+        self._tensors = {k: np.asarray(v, dtype=np.float32) for k, v in tensors.items()}
+        self.scale = float(architecture["return_scale"])
+        self._check_shapes()
+        t = self._tensors
+        if architecture["shared_trunk"]:
+            self._trunk = _layers(t, "trunk.0.")
+            self._heads = [(t["q_head.weight"], t["q_head.bias"]), (t["m_head.weight"], t["m_head.bias"])]
+        else:
+            self._q_layers = _layers(t, "q_net.")
+            self._m_layers = _layers(t, "m_net.")
+
+    def _check_shapes(self) -> None:
+        arch = self.architecture
+        expected = Network(
+            arch["obs_size"], arch["hidden"], arch["n_actions"], shared_trunk=arch["shared_trunk"]
+        ).state_dict()
+        if set(expected) != set(self._tensors):
+            raise PolicyError(
+                f"weights do not match the architecture: expected tensors {sorted(expected)}, "
+                f"got {sorted(self._tensors)}"
+            )
+        for name, ref in expected.items():
+            if tuple(ref.shape) != self._tensors[name].shape:
+                raise PolicyError(
+                    f"tensor {name!r} has shape {list(self._tensors[name].shape)}, "
+                    f"expected {list(ref.shape)}"
+                )
+        if arch["n_actions"] != self.n_actions:
+            raise PolicyError(f"{self.algo} needs {self.n_actions} actions, weights have {arch['n_actions']}")
+        if arch["obs_size"] != int(np.prod(self.world.observation_shape)):
+            raise PolicyError("the network's input size does not match the world's window")
+
+    @classmethod
+    def from_network(
+        cls,
+        net: Network,
+        *,
+        world: World,
+        algo: str,
+        settings: dict[str, Any],
+        stats: dict[str, Any],
+        return_scale: float,
+    ) -> DQNPolicy:
+        tensors = {k: v.detach().cpu().numpy() for k, v in net.state_dict().items()}
+        hidden = [int(h) for h in settings["hidden"]]
+        architecture = {
+            "obs_size": int(np.prod(world.observation_shape)),
+            "hidden": hidden,
+            "n_actions": 5 if algo == "penalty" else 4,
+            "shared_trunk": bool(net.shared_trunk),
+            "activation": "relu",
+            "return_scale": float(return_scale),
+        }
+        return cls(world=world, algo=algo, settings=settings, stats=stats, tensors=tensors, architecture=architecture)
+
+    @classmethod
+    def from_artifact(cls, meta: dict[str, Any], tensors: dict[str, NDArray[Any]], **common: Any) -> DQNPolicy:
+        arch = meta.get("network")
+        if not isinstance(arch, dict):
+            raise PolicyError("policy.json of a DQN policy needs a 'network' object")
+        required = {"obs_size": int, "hidden": list, "n_actions": int, "shared_trunk": bool, "return_scale": float}
+        for key, kind in required.items():
+            value = arch.get(key)
+            ok = isinstance(value, kind) or (kind is float and isinstance(value, int))
+            if not ok or isinstance(value, bool) and kind is not bool:
+                raise PolicyError(f"network.{key} must be a {kind.__name__}, got {value!r}")
+        if not all(isinstance(h, int) and h > 0 for h in arch["hidden"]):
+            raise PolicyError("network.hidden must list positive layer widths")
+        if arch.get("activation", "relu") != "relu":
+            raise PolicyError(f"unsupported activation {arch.get('activation')!r}")
+        if not (math.isfinite(arch["return_scale"]) and arch["return_scale"] > 0):
+            raise PolicyError("network.return_scale must be a positive number")
+        return cls(tensors=tensors, architecture=arch, **common)
+
+    def _check_values(self, batch: NDArray[Any]) -> None:
+        ok = np.isin(batch, WINDOW_VALUES)
+        if not ok.all():
+            bad = batch[~ok][0]
+            raise ValueError(
+                f"window observations hold cell codes {WINDOW_VALUES.tolist()}, got {bad:g}"
+            )
+
+    def _q_and_m(self, batch: NDArray[Any]) -> tuple[NDArray[Any], NDArray[Any]]:
+        x = batch.reshape(len(batch), -1).astype(np.float32)
+        if self.architecture["shared_trunk"]:
+            h = _forward(self._trunk, x, relu_last=True)
+            (wq, bq), (wm, bm) = self._heads
+            return h @ wq.T + bq, h @ wm.T + bm
+        return _forward(self._q_layers, x, False), _forward(self._m_layers, x, False)
+
+    def _q_and_var(self, batch: NDArray[Any]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        self._check_values(batch)
+        q, m = self._q_and_m(batch)
+        q64, m64 = q.astype(np.float64), m.astype(np.float64)
+        return q64 * self.scale, (m64 - q64**2) * self.scale**2
+
+    def tensors(self) -> dict[str, NDArray[Any]]:
+        return dict(self._tensors)
+
+    def metadata(self) -> dict[str, Any]:
+        return {**super().metadata(), "network": self.architecture}
