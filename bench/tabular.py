@@ -66,7 +66,8 @@ def main() -> None:
     print(f"plain per-step Python loop   {plain:>12,.0f} env steps/s")
     print(
         f"vectorized HULA trainer      {fast:>12,.0f} env steps/s "
-        f"({stats['env_steps']:,} steps, {stats['episodes']:,} episodes in {stats['wall_time_s']:.2f} s)"
+        f"({stats['env_steps']:,} steps, {stats['episodes']:,} episodes "
+        f"in {stats['wall_time_s']:.2f} s)"
     )
     print(f"speed-up                     {fast / plain:>12.1f}x (target >= {TARGET_SPEEDUP:.0f}x)")
 

@@ -111,8 +111,8 @@ def _saved(policy: Any, path: str) -> int:
     out = policy.save(path)
     s = policy.stats
     print(
-        f"trained {policy.algo} on {policy.world.name}: {s['episodes']} episodes, {s['env_steps']} steps "
-        f"in {s['wall_time_s']:.1f} s, {s['expert_calls']} expert calls in training -> {out}"
+        f"trained {policy.algo} on {policy.world.name}: {s['episodes']} episodes, "
+        f"{s['env_steps']} steps in {s['wall_time_s']:.1f} s, {s['expert_calls']} expert calls in training -> {out}"
     )
     return 0
 

@@ -35,7 +35,7 @@ from hula_service.progress import progress_bar
 
 @dataclass(frozen=True)
 class DQNConfig:
-    """Settings of a DQN run; the defaults train the partial world in about a minute."""
+    """Settings of a DQN run; the defaults train the partial world in about two minutes."""
 
     world: str = "partial"
     """A built-in world name, a map file's path, or map text; seen through a window."""
@@ -49,7 +49,7 @@ class DQNConfig:
     """Hidden layer widths of each network."""
     shared_trunk: bool = False
     """One trunk with a Q head and an M head instead of two separate networks."""
-    lam: float = 1.0
+    lam: float = 0.8
     """Lambda of the multi-step targets: 0 is one-step TD, 1 is Monte Carlo."""
     gamma: float = 0.9
     """Discount factor."""
@@ -61,11 +61,11 @@ class DQNConfig:
     """Replay buffer capacity, in transitions."""
     learning_starts: int = 1_000
     """Transitions collected before the first update."""
-    updates_per_step: int = 1
+    updates_per_step: int = 2
     """Gradient updates after each vector step (of ``num_envs`` transitions)."""
     target_sync: int = 250
     """Gradient updates between target network syncs."""
-    episodes: int = 3_000
+    episodes: int = 6_000
     """Training stops once this many episodes have ended, over all copies."""
     num_envs: int = 8
     """Copies of the world stepped at once."""
@@ -95,7 +95,12 @@ class DQNConfig:
         if not 0.0 <= self.gamma < 1.0:
             raise ValueError(f"gamma must be in [0, 1), got {self.gamma!r}")
         positive = (
-            "batch_size", "buffer_size", "updates_per_step", "target_sync", "episodes", "num_envs",
+            "batch_size",
+            "buffer_size",
+            "updates_per_step",
+            "target_sync",
+            "episodes",
+            "num_envs",
             "max_episode_steps",
         )
         for name in positive:
@@ -131,9 +136,16 @@ class ReplayBuffer:
         self.m_target = torch.zeros(capacity)
         self.capacity, self.size, self.pos = capacity, 0, 0
 
-    def add(self, obs: torch.Tensor, action: torch.Tensor, q_t: torch.Tensor, m_t: torch.Tensor) -> None:
+    def add(
+        self, obs: torch.Tensor, action: torch.Tensor, q_t: torch.Tensor, m_t: torch.Tensor
+    ) -> None:
         for i in range(0, len(obs), self.capacity):  # an episode longer than the buffer wraps
-            o, a, q, m = obs[i : i + self.capacity], action[i : i + self.capacity], q_t[i : i + self.capacity], m_t[i : i + self.capacity]
+            o, a, q, m = (
+                obs[i : i + self.capacity],
+                action[i : i + self.capacity],
+                q_t[i : i + self.capacity],
+                m_t[i : i + self.capacity],
+            )
             idx = (self.pos + torch.arange(len(o))) % self.capacity
             self.obs[idx], self.action[idx], self.q_target[idx], self.m_target[idx] = o, a, q, m
             self.pos = int((self.pos + len(o)) % self.capacity)
@@ -157,23 +169,21 @@ def lambda_targets(
     ``q_next[t]``/``m_next[t]`` are the target networks' values at ``(s_{t+1}, a')``; the last
     step bootstraps from them unless the episode ended in a terminal state.
     """
-    n = len(rewards)
-    q_t, m_t = torch.zeros(n), torch.zeros(n)
+    rs, qs, ms = rewards.tolist(), q_next.tolist(), m_next.tolist()
+    n = len(rs)
+    q_t, m_t = [0.0] * n, [0.0] * n
     g_after = h_after = 0.0  # lambda-returns from s_{t+1}; unused after a terminal step
     for t in range(n - 1, -1, -1):
-        r = float(rewards[t])
+        r = rs[t]
         if t == n - 1:
-            if terminal:
-                b = c = 0.0
-            else:
-                b, c = float(q_next[t]), float(m_next[t])
+            b, c = (0.0, 0.0) if terminal else (qs[t], ms[t])
         else:
-            b = (1 - lam) * float(q_next[t]) + lam * g_after
-            c = (1 - lam) * float(m_next[t]) + lam * h_after
+            b = (1 - lam) * qs[t] + lam * g_after
+            c = (1 - lam) * ms[t] + lam * h_after
         g_after = r + gamma * b
         h_after = r * r + 2 * gamma * r * b + gamma * gamma * c
         q_t[t], m_t[t] = g_after, h_after
-    return q_t, m_t
+    return torch.tensor(q_t), torch.tensor(m_t)
 
 
 def make_world(config: DQNConfig) -> World:
@@ -196,10 +206,14 @@ def train(config: DQNConfig, *, progress: bool = True) -> DQNPolicy:
     obs_size = int(np.prod(world.observation_shape))
     rng = np.random.default_rng(np.random.SeedSequence([config.seed, 2]))
     gen = torch.Generator().manual_seed(config.seed)
-    net = Network(obs_size, config.hidden, n_actions, shared_trunk=config.shared_trunk, generator=gen)
-    target = Network(obs_size, config.hidden, n_actions, shared_trunk=config.shared_trunk, generator=gen)
+    net = Network(
+        obs_size, config.hidden, n_actions, shared_trunk=config.shared_trunk, generator=gen
+    )
+    target = Network(
+        obs_size, config.hidden, n_actions, shared_trunk=config.shared_trunk, generator=gen
+    )
     target.load_state_dict(net.state_dict())
-    optim = torch.optim.Adam(net.parameters(), lr=config.lr)
+    optim = torch.optim.Adam(net.parameters(), lr=config.lr, foreach=True)
     buffer = ReplayBuffer(config.buffer_size, obs_size)
     scale = config.return_scale
     g, lam = config.gamma, config.lam
@@ -216,7 +230,9 @@ def train(config: DQNConfig, *, progress: bool = True) -> DQNPolicy:
     torch.set_num_threads(1)  # tiny networks: threads cost more than they give
     start = time.perf_counter()
     try:
-        with progress_bar(total=config.episodes, desc=f"dqn {config.algo} {world.name}", enabled=progress) as bar:
+        with progress_bar(
+            total=config.episodes, desc=f"dqn {config.algo} {world.name}", enabled=progress
+        ) as bar:
             while episodes < config.episodes:
                 flat = torch.from_numpy(obs.reshape(config.num_envs, -1).astype(np.float32))
                 with torch.no_grad():
@@ -252,7 +268,7 @@ def train(config: DQNConfig, *, progress: bool = True) -> DQNPolicy:
                     lq = nn.functional.mse_loss(q_pred.gather(1, a[:, None]).squeeze(1), q_t)
                     lm = nn.functional.mse_loss(m_pred.gather(1, a[:, None]).squeeze(1), m_t)
                     optim.zero_grad()
-                    (lq + lm).backward()
+                    (lq + lm).backward()  # type: ignore[no-untyped-call]
                     optim.step()
                     loss_q, loss_m = lq.item(), lm.item()
                     losses.append(loss_q + loss_m)
@@ -260,7 +276,9 @@ def train(config: DQNConfig, *, progress: bool = True) -> DQNPolicy:
                     if updates % config.target_sync == 0:
                         target.load_state_dict(net.state_dict())
                 if recent and bar.n % 50 == 0:
-                    bar.set_postfix(ret=f"{np.mean(recent[-100:]):.1f}", loss=f"{loss_q + loss_m:.4f}")
+                    bar.set_postfix(
+                        ret=f"{np.mean(recent[-100:]):.1f}", loss=f"{loss_q + loss_m:.4f}"
+                    )
     finally:
         torch.set_num_threads(threads)
     wall = time.perf_counter() - start
@@ -284,7 +302,12 @@ def train(config: DQNConfig, *, progress: bool = True) -> DQNPolicy:
 
 
 def _store_episode(
-    buffer: ReplayBuffer, target: Network, path: list[list[Any]], stop: bool, gamma: float, lam: float
+    buffer: ReplayBuffer,
+    target: Network,
+    path: list[list[Any]],
+    stop: bool,
+    gamma: float,
+    lam: float,
 ) -> None:
     """Turn a finished episode into lambda-return targets; ``stop``: no bootstrap at its end."""
     obs = torch.stack(path[0])

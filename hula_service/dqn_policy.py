@@ -73,13 +73,17 @@ class Network(nn.Module):
         return out
 
 
-def _layers(tensors: dict[str, NDArray[Any]], prefix: str) -> list[tuple[NDArray[Any], NDArray[Any]]]:
+def _layers(
+    tensors: dict[str, NDArray[Any]], prefix: str
+) -> list[tuple[NDArray[Any], NDArray[Any]]]:
     """The (weight, bias) pairs of a Sequential stored under ``prefix``, in order."""
     idx = sorted({int(k[len(prefix) :].split(".")[0]) for k in tensors if k.startswith(prefix)})
     return [(tensors[f"{prefix}{i}.weight"], tensors[f"{prefix}{i}.bias"]) for i in idx]
 
 
-def _forward(layers: list[tuple[NDArray[Any], NDArray[Any]]], x: NDArray[Any], relu_last: bool) -> NDArray[Any]:
+def _forward(
+    layers: list[tuple[NDArray[Any], NDArray[Any]]], x: NDArray[Any], relu_last: bool
+) -> NDArray[Any]:
     for i, (w, b) in enumerate(layers):
         x = x @ w.T + b
         if i < len(layers) - 1 or relu_last:
@@ -112,7 +116,10 @@ class DQNPolicy(Policy):
         t = self._tensors
         if architecture["shared_trunk"]:
             self._trunk = _layers(t, "trunk.0.")
-            self._heads = [(t["q_head.weight"], t["q_head.bias"]), (t["m_head.weight"], t["m_head.bias"])]
+            self._heads = [
+                (t["q_head.weight"], t["q_head.bias"]),
+                (t["m_head.weight"], t["m_head.bias"]),
+            ]
         else:
             self._q_layers = _layers(t, "q_net.")
             self._m_layers = _layers(t, "m_net.")
@@ -134,7 +141,9 @@ class DQNPolicy(Policy):
                     f"expected {list(ref.shape)}"
                 )
         if arch["n_actions"] != self.n_actions:
-            raise PolicyError(f"{self.algo} needs {self.n_actions} actions, weights have {arch['n_actions']}")
+            raise PolicyError(
+                f"{self.algo} needs {self.n_actions} actions, weights have {arch['n_actions']}"
+            )
         if arch["obs_size"] != int(np.prod(self.world.observation_shape)):
             raise PolicyError("the network's input size does not match the world's window")
 
@@ -159,18 +168,33 @@ class DQNPolicy(Policy):
             "activation": "relu",
             "return_scale": float(return_scale),
         }
-        return cls(world=world, algo=algo, settings=settings, stats=stats, tensors=tensors, architecture=architecture)
+        return cls(
+            world=world,
+            algo=algo,
+            settings=settings,
+            stats=stats,
+            tensors=tensors,
+            architecture=architecture,
+        )
 
     @classmethod
-    def from_artifact(cls, meta: dict[str, Any], tensors: dict[str, NDArray[Any]], **common: Any) -> DQNPolicy:
+    def from_artifact(
+        cls, meta: dict[str, Any], tensors: dict[str, NDArray[Any]], **common: Any
+    ) -> DQNPolicy:
         arch = meta.get("network")
         if not isinstance(arch, dict):
             raise PolicyError("policy.json of a DQN policy needs a 'network' object")
-        required = {"obs_size": int, "hidden": list, "n_actions": int, "shared_trunk": bool, "return_scale": float}
+        required = {
+            "obs_size": int,
+            "hidden": list,
+            "n_actions": int,
+            "shared_trunk": bool,
+            "return_scale": float,
+        }
         for key, kind in required.items():
             value = arch.get(key)
             ok = isinstance(value, kind) or (kind is float and isinstance(value, int))
-            if not ok or isinstance(value, bool) and kind is not bool:
+            if not ok or (isinstance(value, bool) and kind is not bool):
                 raise PolicyError(f"network.{key} must be a {kind.__name__}, got {value!r}")
         if not all(isinstance(h, int) and h > 0 for h in arch["hidden"]):
             raise PolicyError("network.hidden must list positive layer widths")

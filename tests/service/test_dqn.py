@@ -107,8 +107,10 @@ def test_artifact_round_trip(tiny_policy, tmp_path: Path) -> None:
 
 
 def test_penalty_baseline_counts_training_calls(tmp_path: Path) -> None:
-    p = train(DQNConfig(algo="penalty", call_cost=0.5, seed=1, **{**TINY_CONFIG, "episodes": 60}),
-              progress=False)
+    p = train(
+        DQNConfig(algo="penalty", call_cost=0.5, seed=1, **{**TINY_CONFIG, "episodes": 60}),
+        progress=False,
+    )
     assert p.n_actions == 5 and p.stats["expert_calls"] > 0
     meta = json.loads((p.save(tmp_path / "pen") / POLICY_FILE).read_text())
     assert meta["training"]["expert_calls"] == p.stats["expert_calls"]
