@@ -19,6 +19,9 @@ from hula_envs.world import World
 from hula_service.policy import Policy, PolicyError
 
 WINDOW_VALUES = np.array(sorted({OUTSIDE_CODE, *WINDOW_CODES.values()}), dtype=np.float64)
+_CODE_MIN = int(WINDOW_VALUES.min())
+_VALID_CODE = np.zeros(int(WINDOW_VALUES.max()) - _CODE_MIN + 1, dtype=np.bool_)
+_VALID_CODE[(WINDOW_VALUES - _CODE_MIN).astype(np.int64)] = True
 
 
 def _mlp(sizes: list[int]) -> nn.Sequential:
@@ -81,13 +84,40 @@ def _layers(
     return [(tensors[f"{prefix}{i}.weight"], tensors[f"{prefix}{i}.bias"]) for i in idx]
 
 
-def _forward(
-    layers: list[tuple[NDArray[Any], NDArray[Any]]], x: NDArray[Any], relu_last: bool
-) -> NDArray[Any]:
+Layers = list[tuple[NDArray[np.float32], NDArray[np.float32]]]
+
+
+def _fuse(tensors: dict[str, NDArray[Any]], shared_trunk: bool) -> Layers:
+    """One stack of (W^T, b) computing Q and M side by side: the output is ``[Q | M]``.
+
+    Separate networks become one wider network with block-diagonal weights, so a forward pass
+    is three matrix products whatever the batch size.
+    """
+    if shared_trunk:
+        trunk = _layers(tensors, "trunk.0.")
+        head_w = np.concatenate([tensors["q_head.weight"], tensors["m_head.weight"]])
+        head_b = np.concatenate([tensors["q_head.bias"], tensors["m_head.bias"]])
+        pairs = [*trunk, (head_w, head_b)]
+        return [(np.ascontiguousarray(w.T), b) for w, b in pairs]
+    fused: Layers = []
+    for i, ((wq, bq), (wm, bm)) in enumerate(
+        zip(_layers(tensors, "q_net."), _layers(tensors, "m_net."), strict=True)
+    ):
+        if i == 0:  # both read the same input
+            w = np.concatenate([wq.T, wm.T], axis=1)
+        else:
+            w = np.zeros((wq.shape[1] + wm.shape[1], wq.shape[0] + wm.shape[0]), dtype=np.float32)
+            w[: wq.shape[1], : wq.shape[0]] = wq.T
+            w[wq.shape[1] :, wq.shape[0] :] = wm.T
+        fused.append((np.ascontiguousarray(w), np.concatenate([bq, bm])))
+    return fused
+
+
+def _forward(layers: Layers, x: NDArray[np.float32]) -> NDArray[np.float32]:
     for i, (w, b) in enumerate(layers):
-        x = x @ w.T + b
-        if i < len(layers) - 1 or relu_last:
-            x = np.maximum(x, 0.0)
+        x = x @ w + b
+        if i < len(layers) - 1:
+            np.maximum(x, 0.0, out=x)
     return x
 
 
@@ -113,16 +143,7 @@ class DQNPolicy(Policy):
         self._tensors = {k: np.asarray(v, dtype=np.float32) for k, v in tensors.items()}
         self.scale = float(architecture["return_scale"])
         self._check_shapes()
-        t = self._tensors
-        if architecture["shared_trunk"]:
-            self._trunk = _layers(t, "trunk.0.")
-            self._heads = [
-                (t["q_head.weight"], t["q_head.bias"]),
-                (t["m_head.weight"], t["m_head.bias"]),
-            ]
-        else:
-            self._q_layers = _layers(t, "q_net.")
-            self._m_layers = _layers(t, "m_net.")
+        self._fused = _fuse(self._tensors, bool(architecture["shared_trunk"]))
 
     def _check_shapes(self) -> None:
         arch = self.architecture
@@ -205,7 +226,11 @@ class DQNPolicy(Policy):
         return cls(tensors=tensors, architecture=arch, **common)
 
     def _check_values(self, batch: NDArray[Any]) -> None:
-        ok = np.isin(batch, WINDOW_VALUES)
+        # Codes are small integers: index a table of the valid ones.
+        shifted = batch - _CODE_MIN
+        idx = shifted.astype(np.int64)
+        ok = (idx == shifted) & (idx >= 0) & (idx < len(_VALID_CODE))
+        ok[ok] = _VALID_CODE[idx[ok]]
         if not ok.all():
             bad = batch[~ok][0]
             raise ValueError(
@@ -213,12 +238,9 @@ class DQNPolicy(Policy):
             )
 
     def _q_and_m(self, batch: NDArray[Any]) -> tuple[NDArray[Any], NDArray[Any]]:
-        x = batch.reshape(len(batch), -1).astype(np.float32)
-        if self.architecture["shared_trunk"]:
-            h = _forward(self._trunk, x, relu_last=True)
-            (wq, bq), (wm, bm) = self._heads
-            return h @ wq.T + bq, h @ wm.T + bm
-        return _forward(self._q_layers, x, False), _forward(self._m_layers, x, False)
+        out = _forward(self._fused, batch.reshape(len(batch), -1).astype(np.float32))
+        n = self.n_actions
+        return out[:, :n], out[:, n:]
 
     def _q_and_var(self, batch: NDArray[Any]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         self._check_values(batch)
