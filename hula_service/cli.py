@@ -112,7 +112,8 @@ def _saved(policy: Any, path: str) -> int:
     s = policy.stats
     print(
         f"trained {policy.algo} on {policy.world.name}: {s['episodes']} episodes, "
-        f"{s['env_steps']} steps in {s['wall_time_s']:.1f} s, {s['expert_calls']} expert calls in training -> {out}"
+        f"{s['env_steps']} steps in {s['wall_time_s']:.1f} s, "
+        f"{s['expert_calls']} expert calls in training -> {out}"
     )
     return 0
 
@@ -288,6 +289,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--budget", type=_non_negative_int, default=3)
     p.add_argument("--seed", type=_non_negative_int, default=0)
     p.set_defaults(func=cmd_demo)
+
+    from hula_service.reproduce.cli import add_parser as add_reproduce_parser
+
+    add_reproduce_parser(sub)
     return parser
 
 

@@ -1,0 +1,275 @@
+"""Running the tasks: a cache of finished runs in ``DIR/runs/`` and two ways to execute the rest.
+
+- ``local``: a pool of worker processes (``spawn``), or this process when ``jobs`` is 1.
+- ``ray``: the same :func:`~hula_service.reproduce.worker.execute` as Ray tasks, on the cluster
+  ``ray.init`` finds (or one it starts here); nothing but the return value crosses back.
+
+The driver stores each finished run at once, atomically (a temporary file, then ``os.replace``),
+the record last: a run counts as done only when ``record.json`` is there, so a crash or Ctrl-C
+loses nothing that had finished and leaves no half-written file. A rerun skips every stored run.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import multiprocessing
+import os
+import sys
+import tempfile
+from collections.abc import Callable, Generator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from contextlib import closing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from hula_service.progress import progress_bar
+from hula_service.reproduce.plan import RECORD_FORMAT, Backend, Task
+from hula_service.reproduce.worker import execute
+
+RECORD_FILE = "record.json"
+TIMING_FILE = "timing.json"
+POLICY_DIR = "policy"
+RAY_HINT = "install it with: pip install 'hula[ray]'"
+
+Outcome = tuple[Task, dict[str, Any] | None, BaseException | None]
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+FILE_MODE = 0o666 & ~_umask()
+"""What ``open`` would give a new file (``mkstemp`` makes it private)."""
+
+
+def atomic_write(target: Path, data: bytes) -> None:
+    """Write ``data`` to ``target`` through a temporary file in the same folder."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.chmod(tmp, FILE_MODE)
+        os.replace(tmp, target)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def dumps(obj: Any) -> bytes:
+    return (json.dumps(obj, indent=1, sort_keys=True, allow_nan=False) + "\n").encode()
+
+
+def clean_json(obj: Any) -> Any:
+    """Non-finite floats become ``None`` (JSON has no NaN); tuples become lists."""
+    if isinstance(obj, float):
+        return obj if obj == obj and abs(obj) != float("inf") else None
+    if isinstance(obj, dict):
+        return {str(k): clean_json(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [clean_json(v) for v in obj]
+    return obj
+
+
+def run_dir(out: Path, task: Task) -> Path:
+    return out / "runs" / task.key
+
+
+def load_record(out: Path, task: Task) -> dict[str, Any] | None:
+    """The stored record of ``task``, or ``None`` if it has not finished (or is unreadable)."""
+    path = run_dir(out, task) / RECORD_FILE
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(record, dict) or record.get("key") != task.key:
+        return None
+    if record.get("format") != RECORD_FORMAT or record.get("spec") != task.spec():
+        return None
+    if not (run_dir(out, task) / POLICY_DIR).is_dir():
+        return None
+    return record
+
+
+def load_timing(out: Path, task: Task) -> dict[str, Any]:
+    try:
+        data = json.loads((run_dir(out, task) / TIMING_FILE).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def store(out: Path, task: Task, result: dict[str, Any]) -> dict[str, Any]:
+    """Write a finished run (policy, timing, then the record) and return the record as stored."""
+    folder = run_dir(out, task)
+    for name, data in result["files"].items():
+        atomic_write(folder / POLICY_DIR / name, data)
+    atomic_write(folder / TIMING_FILE, dumps(clean_json(result["timing"])))
+    record_bytes = dumps(clean_json(result["record"]))
+    atomic_write(folder / RECORD_FILE, record_bytes)
+    stored: dict[str, Any] = json.loads(record_bytes)
+    return stored
+
+
+def _by_cost(tasks: list[Task]) -> list[Task]:
+    """Longest first, so that a pool ends together: DQN runs, then the tabular ones."""
+    return sorted(tasks, key=lambda t: 0 if t.learner == "dqn" else 1)
+
+
+# --- backends ------------------------------------------------------------------------------
+
+
+def _serial(tasks: list[Task]) -> Generator[Outcome, None, None]:
+    for task in tasks:
+        try:
+            yield task, execute(task.spec()), None
+        except Exception as exc:
+            yield task, None, exc
+
+
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def _pool(tasks: list[Task], jobs: int) -> Generator[Outcome, None, None]:
+    # One BLAS thread per worker: the workers are the parallelism. Children read the environment
+    # when they start, so it is set around the pool's lifetime and restored after.
+    saved = {k: os.environ.get(k) for k in _THREAD_VARS}
+    for k in _THREAD_VARS:
+        os.environ.setdefault(k, "1")
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
+    completed = False
+    try:
+        futures: dict[Future[dict[str, Any]], Task] = {
+            pool.submit(execute, t.spec()): t for t in tasks
+        }
+        pending = set(futures)
+        while pending:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                exc = fut.exception()
+                yield futures[fut], None if exc else fut.result(), exc
+        completed = True
+    finally:
+        if completed:
+            pool.shutdown(wait=True)
+        else:  # interrupted: drop what has not started, stop what is running
+            pool.shutdown(wait=False, cancel_futures=True)
+            for proc in list(getattr(pool, "_processes", {}).values()):
+                proc.terminate()
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def import_ray() -> Any:
+    try:
+        return importlib.import_module("ray")
+    except ImportError as exc:
+        raise ValueError(f"--backend ray needs Ray, which is not installed ({RAY_HINT})") from exc
+
+
+def _ray(
+    tasks: list[Task], jobs: int | None, address: str | None
+) -> Generator[Outcome, None, None]:
+    ray = import_ray()
+    started = False
+    if not ray.is_initialized():
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+        started = True
+    try:
+        remote = ray.remote(num_cpus=1, max_retries=0)(execute)
+        limit = jobs or max(1, int(ray.cluster_resources().get("CPU", 1)))
+        queue = list(reversed(tasks))
+        running: dict[Any, Task] = {}
+        try:
+            while queue or running:
+                while queue and len(running) < limit:
+                    t = queue.pop()
+                    running[remote.remote(t.spec())] = t
+                ready, _ = ray.wait(list(running), num_returns=1)
+                for ref in ready:
+                    task = running.pop(ref)
+                    try:
+                        yield task, ray.get(ref), None
+                    except Exception as exc:
+                        yield task, None, exc
+        except BaseException:
+            for ref in running:
+                ray.cancel(ref, force=True)
+            raise
+    finally:
+        if started:
+            ray.shutdown()
+
+
+# --- the loop ------------------------------------------------------------------------------
+
+
+@dataclass
+class RunSummary:
+    records: dict[str, dict[str, Any]] = field(default_factory=dict)
+    computed: list[str] = field(default_factory=list)
+    cached: list[str] = field(default_factory=list)
+    failed: dict[str, str] = field(default_factory=dict)
+    timings: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+
+def run_tasks(
+    tasks: list[Task],
+    out: Path,
+    *,
+    backend: Backend = "local",
+    jobs: int | None = None,
+    ray_address: str | None = None,
+    progress: bool = True,
+    log: Callable[[str], None] | None = None,
+) -> RunSummary:
+    """Execute every task not yet stored in ``out``; failures are collected, not raised."""
+    say = log or (lambda msg: print(msg, file=sys.stderr))
+    summary = RunSummary()
+    todo: list[Task] = []
+    for task in tasks:
+        record = load_record(out, task)
+        if record is None:
+            todo.append(task)
+        else:
+            summary.records[task.key] = record
+            summary.cached.append(task.key)
+            summary.timings[task.key] = {**load_timing(out, task), "cached": True}
+    say(
+        f"reproduce: {len(tasks)} runs, {len(summary.cached)} already done, {len(todo)} to run "
+        f"({backend} backend)"
+    )
+    if backend == "ray":
+        if todo:
+            import_ray()  # fail before anything starts, with the way to install it
+        stream = _ray(_by_cost(todo), jobs, ray_address) if todo else _serial([])
+    elif backend == "local":
+        n = jobs or 1
+        if n == 1 or len(todo) <= 1:
+            stream = _serial(todo)
+        else:
+            stream = _pool(_by_cost(todo), min(n, len(todo)))
+    else:
+        raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
+    with (
+        closing(stream),
+        progress_bar(total=len(tasks), desc="runs", enabled=progress, unit="run") as bar,
+    ):
+        bar.update(len(summary.cached))
+        for task, result, exc in stream:
+            bar.update(1)
+            if exc is not None or result is None:
+                summary.failed[task.key] = f"{type(exc).__name__}: {exc}"
+                say(f"reproduce: run {task.label} failed: {type(exc).__name__}: {exc}")
+                continue
+            summary.records[task.key] = store(out, task, result)
+            summary.computed.append(task.key)
+            summary.timings[task.key] = {**result["timing"], "cached": False}
+    return summary
