@@ -75,7 +75,10 @@ def _rollouts(
 
 
 def _pool(
-    world: World, cells: NDArray[np.int64], returns: NDArray[np.float64], valid: NDArray[np.bool_],
+    world: World,
+    cells: NDArray[np.int64],
+    returns: NDArray[np.float64],
+    valid: NDArray[np.bool_],
     weights: NDArray[np.float64],
 ) -> PooledVariance:
     obs_id = observation_classes(world)

@@ -1,0 +1,72 @@
+# HULA service: CPU-only torch, the bundled policies, the session database in the /data volume.
+#
+#   docker build -t hula .
+#   docker run -d -p 8000:8000 -e HULA_API_KEYS=KEY1,KEY2 -v hula-data:/data hula
+#
+# `hula serve` refuses a non-loopback address without API keys, so HULA_API_KEYS must be set
+# (comma-separated). Other settings come from HULA_* variables as well: HULA_PORT (the
+# HEALTHCHECK follows it), HULA_WORKERS, HULA_LOG_LEVEL, HULA_SESSION_TTL_S, HULA_POLICIES_DIR.
+#
+# torch comes from the CPU-only index (TORCH_INDEX_URL), unless a torch-VERSION+cpu wheel lies in
+# scripts/container/wheels/ (bind-mounted, so it never lands in a layer): scripts/container_check.sh
+# puts one there where that index cannot be reached. Needs BuildKit (RUN --mount) or buildah.
+
+FROM python:3.11-slim-bookworm
+
+ARG TORCH_VERSION=2.13.0
+ARG TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu
+
+LABEL org.opencontainers.image.title="hula" \
+      org.opencontainers.image.description="HULA service: robots that learn when to ask a human for help" \
+      org.opencontainers.image.licenses="MIT"
+
+ENV PATH=/opt/venv/bin:$PATH \
+    PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    HULA_DATA_DIR=/data \
+    HULA_PORT=8000
+
+# CPU torch first, so that nothing later pulls in a CUDA build.
+RUN --mount=type=bind,source=scripts/container/wheels,target=/tmp/wheels \
+    python3 -m venv /opt/venv \
+    && if ls /tmp/wheels/torch-"${TORCH_VERSION}"+cpu-*.whl >/dev/null 2>&1; then \
+        pip install --no-cache-dir --find-links /tmp/wheels "torch==${TORCH_VERSION}+cpu"; \
+    else \
+        pip install --no-cache-dir --index-url "${TORCH_INDEX_URL}" "torch==${TORCH_VERSION}"; \
+    fi
+
+# The dependencies in a layer of their own, which stays cached while only the code changes.
+RUN --mount=type=bind,source=pyproject.toml,target=/tmp/pyproject.toml \
+    python -c "import tomllib; print(*tomllib.load(open('/tmp/pyproject.toml', 'rb'))['project']['dependencies'], sep='\n')" \
+        > /tmp/requirements.txt \
+    && pip install --no-cache-dir -r /tmp/requirements.txt \
+    && rm /tmp/requirements.txt
+
+# The package, with its bundled policies (hula_service/bundled, package data): the build stops
+# here if none were installed. (README.m[d]: copied if it is there; pyproject.toml names it.)
+COPY pyproject.toml README.m[d] /tmp/src/
+COPY hula_service/ /tmp/src/hula_service/
+COPY envs/ /tmp/src/envs/
+COPY clients/ /tmp/src/clients/
+RUN pip install --no-cache-dir /tmp/src \
+    && rm -rf /tmp/src \
+    && pip check \
+    && python -c "import importlib.resources as r, sys; sys.exit(not any((r.files('hula_service') / 'bundled').glob('*/policy.json')) and 'no bundled policies were installed')"
+
+RUN groupadd --gid 10001 hula \
+    && useradd --no-log-init --uid 10001 --gid 10001 --create-home --home-dir /home/hula \
+        --shell /usr/sbin/nologin hula \
+    && mkdir /data \
+    && chown 10001:10001 /data
+
+USER 10001:10001
+WORKDIR /home/hula
+VOLUME ["/data"]
+EXPOSE 8000
+
+HEALTHCHECK --interval=30s --timeout=5s --start-period=60s --retries=3 \
+    CMD ["python", "-c", "import os, urllib.request; urllib.request.urlopen('http://127.0.0.1:%s/healthz' % os.environ.get('HULA_PORT', '8000'), timeout=4)"]
+
+CMD ["hula", "serve", "--host", "0.0.0.0"]

@@ -1,0 +1,145 @@
+"""``hula serve``: run the service with uvicorn (``--workers N`` for several processes).
+
+Wire it into ``hula_service.cli.build_parser`` with ``add_serve_parser(sub)``. Options override
+the ``HULA_`` environment variables; the workers read their settings from those variables.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sqlite3
+import tempfile
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from hula_service.service.settings import Settings
+
+APP_FACTORY = "hula_service.service.app:app_from_env"
+
+
+class ServeError(ValueError):
+    """A setting or start-up problem, reported as one line with exit status 2."""
+
+
+def _whole(low: int) -> Any:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
+        return value
+
+    return parse
+
+
+def add_serve_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``serve`` command to an ``add_subparsers()`` object."""
+    p: argparse.ArgumentParser = subparsers.add_parser(
+        "serve",
+        help="run the HULA web service",
+        description="Serve policies over HTTP. Unset options come from HULA_* environment "
+        "variables (HULA_API_KEYS, HULA_DATA_DIR, HULA_SESSION_TTL_S, ...), then defaults.",
+    )
+    p.add_argument("--host", help="address to listen on (default 127.0.0.1)")
+    p.add_argument("--port", type=_whole(0), metavar="N", help="port (default 8000)")
+    p.add_argument("--policies", metavar="DIR", help="policy artifacts to serve (default: bundled)")
+    p.add_argument("--workers", type=_whole(1), metavar="N", help="worker processes (default 1)")
+    p.add_argument(
+        "--data-dir",
+        metavar="DIR",
+        help="where the session database lives (default $XDG_DATA_HOME/hula, else "
+        "~/.local/share/hula)",
+    )
+    p.add_argument("--log-level", choices=["debug", "info", "warning", "error"])
+    p.set_defaults(func=cmd_serve)
+    return p
+
+
+def _settings(args: argparse.Namespace) -> Settings:
+    from pydantic import ValidationError
+
+    from hula_service.service.settings import Settings
+
+    given = {
+        "host": args.host,
+        "port": args.port,
+        "policies_dir": args.policies,
+        "workers": args.workers,
+        "data_dir": args.data_dir,
+        "log_level": args.log_level,
+    }
+    try:
+        return Settings(**{k: v for k, v in given.items() if v is not None})
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        name = ".".join(map(str, first["loc"]))
+        raise ServeError(f"setting {name} (HULA_{name.upper()}): {first['msg']}") from None
+
+
+def _export(settings: Settings) -> None:
+    """Hand the resolved settings to the worker processes through the environment."""
+    os.environ["HULA_HOST"] = settings.host
+    os.environ["HULA_PORT"] = str(settings.port)
+    os.environ["HULA_WORKERS"] = str(settings.workers)
+    os.environ["HULA_DATA_DIR"] = str(settings.data_dir.resolve())
+    os.environ["HULA_LOG_LEVEL"] = settings.log_level
+    if settings.policies_dir is not None:
+        os.environ["HULA_POLICIES_DIR"] = str(settings.policies_dir.resolve())
+
+
+def check(settings: Settings) -> None:
+    """Refuse what would fail in every worker: exposure without keys, bad policies, no database."""
+    refusal = settings.exposure_error()
+    if refusal is not None:
+        raise ServeError(refusal)
+    from hula_service.policy import PolicyError
+    from hula_service.service.db import SessionStore
+    from hula_service.service.registry import load_registry
+
+    try:
+        load_registry(settings.policies_dir)
+    except PolicyError as exc:
+        raise ServeError(f"cannot serve the policies: {exc}") from None
+    store = SessionStore(settings.database_path, busy_timeout_ms=settings.db_busy_timeout_ms)
+    try:
+        store.initialize()
+    except (OSError, sqlite3.Error) as exc:
+        raise ServeError(
+            f"cannot open the session database {settings.database_path}: {exc}"
+        ) from None
+    finally:
+        store.close()
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from hula_service.service.logs import logging_config
+    from hula_service.service.metrics import MULTIPROC_ENV
+
+    settings = _settings(args)
+    check(settings)
+    _export(settings)
+    metrics_dir = None
+    if settings.workers > 1 and not os.environ.get(MULTIPROC_ENV):
+        metrics_dir = tempfile.mkdtemp(prefix="hula-metrics-")
+        os.environ[MULTIPROC_ENV] = metrics_dir
+    try:
+        uvicorn.run(
+            APP_FACTORY,
+            factory=True,
+            host=settings.host,
+            port=settings.port,
+            workers=settings.workers,
+            log_config=logging_config(settings.log_level),
+            access_log=False,
+            timeout_graceful_shutdown=5,
+        )
+    finally:
+        if metrics_dir is not None:
+            shutil.rmtree(metrics_dir, ignore_errors=True)
+    return 0

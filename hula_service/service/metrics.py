@@ -1,0 +1,103 @@
+"""Prometheus metrics of one app; with several workers, prometheus_client's multiprocess mode.
+
+``hula serve --workers N`` (N > 1) points ``PROMETHEUS_MULTIPROC_DIR`` at a fresh directory, so
+``/metrics`` on any worker reports the sum over all of them.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+from prometheus_client import (
+    CollectorRegistry,
+    Counter,
+    Histogram,
+    disable_created_metrics,
+    generate_latest,
+    multiprocess,
+)
+from prometheus_client.exposition import CONTENT_TYPE_LATEST
+
+MULTIPROC_ENV = "PROMETHEUS_MULTIPROC_DIR"
+# No *_created series: they double the output, and counters restart with the process anyway.
+disable_created_metrics()  # type: ignore[no-untyped-call]
+LATENCY_BUCKETS = (0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5)
+
+
+class Metrics:
+    """The service's counters and histograms, in a registry of their own."""
+
+    content_type = CONTENT_TYPE_LATEST
+
+    def __init__(self) -> None:
+        self.multiprocess = bool(os.environ.get(MULTIPROC_ENV))
+        self._request_children: dict[tuple[str, str, int], tuple[Any, Any]] = {}
+        self._decision_children: dict[tuple[str, str, str], Any] = {}
+        r = self.registry = CollectorRegistry()
+        self.requests = Counter(
+            "hula_http_requests",
+            "HTTP requests answered",
+            ["method", "route", "status"],
+            registry=r,
+        )
+        self.latency = Histogram(
+            "hula_http_request_duration_seconds",
+            "Time to answer a request",
+            ["method", "route"],
+            buckets=LATENCY_BUCKETS,
+            registry=r,
+        )
+        self.decisions = Counter(
+            "hula_decisions",
+            "Decisions made, by policy, endpoint (decide or step) and decision (act or ask)",
+            ["policy", "endpoint", "decision"],
+            registry=r,
+        )
+        self.asks = Counter(
+            "hula_asks_granted",
+            "Expert calls granted in sessions (budget spent)",
+            ["policy"],
+            registry=r,
+        )
+        self.budget_exhausted = Counter(
+            "hula_budget_exhausted",
+            "Steps that would have asked the expert but found no budget left",
+            ["policy"],
+            registry=r,
+        )
+        self.sessions_created = Counter(
+            "hula_sessions_created", "Sessions created", ["policy"], registry=r
+        )
+        self.sessions_ended = Counter(
+            "hula_sessions_ended", "Sessions ended with an outcome", ["policy"], registry=r
+        )
+        self.expert_reports = Counter(
+            "hula_expert_reports", "Expert actions recorded", ["policy"], registry=r
+        )
+
+    def observe_request(self, method: str, route: str, status: int, seconds: float) -> None:
+        key = (method, route, status)
+        pair = self._request_children.get(key)
+        if pair is None:  # labels() takes a lock and builds a key: do it once per series
+            pair = (
+                self.requests.labels(method, route, str(status)),
+                self.latency.labels(method, route),
+            )
+            self._request_children[key] = pair
+        pair[0].inc()
+        pair[1].observe(seconds)
+
+    def decided(self, policy: str, endpoint: str, decision: str, count: int = 1) -> None:
+        key = (policy, endpoint, decision)
+        child = self._decision_children.get(key)
+        if child is None:
+            child = self._decision_children[key] = self.decisions.labels(*key)
+        child.inc(count)
+
+    def render(self) -> bytes:
+        if self.multiprocess:
+            merged = CollectorRegistry()
+            multiprocess.MultiProcessCollector(merged)  # type: ignore[no-untyped-call]
+            return generate_latest(merged)
+        return generate_latest(self.registry)

@@ -1,0 +1,265 @@
+"""Request and response bodies of the API (requests strict: no silent type coercion)."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import TYPE_CHECKING, Annotated, Any, Literal, Union
+
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    StrictFloat,
+    Tag,
+    WithJsonSchema,
+    model_validator,
+)
+
+Number = Annotated[StrictFloat, Field(allow_inf_nan=False)]
+"""A finite JSON number (integers are accepted; strings and booleans are not)."""
+
+
+def _depth(value: Any) -> int:
+    """How deep the numbers of nested lists sit, judged by the first items (0: not a list)."""
+    depth = 0
+    while isinstance(value, list):
+        depth += 1
+        if not value:
+            break
+        value = value[0]
+    return depth
+
+
+def _nested(depths: tuple[int, ...]) -> Any:
+    """Nested lists of finite numbers, numbers ``depths`` lists deep (checked in pydantic-core).
+
+    The tags ('1-d', ...) pick the one type the input can be, so errors are about that type;
+    problem answers leave them out of ``loc``.
+    """
+    members: list[Any] = []
+    schemas: list[dict[str, Any]] = []
+    for d in depths:
+        t: Any = Number
+        schema: dict[str, Any] = {"type": "number"}
+        for _ in range(d):
+            t = list[t]
+            schema = {"type": "array", "items": schema}
+        members.append(Annotated[t, Tag(f"{d}-d")])
+        schemas.append(schema)
+    want = " or ".join(f"{d}" for d in depths)
+    union: Any = Union[tuple(members)]  # noqa: UP007  (built from a tuple of types)
+
+    def tag(value: Any) -> str | None:
+        if value == []:  # an empty list fits the shallowest type
+            return f"{depths[0]}-d"
+        depth = _depth(value)
+        return f"{depth}-d" if depth in depths else None
+
+    discriminator = Discriminator(
+        tag,
+        custom_error_type="nesting",
+        custom_error_message=f"must be lists of numbers nested {want} deep",
+    )
+    return Annotated[union, discriminator, WithJsonSchema({"anyOf": schemas})]
+
+
+if TYPE_CHECKING:  # built at run time; to mypy, lists
+    Observation = list[Any]
+    ObservationBatch = list[Any]
+else:
+    Observation = _nested((1, 2))
+    """One observation: ``[row, col]`` for position worlds, a ``window`` x ``window`` grid."""
+    ObservationBatch = _nested((2, 3))
+    """A list of observations."""
+Threshold = Annotated[StrictFloat, Field(allow_inf_nan=False)]
+PolicyName = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]
+SessionId = Annotated[str, Field(pattern=r"^[0-9a-f]{32}$")]
+StepIndex = Annotated[int, Field(ge=0, le=2**53)]
+Move = Annotated[int, Field(ge=0, le=3)]
+Decision = Literal["act", "ask"]
+
+
+class _Request(BaseModel):
+    model_config = ConfigDict(strict=True, extra="forbid")
+
+
+# --- policies ----------------------------------------------------------------------------------
+
+
+class ObservationSpec(BaseModel):
+    kind: Literal["position", "window"]
+    shape: list[int]
+    dtype: str
+    low: float
+    high: float
+
+
+class WorldInfo(BaseModel):
+    name: str
+    rows: int
+    cols: int
+    slip: float
+    observation: Literal["position", "window"]
+    horizon: int = Field(description="Steps per episode used by the calibration")
+    map: str = Field(description="The map as text: . free, # obstacle, T trap, G goal, S start")
+
+
+class CalibrationPoint(BaseModel):
+    """Exact expected outcome per episode when asking at variance >= threshold (no budget)."""
+
+    threshold: float | None = Field(description="null: never ask")
+    mean_calls: float
+    mean_return: float
+    success_rate: float
+
+
+class PolicySummary(BaseModel):
+    name: str
+    kind: str
+    algorithm: Literal["hula", "penalty"]
+    world: str
+    observation: ObservationSpec
+    actions: list[str]
+    digest: str = Field(description="SHA-256 of the artifact's files")
+
+
+class PolicyList(BaseModel):
+    policies: list[PolicySummary]
+
+
+class PolicyDetail(PolicySummary):
+    world_info: WorldInfo
+    training: dict[str, Any]
+    settings: dict[str, Any]
+    calibration: list[CalibrationPoint] = Field(
+        description="Expected expert calls per episode by variance threshold, thresholds "
+        "ascending, the last null (never ask); empty for penalty policies, which decide their "
+        "own calls"
+    )
+
+
+class DecideRequest(_Request):
+    """Give ``observation`` (one) or ``observations`` (a batch)."""
+
+    observation: Observation | None = None
+    observations: ObservationBatch | None = None
+    threshold: Threshold | None = Field(
+        None, description="Ask where the variance is at or above it (HULA policies only)"
+    )
+
+    @model_validator(mode="after")
+    def _one_of(self) -> DecideRequest:
+        if (self.observation is None) == (self.observations is None):
+            raise ValueError("give exactly one of 'observation' and 'observations'")
+        return self
+
+
+class DecisionOut(BaseModel):
+    decision: Decision = Field(description="ask: call the expert instead of acting")
+    action: int = Field(description="The policy's own move, 0 up, 1 down, 2 left, 3 right")
+    action_name: str
+    variance: float
+    q_values: list[float]
+
+
+class DecideResponse(BaseModel):
+    policy: str
+    threshold: float | None
+    decisions: list[DecisionOut]
+
+
+# --- sessions ----------------------------------------------------------------------------------
+
+
+class SessionCreate(_Request):
+    """A HULA policy needs ``threshold`` or ``target_calls``; a penalty policy takes neither."""
+
+    policy: PolicyName
+    budget: Annotated[int, Field(ge=0, le=1_000_000_000)] = Field(
+        description="Expert calls allowed in this session"
+    )
+    threshold: Threshold | None = None
+    target_calls: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = Field(
+        None, description="Expected calls per episode; the service picks the threshold"
+    )
+
+    @model_validator(mode="after")
+    def _not_both(self) -> SessionCreate:
+        if self.threshold is not None and self.target_calls is not None:
+            raise ValueError("give 'threshold' or 'target_calls', not both")
+        return self
+
+
+class Outcome(BaseModel):
+    episode_return: float
+    success: bool
+    steps: int
+
+
+class SessionEnd(_Request):
+    episode_return: Annotated[StrictFloat, Field(allow_inf_nan=False)]
+    success: bool
+    steps: Annotated[int, Field(ge=0)]
+
+
+class SessionOut(BaseModel):
+    id: str
+    policy: str
+    status: Literal["active", "ended", "expired"]
+    budget: int
+    budget_left: int
+    threshold: float | None = Field(description="null: never ask (HULA) or not used (penalty)")
+    target_calls: float | None
+    expected_calls: float | None = Field(description="Calibrated calls per episode, if known")
+    steps: int
+    asks: int
+    expert_reports: int
+    created_at: datetime
+    updated_at: datetime
+    expires_at: datetime | None = Field(description="When an active session expires if idle")
+    outcome: Outcome | None
+
+
+class StepRequest(_Request):
+    index: StepIndex = Field(description="The step's number in the episode; a retry reuses it")
+    observation: Observation
+
+
+class StepResponse(BaseModel):
+    session_id: str
+    index: int
+    decision: Decision = Field(description="ask: call the expert, then report its action")
+    action: int = Field(description="The policy's own move (what to do when decision is act)")
+    action_name: str
+    variance: float
+    q_values: list[float]
+    budget_left: int
+    budget_exhausted: bool = Field(description="The policy wanted to ask but no budget was left")
+    replayed: bool = Field(description="A retry: the stored decision, nothing spent")
+
+
+class ExpertReport(_Request):
+    action: Move
+
+
+class ExpertRecord(BaseModel):
+    session_id: str
+    index: int
+    action: int
+    action_name: str
+    recorded_at: datetime
+    replayed: bool
+
+
+# --- operations --------------------------------------------------------------------------------
+
+
+class Health(BaseModel):
+    status: Literal["ok"]
+
+
+class Readiness(BaseModel):
+    status: Literal["ready", "not_ready"]
+    policies: int
+    database: bool
