@@ -5,17 +5,18 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import Any
 
-import hula_envs
 import numpy as np
 import pettingzoo
 import pytest
 from gymnasium.utils import seeding
-from hula_envs.hitl_gridworld_v0 import env, raw_env
-from hula_envs.rendering import render_ansi, render_rgb
-from hula_envs.world import Rewards, World, builtin_world, load_world
 from pettingzoo.test import api_test, parallel_api_test, render_test, seed_test
 from pettingzoo.test.seed_test import parallel_seed_test
 from pettingzoo.utils.conversions import turn_based_aec_to_parallel
+
+import hula_envs
+from hula_envs.hitl_gridworld_v0 import env, raw_env
+from hula_envs.rendering import render_ansi, render_rgb
+from hula_envs.world import Rewards, World, builtin_world, load_world
 
 ASK = 4
 UP, DOWN, LEFT, RIGHT = 0, 1, 2, 3

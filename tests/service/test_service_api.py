@@ -73,7 +73,7 @@ def new_session(client: TestClient, **body: Any) -> dict[str, Any]:
 
 def test_health_ready_and_metrics(client: TestClient) -> None:
     assert client.get("/healthz").json() == {"status": "ok"}
-    assert client.get("/readyz").json() == {"status": "ready", "policies": 2, "database": True}
+    assert client.get("/readyz").json() == {"status": "ready", "policies": 3, "database": True}
     client.post("/v1/policies/trap/decide", json={"observation": [0, 0], "threshold": 0.0})
     text = client.get("/metrics").text
     assert 'hula_decisions_total{decision="ask",endpoint="decide",policy="trap"} 1.0' in text
@@ -123,7 +123,7 @@ def test_unknown_route_and_method_are_problems(client: TestClient) -> None:
 
 def test_list_and_get_policies(client: TestClient) -> None:
     names = [p["name"] for p in client.get("/v1/policies").json()["policies"]]
-    assert names == ["shortcut", "trap"]
+    assert names == ["partial", "shortcut", "trap"]
     p = client.get("/v1/policies/trap").json()
     assert p["algorithm"] == "hula" and p["kind"] == "tabular" and p["world"] == "trap"
     assert p["observation"]["shape"] == [2] and p["actions"] == ["up", "down", "left", "right"]

@@ -38,7 +38,7 @@ def server(tmp_path: Path) -> Iterator[LiveServer]:
 def test_every_endpoint_with_the_client(server: LiveServer) -> None:
     with HulaClient(base_url=server.url, api_key=KEY, timeout=10) as client:
         assert client.health() and client.ready().ready
-        assert [p.name for p in client.list_policies()] == ["shortcut", "trap"]
+        assert [p.name for p in client.list_policies()] == ["partial", "shortcut", "trap"]
         trap = client.get_policy(name="trap")
         assert trap.world_info.rows == 10 and trap.calibration[-1].threshold is None
         d = client.decide(policy="trap", observation=[0, 0], threshold=0.0)
