@@ -168,7 +168,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 desc=f"{policy} episodes",
                 unit="ep",
                 file=sys.stderr,
-                disable=args.quiet or args.human,
+                disable=args.quiet or args.human or not sys.stderr.isatty(),
             )
             for i in bar:
                 episodes.append(

@@ -83,6 +83,7 @@ rm -rf "$root"/var/lib/apt/lists/* "$root"/var/cache/apt/*.bin "$root"/var/cache
 find "$root/usr/lib/python3" "$root/usr/lib/python3.11" -name __pycache__ -prune -exec rm -rf {} + \
   2>/dev/null || true
 
+old_id="$(podman "${STORAGE[@]}" image inspect --format '{{.Id}}' "$BASE_IMAGE" 2>/dev/null || true)"
 log "importing as $BASE_IMAGE"
 tar -C "$root" --numeric-owner -cf - . | podman "${STORAGE[@]}" import --quiet \
   --change 'ENV PATH=/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin' \
@@ -91,4 +92,7 @@ tar -C "$root" --numeric-owner -cf - . | podman "${STORAGE[@]}" import --quiet \
   --change 'CMD ["python3"]' \
   --message "stand-in for $BASE_IMAGE: debootstrap --variant=minbase $SUITE + python3" \
   - "$BASE_IMAGE" >/dev/null
+if [ -n "$old_id" ]; then
+  podman "${STORAGE[@]}" rmi "$old_id" >/dev/null 2>&1 || true # the one this replaced, if unused
+fi
 log "done: $(podman "${STORAGE[@]}" image inspect --format '{{.Size}}' "$BASE_IMAGE") bytes"
