@@ -7,13 +7,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from collections.abc import Sequence
 from typing import Any
 
 from hula_envs.maps import BUILTIN_WORLDS
 from hula_envs.world import load_world
+from hula_service.argtypes import finite_float, non_negative_int, positive_int
 
 EXIT_USAGE = 2
 
@@ -27,33 +27,6 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> Any:
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
-
-
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    value = _non_negative_int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
-def _finite_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
-    return value
 
 
 # --- commands ------------------------------------------------------------------------------
@@ -245,9 +218,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--world", required=True, help="trap, shortcut, partial, or a map file")
     p.add_argument("--algo", choices=["hula", "penalty"], default="hula")
     p.add_argument("--variance", choices=["moment", "direct"], help="how HULA learns the variance")
-    p.add_argument("--call-cost", type=_finite_float, help="penalty per expert call in training")
-    p.add_argument("--episodes", type=_positive_int, help="training episodes")
-    p.add_argument("--seed", type=_non_negative_int, default=0)
+    p.add_argument("--call-cost", type=finite_float, help="penalty per expert call in training")
+    p.add_argument("--episodes", type=positive_int, help="training episodes")
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--out", required=True, help="artifact directory to write")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)
@@ -257,26 +230,26 @@ def build_parser() -> argparse.ArgumentParser:
     rule = p.add_mutually_exclusive_group()
     rule.add_argument(
         "--calls",
-        type=_non_negative_int,
+        type=non_negative_int,
         metavar="N",
         help="call the expert in the N states of highest estimated variance",
     )
     rule.add_argument(
         "--threshold",
-        type=_finite_float,
+        type=finite_float,
         metavar="EPS",
         help="call the expert where the estimated variance >= EPS",
     )
     p.add_argument(
-        "--budget", type=_non_negative_int, help="expert calls per episode (default: unlimited)"
+        "--budget", type=non_negative_int, help="expert calls per episode (default: unlimited)"
     )
     how = p.add_mutually_exclusive_group()
     how.add_argument("--exact", action="store_true", help="exact dynamic programming (default)")
     how.add_argument(
-        "--episodes", type=_positive_int, metavar="K", help="Monte Carlo with K episodes"
+        "--episodes", type=positive_int, metavar="K", help="Monte Carlo with K episodes"
     )
-    p.add_argument("--horizon", type=_positive_int, help="steps per episode (default: the world's)")
-    p.add_argument("--seed", type=_non_negative_int, default=0, help="Monte Carlo seed")
+    p.add_argument("--horizon", type=positive_int, help="steps per episode (default: the world's)")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="Monte Carlo seed")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_evaluate)
 
@@ -286,8 +259,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="one episode of the robot/expert environment, drawn as text")
     p.add_argument("--world", default="trap")
-    p.add_argument("--budget", type=_non_negative_int, default=3)
-    p.add_argument("--seed", type=_non_negative_int, default=0)
+    p.add_argument("--budget", type=non_negative_int, default=3)
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.set_defaults(func=cmd_demo)
 
     from hula_service.reproduce.cli import add_parser as add_reproduce_parser

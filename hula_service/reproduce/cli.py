@@ -12,6 +12,8 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
+from hula_service.argtypes import positive_int
+
 EXIT_USAGE = 2
 EXIT_FAILED_RUNS = 1
 
@@ -21,16 +23,6 @@ of call penalties, in the trap, shortcut and partially observable worlds. Writes
 report.md, timings.json and figures/ to --out; finished runs are kept in --out/runs and skipped
 when the command is run again (an interrupted run loses nothing that had finished).
 """
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
 
 
 def _worlds(text: str) -> tuple[str, ...]:
@@ -62,10 +54,10 @@ def configure(p: argparse.ArgumentParser) -> None:
         help="2 seeds and 600-episode DQN runs: a few minutes (the tabular runs are the same)",
     )
     p.add_argument(
-        "--seeds", type=_positive_int, metavar="N", help="seeds per agent (default 5, quick 2)"
+        "--seeds", type=positive_int, metavar="N", help="seeds per agent (default 5, quick 2)"
     )
     p.add_argument(
-        "--jobs", type=_positive_int, metavar="K", help="runs at once (default: the CPUs here)"
+        "--jobs", type=positive_int, metavar="K", help="runs at once (default: the CPUs here)"
     )
     p.add_argument(
         "--backend",
@@ -87,13 +79,13 @@ def configure(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--episodes",
-        type=_positive_int,
+        type=positive_int,
         metavar="E",
         help="training episodes of every run (default: the trainers' own; a smoke test)",
     )
     p.add_argument(
         "--dqn-episodes",
-        type=_positive_int,
+        type=positive_int,
         metavar="E",
         help="training episodes of each DQN run (partial world), overriding --episodes/--quick",
     )

@@ -13,6 +13,8 @@ import sqlite3
 import tempfile
 from typing import TYPE_CHECKING, Any
 
+from hula_service.argtypes import whole
+
 if TYPE_CHECKING:
     from hula_service.service.settings import Settings
 
@@ -21,19 +23,6 @@ APP_FACTORY = "hula_service.service.app:app_from_env"
 
 class ServeError(ValueError):
     """A setting or start-up problem, reported as one line with exit status 2."""
-
-
-def _whole(low: int) -> Any:
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-        if value < low:
-            raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
-        return value
-
-    return parse
 
 
 def add_serve_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -45,9 +34,9 @@ def add_serve_parser(subparsers: Any) -> argparse.ArgumentParser:
         "variables (HULA_API_KEYS, HULA_DATA_DIR, HULA_SESSION_TTL_S, ...), then defaults.",
     )
     p.add_argument("--host", help="address to listen on (default 127.0.0.1)")
-    p.add_argument("--port", type=_whole(0), metavar="N", help="port (default 8000)")
+    p.add_argument("--port", type=whole(0), metavar="N", help="port (default 8000)")
     p.add_argument("--policies", metavar="DIR", help="policy artifacts to serve (default: bundled)")
-    p.add_argument("--workers", type=_whole(1), metavar="N", help="worker processes (default 1)")
+    p.add_argument("--workers", type=whole(1), metavar="N", help="worker processes (default 1)")
     p.add_argument(
         "--data-dir",
         metavar="DIR",
