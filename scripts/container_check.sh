@@ -11,13 +11,14 @@
 # 4. podman runs the image (host network, a free port, a fresh volume on /data, HULA_API_KEYS
 #    set) and the check looks at: the image's numeric user, HEALTHCHECK and volume; /healthz; the
 #    HEALTHCHECK command itself; /readyz; 401 without a key; a session round trip (create, step,
-#    expert, end); CPU-only torch; a clean stop on SIGTERM; and, in a second container on the
-#    same volume, the session still there. Containers and the volume are removed, always.
+#    expert, end); CPU-only torch; a clean stop on SIGTERM; the database in the volume; and after
+#    a restart, the session still there. The container and the volume are removed, always.
 #
 # Settings (environment): HULA_CHECK_IMAGE (localhost/hula:check), HULA_CHECK_PORT (a free one),
 # HULA_REBUILD_BASE=1 (make the stand-in base again), TORCH_WHEEL (the torch wheel to use),
 # HULA_CHECK_KEEP_IMAGE=0 (remove the built image at the end; by default it is kept until the
-# next run replaces it), HULA_CHECK_HEALTH_WAIT_S (90).
+# next run replaces it), HULA_CHECK_HEALTH_WAIT_S (90), HULA_CHECK_NO_BUILD=1 (check the image
+# already built, as it is: for working on this script).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -27,11 +28,14 @@ KEY="container-check-key"
 HEALTH_WAIT_S="${HULA_CHECK_HEALTH_WAIT_S:-90}"
 export STORAGE_DRIVER="${STORAGE_DRIVER:-vfs}"
 STORAGE=(--storage-driver "$STORAGE_DRIVER")
-RUN_OPTS=(--runtime runc --network host --ulimit nofile=20000:20000 --ulimit nproc=4096:4096)
+# --read-only: the service must write only to the /data volume (and /tmp, a tmpfs then)
+RUN_OPTS=(--runtime runc --network host --ulimit nofile=20000:20000 --ulimit nproc=4096:4096
+  --read-only)
 VOLUME="hula-check-data-$$"
 LOGDIR="$(mktemp -d /tmp/hula-container-check.XXXXXX)"
 CONTAINERS=() # started by this run, removed on exit
 CURRENT=""    # the one whose logs a failure shows
+BASE_KIND="?"
 
 elapsed() { echo "$(($(date +%s) - START))s"; }
 log() { printf '[container_check %s] %s\n' "$(elapsed)" "$*"; }
@@ -56,6 +60,7 @@ cleanup() {
   fi
   if [ "$rc" = 0 ]; then
     rm -rf "$LOGDIR"
+    log "PASS: $IMAGE (base: $BASE_KIND), in $(elapsed) with the clean-up"
   else
     echo "[container_check] FAIL; logs kept in $LOGDIR" >&2
   fi
@@ -125,31 +130,36 @@ if ! ls "$WHEELS"/torch-"$TORCH_VERSION"+cpu-cp311-*.whl >/dev/null 2>&1; then
 fi
 
 old_id="$(pod image inspect --format '{{.Id}}' "$IMAGE" 2>/dev/null || true)"
-log "building $IMAGE (buildah bud, log in $LOGDIR/build.log)"
-before="$(buildah "${STORAGE[@]}" containers --quiet --notruncate | sort)"
-build_start=$(date +%s)
-timeout 1200 buildah bud "${STORAGE[@]}" --isolation chroot --pull-never --format docker \
-  -t "$IMAGE" . 2>&1 |
-  while IFS= read -r line; do printf '%4ds %s\n' $(($(date +%s) - build_start)) "$line"; done \
-    >"$LOGDIR/build.log" || {
-  tail -40 "$LOGDIR/build.log" >&2
-  # a failed or timed-out build can leave its working container behind
-  comm -13 <(echo "$before") <(buildah "${STORAGE[@]}" containers --quiet --notruncate | sort) |
-    xargs -r buildah "${STORAGE[@]}" rm >/dev/null 2>&1 || true
-  fail "the image did not build"
-}
-build_s=$(($(date +%s) - build_start))
-new_id="$(pod image inspect --format '{{.Id}}' "$IMAGE")"
-if [ -n "$old_id" ] && [ "$old_id" != "$new_id" ]; then
-  pod rmi "$old_id" >/dev/null 2>&1 || true # the image this build replaced
+if [ "${HULA_CHECK_NO_BUILD:-0}" = 1 ]; then
+  [ -n "$old_id" ] || fail "HULA_CHECK_NO_BUILD=1, but there is no $IMAGE to check"
+  log "HULA_CHECK_NO_BUILD=1: checking the existing $IMAGE (${old_id:0:12}) as it is"
+else
+  log "building $IMAGE (buildah bud, log in $LOGDIR/build.log)"
+  before="$(buildah "${STORAGE[@]}" containers --quiet --notruncate | sort)"
+  build_start=$(date +%s)
+  timeout 1200 buildah bud "${STORAGE[@]}" --isolation chroot --pull-never --format docker \
+    -t "$IMAGE" . 2>&1 |
+    while IFS= read -r line; do printf '%4ds %s\n' $(($(date +%s) - build_start)) "$line"; done \
+      >"$LOGDIR/build.log" || {
+    tail -40 "$LOGDIR/build.log" >&2
+    # a failed or timed-out build can leave its working container behind
+    comm -13 <(echo "$before") <(buildah "${STORAGE[@]}" containers --quiet --notruncate | sort) |
+      xargs -r buildah "${STORAGE[@]}" rm >/dev/null 2>&1 || true
+    fail "the image did not build"
+  }
+  build_s=$(($(date +%s) - build_start))
+  new_id="$(pod image inspect --format '{{.Id}}' "$IMAGE")"
+  if [ -n "$old_id" ] && [ "$old_id" != "$new_id" ]; then
+    pod rmi "$old_id" >/dev/null 2>&1 || true # the image this build replaced
+  fi
+  size="$(pod image inspect --format '{{.Size}}' "$IMAGE" | awk '{printf "%.0f MB", $1 / 1e6}')"
+  # seconds per RUN step and for the commit, from the timestamps in the log
+  steps="$(awk '$2 == "STEP" || $2 == "COMMIT" { if (name != "") printf "%s %ds, ", name, $1 - t
+    t = $1; name = ($2 == "COMMIT") ? "commit" : (($4 == "RUN") ? "RUN" substr($3, 1, index($3, "/") - 1) : "") }
+    END { if (name != "") printf "%s %ds", name, '"$build_s"' - t }' "$LOGDIR/build.log" |
+    sed 's/[A-Za-z0-9]* 0s, //g')"
+  log "built ${new_id:0:12} in ${build_s}s ($steps), $size"
 fi
-size="$(pod image inspect --format '{{.Size}}' "$IMAGE" | awk '{printf "%.0f MB", $1 / 1e6}')"
-# seconds per RUN step and for the commit, from the timestamps in the log
-steps="$(awk '$2 == "STEP" || $2 == "COMMIT" { if (name != "") printf "%s %ds, ", name, $1 - t
-  t = $1; name = ($2 == "COMMIT") ? "commit" : (($4 == "RUN") ? "RUN" substr($3, 1, index($3, "/") - 1) : "") }
-  END { if (name != "") printf "%s %ds", name, '"$build_s"' - t }' "$LOGDIR/build.log" |
-  sed 's/ 0s, / /g')"
-log "built ${new_id:0:12} in ${build_s}s ($steps), $size"
 
 # --- 4. the image's configuration ---------------------------------------------------------------
 config() { pod image inspect --format "$1" "$IMAGE"; }
@@ -170,7 +180,7 @@ pod volume create "$VOLUME" >/dev/null
 
 # start NAME: run the image's own CMD on $PORT with the check's key and volume; wait for /healthz
 start() {
-  local name="$1" t0
+  local name="$1"
   CONTAINERS+=("$name")
   CURRENT="$name"
   # --health-interval disable: no systemd here for podman's timer; the check runs it by hand.
@@ -178,6 +188,12 @@ start() {
   pod run -d --name "$name" "${RUN_OPTS[@]}" --health-interval disable \
     -e HULA_API_KEYS="$KEY" -e HULA_PORT="$PORT" -v "$VOLUME:/data" "$IMAGE" \
     >/dev/null 2>>"$LOGDIR/podman.log" || fail "podman run failed: $(tail -3 "$LOGDIR/podman.log")"
+  wait_healthz "$name"
+}
+
+# wait_healthz NAME: until /healthz answers ok, while NAME runs, for HEALTH_WAIT_S at most
+wait_healthz() {
+  local name="$1" t0
   t0=$(date +%s)
   until curl -fsS -m 2 "$BASE_URL/healthz" >"$LOGDIR/healthz.json" 2>/dev/null; do
     [ "$(pod inspect --format '{{.State.Running}}' "$name" 2>/dev/null)" = true ] ||
@@ -270,15 +286,20 @@ log "inside: $(tail -1 "$LOGDIR/inside.txt")"
 
 stop "$CURRENT"
 
-# --- 8. the volume keeps the database -----------------------------------------------------------------
-start "hula-check-$$-again"
+# --- 8. the database is in the volume, and a restart finds the session -------------------------------
+mountpoint="$(pod volume inspect --format '{{.Mountpoint}}' "$VOLUME")"
+[ -f "$mountpoint/sessions.sqlite3" ] || fail "no sessions.sqlite3 in the volume ($mountpoint)"
+pod start "$CURRENT" >/dev/null 2>>"$LOGDIR/podman.log" ||
+  fail "podman start failed: $(tail -3 "$LOGDIR/podman.log")"
+wait_healthz "$CURRENT"
 call GET "/v1/sessions/$SID" 200
 summary="$(session_summary)"
-[ "$summary" = "$EXPECTED" ] || fail "after a restart on the same volume the session reads: $summary"
-log "a new container on the same volume: the session is still $summary"
+[ "$summary" = "$EXPECTED" ] || fail "after a restart the session reads: $summary"
+log "restarted: the session, in the volume's database, is still $summary"
 stop "$CURRENT"
 CURRENT=""
 
-log "PASS: $IMAGE, base $(pod image inspect --format \
+BASE_KIND="$(pod image inspect --format \
   '{{or (index .Config.Labels "org.hula.base.standin") "from a registry"}}' "$BASE_IMAGE" 2>/dev/null ||
-  echo '?'), in $(elapsed)"
+  echo '?')"
+log "all checks passed; cleaning up"
