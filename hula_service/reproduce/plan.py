@@ -63,6 +63,9 @@ class Settings:
     """Training episodes of each tabular run; ``None``: the trainer's default."""
     dqn_episodes: int | None = None
     """Training episodes of each DQN run; ``None``: the trainer's default."""
+    dqn_penalty_seeds: int = 3
+    """Seeds of each DQN penalty agent, at most ``seeds``: the partial world's eight penalties
+    are most of a full run's time, and 3 seeds keep it under 30 minutes on 2 cores."""
     top_ns: tuple[int, ...] = TOP_NS
     random_ps: tuple[float, ...] = RANDOM_PS
     budget_caps: tuple[int, ...] = BUDGET_CAPS
@@ -92,6 +95,8 @@ class Settings:
             raise ValueError("random_ps must be probabilities")
         if any(k < 0 for k in self.budget_caps):
             raise ValueError("budget_caps must be non-negative")
+        if not isinstance(self.dqn_penalty_seeds, int) or self.dqn_penalty_seeds < 1:
+            raise ValueError("dqn_penalty_seeds must be a positive integer")
         if self.mc_episodes < 2:
             raise ValueError("mc_episodes must be at least 2")
 
@@ -210,6 +215,8 @@ def build_tasks(s: Settings) -> list[Task]:
         for c in s.penalties[world]:
             for seed in range(s.seeds):
                 learner, config = resolve_config(world, "penalty", seed, float(c), s)
+                if learner == "dqn" and seed >= s.dqn_penalty_seeds:
+                    continue
                 tasks.append(
                     Task(
                         world,
