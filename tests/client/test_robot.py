@@ -48,14 +48,16 @@ def test_episodes_with_the_builtin_expert(
 
 
 def test_text_summary_and_progress_bar(
-    live_server: LiveServer, capsys: pytest.CaptureFixture[str]
+    live_server: LiveServer, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    code, out, err = run(
-        ["--server", live_server.url, "--world", "shortcut", "--episodes", "2"], capsys
-    )
+    argv = ["--server", live_server.url, "--world", "shortcut", "--episodes", "2"]
+    code, out, err = run(argv, capsys)
     assert code == 0, err
     assert "mean return" in out and "calls per episode" in out and "success rate" in out
-    assert "episodes" in err  # tqdm writes to stderr
+    assert "episodes" not in err  # no progress bar when stderr is not a terminal
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
+    code, _, err = run(argv, capsys)
+    assert code == 0 and "episodes" in err  # tqdm writes to stderr
 
 
 def test_human_expert_at_the_terminal(
