@@ -5,7 +5,8 @@
 Starts its own server on 127.0.0.1 (fresh data directory), then runs wrk for each of: GET
 /healthz, one decide, a batch decide of 256 observations and session steps (a Lua script gives
 each request its own step index; the session has a huge budget and threshold 0, so every step
-takes the ask path and spends budget). The endpoints take turns over ``--rounds`` runs and the
+takes the ask path and spends budget). Before each run it waits until the server has finished
+the previous one's requests. The endpoints take turns over ``--rounds`` runs and the
 medians are reported, so that other work on the machine weighs on all of them alike. Needs wrk:
 ``apt-get install -y wrk``.
 """
@@ -20,6 +21,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -78,11 +80,37 @@ class Result:
     failures: int
 
 
+def settle(url: str, *, quiet_ms: float = 5.0, limit_s: float = 10.0) -> None:
+    """Wait until the server has finished the previous run's requests.
+
+    wrk stops on time with requests still queued in the server (16 batches of 256 take a few
+    hundred milliseconds); measured on top of those, the next endpoint's tail would be theirs.
+    """
+    deadline = time.monotonic() + limit_s
+    quiet = 0
+    with httpx.Client(timeout=limit_s) as client:
+        while quiet < 3 and time.monotonic() < deadline:
+            start = time.perf_counter()
+            client.get(url + "/healthz")
+            quiet = quiet + 1 if (time.perf_counter() - start) * 1000 < quiet_ms else 0
+            time.sleep(0.05)
+
+
 def run_wrk(
-    name: str, url: str, script: str, *, seconds: float, connections: int, threads: int, tmp: Path
+    name: str,
+    base: str,
+    path: str,
+    script: str,
+    *,
+    seconds: float,
+    connections: int,
+    threads: int,
+    tmp: Path,
 ) -> Result:
-    path = tmp / f"{name}.lua"
-    path.write_text(script + DONE, encoding="utf-8")
+    settle(base)
+    url = base + path
+    lua = tmp / f"{name}.lua"
+    lua.write_text(script + DONE, encoding="utf-8")
     cmd = [
         "wrk",
         f"-t{threads}",
@@ -91,7 +119,7 @@ def run_wrk(
         "--timeout",
         "5s",
         "-s",
-        str(path),
+        str(lua),
         url,
     ]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=seconds + 30, check=True)
@@ -176,12 +204,12 @@ def main() -> int:
             )
             kw = {"connections": args.connections, "threads": args.threads, "tmp": tmp}
             for name, path, script in plans:
-                run_wrk(name, base + path, script, seconds=1, **kw)  # warm up
+                run_wrk(name, base, path, script, seconds=1, **kw)  # warm up
             rounds: dict[str, list[Result]] = {name: [] for name, _, _ in plans}
             for _ in range(args.rounds):  # interleaved, so a busy moment hits every endpoint
                 for name, path, script in plans:
                     seconds = args.seconds / args.rounds
-                    rounds[name].append(run_wrk(name, base + path, script, seconds=seconds, **kw))
+                    rounds[name].append(run_wrk(name, base, path, script, seconds=seconds, **kw))
             results = {name: median_of(runs) for name, runs in rounds.items()}
             final = httpx.get(f"{base}/v1/sessions/{session['id']}", timeout=10).json()
     print(f"load average {os.getloadavg()[0]:.2f} at the end; medians over the rounds:")

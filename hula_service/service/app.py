@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
+import gc
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
 
 from fastapi import APIRouter, FastAPI
 from fastapi.routing import APIRoute
+from fastapi.telemetry import TelemetryConfig
 
 from hula_service import __version__
 from hula_service.service.access import AccessMiddleware
 from hula_service.service.auth import SECURITY, SECURITY_SCHEMES, ApiKeyMiddleware
+from hula_service.service.bodies import body_schemas
 from hula_service.service.bodylimit import BodyLimitMiddleware
 from hula_service.service.db import SessionStore
 from hula_service.service.deps import Service
@@ -31,6 +34,10 @@ A step carries its index: sending the same index and observation again is a safe
 
 Errors are `application/problem+json` (RFC 9457) with a stable `code`.
 """
+
+
+_NO_TELEMETRY: TelemetryConfig = {"tracing": False, "metrics": False, "logs": False}
+"""Off, FastAPI skips OpenTelemetry entirely; otherwise it looks up the providers per request."""
 
 
 def create_app(settings: Settings | None = None, *, registry: Registry | None = None) -> FastAPI:
@@ -53,6 +60,7 @@ def create_app(settings: Settings | None = None, *, registry: Registry | None = 
         description=DESCRIPTION,
         lifespan=lifespan,
         redoc_url=None,
+        telemetry=None if settings.opentelemetry else _NO_TELEMETRY,
     )
     app.state.service = Service(settings=settings, registry=registry, store=store, metrics=metrics)
     install_problem_handlers(app)
@@ -145,7 +153,10 @@ def _tidy_openapi(app: FastAPI) -> None:
                         status.isdigit() and int(status) >= 400 and is_problem(response)
                     ):
                         response["content"] = problem
-        schema.setdefault("components", {})["securitySchemes"] = SECURITY_SCHEMES
+        components = schema.setdefault("components", {})
+        components["securitySchemes"] = SECURITY_SCHEMES
+        for name, body in body_schemas().items():
+            components.setdefault("schemas", {}).setdefault(name, body)
         for unused in ("HTTPValidationError", "ValidationError"):
             schema["components"].get("schemas", {}).pop(unused, None)
         app.openapi_schema = schema
@@ -160,4 +171,9 @@ def app_from_env() -> FastAPI:
     refusal = settings.exposure_error()
     if refusal is not None:
         raise RuntimeError(refusal)
-    return create_app(settings)
+    app = create_app(settings)
+    # What start-up made (torch, the policies, the app) lives as long as the process. Left to
+    # the collector, each full collection walks those ~200k objects: ~75 ms, mid-request.
+    gc.collect()
+    gc.freeze()
+    return app

@@ -1,7 +1,9 @@
 """The FastAPI dependency of every handler: the service's parts, as one object.
 
 A coroutine: FastAPI runs a plain-function dependency in its thread pool. One object rather
-than one dependency per part, since each dependency costs time on every request.
+than one dependency per part, since each dependency costs time on every request. The two hot
+paths (decide and steps) take the ``Request`` and call :func:`service_of` instead: resolving
+even this one dependency costs FastAPI about 33 µs a request, a quarter of a decision.
 """
 
 from __future__ import annotations
@@ -27,8 +29,12 @@ class Service:
     metrics: Metrics
 
 
-async def get_service(request: Request) -> Service:
+def service_of(request: Request) -> Service:
     return cast(Service, request.app.state.service)
+
+
+async def get_service(request: Request) -> Service:
+    return service_of(request)
 
 
 ServiceDep = Annotated[Service, Depends(get_service)]

@@ -62,6 +62,10 @@ class SessionExpired(ServiceError):
     status, code, title = 410, "session_expired", "Gone"
 
 
+class UnsupportedMediaType(ServiceError):
+    status, code, title = 415, "unsupported_media_type", "Unsupported Media Type"
+
+
 class InvalidInput(ServiceError):
     status, code, title = 422, "invalid_input", "Unprocessable Content"
 

@@ -125,10 +125,10 @@ _UNION_TAG = re.compile(r"^\d+-d$")  # see models._nested
 def _readable(error: dict[str, Any]) -> dict[str, Any]:
     loc = [p for p in error.get("loc", ()) if not (isinstance(p, str) and _UNION_TAG.match(p))]
     msg, kind = str(error.get("msg", "")), error.get("type", "")
-    if kind == "json_invalid":  # FastAPI puts the character offset into loc
-        ctx = error.get("ctx") or {}
-        offset = loc[1] if len(loc) > 1 else "?"
-        loc, msg = ["body"], f"invalid JSON at character {offset}: {ctx.get('error', msg)}"
+    if kind == "json_invalid":  # FastAPI puts the character offset into loc, pydantic the line
+        reason = (error.get("ctx") or {}).get("error", msg)
+        where = f" at character {loc[1]}" if len(loc) > 1 else ""
+        loc, msg = ["body"], f"invalid JSON{where}: {reason}"
     return {"loc": loc, "msg": msg, "type": kind}
 
 

@@ -10,6 +10,9 @@
 - ``HULA_MAX_BODY_BYTES`` (``1048576``), ``HULA_MAX_BATCH`` (``4096`` observations).
 - ``HULA_DB_BUSY_TIMEOUT_MS`` (``5000``): how long a write waits for another process's.
 - ``HULA_LOG_LEVEL`` (``info``).
+- ``HULA_OPENTELEMETRY`` (``false``): FastAPI's native OpenTelemetry traces, metrics and logs,
+  through the globally configured providers (``FASTAPI_OTEL_AUTO_CONFIGURE=true`` and the
+  ``OTEL_*`` variables configure them; needs ``pip install fastapi[opentelemetry]``).
 """
 
 from __future__ import annotations
@@ -62,6 +65,8 @@ class Settings(BaseSettings):
     """Most observations in one decide request."""
     db_busy_timeout_ms: Annotated[int, Field(ge=0)] = 5000
     log_level: Literal["debug", "info", "warning", "error"] = "info"
+    opentelemetry: bool = False
+    """FastAPI's native OpenTelemetry (on, it looks up the providers on every request)."""
 
     @field_validator("api_keys", mode="before")
     @classmethod

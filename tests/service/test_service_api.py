@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import time
 import warnings
 from collections.abc import Callable, Iterator
@@ -195,6 +196,40 @@ def test_decide_refuses_non_finite_and_broken_json(client: TestClient) -> None:
     assert "finite" in problem(r, 422)["detail"]
     r = client.post("/v1/policies/trap/decide", content=b'{"observation": [1,', headers=headers)
     assert "invalid JSON" in problem(r, 422, "validation_failed")["detail"]
+
+
+@pytest.mark.parametrize("content_type", [None, "text/plain", "application/x-www-form-urlencoded"])
+def test_bodies_must_be_json(client: TestClient, content_type: str | None) -> None:
+    sid = new_session(client, threshold=0.0)["id"]
+    headers = {} if content_type is None else {"content-type": content_type}
+    for path, body in [
+        ("/v1/policies/trap/decide", b'{"observation": [1, 1]}'),
+        ("/v1/sessions", b'{"policy": "trap", "budget": 1, "threshold": 0}'),
+        (f"/v1/sessions/{sid}/steps", b'{"index": 0, "observation": [1, 1]}'),
+        (f"/v1/sessions/{sid}/steps/0/expert", b'{"action": 1}'),
+        (f"/v1/sessions/{sid}/end", b'{"episode_return": 1, "success": true, "steps": 1}'),
+    ]:
+        r = client.post(path, content=body, headers=headers)
+        detail = problem(r, 415, "unsupported_media_type")["detail"]
+        assert "Content-Type: application/json" in detail, path
+    ok = {"content-type": "application/merge-patch+json; charset=utf-8"}  # any JSON media type
+    r = client.post("/v1/policies/trap/decide", content=b'{"observation": [1, 1]}', headers=ok)
+    assert r.status_code == 200, r.text
+    session = client.get(f"/v1/sessions/{sid}").json()
+    assert (session["steps"], session["status"]) == (0, "active")  # nothing was stored
+
+
+def test_step_body_errors_name_the_field(client: TestClient) -> None:
+    sid = new_session(client, threshold=0.0)["id"]
+    r = client.post(f"/v1/sessions/{sid}/steps", json={"index": -1, "observation": [1, 1]})
+    assert problem(r, 422, "validation_failed")["errors"][0]["loc"] == ["body", "index"]
+    r = client.post(f"/v1/sessions/{sid}/steps", json={"index": 0, "observation": [1, 1], "x": 1})
+    assert problem(r, 422)["errors"][0]["loc"] == ["body", "x"]
+    r = client.post(f"/v1/sessions/{sid}/steps", json={"observation": [1, 1]})
+    assert "body.index: Field required" in problem(r, 422)["detail"]
+    headers = {"content-type": "application/json"}
+    r = client.post(f"/v1/sessions/{sid}/steps", content=b"", headers=headers)
+    assert "invalid JSON" in problem(r, 422)["detail"]
 
 
 def test_decide_batch_limit(make: Make) -> None:
@@ -446,3 +481,18 @@ def test_openapi_documents_problems_and_security(client: TestClient) -> None:
                     assert list(resp["content"]) == [PROBLEM], (path, status)
             if path.startswith("/v1"):
                 assert op["security"] and "401" in op["responses"], path
+    schemas = schema["components"]["schemas"]
+    refs = set(re.findall(r'"#/components/schemas/([^"]+)"', json.dumps(schema)))
+    assert refs <= set(schemas), refs - set(schemas)  # every reference resolves
+    for path, model in [
+        ("/v1/policies/{name}/decide", "DecideRequest"),
+        ("/v1/sessions/{session_id}/steps", "StepRequest"),
+        ("/v1/sessions", "SessionCreate"),
+        ("/v1/sessions/{session_id}/steps/{index}/expert", "ExpertReport"),
+        ("/v1/sessions/{session_id}/end", "SessionEnd"),
+    ]:
+        body = schema["paths"][path]["post"]["requestBody"]
+        assert body["required"], path
+        ref = body["content"]["application/json"]["schema"]["$ref"]
+        assert ref == f"#/components/schemas/{model}", path
+        assert schemas[model].get("additionalProperties") is False, model

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Path, Response
+from fastapi import APIRouter, Path, Request, Response
 
+from hula_service.service.bodies import json_body, read_json
 from hula_service.service.decisions import MOVE_NAMES
-from hula_service.service.deps import ServiceDep
+from hula_service.service.deps import ServiceDep, service_of
 from hula_service.service.errors import InvalidInput
 from hula_service.service.models import (
     CalibrationPoint,
@@ -45,10 +46,13 @@ def _summary(served: ServedPolicy) -> PolicySummary:
 @router.post(
     "/{name}/decide",
     response_model=DecideResponse,
-    responses=problem_responses(401, 404, 413, 422),
+    responses=problem_responses(401, 404, 413, 415, 422),
     summary="Decide for one observation or a batch (stateless)",
+    openapi_extra=json_body(DecideRequest),
 )
-async def decide(name: NamePath, body: DecideRequest, service: ServiceDep) -> Response:
+async def decide(name: NamePath, request: Request) -> Response:
+    service = service_of(request)
+    body = await read_json(request, DecideRequest)
     served = service.registry.get_policy(name)
     if body.threshold is not None and served.policy.algo == "penalty":
         msg = "a penalty policy decides its own calls; leave the threshold out"

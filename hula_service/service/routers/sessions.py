@@ -11,12 +11,13 @@ import time
 from datetime import UTC, datetime
 from typing import Annotated
 
-from fastapi import APIRouter, Path, Response
+from fastapi import APIRouter, Path, Request, Response
 
+from hula_service.service.bodies import json_body, read_json
 from hula_service.service.calibration import for_target
 from hula_service.service.db import SessionRow
 from hula_service.service.decisions import MOVE_NAMES
-from hula_service.service.deps import ServiceDep
+from hula_service.service.deps import ServiceDep, service_of
 from hula_service.service.errors import Conflict, InvalidInput
 from hula_service.service.models import (
     ExpertRecord,
@@ -79,10 +80,13 @@ def _served(registry: Registry, name: str) -> ServedPolicy:
 @router.post(
     "/{session_id}/steps",
     response_model=StepResponse,
-    responses=problem_responses(401, 404, 409, 410, 413, 422, 503),
+    responses=problem_responses(401, 404, 409, 410, 413, 415, 422, 503),
     summary="Decide one step: act, or ask the expert while budget is left",
+    openapi_extra=json_body(StepRequest),
 )
-async def post_step(session_id: IdPath, body: StepRequest, service: ServiceDep) -> Response:
+async def post_step(session_id: IdPath, request: Request) -> Response:
+    service = service_of(request)
+    body = await read_json(request, StepRequest)
     config = service.store.session_config(session_id)
     served = _served(service.registry, config.policy)
     decider = served.decider
@@ -125,12 +129,12 @@ async def post_step(session_id: IdPath, body: StepRequest, service: ServiceDep) 
     "",
     status_code=201,
     response_model=SessionOut,
-    responses=problem_responses(401, 404, 413, 422, 503),
+    responses=problem_responses(401, 404, 413, 415, 422, 503),
     summary="Start a session",
+    openapi_extra=json_body(SessionCreate),
 )
-async def create_session(
-    body: SessionCreate, response: Response, service: ServiceDep
-) -> SessionOut:
+async def create_session(request: Request, response: Response, service: ServiceDep) -> SessionOut:
+    body = await read_json(request, SessionCreate)
     served = service.registry.get_policy(body.policy)
     threshold, expected = body.threshold, None
     if served.policy.algo == "penalty":
@@ -173,15 +177,14 @@ async def get_session(session_id: IdPath, service: ServiceDep) -> SessionOut:
 @router.post(
     "/{session_id}/steps/{index}/expert",
     response_model=ExpertRecord,
-    responses=problem_responses(401, 404, 409, 410, 413, 422, 503),
+    responses=problem_responses(401, 404, 409, 410, 413, 415, 422, 503),
     summary="Record the action the expert gave for an asked step",
+    openapi_extra=json_body(ExpertReport),
 )
 async def report_expert(
-    session_id: IdPath,
-    index: IndexPath,
-    body: ExpertReport,
-    service: ServiceDep,
+    session_id: IdPath, index: IndexPath, request: Request, service: ServiceDep
 ) -> ExpertRecord:
+    body = await read_json(request, ExpertReport)
     config = service.store.session_config(session_id)
     row = service.store.record_expert(
         session_id, index, action=body.action, now=time.time(), ttl=service.settings.session_ttl_s
@@ -201,10 +204,12 @@ async def report_expert(
 @router.post(
     "/{session_id}/end",
     response_model=SessionOut,
-    responses=problem_responses(401, 404, 409, 410, 413, 422, 503),
+    responses=problem_responses(401, 404, 409, 410, 413, 415, 422, 503),
     summary="End a session with the episode's outcome",
+    openapi_extra=json_body(SessionEnd),
 )
-async def end_session(session_id: IdPath, body: SessionEnd, service: ServiceDep) -> SessionOut:
+async def end_session(session_id: IdPath, request: Request, service: ServiceDep) -> SessionOut:
+    body = await read_json(request, SessionEnd)
     row, replayed = service.store.end_session(
         session_id,
         episode_return=body.episode_return,
