@@ -172,7 +172,18 @@ def main() -> int:
         tmp = Path(tmp_name)
         with LiveServer(data_dir=Path(data), workers=args.workers) as server:
             base = server.url
-            info = httpx.get(f"{base}/v1/policies/{args.policy}", timeout=10).json()
+            reply = httpx.get(f"{base}/v1/policies/{args.policy}", timeout=10)
+            if reply.status_code != 200:
+                print(f"policy {args.policy!r}: {reply.json()['detail']}", file=sys.stderr)
+                return 2
+            info = reply.json()
+            if info["observation"]["kind"] != "position":
+                print(
+                    f"policy {args.policy!r} observes windows; the benchmark sends [row, col] "
+                    "positions: pick a position policy (trap, shortcut)",
+                    file=sys.stderr,
+                )
+                return 2
             rows, cols = info["world_info"]["rows"], info["world_info"]["cols"]
             free = [
                 (r, c)

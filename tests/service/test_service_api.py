@@ -5,21 +5,17 @@ from __future__ import annotations
 import json
 import re
 import time
-import warnings
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
+from fastapi.testclient import TestClient
 from pydantic import SecretStr
 
 from hula_service.service.app import create_app
 from hula_service.service.registry import Registry, load_registry
 from hula_service.service.settings import Settings
-
-with warnings.catch_warnings():  # starlette's notice about httpx2 at import
-    warnings.simplefilter("ignore", DeprecationWarning)
-    from fastapi.testclient import TestClient
 
 PROBLEM = "application/problem+json"
 Make = Callable[..., TestClient]

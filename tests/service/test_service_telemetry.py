@@ -28,9 +28,8 @@ trace.set_tracer_provider(provider)
 
 from hula_service.service.app import create_app
 from hula_service.service.settings import Settings
-with warnings.catch_warnings():
-    warnings.simplefilter("ignore", DeprecationWarning)
-    from fastapi.testclient import TestClient
+warnings.filterwarnings("ignore", message="Using `httpx` with `starlette.testclient`")
+from fastapi.testclient import TestClient
 
 settings = Settings(data_dir=sys.argv[1], opentelemetry=sys.argv[2] == "on")
 with TestClient(create_app(settings)) as client:

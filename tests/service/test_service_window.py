@@ -6,12 +6,12 @@ window alone, which is all the service relies on.
 
 from __future__ import annotations
 
-import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from fastapi.testclient import TestClient
 from numpy.typing import NDArray
 
 from hula_envs.world import load_world
@@ -21,10 +21,6 @@ from hula_service.service.calibration import calibrate
 from hula_service.service.decisions import Decider
 from hula_service.service.registry import Registry, ServedPolicy
 from hula_service.service.settings import Settings
-
-with warnings.catch_warnings():
-    warnings.simplefilter("ignore", DeprecationWarning)
-    from fastapi.testclient import TestClient
 
 
 class WindowPolicy(Policy):
