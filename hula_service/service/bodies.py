@@ -1,7 +1,7 @@
 """JSON request bodies, parsed and validated by pydantic-core in one go.
 
 FastAPI would read a body with ``json.loads``, parse its Content-Type with ``email.message`` and
-validate the Python objects through its parameter machinery: about 30 µs a request here, more
+validate the Python objects through its parameter machinery: about 35 µs a request here, more
 than a decision takes. ``model_validate_json`` makes the same checks in a few µs. This is
 FastAPI's documented pattern for bodies it does not read itself: a route takes the ``Request``,
 declares its body with ``openapi_extra=json_body(Model)`` (so the OpenAPI schema is the same),
@@ -25,18 +25,11 @@ REF_TEMPLATE = "#/components/schemas/{model}"
 _documented: dict[str, type[BaseModel]] = {}
 
 
-def json_body(model: type[BaseModel], *, description: str | None = None) -> dict[str, Any]:
+def json_body(model: type[BaseModel]) -> dict[str, Any]:
     """A route's ``openapi_extra``: the request body is ``model`` as JSON, required."""
     _documented[model.__name__] = model
-    body: dict[str, Any] = {
-        "required": True,
-        "content": {
-            "application/json": {"schema": {"$ref": REF_TEMPLATE.format(model=model.__name__)}}
-        },
-    }
-    if description is not None:
-        body["description"] = description
-    return {"requestBody": body}
+    schema = {"$ref": REF_TEMPLATE.format(model=model.__name__)}
+    return {"requestBody": {"required": True, "content": {"application/json": {"schema": schema}}}}
 
 
 def body_schemas() -> dict[str, Any]:
