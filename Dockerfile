@@ -9,7 +9,9 @@
 #
 # torch comes from the CPU-only index (TORCH_INDEX_URL), unless a torch-VERSION+cpu wheel lies in
 # scripts/container/wheels/ (bind-mounted, so it never lands in a layer): scripts/container_check.sh
-# puts one there where that index cannot be reached. Needs BuildKit (RUN --mount) or buildah.
+# puts one there where that index cannot be reached. Everything else: the versions pinned in
+# constraints/image.txt (refresh it with `bash scripts/lock.sh`). Needs BuildKit (RUN --mount)
+# or buildah.
 
 FROM python:3.11-slim-bookworm
 
@@ -28,29 +30,28 @@ ENV PATH=/opt/venv/bin:$PATH \
     HULA_DATA_DIR=/data \
     HULA_PORT=8000
 
-# CPU torch first, so that nothing later pulls in a CUDA build.
+# CPU torch first (its own dependencies come next, pinned), so that nothing pulls in a CUDA build.
 RUN --mount=type=bind,source=scripts/container/wheels,target=/tmp/wheels \
     python3 -m venv /opt/venv \
     && if ls /tmp/wheels/torch-"${TORCH_VERSION}"+cpu-*.whl >/dev/null 2>&1; then \
-        pip install --no-cache-dir --find-links /tmp/wheels "torch==${TORCH_VERSION}+cpu"; \
+        pip install --no-cache-dir --no-deps --find-links /tmp/wheels "torch==${TORCH_VERSION}+cpu"; \
     else \
-        pip install --no-cache-dir --index-url "${TORCH_INDEX_URL}" "torch==${TORCH_VERSION}"; \
+        pip install --no-cache-dir --no-deps --index-url "${TORCH_INDEX_URL}" "torch==${TORCH_VERSION}"; \
     fi
 
-# The dependencies in a layer of their own, which stays cached while only the code changes.
-RUN --mount=type=bind,source=pyproject.toml,target=/tmp/pyproject.toml \
-    python -c "import tomllib; print(*tomllib.load(open('/tmp/pyproject.toml', 'rb'))['project']['dependencies'], sep='\n')" \
-        > /tmp/requirements.txt \
-    && pip install --no-cache-dir -r /tmp/requirements.txt \
-    && rm /tmp/requirements.txt
+# The dependencies, exactly the versions pinned in constraints/image.txt (bash scripts/lock.sh
+# makes it from pyproject.toml), in a layer of their own that stays cached while the code changes.
+RUN --mount=type=bind,source=constraints/image.txt,target=/tmp/image.txt \
+    pip install --no-cache-dir -r /tmp/image.txt
 
 # The package, with its bundled policies (hula_service/bundled, package data): the build stops
 # here if none were installed. (README.m[d]: copied if it is there; pyproject.toml names it.)
+# --no-deps: they are all in already, and pip check fails the build if the lock missed one.
 COPY pyproject.toml README.m[d] /tmp/src/
 COPY hula_service/ /tmp/src/hula_service/
 COPY envs/ /tmp/src/envs/
 COPY clients/ /tmp/src/clients/
-RUN pip install --no-cache-dir /tmp/src \
+RUN pip install --no-cache-dir --no-deps /tmp/src \
     && rm -rf /tmp/src \
     && pip check \
     && python -c "import importlib.resources as r, sys; sys.exit(not any((r.files('hula_service') / 'bundled').glob('*/policy.json')) and 'no bundled policies were installed')"

@@ -10,15 +10,19 @@ Measures, each for about ``--seconds`` seconds on one core:
   ``PassiveEnvChecker`` and ``TimeLimit`` wrappers it adds), random valid actions drawn
   beforehand: steps per second;
 * the same with :class:`hula_envs.expert_wrapper.ExpertCallWrapper` on top (no target);
-* the native vectorized env (``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")``):
-  steps x copies per second;
+* the native vectorized env (``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")``),
+  in its default ``NEXT_STEP`` autoreset mode and in ``SAME_STEP`` (the trainers'): steps x
+  copies per second;
 * the robot/expert AEC env ``hula_envs.hitl_gridworld_v0.env(world=..., budget=5)``: turns
-  (``env.step`` calls of either agent) per second.
+  (``env.step`` calls of either agent) per second;
+* building worlds: ``gymnasium.make(id)`` (median of 20 calls in one process, after one to warm
+  up) and a 256 x 256 map (``World(map_text=...)``, the largest allowed; median of 3).
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import sys
 import time
 from collections.abc import Callable
@@ -28,6 +32,7 @@ import gymnasium
 import numpy as np
 
 import hula_envs  # noqa: F401  (registers the ids)
+from hula_envs import World
 from hula_envs.expert_wrapper import ExpertCallWrapper
 
 GYM_IDS = {
@@ -35,7 +40,7 @@ GYM_IDS = {
     "shortcut": "hula/ShortcutWorld-v0",
     "partial": "hula/PartialWorld-v0",
 }
-TARGETS = {"gym": 100_000.0, "vector": 5_000_000.0, "aec": 20_000.0}
+TARGETS = {"gym": 100_000.0, "vector": 5_000_000.0, "aec": 20_000.0, "make_ms": 3.0, "big_s": 1.0}
 CHUNK = 10_000
 """Steps between clock reads."""
 
@@ -72,8 +77,15 @@ def bench_gym(env_id: str, seconds: float, seed: int, expert: bool = False) -> f
     return timed(seconds, chunk)
 
 
-def bench_vector(env_id: str, seconds: float, seed: int, num_envs: int) -> float:
-    env = gymnasium.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point")
+def bench_vector(
+    env_id: str, seconds: float, seed: int, num_envs: int, autoreset_mode: str = "NextStep"
+) -> float:
+    env = gymnasium.make_vec(
+        env_id,
+        num_envs=num_envs,
+        vectorization_mode="vector_entry_point",
+        autoreset_mode=autoreset_mode,
+    )
     env.reset(seed=seed)
     blocks = np.random.default_rng(seed).integers(0, 4, size=(32, num_envs), dtype=np.int64)
     step = env.step
@@ -84,6 +96,37 @@ def bench_vector(env_id: str, seconds: float, seed: int, num_envs: int) -> float
         return len(blocks) * num_envs
 
     return timed(seconds, chunk)
+
+
+def bench_make(env_id: str, calls: int = 20) -> float:
+    """Median milliseconds of ``gymnasium.make(env_id)``."""
+    gymnasium.make(env_id)
+    times = []
+    for _ in range(calls):
+        start = time.perf_counter()
+        gymnasium.make(env_id)
+        times.append(time.perf_counter() - start)
+    return statistics.median(times) * 1e3
+
+
+def big_map(seed: int, side: int = 256) -> str:
+    """A side x side map: 90% free, 7% obstacles, 3% traps, the goal in a corner."""
+    cells = np.random.default_rng(seed).choice(
+        np.array(list(".#T")), size=(side, side), p=[0.9, 0.07, 0.03]
+    )
+    cells[-1, -1], cells[0, 0] = "G", "S"
+    return "\n".join("".join(row) for row in cells) + "\n"
+
+
+def bench_big_world(seed: int, builds: int = 3) -> float:
+    """Median seconds to build a 256 x 256 world."""
+    text = big_map(seed)
+    times = []
+    for _ in range(builds):
+        start = time.perf_counter()
+        World(map_text=text)
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
 
 
 def bench_aec(world: str, seconds: float, seed: int) -> float | None:
@@ -128,6 +171,13 @@ def report(label: str, rate: float | None, unit: str, target: float | None) -> N
     print(line, flush=True)
 
 
+def report_time(label: str, value: float, unit: str, target: float) -> None:
+    """A duration, where lower is better: ``value`` against ``target`` (both in ``unit``)."""
+    verdict = "ok" if value < target else "ABOVE TARGET"
+    line = f"{label:<44} {value:>14.3f} {unit:<20} target <  {target:>12,.3f}  {verdict}"
+    print(line, flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=2.0, help="per measurement (2)")
@@ -153,18 +203,21 @@ def main(argv: list[str] | None = None) -> int:
         "steps/s",
         None,
     )
-    report(
-        f"make_vec(num_envs={args.num_envs})",
-        bench_vector(env_id, args.seconds, args.seed, args.num_envs),
-        "steps x copies/s",
-        TARGETS["vector"],
-    )
+    for mode in ("NextStep", "SameStep"):
+        report(
+            f"make_vec(num_envs={args.num_envs}, {mode})",
+            bench_vector(env_id, args.seconds, args.seed, args.num_envs, mode),
+            "steps x copies/s",
+            TARGETS["vector"],
+        )
     report(
         f"hitl_gridworld_v0.env(world={args.world!r}, budget=5)",
         bench_aec(args.world, args.seconds, args.seed),
         "turns/s",
         TARGETS["aec"],
     )
+    report_time(f"gymnasium.make({env_id!r}), median", bench_make(env_id), "ms", TARGETS["make_ms"])
+    report_time("World(256 x 256 map), median", bench_big_world(args.seed), "s", TARGETS["big_s"])
     return 0
 
 

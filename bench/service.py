@@ -1,14 +1,20 @@
 """HTTP throughput and latency of the service, measured by wrk against a real ``hula serve``.
 
-    python bench/service.py [--seconds 6] [--rounds 3] [--connections 16] [--workers 1]
+    python bench/service.py [--seconds 3] [--rounds 5] [--connections 16] [--workers 1]
 
 Starts its own server on 127.0.0.1 (fresh data directory), then runs wrk for each of: GET
 /healthz, one decide, a batch decide of 256 observations and session steps (a Lua script gives
 each request its own step index; the session has a huge budget and threshold 0, so every step
 takes the ask path and spends budget). Before each run it waits until the server has finished
-the previous one's requests. The endpoints take turns over ``--rounds`` runs and the
-medians are reported, so that other work on the machine weighs on all of them alike. Needs wrk:
-``apt-get install -y wrk``.
+the previous one's requests.
+
+So that it gives the same answer twice: with two or more cores, the server (all its workers)
+and wrk are pinned to different cores (``--no-pin`` to leave them be); the endpoints take
+turns over ``--rounds`` interleaved rounds (at least 5 by default), so that other work on the
+machine weighs on all of them alike; each figure is reported as the median over the rounds
+with its spread (min-max), and the load average is printed before and after. A spread above
+10% of the median is flagged: measure again on an idle machine. The last lines are a
+markdown table for README.md. Needs wrk: ``apt-get install -y wrk``.
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -71,6 +78,16 @@ TARGETS = {
 }
 
 
+NOISY = 0.10
+"""Spread (max - min) above this share of the median flags a figure as noisy."""
+LABELS = {
+    "healthz": "`GET /healthz`",
+    "decide": "`decide`, one observation",
+    "batch256": "`decide`, batch of 256",
+    "steps": "session `steps` (each one spends budget)",
+}
+
+
 @dataclass(frozen=True)
 class Result:
     name: str
@@ -78,6 +95,63 @@ class Result:
     p50_ms: float
     p99_ms: float
     failures: int
+
+
+@dataclass(frozen=True)
+class Spread:
+    """Median and range of one figure over the rounds."""
+
+    median: float
+    low: float
+    high: float
+
+    @classmethod
+    def of(cls, values: Sequence[float]) -> Spread:
+        if not values:
+            raise ValueError("no rounds to summarize")
+        return cls(statistics.median(values), min(values), max(values))
+
+    @property
+    def noisy(self) -> bool:
+        return self.median > 0 and (self.high - self.low) > NOISY * self.median
+
+    def show(self, fmt: str = ".0f") -> str:
+        """``median (min-max)``, with a ``*`` where the spread is above :data:`NOISY`."""
+        mark = "*" if self.noisy else ""
+        return f"{self.median:{fmt}} ({self.low:{fmt}}-{self.high:{fmt}}){mark}"
+
+
+def split_cores(available: Sequence[int], wrk_threads: int) -> tuple[set[int], set[int]] | None:
+    """Disjoint cores for (server, wrk): wrk gets ``wrk_threads`` of them, at most half; the
+    server the rest. ``None`` with fewer than two cores: nothing to separate."""
+    cores = sorted(available)
+    if len(cores) < 2:
+        return None
+    n_wrk = max(1, min(wrk_threads, len(cores) // 2))
+    return set(cores[:-n_wrk]), set(cores[-n_wrk:])
+
+
+def pinned(cpus: set[int] | None) -> Callable[[], None] | None:
+    """A ``preexec_fn`` that pins the child to ``cpus`` before it starts."""
+    if cpus is None:
+        return None
+    return lambda: os.sched_setaffinity(0, cpus)
+
+
+def load_average() -> str:
+    """The 1, 5 and 15 minute load averages."""
+    return "/".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def plural(n: int, word: str) -> str:
+    return f"{n} {word}{'' if n == 1 else 's'}"
+
+
+FIGURES: dict[str, tuple[str, Callable[[Result], float]]] = {
+    "req/s": (".0f", lambda r: r.rps),
+    "p50 ms": (".2f", lambda r: r.p50_ms),
+    "p99 ms": (".2f", lambda r: r.p99_ms),
+}
 
 
 def settle(url: str, *, quiet_ms: float = 5.0, limit_s: float = 10.0) -> None:
@@ -106,6 +180,7 @@ def run_wrk(
     connections: int,
     threads: int,
     tmp: Path,
+    cpus: set[int] | None,
 ) -> Result:
     settle(base)
     url = base + path
@@ -122,12 +197,18 @@ def run_wrk(
         str(lua),
         url,
     ]
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=seconds + 30, check=True)
+    out = subprocess.run(
+        cmd,
+        capture_output=True,
+        text=True,
+        timeout=seconds + 30,
+        check=True,
+        preexec_fn=pinned(cpus),
+    )
     lines = [ln for ln in out.stdout.splitlines() if ln.startswith("RESULT ")]
     if not lines:
         raise RuntimeError(f"wrk gave no result for {name}:\n{out.stdout}\n{out.stderr}")
-    line = lines[-1]
-    r = json.loads(line.removeprefix("RESULT "))
+    r = json.loads(lines[-1].removeprefix("RESULT "))
     return Result(
         name=name,
         rps=r["requests"] / (r["duration_us"] / 1e6),
@@ -137,40 +218,96 @@ def run_wrk(
     )
 
 
-def median_of(runs: list[Result]) -> Result:
-    return Result(
-        name=runs[0].name,
-        rps=statistics.median(r.rps for r in runs),
-        p50_ms=statistics.median(r.p50_ms for r in runs),
-        p99_ms=statistics.median(r.p99_ms for r in runs),
-        failures=sum(r.failures for r in runs),
-    )
+def _parsed(text: str, kind: Callable[[str], float]) -> float:
+    try:
+        value = kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
 
 
-def main() -> int:
+def positive_int(text: str) -> int:
+    return int(_parsed(text, int))
+
+
+def positive_float(text: str) -> float:
+    return _parsed(text, float)
+
+
+def markdown(
+    rounds: dict[str, list[Result]], *, workers: int, connections: int, threads: int, cores: str
+) -> list[str]:
+    """The README's table: medians over the rounds with their min-max spread."""
+    health = rounds["healthz"]
+    lines = [
+        f"`bench/service.py`: median (min-max) over {len(health)} interleaved rounds; "
+        f"{plural(workers, '`hula serve` worker')}, wrk with {plural(threads, 'thread')} and "
+        f"{connections} connections, the trap policy; {cores}. * spread above "
+        f"{NOISY:.0%} of the median.",
+        "",
+        "| endpoint | req/s | p50 ms | p99 ms |",
+        "|---|---:|---:|---:|",
+    ]
+    for name, runs in rounds.items():
+        rps = Spread.of([r.rps for r in runs]).show()
+        if name in ("decide", "steps"):  # each round against the same round's healthz
+            ratio = Spread.of([r.rps / h.rps for r, h in zip(runs, health, strict=True)])
+            rps += f"; {ratio.show('.2f')} of healthz"
+        elif name == "batch256":
+            decisions = Spread.of([r.rps * 256 / 1000 for r in runs])
+            rps += f"; {decisions.show()}k decisions/s"
+        p50 = Spread.of([r.p50_ms for r in runs]).show(".1f")
+        p99 = Spread.of([r.p99_ms for r in runs]).show(".1f")
+        lines.append(f"| {LABELS.get(name, name)} | {rps} | {p50} | {p99} |")
+    return lines
+
+
+def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=6.0, help="wrk time per endpoint")
-    parser.add_argument("--rounds", type=int, default=3, help="interleaved runs per endpoint")
-    parser.add_argument("--connections", type=int, default=16)
-    parser.add_argument("--threads", type=int, default=1, help="wrk threads")
-    parser.add_argument("--workers", type=int, default=1, help="uvicorn workers")
+    parser.add_argument(
+        "--seconds", type=positive_float, default=3.0, help="wrk time per endpoint and round"
+    )
+    parser.add_argument(
+        "--rounds", type=positive_int, default=5, help="interleaved rounds (default 5)"
+    )
+    parser.add_argument("--connections", type=positive_int, default=16)
+    parser.add_argument("--threads", type=positive_int, default=1, help="wrk threads")
+    parser.add_argument("--workers", type=positive_int, default=1, help="uvicorn workers")
     parser.add_argument("--policy", default="trap")
+    parser.add_argument(
+        "--no-pin", action="store_true", help="do not pin the server and wrk to separate cores"
+    )
     parser.add_argument(
         "--data-dir",
         type=Path,
         help="session database directory (default: a fresh temporary one; e.g. under /dev/shm "
         "to leave the disk out of the figures)",
     )
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     if shutil.which("wrk") is None:
         print("bench/service.py needs wrk: apt-get install -y wrk", file=sys.stderr)
         return 2
+    try:
+        available = sorted(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux: no pinning
+        available = []
+    split = None if args.no_pin else split_cores(available, args.threads)
+    server_cpus, wrk_cpus = split if split is not None else (None, None)
+    if split is None:
+        cores = f"not pinned ({len(available) or os.cpu_count()} cores shared with wrk)"
+    else:
+        cores = (
+            f"server on core(s) {','.join(map(str, sorted(server_cpus or ())))}, wrk on "
+            f"{','.join(map(str, sorted(wrk_cpus or ())))}"
+        )
     with (
         tempfile.TemporaryDirectory(prefix="hula-bench-") as tmp_name,
         tempfile.TemporaryDirectory(prefix="hula-bench-data-", dir=args.data_dir) as data,
     ):
         tmp = Path(tmp_name)
-        with LiveServer(data_dir=Path(data), workers=args.workers) as server:
+        with LiveServer(data_dir=Path(data), workers=args.workers, cpus=server_cpus) as server:
             base = server.url
             reply = httpx.get(f"{base}/v1/policies/{args.policy}", timeout=10)
             if reply.status_code != 200:
@@ -206,27 +343,53 @@ def main() -> int:
                 ("batch256", decide, POST.format(body=json.dumps({"observations": batch}))),
                 ("steps", steps, STEPS.format(cells=cells, nthreads=args.threads, path=steps)),
             ]
-            load = os.getloadavg()[0]
             print(
-                f"hula serve, {args.workers} worker(s), policy {args.policy} ({rows}x{cols}); "
-                f"wrk {args.threads} thread(s), {args.connections} connections, "
-                f"{args.seconds:g} s per endpoint in {args.rounds} interleaved rounds; "
-                f"{os.cpu_count()} CPUs, load average {load:.2f} at the start"
+                f"hula serve, {plural(args.workers, 'worker')}, policy {args.policy} "
+                f"({rows}x{cols}); wrk {plural(args.threads, 'thread')}, "
+                f"{args.connections} connections, "
+                f"{args.seconds:g} s per endpoint and round, {args.rounds} interleaved rounds; "
+                f"{cores}"
             )
-            kw = {"connections": args.connections, "threads": args.threads, "tmp": tmp}
+            before = load_average()
+            print(f"load average (1/5/15 min) before: {before}")
+            kw = {
+                "connections": args.connections,
+                "threads": args.threads,
+                "tmp": tmp,
+                "cpus": wrk_cpus,
+            }
             for name, path, script in plans:
                 run_wrk(name, base, path, script, seconds=1, **kw)  # warm up
             rounds: dict[str, list[Result]] = {name: [] for name, _, _ in plans}
             for _ in range(args.rounds):  # interleaved, so a busy moment hits every endpoint
                 for name, path, script in plans:
-                    seconds = args.seconds / args.rounds
-                    rounds[name].append(run_wrk(name, base, path, script, seconds=seconds, **kw))
-            results = {name: median_of(runs) for name, runs in rounds.items()}
+                    rounds[name].append(
+                        run_wrk(name, base, path, script, seconds=args.seconds, **kw)
+                    )
             final = httpx.get(f"{base}/v1/sessions/{session['id']}", timeout=10).json()
-    print(f"load average {os.getloadavg()[0]:.2f} at the end; medians over the rounds:")
-    print(f"{'endpoint':<10} {'req/s':>9} {'p50 ms':>8} {'p99 ms':>8} {'failed':>7}")
-    for r in results.values():
-        print(f"{r.name:<10} {r.rps:>9.0f} {r.p50_ms:>8.2f} {r.p99_ms:>8.2f} {r.failures:>7}")
+    after = load_average()
+    print(f"load average (1/5/15 min) after:  {after}")
+    print(f"median (min-max) over {args.rounds} rounds (* spread above {NOISY:.0%}):")
+    print(f"{'endpoint':<10} " + " ".join(f"{f:>22}" for f in FIGURES) + f" {'failed':>7}")
+    noisy: list[str] = []
+    for name, runs in rounds.items():
+        shown = []
+        for figure, (fmt, get) in FIGURES.items():
+            spread = Spread.of([get(r) for r in runs])
+            shown.append(f"{spread.show(fmt):>22}")
+            if spread.noisy:
+                noisy.append(f"{name} {figure}")
+        print(f"{name:<10} " + " ".join(shown) + f" {sum(r.failures for r in runs):>7}")
+    results = {
+        name: Result(
+            name=name,
+            rps=statistics.median(r.rps for r in runs),
+            p50_ms=statistics.median(r.p50_ms for r in runs),
+            p99_ms=statistics.median(r.p99_ms for r in runs),
+            failures=sum(r.failures for r in runs),
+        )
+        for name, runs in rounds.items()
+    }
     health = results["healthz"].rps
     checks = [
         ("decide >= 70% of healthz req/s", results["decide"].rps / health, TARGETS["decide_ratio"]),
@@ -254,6 +417,23 @@ def main() -> int:
     if failures:
         print(f"FAIL  {failures} requests failed or were not 2xx")
         ok = False
+    if noisy:
+        print(
+            f"NOTE  spread above {NOISY:.0%} of the median: {', '.join(noisy)}; the machine may "
+            f"not have been quiet (load average {before} before, {after} after): measure again"
+        )
+    print()
+    print(
+        "\n".join(
+            markdown(
+                rounds,
+                workers=args.workers,
+                connections=args.connections,
+                threads=args.threads,
+                cores=cores + f"; load average (1/5/15 min) {before} before, {after} after",
+            )
+        )
+    )
     return 0 if ok else 1
 
 

@@ -9,6 +9,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from hula_envs.maps import BUILTIN_WORLDS
@@ -29,6 +30,29 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
 
 
+RENAMED = {"--calls": "--top-states"}
+"""Deprecated option names and the names that replace them."""
+
+
+class _Deprecated(argparse.Action):
+    """An old option name: works as its replacement, with a warning on stderr."""
+
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: Any,
+        option_string: str | None = None,
+    ) -> None:
+        new = RENAMED.get(option_string or "", "another option")
+        print(
+            f"{parser.prog}: warning: {option_string} is deprecated and will be removed: "
+            f"use {new} (the same number of highest-variance states to call in)",
+            file=sys.stderr,
+        )
+        setattr(namespace, self.dest, values)
+
+
 # --- commands ------------------------------------------------------------------------------
 
 
@@ -44,8 +68,23 @@ def cmd_worlds(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_out(out: str, *, force: bool) -> None:
+    """Refuse, before any training, to overwrite a policy (unless ``--force``) or a file."""
+    from hula_service.policy import POLICY_FILE, WEIGHTS_FILE
+
+    path = Path(out)
+    if path.exists() and not path.is_dir():
+        raise CLIError(f"--out {out} is a file; the artifact is a directory")
+    if not force and any((path / name).exists() for name in (POLICY_FILE, WEIGHTS_FILE)):
+        raise CLIError(
+            f"--out {out} already holds a policy: pass --force to overwrite it, or choose "
+            "another directory"
+        )
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     world = load_world(args.world)
+    _check_out(args.out, force=args.force)
     overrides: dict[str, Any] = {"world": args.world, "algo": args.algo, "seed": args.seed}
     if world.observation == "window":
         return _train_dqn(args, overrides)
@@ -108,7 +147,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from hula_service.deployment import policy_rule
 
     policy = _load(args.policy)
-    rule = policy_rule(policy, threshold=args.threshold, calls=args.calls)
+    rule = policy_rule(policy, threshold=args.threshold, calls=args.top_states)
     horizon = args.horizon or default_horizon(policy.world)
     result: dict[str, Any] = {
         "policy": args.policy,
@@ -222,6 +261,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=positive_int, help="training episodes")
     p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--out", required=True, help="artifact directory to write")
+    p.add_argument("--force", action="store_true", help="overwrite a policy already in --out")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)
 
@@ -229,10 +269,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("policy", help="artifact directory")
     rule = p.add_mutually_exclusive_group()
     rule.add_argument(
-        "--calls",
+        "--top-states",
         type=non_negative_int,
         metavar="N",
         help="call the expert in the N states of highest estimated variance",
+    )
+    rule.add_argument(
+        "--calls",
+        dest="top_states",
+        type=non_negative_int,
+        metavar="N",
+        action=_Deprecated,
+        help=argparse.SUPPRESS,  # the old name of --top-states, which read like a call count
     )
     rule.add_argument(
         "--threshold",
@@ -264,10 +312,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_demo)
 
     from hula_service.reproduce.cli import add_parser as add_reproduce_parser
-    from hula_service.service.cli import add_serve_parser
+    from hula_service.service.cli import add_keys_parser, add_serve_parser
 
     add_reproduce_parser(sub)
     add_serve_parser(sub)
+    add_keys_parser(sub)
     return parser
 
 

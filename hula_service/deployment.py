@@ -66,7 +66,7 @@ def policy_rule(
     if policy.algo == "penalty":
         if threshold is not None or calls is not None:
             raise ValueError(
-                "a penalty policy decides its own calls: --threshold/--calls apply to HULA"
+                "a penalty policy decides its own calls: --threshold/--top-states apply to HULA"
             )
         return penalty_rule(policy)
     return hula_rule(policy, threshold=threshold, calls=calls)

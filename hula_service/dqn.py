@@ -24,6 +24,7 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
+from gymnasium.vector import AutoresetMode
 from numpy.typing import NDArray
 from torch import nn
 
@@ -198,7 +199,12 @@ def train(config: DQNConfig, *, progress: bool = True) -> DQNPolicy:
     world = make_world(config)
     n_actions = 5 if config.algo == "penalty" else 4
     env: GridWorldVectorEnv | ExpertCallVectorEnv
-    kwargs: dict[str, Any] = {"world": world, "max_episode_steps": config.max_episode_steps}
+    # Same-step autoreset: an ended episode's last observation comes in infos["final_obs"].
+    kwargs: dict[str, Any] = {
+        "world": world,
+        "max_episode_steps": config.max_episode_steps,
+        "autoreset_mode": AutoresetMode.SAME_STEP,
+    }
     if config.algo == "penalty":
         env = ExpertCallVectorEnv(config.num_envs, call_cost=config.call_cost, **kwargs)
     else:
@@ -241,9 +247,10 @@ def train(config: DQNConfig, *, progress: bool = True) -> DQNPolicy:
                 actions[explore] = rng.integers(0, n_actions, size=len(explore))
                 nxt, reward, terminated, truncated, infos = env.step(actions)
                 ended = terminated | truncated
-                final = np.where(
-                    ended.reshape((-1,) + (1,) * (nxt.ndim - 1)), infos.get("final_obs", nxt), nxt
-                )
+                final = nxt
+                if "final_obs" in infos:  # the ended copies' last observations, before reset
+                    final = nxt.copy()
+                    final[ended] = np.stack(infos["final_obs"][ended])
                 returns += reward
                 for i in range(config.num_envs):
                     path = paths[i]

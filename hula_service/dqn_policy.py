@@ -16,7 +16,7 @@ from torch import nn
 
 from hula_envs.cells import OUTSIDE_CODE, WINDOW_CODES
 from hula_envs.world import World
-from hula_service.policy import Policy, PolicyError
+from hula_service.policy import MAX_PARAMETERS, Policy, PolicyError
 
 WINDOW_VALUES = np.array(sorted({OUTSIDE_CODE, *WINDOW_CODES.values()}), dtype=np.float64)
 _CODE_MIN = int(WINDOW_VALUES.min())
@@ -121,6 +121,88 @@ def _forward(layers: Layers, x: NDArray[np.float32]) -> NDArray[np.float32]:
     return x
 
 
+MAX_LAYERS = 16
+"""Most hidden layers of a served network."""
+
+_REQUIRED: dict[str, type] = {
+    "obs_size": int,
+    "hidden": list,
+    "n_actions": int,
+    "shared_trunk": bool,
+    "return_scale": float,
+}
+
+
+def check_architecture(arch: Any, *, world: World, algo: str) -> dict[str, Any]:
+    """``policy.json``'s ``network``, checked against the world and the size caps.
+
+    Nothing is allocated: the sizes are checked as numbers before any weight is read.
+    """
+    if not isinstance(arch, dict):
+        raise PolicyError("a DQN policy needs a 'network' object")
+    for key, kind in _REQUIRED.items():
+        value = arch.get(key)
+        ok = isinstance(value, kind) or (kind is float and isinstance(value, int))
+        if not ok or (isinstance(value, bool) and kind is not bool):
+            raise PolicyError(f"network.{key} must be a {kind.__name__}, got {value!r}")
+    hidden = arch["hidden"]
+    if not all(isinstance(h, int) and not isinstance(h, bool) and h > 0 for h in hidden):
+        raise PolicyError("network.hidden must list positive layer widths")
+    if len(hidden) > MAX_LAYERS:
+        raise PolicyError(f"network.hidden has {len(hidden)} layers, at most {MAX_LAYERS}")
+    if arch.get("activation", "relu") != "relu":
+        raise PolicyError(f"unsupported activation {arch.get('activation')!r}")
+    if not (math.isfinite(arch["return_scale"]) and arch["return_scale"] > 0):
+        raise PolicyError("network.return_scale must be a positive number")
+    if world.observation != "window":
+        raise PolicyError("a DQN policy needs a world with window observations")
+    n_actions = 5 if algo == "penalty" else 4
+    if arch["n_actions"] != n_actions:
+        raise PolicyError(
+            f"network.n_actions must be {n_actions} for {algo}, got {arch['n_actions']}"
+        )
+    obs_size = math.prod(world.observation_shape)
+    if arch["obs_size"] != obs_size:
+        raise PolicyError(
+            f"network.obs_size {arch['obs_size']} does not match the world's "
+            f"{world.window}x{world.window} window ({obs_size})"
+        )
+    parameters = sum(math.prod(s) for s in tensor_shapes(arch).values())
+    if parameters > MAX_PARAMETERS:
+        raise PolicyError(
+            f"network.hidden {hidden} makes {parameters} parameters, more than the "
+            f"{MAX_PARAMETERS} supported"
+        )
+    return arch
+
+
+def tensor_shapes(arch: dict[str, Any]) -> dict[str, tuple[int, ...]]:
+    """The names and shapes of :class:`Network`'s ``state_dict`` for an architecture.
+
+    Computed from the sizes alone (no torch): ``nn.Linear(i, o)`` holds ``weight (o, i)`` and
+    ``bias (o,)``, and :func:`_mlp` puts a ReLU between linear layers (indices 0, 2, 4, ...).
+    """
+
+    def linear(prefix: str, i: int, o: int) -> dict[str, tuple[int, ...]]:
+        return {f"{prefix}weight": (o, i), f"{prefix}bias": (o,)}
+
+    def mlp(prefix: str, sizes: list[int]) -> dict[str, tuple[int, ...]]:
+        out: dict[str, tuple[int, ...]] = {}
+        for k in range(len(sizes) - 1):
+            out |= linear(f"{prefix}{2 * k}.", sizes[k], sizes[k + 1])
+        return out
+
+    sizes = [int(arch["obs_size"]), *(int(h) for h in arch["hidden"])]
+    n = int(arch["n_actions"])
+    if arch["shared_trunk"]:
+        return {
+            **mlp("trunk.0.", sizes),
+            **linear("q_head.", sizes[-1], n),
+            **linear("m_head.", sizes[-1], n),
+        }
+    return {**mlp("q_net.", [*sizes, n]), **mlp("m_net.", [*sizes, n])}
+
+
 class DQNPolicy(Policy):
     """A DQN HULA or penalty policy over window observations."""
 
@@ -147,19 +229,17 @@ class DQNPolicy(Policy):
 
     def _check_shapes(self) -> None:
         arch = self.architecture
-        expected = Network(
-            arch["obs_size"], arch["hidden"], arch["n_actions"], shared_trunk=arch["shared_trunk"]
-        ).state_dict()
+        expected = tensor_shapes(arch)
         if set(expected) != set(self._tensors):
             raise PolicyError(
                 f"weights do not match the architecture: expected tensors {sorted(expected)}, "
                 f"got {sorted(self._tensors)}"
             )
-        for name, ref in expected.items():
-            if tuple(ref.shape) != self._tensors[name].shape:
+        for name, shape in expected.items():
+            if shape != self._tensors[name].shape:
                 raise PolicyError(
                     f"tensor {name!r} has shape {list(self._tensors[name].shape)}, "
-                    f"expected {list(ref.shape)}"
+                    f"expected {list(shape)}"
                 )
         if arch["n_actions"] != self.n_actions:
             raise PolicyError(
@@ -197,33 +277,6 @@ class DQNPolicy(Policy):
             tensors=tensors,
             architecture=architecture,
         )
-
-    @classmethod
-    def from_artifact(
-        cls, meta: dict[str, Any], tensors: dict[str, NDArray[Any]], **common: Any
-    ) -> DQNPolicy:
-        arch = meta.get("network")
-        if not isinstance(arch, dict):
-            raise PolicyError("policy.json of a DQN policy needs a 'network' object")
-        required = {
-            "obs_size": int,
-            "hidden": list,
-            "n_actions": int,
-            "shared_trunk": bool,
-            "return_scale": float,
-        }
-        for key, kind in required.items():
-            value = arch.get(key)
-            ok = isinstance(value, kind) or (kind is float and isinstance(value, int))
-            if not ok or (isinstance(value, bool) and kind is not bool):
-                raise PolicyError(f"network.{key} must be a {kind.__name__}, got {value!r}")
-        if not all(isinstance(h, int) and h > 0 for h in arch["hidden"]):
-            raise PolicyError("network.hidden must list positive layer widths")
-        if arch.get("activation", "relu") != "relu":
-            raise PolicyError(f"unsupported activation {arch.get('activation')!r}")
-        if not (math.isfinite(arch["return_scale"]) and arch["return_scale"] > 0):
-            raise PolicyError("network.return_scale must be a positive number")
-        return cls(tensors=tensors, architecture=arch, **common)
 
     def _check_values(self, batch: NDArray[Any]) -> None:
         # Codes are small integers: index a table of the valid ones.

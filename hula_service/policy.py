@@ -6,17 +6,23 @@ No pickle anywhere: weights are plain tensors in safetensors, everything else is
 
 from __future__ import annotations
 
+import hashlib
 import json
+import math
 import os
+import stat
 import tempfile
 from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from safetensors import SafetensorError
-from safetensors.numpy import load_file, save_file
+from safetensors import SafetensorError, safe_open
+from safetensors.numpy import load as load_weights
+from safetensors.numpy import save_file
 
 from hula_envs.cells import ACTION_NAMES
 from hula_envs.world import World
@@ -240,81 +246,282 @@ class TabularPolicy(Policy):
         return {**super().metadata(), "variance": self.variance_kind}
 
 
-def _read_json(path: Path) -> dict[str, Any]:
+# --- reading artifacts -----------------------------------------------------------------------
+
+MAX_POLICY_JSON_BYTES = 1 << 20
+"""Largest ``policy.json`` read (1 MiB; a trained policy's is a few kB)."""
+MAX_WEIGHTS_HEADER_BYTES = 1 << 20
+"""Room for the safetensors header on top of the declared tensors' bytes."""
+MAX_PARAMETERS = 1 << 22
+"""Most numbers in a policy's weights (a DQN's Q and M together; the bundled one has 13k)."""
+MAX_WEIGHTS_BYTES = 8 + MAX_WEIGHTS_HEADER_BYTES + 8 * MAX_PARAMETERS
+"""The largest weights file of any servable artifact (float64 weights)."""
+MAX_WINDOW = 31
+"""Widest window observation served (window worlds are trained with 5)."""
+MAX_OBSERVATION_TABLE = 1 << 22
+"""Most numbers in a world's table of every state's observation (cells x observation size)."""
+FLOAT_DTYPES = ("F16", "F32", "F64")
+"""The safetensors dtypes a weight may have."""
+
+
+class UnreadableFile(PolicyError):
+    """A file of an artifact cannot be opened, or is not a regular file."""
+
+    def __init__(self, path: Path, reason: str, message: str | None = None) -> None:
+        super().__init__(message or f"{path} {reason}")
+        self.path = path
+        self.reason = reason
+
+
+class MissingFile(UnreadableFile):
+    """A file of an artifact does not exist (a dangling symlink included)."""
+
+
+def _kind(mode: int) -> str:
+    for test, name in (
+        (stat.S_ISDIR, "a directory"),
+        (stat.S_ISFIFO, "a FIFO"),
+        (stat.S_ISCHR, "a character device"),
+        (stat.S_ISBLK, "a block device"),
+        (stat.S_ISSOCK, "a socket"),
+    ):
+        if test(mode):
+            return name
+    return "a special file"
+
+
+def read_regular_file(path: Path, *, max_bytes: int) -> bytes:
+    """The bytes of a regular file of at most ``max_bytes``; :class:`PolicyError` otherwise.
+
+    Opened without blocking (a FIFO cannot hang the caller) and checked with ``fstat`` before
+    anything is read: a FIFO, a device (a symlink to ``/dev/zero``), a socket or a directory is
+    refused, and so is a file over the limit. Every refusal names the file.
+    """
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        fd = os.open(path, flags)
     except FileNotFoundError:
-        raise PolicyError(f"{path.parent} is not a policy: {path.name} is missing") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise PolicyError(f"cannot read {path}: {exc}") from exc
+        reason = "is a symlink to a missing file" if path.is_symlink() else "is missing"
+        raise MissingFile(path, reason) from None
+    except OSError as exc:
+        raise UnreadableFile(path, f"cannot be opened: {exc.strerror or exc}") from None
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise UnreadableFile(path, f"is {_kind(info.st_mode)}, not a regular file")
+        if info.st_size > max_bytes:
+            raise PolicyError(f"{path} is {info.st_size} bytes, more than the {max_bytes} allowed")
+        chunks: list[bytes] = []
+        size = 0
+        while True:
+            chunk = os.read(fd, min(1 << 20, max_bytes + 1 - size))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+            if size > max_bytes:
+                raise PolicyError(f"{path}: grew past the {max_bytes} bytes allowed while read")
+        return b"".join(chunks)
+    except OSError as exc:
+        raise PolicyError(f"cannot read {path}: {exc.strerror or exc}") from None
+    finally:
+        os.close(fd)
+
+
+def _parse_json(path: Path, raw: bytes) -> dict[str, Any]:
+    try:
+        data = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise PolicyError(f"cannot read {path}: {exc}") from None
     if not isinstance(data, dict):
         raise PolicyError(f"{path} must hold a JSON object")
     return data
 
 
-def _read_weights(path: Path) -> dict[str, NDArray[Any]]:
-    if not path.is_file():
-        raise PolicyError(f"{path.parent} is not a policy: {path.name} is missing")
+def _map_cells(map_text: str) -> int:
+    """An upper bound of a map's cells, from its text (before the world is built)."""
+    rows = [line.rstrip("\r \t") for line in map_text.split("\n")]
+    while rows and not rows[0]:
+        rows.pop(0)
+    while rows and not rows[-1]:
+        rows.pop()
+    return len(rows) * max((len(r) for r in rows), default=0)
+
+
+def _check_world_size(spec: Any) -> None:
+    """Refuse a window or map whose observation table is too large, before it is built."""
+    if not isinstance(spec, dict):
+        raise PolicyError("the world spec must be a JSON object")
+    observation, window = spec.get("observation", "position"), spec.get("window", 5)
+    size = 2
+    if observation == "window" and isinstance(window, int) and not isinstance(window, bool):
+        if window > MAX_WINDOW:
+            raise PolicyError(f"world.window {window} is wider than the {MAX_WINDOW} supported")
+        size = window * window
+    text = spec.get("map_text")
+    if isinstance(text, str):
+        numbers = _map_cells(text) * size
+        if numbers > MAX_OBSERVATION_TABLE:
+            raise PolicyError(
+                f"the world's observations take {numbers} numbers (cells x observation size), "
+                f"more than the {MAX_OBSERVATION_TABLE} supported"
+            )
+
+
+def read_weights(path: Path, shapes: dict[str, tuple[int, ...]]) -> tuple[dict[str, Any], bytes]:
+    """The tensors of ``weights.safetensors``, exactly those named in ``shapes``, and its bytes.
+
+    The file's size is capped by the declared shapes, and the header's names, dtypes and
+    shapes are checked (``safe_open``) before any tensor is read. Errors name the file.
+    """
+    numbers = sum(math.prod(s) for s in shapes.values())
+    raw = read_regular_file(path, max_bytes=8 + MAX_WEIGHTS_HEADER_BYTES + 8 * numbers)
     try:
-        tensors = load_file(str(path))
+        with safe_open(str(path), framework="numpy") as f:
+            names = set(f.keys())
+            if names != set(shapes):
+                raise PolicyError(
+                    f"{path}: the weights do not match the architecture in {POLICY_FILE}: "
+                    f"expected tensors {sorted(shapes)}, got {sorted(names)}"
+                )
+            for name, want in shapes.items():
+                part = f.get_slice(name)
+                dtype, shape = part.get_dtype(), tuple(part.get_shape())
+                if dtype not in FLOAT_DTYPES:
+                    raise PolicyError(
+                        f"{path}: tensor {name!r} is {dtype}, expected one of {list(FLOAT_DTYPES)}"
+                    )
+                if shape != want:
+                    raise PolicyError(
+                        f"{path}: tensor {name!r} has shape {list(shape)}, expected {list(want)}"
+                    )
+        tensors = load_weights(raw)  # the bytes read (and digested), not the file again
+    except PolicyError:
+        raise
     except (SafetensorError, OSError, ValueError) as exc:
-        raise PolicyError(f"cannot read {path}: {exc}") from exc
-    for name, t in tensors.items():
-        if np.issubdtype(t.dtype, np.floating) and not np.isfinite(t).all():
-            raise PolicyError(f"{path.name}: tensor {name!r} contains NaN or infinite values")
-    return tensors
+        raise PolicyError(f"cannot read {path}: {exc}") from None
+    for name, want in shapes.items():
+        t = tensors.get(name)
+        if t is None or t.shape != want:  # the file changed since its header was checked
+            raise PolicyError(f"{path}: changed while it was read")
+        if not np.isfinite(t).all():
+            raise PolicyError(f"{path}: tensor {name!r} contains NaN or infinite values")
+    return tensors, raw
+
+
+def _tabular_shapes(world: World, algo: str, variance: str) -> dict[str, tuple[int, ...]]:
+    n_actions = 5 if algo == "penalty" else 4
+    shape = (world.n_states, n_actions)
+    return {"q": shape, "m" if variance == "moment" else "variance": shape}
+
+
+@dataclass(frozen=True)
+class Artifact:
+    """A loaded policy and the SHA-256 of its ``policy.json`` and weights, as read."""
+
+    policy: Policy
+    digest: str
+
+
+Builder = Callable[[dict[str, Any]], Policy]
+
+
+def load_artifact(path: str | Path) -> Artifact:
+    """Load and validate a policy directory, reading each file once.
+
+    Raises :class:`PolicyError` naming the file and the reason.
+    """
+    root = Path(path)
+    if not root.is_dir():
+        raise PolicyError(f"no policy directory at {root}")
+    meta_file, weights_file = root / POLICY_FILE, root / WEIGHTS_FILE
+    try:
+        raw_meta = read_regular_file(meta_file, max_bytes=MAX_POLICY_JSON_BYTES)
+    except MissingFile as exc:
+        msg = f"{root} is not a policy: {POLICY_FILE} {exc.reason}"
+        raise MissingFile(meta_file, exc.reason, msg) from None
+    meta = _parse_json(meta_file, raw_meta)
+    try:
+        shapes, build = _from_meta(meta)
+    except PolicyError as exc:
+        raise PolicyError(f"{meta_file}: {exc}") from None
+    if not os.path.lexists(weights_file):
+        msg = f"{root} is not a policy: {WEIGHTS_FILE} is missing"
+        raise MissingFile(weights_file, "is missing", msg)
+    tensors, raw_weights = read_weights(weights_file, shapes)
+    try:
+        policy = build(tensors)
+    except PolicyError as exc:
+        raise PolicyError(f"{root}: {exc}") from None
+    digest = hashlib.sha256(raw_meta + raw_weights).hexdigest()
+    return Artifact(policy, digest)
+
+
+def _from_meta(meta: dict[str, Any]) -> tuple[dict[str, tuple[int, ...]], Builder]:
+    """From ``policy.json``: the weights' names and shapes, and what builds the policy."""
+    version = meta.get("format_version")
+    if version != FORMAT_VERSION:
+        raise PolicyError(
+            f"format_version {version!r} is not supported (expected {FORMAT_VERSION})"
+        )
+    for key in ("kind", "algorithm", "world", "settings", "training"):
+        if key not in meta:
+            raise PolicyError(f"missing field {key!r}")
+    for key in ("settings", "training"):
+        if not isinstance(meta[key], dict):
+            raise PolicyError(f"{key!r} must be a JSON object")
+    algo = meta["algorithm"]
+    if algo not in ("hula", "penalty"):
+        raise PolicyError(f"unknown algorithm {algo!r}")
+    kind = meta["kind"]
+    if kind not in ("tabular", "dqn"):
+        raise PolicyError(f"unknown policy kind {kind!r}")
+    _check_world_size(meta["world"])
+    try:
+        world = World.from_spec(meta["world"])
+    except (ValueError, TypeError) as exc:
+        raise PolicyError(f"invalid world spec: {exc}") from None
+    obs_spec = meta.get("observation", {})
+    if not isinstance(obs_spec, dict):
+        raise PolicyError("'observation' must be a JSON object")
+    if obs_spec.get("shape") not in (None, list(world.observation_shape)):
+        raise PolicyError(
+            f"observation shape {obs_spec.get('shape')} does not match "
+            f"the world's {list(world.observation_shape)}"
+        )
+    names = [*ACTION_NAMES, "call"][: 5 if algo == "penalty" else 4]
+    if meta.get("actions", names) != names:
+        raise PolicyError(f"actions {meta.get('actions')!r} should be {names} for {algo}")
+    common = {"world": world, "algo": algo, "settings": meta["settings"], "stats": meta["training"]}
+    if kind == "tabular":
+        if world.observation != "position":
+            raise PolicyError("a tabular policy needs a world with position observations")
+        variance = meta.get("variance", "moment")
+        if variance not in ("moment", "direct"):
+            raise PolicyError(f"variance must be 'moment' or 'direct', got {variance!r}")
+        shapes = _tabular_shapes(world, algo, variance)
+        second = "m" if variance == "moment" else "variance"
+
+        def tabular(tensors: dict[str, Any]) -> Policy:
+            return TabularPolicy(
+                q=tensors["q"].astype(np.float64),
+                second=tensors[second].astype(np.float64),
+                variance_kind=variance,
+                **common,
+            )
+
+        return shapes, tabular
+    from hula_service.dqn_policy import DQNPolicy, check_architecture, tensor_shapes
+
+    arch = check_architecture(meta.get("network"), world=world, algo=algo)
+    shapes = tensor_shapes(arch)
+
+    def dqn(tensors: dict[str, Any]) -> Policy:
+        return DQNPolicy(tensors=tensors, architecture=arch, **common)
+
+    return shapes, dqn
 
 
 def load_policy(path: str | Path) -> Policy:
     """Load and validate a policy directory; raises :class:`PolicyError` with the reason."""
-    root = Path(path)
-    if not root.is_dir():
-        raise PolicyError(f"no policy directory at {root}")
-    meta = _read_json(root / POLICY_FILE)
-    version = meta.get("format_version")
-    if version != FORMAT_VERSION:
-        raise PolicyError(
-            f"{root / POLICY_FILE}: format_version {version!r} is not supported "
-            f"(expected {FORMAT_VERSION})"
-        )
-    for key in ("kind", "algorithm", "world", "settings", "training"):
-        if key not in meta:
-            raise PolicyError(f"{root / POLICY_FILE}: missing field {key!r}")
-    try:
-        world = World.from_spec(meta["world"])
-    except (ValueError, TypeError) as exc:
-        raise PolicyError(f"{root / POLICY_FILE}: invalid world spec: {exc}") from exc
-    algo = meta["algorithm"]
-    if algo not in ("hula", "penalty"):
-        raise PolicyError(f"{root / POLICY_FILE}: unknown algorithm {algo!r}")
-    obs_spec = meta.get("observation", {})
-    if isinstance(obs_spec, dict) and obs_spec.get("shape") not in (
-        None,
-        list(world.observation_shape),
-    ):
-        raise PolicyError(
-            f"{root / POLICY_FILE}: observation shape {obs_spec.get('shape')} does not match "
-            f"the world's {list(world.observation_shape)}"
-        )
-    tensors = _read_weights(root / WEIGHTS_FILE)
-    common = {"world": world, "algo": algo, "settings": meta["settings"], "stats": meta["training"]}
-    kind = meta["kind"]
-    if kind == "tabular":
-        variance_kind = meta.get("variance", "moment")
-        name = "m" if variance_kind == "moment" else "variance"
-        if set(tensors) != {"q", name}:
-            raise PolicyError(
-                f"{root / WEIGHTS_FILE}: expected tensors ['q', {name!r}], got {sorted(tensors)}"
-            )
-        return TabularPolicy(
-            q=tensors["q"].astype(np.float64),
-            second=tensors[name].astype(np.float64),
-            variance_kind=variance_kind,
-            **common,
-        )
-    if kind == "dqn":
-        from hula_service.dqn_policy import DQNPolicy
-
-        policy: Policy = DQNPolicy.from_artifact(meta, tensors, **common)
-        return policy
-    raise PolicyError(f"{root / POLICY_FILE}: unknown policy kind {kind!r}")
+    return load_artifact(path).policy

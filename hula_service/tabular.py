@@ -22,6 +22,7 @@ from dataclasses import asdict, dataclass
 from typing import Any, Literal
 
 import numpy as np
+from gymnasium.vector import AutoresetMode
 from numpy.typing import NDArray
 
 from hula_envs.vector import ExpertCallVectorEnv, GridWorldVectorEnv
@@ -115,10 +116,15 @@ def train(config: TabularConfig, *, progress: bool = True) -> TabularPolicy:
     world = make_world(config)
     n_actions = 5 if config.algo == "penalty" else 4
     env: GridWorldVectorEnv | ExpertCallVectorEnv
+    # Same-step autoreset: a copy that ends starts its next episode at once, and the ended
+    # episode's last state comes in infos["final_info"]["state"].
+    same_step = AutoresetMode.SAME_STEP
     if config.algo == "penalty":
-        env = ExpertCallVectorEnv(config.num_envs, world=world, call_cost=config.call_cost)
+        env = ExpertCallVectorEnv(
+            config.num_envs, world=world, call_cost=config.call_cost, autoreset_mode=same_step
+        )
     else:
-        env = GridWorldVectorEnv(config.num_envs, world=world)
+        env = GridWorldVectorEnv(config.num_envs, world=world, autoreset_mode=same_step)
     rng = np.random.default_rng(np.random.SeedSequence([config.seed, 1]))
     n_cells = world.n_states * n_actions
     q = np.zeros((world.n_states, n_actions))
@@ -140,9 +146,9 @@ def train(config: TabularConfig, *, progress: bool = True) -> TabularPolicy:
             actions[explore] = rng.integers(0, n_actions, size=len(explore))
             obs, reward, terminated, truncated, infos = env.step(actions)
             nxt_states = _state_index(obs, world.cols)
-            if infos:  # copies that ended were reset: bootstrap from where they ended
-                ended = infos["_final_obs"]
-                nxt_states[ended] = _state_index(infos["final_obs"][ended], world.cols)
+            if "final_info" in infos:  # copies that ended were reset: bootstrap from the end
+                ended = infos["_final_info"]
+                nxt_states[ended] = infos["final_info"]["state"][ended]
             nxt_cells = nxt_states * n_actions + greedy[nxt_states]
             live = ~terminated
             q_next = q_flat[nxt_cells] * live

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Set everything up, then serve the bundled policies on 127.0.0.1:8000 (arguments go to `hula serve`).
+# Serve the bundled policies on 127.0.0.1:8000 (arguments go to `hula serve`). The first start
+# sets .venv up (scripts/setup.sh); later ones only start, unless pyproject.toml has changed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh

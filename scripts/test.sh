@@ -1,9 +1,25 @@
 #!/usr/bin/env bash
-# Set everything up, then lint, type-check and run the whole test suite.
+# Lint, type-check and run the tests, setting .venv up first (once: see scripts/setup.sh).
+#
+#   bash scripts/test.sh            everything: what CI runs (about 3 minutes on 2 cores)
+#   bash scripts/test.sh --fast     the same without the tests marked slow (pytest -m "not slow"):
+#                                   the edit-test loop (about 1 minute)
+#
+# Other arguments go to pytest: bash scripts/test.sh --fast tests/envs -x -k seed
+# pytest's exit status is this script's; 5 (no tests collected) is a failure, said as such.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+PYTEST_ARGS=()
+for arg in "$@"; do
+  if [ "$arg" = --fast ]; then PYTEST_ARGS+=(-m "not slow"); else PYTEST_ARGS+=("$arg"); fi
+done
 bash scripts/setup.sh dev,ray
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
 .venv/bin/mypy
-.venv/bin/python -m pytest "$@"
+status=0
+.venv/bin/python -m pytest "${PYTEST_ARGS[@]}" || status=$?
+if [ "$status" = 5 ]; then
+  echo "scripts/test.sh: pytest collected no tests (exit status 5): check the arguments" >&2
+fi
+exit "$status"

@@ -5,6 +5,9 @@ shortest safe move from the true state), or a person at the terminal with ``--hu
 expert's move is reported to the service and made without slip; each episode's session ends
 with its outcome. A summary (mean return, calls and success) is printed at the end.
 
+A bad argument ends with one ``hula-robot: error: ...`` line on stderr and exit status 2, as in
+``hula``; a run that fails on the way (no server, an error answer) exits with status 1.
+
 The environments come from the ``hula`` distribution's ``hula_envs`` package, imported when
 the program runs; the client modules themselves import nothing from it.
 """
@@ -13,17 +16,58 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NoReturn
 
 from hula_client.client import HulaClient
-from hula_client.errors import HulaError
+from hula_client.errors import HulaError, NotFound
 
+PROG = "hula-robot"
 EXIT_FAILED, EXIT_USAGE = 1, 2
-KEYS = {"w": 0, "up": 0, "s": 1, "down": 1, "a": 2, "left": 2, "d": 3, "right": 3}
+KEYS = {
+    **{"w": 0, "up": 0, "s": 1, "down": 1, "a": 2, "left": 2, "d": 3, "right": 3},
+    **{"0": 0, "1": 1, "2": 2, "3": 3},
+}
+MOVES_HELP = "w/a/s/d, up/down/left/right or 0-3"
+
+
+class _Parser(argparse.ArgumentParser):
+    """Reports a bad argument in one line, as ``hula`` does (argparse would print the usage)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+def _whole(low: int) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
+        return value
+
+    return parse
+
+
+def _number(*, positive: bool = False) -> Callable[[str], float]:
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+        if positive and value <= 0:
+            raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+        return value
+
+    return parse
 
 
 @dataclass(frozen=True)
@@ -35,32 +79,53 @@ class Episode:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="hula-robot", description=__doc__.splitlines()[0])
+    p = _Parser(prog=PROG, description=__doc__.splitlines()[0])
     p.add_argument("--server", default="http://127.0.0.1:8000", help="the service's URL")
     p.add_argument("--world", default="trap", help="trap, shortcut, partial, or a map file")
-    p.add_argument("--episodes", type=int, default=20)
-    p.add_argument("--budget", type=int, default=3, help="expert calls per episode")
-    p.add_argument("--policy", help="the served policy to ask (default: the world's name)")
+    p.add_argument("--episodes", type=_whole(1), default=20, metavar="N")
+    p.add_argument(
+        "--budget", type=_whole(0), default=3, metavar="N", help="expert calls per episode"
+    )
+    p.add_argument(
+        "--policy",
+        help="the served policy to ask (default: the world's name; a map file needs it unless "
+        "a policy is served under the map file's name)",
+    )
     how = p.add_mutually_exclusive_group()
-    how.add_argument("--threshold", type=float, help="ask where the variance is at least this")
+    how.add_argument("--threshold", type=_number(), help="ask where the variance is at least this")
     how.add_argument(
-        "--target-calls", type=float, help="expected calls per episode (default: the budget)"
+        "--target-calls",
+        type=_number(),
+        metavar="N",
+        help="expected calls per episode (default: the budget)",
     )
     p.add_argument("--api-key", default=os.environ.get("HULA_API_KEY"), help="or HULA_API_KEY")
     p.add_argument("--human", action="store_true", help="you are the expert, at the terminal")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--timeout", type=float, default=10.0, help="seconds per request")
+    p.add_argument("--seed", type=_whole(0), default=0)
+    p.add_argument(
+        "--timeout", type=_number(positive=True), default=10.0, help="seconds per request"
+    )
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
 
+def refusal(answer: str, *, suggested: int) -> str | None:
+    """Why a person's answer is not a move, or ``None`` where it is one."""
+    if answer in KEYS or (not answer and suggested >= 0):
+        return None
+    if not answer:
+        return f"type a move: one of {MOVES_HELP} (there is no suggested move here)"
+    return f"{answer!r} is not a move: type one of {MOVES_HELP}"
+
+
 def _ask_person(world: Any, state: int, suggested: int) -> int:
     marks = {state: "R"}
     print(world.draw(marks), file=sys.stderr)
+    default = "" if suggested < 0 else ", Enter for the suggested one"
     while True:
         print(
-            "the robot asks for help: move [w/a/s/d, up/down/left/right]? ",
+            f"the robot asks for help: move [{MOVES_HELP}{default}]? ",
             end="",
             file=sys.stderr,
             flush=True,
@@ -69,10 +134,26 @@ def _ask_person(world: Any, state: int, suggested: int) -> int:
         if not line:
             raise EOFError("no answer from the terminal")
         answer = line.strip().lower()
-        if answer in KEYS:
-            return KEYS[answer]
-        if not answer and suggested >= 0:
-            return suggested
+        why = refusal(answer, suggested=suggested)
+        if why is not None:
+            print(why, file=sys.stderr)
+            continue
+        return KEYS[answer] if answer else suggested
+
+
+def _no_such_policy(client: HulaClient, server: str, policy: str, *, map_file: bool) -> str:
+    """The error for a policy the server lacks: what it looked for and what the server has."""
+    try:
+        served = ", ".join(sorted(p.name for p in client.list_policies())) or "none"
+    except HulaError:
+        served = "(could not list them)"
+    message = f"the server at {server} has no policy named {policy!r} (it serves: {served})"
+    if map_file:
+        message += (
+            "; a map file is not a policy name: say which served policy to ask with "
+            "--policy NAME (e.g. the directory name of the policy trained on that map)"
+        )
+    return message
 
 
 def run_episode(
@@ -115,9 +196,6 @@ def run_episode(
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    if args.episodes < 1 or args.budget < 0:
-        print("hula-robot: error: --episodes must be >= 1 and --budget >= 0", file=sys.stderr)
-        return EXIT_USAGE
     try:
         import gymnasium
         from tqdm import tqdm
@@ -126,19 +204,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         from hula_envs.maps import BUILTIN_WORLDS
     except ImportError as exc:
         print(
-            f"hula-robot: error: the robot needs the hula distribution's envs: {exc}",
-            file=sys.stderr,
+            f"{PROG}: error: the robot needs the hula distribution's envs: {exc}", file=sys.stderr
         )
         return EXIT_USAGE
     try:
         base = GridWorldEnv(args.world)
     except ValueError as exc:
-        print(f"hula-robot: error: {exc}", file=sys.stderr)
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     world = base.world
-    limit = BUILTIN_WORLDS[args.world].max_episode_steps if args.world in BUILTIN_WORLDS else 200
+    builtin = args.world in BUILTIN_WORLDS
+    limit = BUILTIN_WORLDS[args.world].max_episode_steps if builtin else 200
     env = gymnasium.wrappers.TimeLimit(base, max_episode_steps=limit)
-    policy = args.policy or args.world
+    # A map file's world is named after the file (its stem): the one guess there is.
+    policy = args.policy or (args.world if builtin else world.name)
+    guessed_for_map = args.policy is None and not builtin
 
     def builtin_expert(state: int, robot_move: int) -> int:
         move = int(world.expert_action[state])
@@ -150,10 +230,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     episodes: list[Episode] = []
     try:
         with HulaClient(base_url=args.server, api_key=args.api_key, timeout=args.timeout) as client:
-            info = client.get_policy(name=policy)
+            try:
+                info = client.get_policy(name=policy)
+            except NotFound:
+                message = _no_such_policy(client, args.server, policy, map_file=guessed_for_map)
+                print(f"{PROG}: error: {message}", file=sys.stderr)
+                return EXIT_USAGE if guessed_for_map else EXIT_FAILED
             if (info.world_info.rows, info.world_info.cols) != (world.rows, world.cols):
                 print(
-                    f"hula-robot: error: policy {policy!r} is for the {info.world} world "
+                    f"{PROG}: error: policy {policy!r} is for the {info.world} world "
                     f"({info.world_info.rows}x{info.world_info.cols}), not {args.world!r}",
                     file=sys.stderr,
                 )
@@ -189,10 +274,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                     calls=f"{sum(e.calls for e in episodes) / n:.2f}",
                 )
     except HulaError as exc:
-        print(f"hula-robot: error: {exc}", file=sys.stderr)
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
         return EXIT_FAILED
     except (EOFError, KeyboardInterrupt) as exc:
-        print(f"hula-robot: stopped: {exc or 'interrupted'}", file=sys.stderr)
+        print(f"{PROG}: stopped: {exc or 'interrupted'}", file=sys.stderr)
         return EXIT_FAILED
     n = len(episodes)
     summary = {

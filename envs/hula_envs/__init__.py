@@ -1,8 +1,10 @@
 """HULA's grid worlds: Gymnasium environments and a PettingZoo robot/expert AEC environment.
 
 ``import hula_envs`` registers ``hula/TrapWorld-v0``, ``hula/ShortcutWorld-v0``,
-``hula/PartialWorld-v0`` and ``hula/GridWorld-v0`` (``map_text=``) with Gymnasium, and
-``hula/hitl_gridworld-v0`` with PettingZoo's ``make("aec", ...)``.
+``hula/PartialWorld-v0`` and ``hula/GridWorld-v0`` (``map_text=``) with Gymnasium, and, where
+PettingZoo has a registry (PettingZoo 1.27 and later), ``hula/hitl_gridworld-v0`` with
+PettingZoo's ``make("aec", ...)`` and ``make("parallel", ...)``. With older PettingZoo, use
+``hula_envs.hitl_gridworld_v0.env()`` and ``parallel_env()`` directly.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ _GYM_IDS = {
     "hula/ShortcutWorld-v0": "shortcut",
     "hula/PartialWorld-v0": "partial",
 }
+_PZ_ID = "hula/hitl_gridworld-v0"
 
 
 def _register() -> None:
@@ -52,10 +55,13 @@ def _register() -> None:
             vector_entry_point="hula_envs.vector:GridWorldVectorEnv",
             max_episode_steps=200,
         )
-    if "hula/hitl_gridworld-v0" not in pettingzoo.aec_registry:
-        pettingzoo.register(
-            "aec", "hula/hitl_gridworld-v0", entry_point="hula_envs.hitl_gridworld_v0:env"
-        )
+    # PettingZoo's public registry (pettingzoo.register, aec_registry, parallel_registry) exists
+    # since PettingZoo 1.27; older versions have none to register with.
+    register = getattr(pettingzoo, "register", None)
+    for env_type, entry in (("aec", "env"), ("parallel", "parallel_env")):
+        registry = getattr(pettingzoo, f"{env_type}_registry", None)
+        if register is not None and registry is not None and _PZ_ID not in registry:
+            register(env_type, _PZ_ID, entry_point=f"hula_envs.hitl_gridworld_v0:{entry}")
 
 
 _register()
@@ -66,3 +72,8 @@ def __getattr__(name: str) -> Any:
     if name == "hitl_gridworld_v0":
         return importlib.import_module("hula_envs.hitl_gridworld_v0")
     raise AttributeError(f"module 'hula_envs' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    # Only the API: not the names this module imports for itself (annotations, importlib, Any).
+    return sorted([*__all__, "__version__"])

@@ -52,6 +52,14 @@ Each move's reward is the total the agent receives (defaults of :class:`hula_env
 - Truncation (by the ``TimeLimit`` wrapper that ``gymnasium.make`` adds): after 200 steps in the
   trap, shortcut and custom worlds, 25 in the partial world.
 
+## Randomness
+Everything random is drawn from ``self.np_random``, one uniform ``u`` at a time, as FrozenLake
+draws: ``reset`` takes start cell ``start_states[floor(u * n)]`` (``World.sample_start``) and
+each ``step`` the move actually made, ``world.sample_move(action, u)``. An expert move
+(:meth:`GridWorldEnv.exact_next_step`) draws nothing. ``reset(seed=s)`` seeds ``np_random`` as
+every Gymnasium environment does, so copy ``i`` of ``SyncVectorEnv(...).reset(seed=s)`` (seed
+``s + i``) and copy ``i`` of the native vector env (:mod:`hula_envs.vector`) see the same draws.
+
 ## Information
 ``step`` and ``reset`` return ``{"state": s, "prob": p}``: the true state ``row * cols + col``
 and the probability of the outcome that happened (the table entry sampled by ``step``, the
@@ -70,7 +78,9 @@ gym.make("hula/GridWorld-v0", map_text="S..\\n.#G\\n", slip=0.1)
   map text, or a :class:`hula_envs.World`; default ``"trap"``.
 * ``map_text``: map text, instead of ``world`` (``.`` free, ``#`` obstacle, ``T`` trap,
   ``G`` goal, ``S`` start).
-* ``render_mode``: ``None``, ``"ansi"`` (text) or ``"rgb_array"`` (16 pixels a cell).
+* ``render_mode``: ``None``, ``"human"`` (the text map printed to stdout at each ``reset`` and
+  ``step``, as the toy-text environments do), ``"ansi"`` (text) or ``"rgb_array"`` (16 pixels a
+  cell).
 * ``**world_kwargs``: passed to the world: ``slip``, ``rewards`` (a :class:`hula_envs.Rewards`
   or a dict of its fields), ``observation`` (``"position"`` or ``"window"``), ``window``,
   ``starts``, ``name``.
@@ -92,9 +102,6 @@ from numpy.typing import NDArray
 from hula_envs.rendering import render_ansi, render_rgb
 from hula_envs.spaces import observation_space
 from hula_envs.world import N_MOVES, Rewards, World, load_world
-
-UNIFORM_BLOCK = 4096
-"""How many uniforms ``step`` draws from ``np_random`` at a time."""
 
 StepResult = tuple[NDArray[Any], float, bool, bool, dict[str, Any]]
 Action = int | np.integer[Any]
@@ -120,12 +127,28 @@ def as_action(action: Any, n: int) -> int:
     return result
 
 
+WORLD_ARGUMENTS = ("slip", "rewards", "observation", "window", "starts", "name")
+"""The keyword arguments an environment passes on to its :class:`~hula_envs.World`."""
+
+
 def make_world(
     world: str | World | Any | None, map_text: str | None, world_kwargs: dict[str, Any]
 ) -> World:
     """The world of an environment's ``world=`` / ``map_text=`` / ``**world_kwargs`` arguments."""
     if world is not None and map_text is not None:
         raise ValueError("give either world or map_text, not both")
+    unknown = sorted(set(world_kwargs) - set(WORLD_ARGUMENTS))
+    if unknown:
+        hint = ""
+        if "autoreset_mode" in unknown:
+            hint = (
+                " (autoreset_mode is an argument of the vector env: "
+                "gymnasium.make_vec(..., vectorization_mode='vector_entry_point', "
+                "autoreset_mode=...), or vector_kwargs={'autoreset_mode': ...} for 'sync')"
+            )
+        raise ValueError(
+            f"unknown argument(s) {unknown}; the world takes {list(WORLD_ARGUMENTS)}{hint}"
+        )
     kwargs = dict(world_kwargs)
     rewards = kwargs.get("rewards")
     if isinstance(rewards, Mapping):
@@ -145,7 +168,7 @@ class GridWorldEnv(gymnasium.Env[NDArray[Any], Action]):
     """A HULA grid world; see this module's docstring for the full description."""
 
     # Gymnasium declares metadata an instance attribute, so it cannot be a ClassVar here.
-    metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}  # noqa: RUF012
+    metadata = {"render_modes": ["human", "ansi", "rgb_array"], "render_fps": 4}  # noqa: RUF012
 
     def __init__(
         self,
@@ -172,13 +195,11 @@ class GridWorldEnv(gymnasium.Env[NDArray[Any], Action]):
         self._terminated: list[list[bool]] = w.move_terminated.tolist()
         self._is_terminal: list[bool] = w.terminal.tolist()
         self._probs: list[list[float]] = w.action_move_probs.tolist()
+        self._cdf: list[list[float]] = w.action_move_cdf.tolist()
         # Views of the world's observation rows; each step returns a fresh copy of one.
         self._obs_rows: list[NDArray[Any]] = list(w.observation_table)
         self._state = -1
         self._exact_next = False
-        self._uniforms: list[float] = []
-        self._u_pos = 0
-        self._u_rng: np.random.Generator | None = None
 
     # --- state ----------------------------------------------------------------------------------
 
@@ -201,22 +222,15 @@ class GridWorldEnv(gymnasium.Env[NDArray[Any], Action]):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[NDArray[Any], dict[str, Any]]:
         super().reset(seed=seed)
-        rng = self.np_random
-        starts = self.world.start_states
-        s = int(starts[int(rng.integers(len(starts)))])
-        if seed is not None or rng is not self._u_rng:
-            self._refill()
+        s = self.world.sample_start(float(self.np_random.random()))
         self._state = s
         self._exact_next = False
+        if self.render_mode == "human":
+            self.render()
         return self._obs_rows[s].copy(), {
             "state": s,
             "prob": float(self.world.start_distribution[s]),
         }
-
-    def _refill(self) -> None:
-        self._u_rng = self.np_random
-        self._uniforms = self._u_rng.random(UNIFORM_BLOCK).tolist()
-        self._u_pos = 0
 
     def step(self, action: Action) -> StepResult:
         s = self._state
@@ -229,17 +243,20 @@ class GridWorldEnv(gymnasium.Env[NDArray[Any], Action]):
             k = action
             prob = 1.0
         else:
-            i = self._u_pos
-            if i >= UNIFORM_BLOCK or self._u_rng is not self._np_random:
-                self._refill()
-                i = 0
-            self._u_pos = i + 1
-            k = self.world.sample_move(action, self._uniforms[i])
+            # One uniform from np_random per step, as FrozenLake draws; the move is
+            # world.sample_move(action, u), inlined on plain lists.
+            u = self.np_random.random()
+            cdf = self._cdf[action]
+            k = 0
+            while k < N_MOVES - 1 and u >= cdf[k]:
+                k += 1
             prob = self._probs[action][k]
         if self._is_terminal[s]:
             prob = 1.0
         nxt = self._next[s][k]
         self._state = nxt
+        if self.render_mode == "human":
+            self.render()
         return (
             self._obs_rows[nxt].copy(),
             self._reward[s][k],
@@ -251,12 +268,15 @@ class GridWorldEnv(gymnasium.Env[NDArray[Any], Action]):
     def render(self) -> str | NDArray[np.uint8] | None:
         if self.render_mode is None:
             logger.warn(
-                "render() was called without a render_mode; pass render_mode='ansi' or "
-                "'rgb_array' when making the environment"
+                "render() was called without a render_mode; pass render_mode='human', 'ansi' "
+                "or 'rgb_array' when making the environment"
             )
             return None
         if self._state < 0:
             raise ValueError("call reset() before render()")
+        if self.render_mode == "human":
+            print(render_ansi(self.world, self._state), flush=True)
+            return None
         if self.render_mode == "ansi":
             return render_ansi(self.world, self._state)
         return render_rgb(self.world, self._state)

@@ -1,5 +1,9 @@
-"""Version 0 of the robot/expert AEC environment (``make("aec", "hula/hitl_gridworld-v0")``)."""
+"""Version 0 of the robot/expert environment (``make("aec", "hula/hitl_gridworld-v0")``).
 
-from hula_envs.hitl_gridworld.hitl_gridworld import env, raw_env
+``env()`` is the AEC environment with PettingZoo's wrappers, ``parallel_env()`` its turn-based
+Parallel API version and ``raw_env`` the unwrapped environment.
+"""
 
-__all__ = ["env", "raw_env"]
+from hula_envs.hitl_gridworld.hitl_gridworld import env, parallel_env, raw_env
+
+__all__ = ["env", "parallel_env", "raw_env"]

@@ -6,6 +6,7 @@ read the same :class:`World`, so what ``step`` samples is exactly what exact eva
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field
@@ -17,7 +18,6 @@ from numpy.typing import NDArray
 
 from hula_envs.cells import (
     CHARS,
-    DELTAS,
     FREE,
     GOAL,
     KIND_CHARS,
@@ -26,13 +26,19 @@ from hula_envs.cells import (
     TRAP,
     WINDOW_CODES,
 )
-from hula_envs.expert import shortest_safe_moves
+from hula_envs.expert import neighbours, shortest_safe_moves
 from hula_envs.maps import BUILTIN_WORLDS
 
 MAX_SIDE = 256
 N_MOVES = 4
 
 ObservationKind = Literal["position", "window"]
+
+_VALID_CHARS = frozenset(CHARS)
+_KIND_OF_BYTE = np.zeros(256, dtype=np.uint8)
+for _ch, _kind in CHARS.items():
+    _KIND_OF_BYTE[ord(_ch)] = _kind
+
 Outcome = tuple[float, int, float, bool]
 """``(probability, next_state, reward, terminated)``, as in Gymnasium's FrozenLake."""
 
@@ -82,23 +88,23 @@ def _parse_grid(text: str) -> tuple[NDArray[np.uint8], list[tuple[int, int]]]:
         raise ValueError(
             f"map is {len(numbered)} x {width}; at most {MAX_SIDE} x {MAX_SIDE} cells are supported"
         )
-    grid = np.zeros((len(numbered), width), dtype=np.uint8)
-    starts: list[tuple[int, int]] = []
-    for r, (lineno, line) in enumerate(numbered):
+    for lineno, line in numbered:
         if len(line) != width:
             raise ValueError(
                 f"line {lineno}: row has {len(line)} cells but the first row has {width} "
                 f"(rows must all be the same length)"
             )
-        for c, ch in enumerate(line):
-            if ch not in CHARS:
-                raise ValueError(
-                    f"line {lineno}, column {c + 1}: unknown map character {ch!r} "
-                    f"(use . free, # obstacle, T trap, G goal, S start)"
-                )
-            grid[r, c] = CHARS[ch]
-            if ch == "S":
-                starts.append((r, c))
+        if not _VALID_CHARS.issuperset(line):
+            c, ch = next((c, ch) for c, ch in enumerate(line) if ch not in CHARS)
+            raise ValueError(
+                f"line {lineno}, column {c + 1}: unknown map character {ch!r} "
+                f"(use . free, # obstacle, T trap, G goal, S start)"
+            )
+    # Every character is one of CHARS now, all ASCII: one byte per cell.
+    codes = np.frombuffer("".join(line for _, line in numbered).encode("ascii"), dtype=np.uint8)
+    grid = _KIND_OF_BYTE[codes].reshape(len(numbered), width)
+    rr, cc = np.divmod(np.flatnonzero(codes == ord("S")), width)
+    starts = list(zip(rr.tolist(), cc.tolist(), strict=True))
     return grid, starts
 
 
@@ -174,17 +180,19 @@ class World:
         if not (grid == GOAL).any():
             raise ValueError("map has no goal: mark at least one cell with 'G'")
         start_cells = self._start_cells(marked, lines)
-        self.expert_action, self.goal_distance = shortest_safe_moves(grid)
-        for r, c in start_cells:
-            if self.goal_distance[r * self.cols + c] < 0:
-                raise ValueError(
-                    f"{lines.where(r, c)}: no goal is reachable from this start cell "
-                    f"without entering a trap"
-                )
-        self.starts = tuple(start_cells)
+        nbr = neighbours(self.rows, self.cols)
+        self.expert_action, self.goal_distance = shortest_safe_moves(grid, nbr)
         self.start_states: NDArray[np.int64] = np.array(
             [r * self.cols + c for r, c in start_cells], dtype=np.int64
         )
+        unreachable = np.flatnonzero(self.goal_distance[self.start_states] < 0)
+        if unreachable.size:
+            r, c = start_cells[int(unreachable[0])]
+            raise ValueError(
+                f"{lines.where(r, c)}: no goal is reachable from this start cell "
+                f"without entering a trap"
+            )
+        self.starts = tuple(start_cells)
         self.start_distribution: NDArray[np.float64] = np.zeros(self.n_states)
         self.start_distribution[self.start_states] = 1.0 / len(self.start_states)
         kinds = grid.reshape(-1)
@@ -194,7 +202,7 @@ class World:
             (kinds == FREE) & (self.expert_action < 0)
         )
         """Free states with no safe path to a goal (the expert has no move there)."""
-        self._build_moves(kinds)
+        self._build_moves(kinds, nbr)
         self._build_table()
         self._build_observations()
 
@@ -217,39 +225,34 @@ class World:
             return sorted(set(cells))
         if marked:
             return marked
-        free = [(int(r), int(c)) for r, c in zip(*np.nonzero(self.grid == FREE), strict=True)]
+        rr, cc = np.nonzero(self.grid == FREE)
+        free = list(zip(rr.tolist(), cc.tolist(), strict=True))
         if not free:
             raise ValueError("map has no start: it has no free cell ('.' or 'S')")
         return free
 
-    def _build_moves(self, kinds: NDArray[np.uint8]) -> None:
-        """The unslipped effect of each move from each state."""
-        s_count, rw = self.n_states, self.rewards
-        self.move_next = np.zeros((s_count, N_MOVES), dtype=np.int64)
-        self.move_reward = np.zeros((s_count, N_MOVES), dtype=np.float64)
-        self.move_terminated = np.zeros((s_count, N_MOVES), dtype=np.bool_)
-        for s in range(s_count):
-            r, c = divmod(s, self.cols)
-            for d, (dr, dc) in enumerate(DELTAS):
-                if kinds[s] != FREE:
-                    self.move_next[s, d], self.move_terminated[s, d] = s, True
-                    continue
-                nr, nc = r + dr, c + dc
-                if not (0 <= nr < self.rows and 0 <= nc < self.cols):
-                    self.move_next[s, d], self.move_reward[s, d] = s, rw.boundary
-                    continue
-                n = nr * self.cols + nc
-                kind = kinds[n]
-                if kind == OBSTACLE:
-                    self.move_next[s, d], self.move_reward[s, d] = s, rw.obstacle
-                elif kind == TRAP:
-                    self.move_next[s, d], self.move_reward[s, d] = n, rw.trap
-                    self.move_terminated[s, d] = True
-                elif kind == GOAL:
-                    self.move_next[s, d], self.move_reward[s, d] = n, rw.goal
-                    self.move_terminated[s, d] = True
-                else:
-                    self.move_next[s, d], self.move_reward[s, d] = n, rw.step
+    def _build_moves(self, kinds: NDArray[np.uint8], nbr: NDArray[np.int64]) -> None:
+        """The unslipped effect of each move from each state (``nbr``: :func:`neighbours`)."""
+        rw = self.rewards
+        here = np.broadcast_to(np.arange(self.n_states, dtype=np.int64)[:, None], nbr.shape)
+        inside = nbr >= 0
+        target = np.where(inside, nbr, here)
+        kind = np.where(inside, kinds[target], OBSTACLE)  # beyond the edge: stay, like a block
+        source_free = (kinds == FREE)[:, None]
+        stays = ~inside | (kind == OBSTACLE)
+        self.move_next: NDArray[np.int64] = np.where(source_free & ~stays, target, here)
+        self.move_reward: NDArray[np.float64] = np.where(
+            source_free,
+            np.select(
+                [~inside, kind == OBSTACLE, kind == TRAP, kind == GOAL],
+                [rw.boundary, rw.obstacle, rw.trap, rw.goal],
+                rw.step,
+            ),
+            0.0,
+        ).astype(np.float64)
+        self.move_terminated: NDArray[np.bool_] = ~source_free | (
+            inside & ((kind == TRAP) | (kind == GOAL))
+        )
 
     def _build_table(self) -> None:
         """Outcome ``k`` of action ``a`` is the move actually made, ``k``, after slip."""
@@ -260,27 +263,33 @@ class World:
         cum = np.cumsum(probs, axis=1)
         cum[:, -1] = 1.0
         self.action_move_cdf: NDArray[np.float64] = cum
-        self.P: list[list[list[Outcome]]] = []
-        """``P[s][a]``: the outcomes ``(probability, next_state, reward, terminated)``."""
-        for s in range(self.n_states):
-            row: list[list[Outcome]] = []
-            for a in range(N_MOVES):
-                if self.terminal[s]:
-                    row.append([(1.0, s, 0.0, True)])
-                    continue
-                row.append(
-                    [
-                        (
-                            float(probs[a, k]),
-                            int(self.move_next[s, k]),
-                            float(self.move_reward[s, k]),
-                            bool(self.move_terminated[s, k]),
-                        )
-                        for k in range(N_MOVES)
-                        if probs[a, k] > 0.0
-                    ]
-                )
-            self.P.append(row)
+        # The first three thresholds of each action's cdf, one contiguous array each.
+        self._cdf_columns = tuple(np.ascontiguousarray(cum[:, k]) for k in range(N_MOVES - 1))
+
+    @functools.cached_property
+    def P(self) -> list[list[list[Outcome]]]:
+        """``P[s][a]``: the outcomes ``(probability, next_state, reward, terminated)``.
+
+        FrozenLake's table, built on first use from the arrays it is made of: outcome ``k`` of
+        action ``a`` in state ``s`` has probability ``action_move_probs[a, k]`` and leads to
+        ``move_next[s, k]`` with ``move_reward[s, k]`` and ``move_terminated[s, k]`` (a terminal
+        state has the one self-loop ``(1.0, s, 0.0, True)``).
+        """
+        probs = self.action_move_probs.tolist()
+        support = [[k for k in range(N_MOVES) if probs[a][k] > 0.0] for a in range(N_MOVES)]
+        nxt = self.move_next.tolist()
+        rew = self.move_reward.tolist()
+        term = self.move_terminated.tolist()
+        table: list[list[list[Outcome]]] = []
+        for s, is_terminal in enumerate(self.terminal.tolist()):
+            if is_terminal:
+                table.append([[(1.0, s, 0.0, True)] for _ in range(N_MOVES)])
+                continue
+            n, r, t = nxt[s], rew[s], term[s]
+            table.append(
+                [[(probs[a][k], n[k], r[k], t[k]) for k in support[a]] for a in range(N_MOVES)]
+            )
+        return table
 
     def _build_observations(self) -> None:
         if self.observation == "position":
@@ -291,11 +300,10 @@ class World:
         codes = np.array([WINDOW_CODES[k] for k in sorted(WINDOW_CODES)], dtype=np.float32)
         padded = np.full((self.rows + 2 * h, self.cols + 2 * h), OUTSIDE_CODE, dtype=np.float32)
         padded[h : h + self.rows, h : h + self.cols] = codes[self.grid]
-        table = np.zeros((self.n_states, self.window, self.window), dtype=np.float32)
-        for s in range(self.n_states):
-            r, c = divmod(s, self.cols)
-            table[s] = padded[r : r + self.window, c : c + self.window]
-        self.observation_table = table
+        windows = np.lib.stride_tricks.sliding_window_view(padded, (self.window, self.window))
+        self.observation_table = np.ascontiguousarray(
+            windows.reshape(self.n_states, self.window, self.window)
+        )
 
     # --- sampling -------------------------------------------------------------------------------
 
@@ -308,10 +316,25 @@ class World:
         return k
 
     def sample_moves(self, actions: NDArray[np.int64], u: NDArray[np.float64]) -> NDArray[np.int64]:
-        """Vectorized :meth:`sample_move`."""
-        cdf = self.action_move_cdf[actions]
-        moves: NDArray[np.int64] = np.minimum((u[:, None] >= cdf).sum(axis=1), N_MOVES - 1)
+        """Vectorized :meth:`sample_move`: the same move for the same action and ``u``."""
+        # The cdf rises, so the move is the number of thresholds below it that u reaches.
+        a = np.asarray(actions)
+        first, *rest = self._cdf_columns
+        moves: NDArray[np.int64] = np.greater_equal(u, first.take(a)).astype(np.int64)
+        for column in rest:
+            moves += np.greater_equal(u, column.take(a))
         return moves
+
+    def sample_start(self, u: float) -> int:
+        """The start state drawn by a uniform ``u`` in [0, 1): ``start_states[floor(u * n)]``."""
+        n = len(self.start_states)
+        return int(self.start_states[min(int(u * n), n - 1)])
+
+    def sample_starts(self, u: NDArray[np.float64]) -> NDArray[np.int64]:
+        """Vectorized :meth:`sample_start` (the same state for the same ``u``)."""
+        n = len(self.start_states)
+        starts: NDArray[np.int64] = self.start_states[np.minimum((u * n).astype(np.int64), n - 1)]
+        return starts
 
     # --- observations ---------------------------------------------------------------------------
 

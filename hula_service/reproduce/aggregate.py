@@ -1,7 +1,12 @@
 """From the runs' records to the numbers of ``results.json``: Table 1, curves, comparisons.
 
-Every statistic over seeds is a mean with a 95% Student-t interval (``low``/``high`` are
-``None`` with a single seed). Nothing here depends on timing or on the order runs finished in.
+Every statistic over seeds is a mean with a 95% interval, given only with at least
+:data:`MIN_SEEDS` seeds (``low``/``high`` are ``None`` with fewer: two seeds are too few for an
+interval). Table 1's top-N agreements are shares bounded in [0, 1]: their interval is Wilson's
+score interval over the cells pooled across seeds (k of N cells agree in each seed), which stays
+inside the bounds; its Spearman correlations get a t-interval over seeds clipped to [-1, 1]; the
+rest (returns, calls, ...) a Student-t interval over seeds. Nothing here depends on timing or
+on the order runs finished in.
 """
 
 from __future__ import annotations
@@ -33,20 +38,57 @@ RULE_LABELS = {
 }
 AT_CALLS = (0.5, 1.0, 2.0, 4.0, 8.0)
 """Call budgets (mean calls per episode) at which the rules are compared head to head."""
+MIN_SEEDS = 3
+"""The fewest seeds an interval is computed from; with fewer, means only and no claims."""
+CONFIDENCE = 0.95
 
 
-def interval(values: list[float]) -> dict[str, Any]:
-    """Mean, standard deviation and 95% t-interval of the finite values."""
+def too_few_seeds(stat: dict[str, Any] | None) -> bool:
+    """Whether ``stat`` (from :func:`interval` or :func:`share_interval`) has no interval
+    because it comes from fewer than :data:`MIN_SEEDS` seeds (but from at least one)."""
+    return stat is not None and 0 < (stat.get("n") or 0) < MIN_SEEDS
+
+
+def interval(values: list[float], *, bounds: tuple[float, float] | None = None) -> dict[str, Any]:
+    """Mean, standard deviation and 95% t-interval of the finite values.
+
+    No interval (``low``/``high`` ``None``) from fewer than :data:`MIN_SEEDS` values. With
+    ``bounds``, the interval is clipped to them (the values cannot lie outside).
+    """
     x = np.array([v for v in values if v is not None and math.isfinite(v)], dtype=np.float64)
     n = len(x)
     if n == 0:
         return {"n": 0, "mean": None, "std": None, "low": None, "high": None}
     mean = float(x.mean())
-    if n == 1:
-        return {"n": 1, "mean": mean, "std": None, "low": None, "high": None}
-    sd = float(x.std(ddof=1))
-    half = float(st.t.ppf(0.975, n - 1)) * sd / math.sqrt(n)
-    return {"n": n, "mean": mean, "std": sd, "low": mean - half, "high": mean + half}
+    sd = float(x.std(ddof=1)) if n > 1 else None
+    if n < MIN_SEEDS or sd is None:
+        return {"n": n, "mean": mean, "std": sd, "low": None, "high": None}
+    half = float(st.t.ppf(0.5 + CONFIDENCE / 2, n - 1)) * sd / math.sqrt(n)
+    low, high = mean - half, mean + half
+    if bounds is not None:
+        low, high = max(low, float(bounds[0])), min(high, float(bounds[1]))
+    return {"n": n, "mean": mean, "std": sd, "low": low, "high": high}
+
+
+def share_interval(shares: list[float], cells: int) -> dict[str, Any]:
+    """Mean of per-seed shares of ``cells`` cells, with Wilson's 95% score interval.
+
+    Each share is k of ``cells`` cells; the interval is that of the pooled proportion (all
+    agreeing cells of all seeds, out of ``cells`` times the seeds), so it lies within [0, 1].
+    It treats cells as independent trials. No interval from fewer than :data:`MIN_SEEDS` seeds.
+    """
+    if cells < 1:
+        raise ValueError(f"a share needs at least one cell, got {cells}")
+    base = interval(shares)
+    n = base["n"]
+    agreeing = round(sum(v * cells for v in shares if v is not None and math.isfinite(v)))
+    out = {**base, "method": "wilson", "cells": n * cells, "agreeing": agreeing}
+    if n >= MIN_SEEDS:
+        ci = st.binomtest(agreeing, n * cells).proportion_ci(
+            confidence_level=CONFIDENCE, method="wilson"
+        )
+        out["low"], out["high"] = float(ci.low), float(ci.high)
+    return out
 
 
 def interp(xs: list[float], ys: list[float], x: float) -> float | None:
@@ -71,13 +113,13 @@ def _table1(hula: list[dict[str, Any]], world: str) -> dict[str, Any]:
     for source, prefix in (("agreement", ""), ("qgap_agreement", "qgap_")):
         for n in ("top5", "top10"):
             vals = [r["hula"][source][n]["overlap"] for r in hula if n in r["hula"][source]]
-            entry = {**interval(vals), "values": vals}
+            entry = {**share_interval(vals, int(n.removeprefix("top"))), "values": vals}
             if not prefix:
                 entry["paper"] = paper.get(n)
                 entry["ties_at_cut"] = [r["hula"][source][n]["tied_true"] for r in hula]
             out[prefix + n] = entry
         sp = [r["hula"][source]["spearman"] for r in hula]
-        out[prefix + "spearman"] = {**interval(sp), "values": sp}
+        out[prefix + "spearman"] = {**interval(sp, bounds=(-1.0, 1.0)), "values": sp}
     return out
 
 

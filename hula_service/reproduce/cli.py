@@ -51,7 +51,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--quick",
         action="store_true",
-        help="2 seeds and 600-episode DQN runs: a few minutes (the tabular runs are the same)",
+        help="2 seeds and 600-episode DQN runs: a few minutes (the tabular runs are the same); "
+        "2 seeds are too few for intervals, so it reports means only",
     )
     p.add_argument(
         "--seeds", type=positive_int, metavar="N", help="seeds per agent (default 5, quick 2)"
@@ -146,19 +147,37 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         f"reproduce: {len(runs.computed)} runs computed, {len(runs.cached)} reused, "
         f"{result.wall_s:.0f} s -> {result.out}"
     )
-    for world, s in results.get("worlds", {}).items():
+    from hula_service.reproduce.aggregate import MIN_SEEDS
+
+    worlds = results.get("worlds", {})
+    for world, s in worlds.items():
         t = s["table1"]
         print(
-            f"  {world:<9} top-5 {_num(t['top5']['mean'], '.2f')} (paper {t['top5']['paper']}), "
-            f"top-10 {_num(t['top10']['mean'], '.2f')} (paper {t['top10']['paper']}), "
-            f"Spearman {_num(t['spearman']['mean'])}"
+            f"  {world:<9} top-5 {_ci(t['top5'])} (paper {t['top5']['paper']}), "
+            f"top-10 {_ci(t['top10'])} (paper {t['top10']['paper']}), "
+            f"Spearman {_ci(t['spearman'], '.3f')}"
         )
+    if worlds and settings.seeds < MIN_SEEDS:
+        print(
+            f"  {settings.seeds} seed{'s are' if settings.seeds != 1 else ' is'} too few for an "
+            "interval: means only, and no claim about the paper's values from them"
+        )
+    elif worlds:
+        print("  [95% interval: Wilson over the pooled cells for top-N, t over seeds for Spearman]")
     print(f"  report: {result.out / 'report.md'}")
     return 0
 
 
 def _num(x: float | None, fmt: str = ".3f") -> str:
     return "n/a" if x is None else format(x, fmt)
+
+
+def _ci(stat: dict[str, Any], fmt: str = ".2f") -> str:
+    """``mean [low, high]``, or the mean alone where there is no interval."""
+    mean = _num(stat.get("mean"), fmt)
+    if stat.get("low") is None or stat.get("high") is None:
+        return mean
+    return f"{mean} [{format(stat['low'], fmt)}, {format(stat['high'], fmt)}]"
 
 
 class _Parser(argparse.ArgumentParser):

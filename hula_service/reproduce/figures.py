@@ -17,7 +17,7 @@ from matplotlib.patches import Rectangle
 
 from hula_envs.cells import GOAL, OBSTACLE, TRAP
 from hula_envs.world import World, load_world
-from hula_service.reproduce.aggregate import RULE_LABELS
+from hula_service.reproduce.aggregate import MIN_SEEDS, RULE_LABELS
 from hula_service.reproduce.reference import (
     AUTHORS_HULA,
     AUTHORS_PENALTY,
@@ -307,9 +307,14 @@ def curves_figure(world_name: str, summary: dict[str, Any], seeds: int, path: Pa
     ax.set_ylim(*_limits(seen_y))
     ax.set_xlabel("mean expert calls per episode at deployment")
     ax.set_ylabel("mean undiscounted return per episode")
+    over = (
+        f"mean and 95% CI over {seeds} seeds"
+        if seeds >= MIN_SEEDS
+        else f"means over {seeds} seed{'s' if seeds > 1 else ''}, too few for a 95% CI"
+    )
     ax.set_title(
         f"{world_name} world: expert calls vs return (exact, horizon {summary['horizon']}); "
-        f"mean and 95% CI over {seeds} seed{'s' if seeds > 1 else ''}\n"
+        f"{over}\n"
         "filled: ours (band, bars: 95% CI, clipped to the plot); hollow: the authors' points",
         fontsize=10,
     )

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from hula_service.reproduce.aggregate import AT_CALLS, RULE_LABELS
+from hula_service.reproduce.aggregate import AT_CALLS, MIN_SEEDS, RULE_LABELS, too_few_seeds
 from hula_service.reproduce.runner import atomic_write
 
 WORLD_TITLES = {
@@ -20,12 +20,31 @@ def _f(x: Any, fmt: str = ".2f") -> str:
 
 
 def _stat(s: dict[str, Any] | None, fmt: str = ".2f") -> str:
-    """``mean ± half-width`` of a 95% interval (or just the mean with one seed)."""
+    """``mean ± half-width`` of a 95% t-interval (just the mean with too few seeds for one)."""
     if s is None or s.get("mean") is None:
         return "–"
     if s.get("low") is None:
         return format(s["mean"], fmt)
     return f"{format(s['mean'], fmt)} ± {format((s['high'] - s['low']) / 2, fmt)}"
+
+
+def _ci(s: dict[str, Any] | None, fmt: str = ".2f") -> str:
+    """``mean [low, high]``: for intervals that need not be symmetric (Wilson, clipped)."""
+    if s is None or s.get("mean") is None:
+        return "–"
+    if s.get("low") is None:
+        return format(s["mean"], fmt)
+    return f"{format(s['mean'], fmt)} [{format(s['low'], fmt)}, {format(s['high'], fmt)}]"
+
+
+def too_few_note(seeds: int) -> str:
+    """What a report with fewer than ``MIN_SEEDS`` seeds says instead of intervals."""
+    return (
+        f"**{seeds} seed{'s are' if seeds != 1 else ' is'} too few for an interval**: every "
+        "number below is a mean over seeds without one, and this report makes no claim from "
+        "them about agreeing or disagreeing with the paper or between rules (intervals need at "
+        f"least {MIN_SEEDS} seeds: run without --quick, or with --seeds {MIN_SEEDS} or more)."
+    )
 
 
 def _table1(worlds: dict[str, Any]) -> list[str]:
@@ -49,7 +68,7 @@ def _table1(worlds: dict[str, Any]) -> list[str]:
             if key.endswith(":paper"):
                 cells.append(_f(t[key.split(":")[0]].get("paper"), ".1f"))
             else:
-                cells.append(_stat(t.get(key)))
+                cells.append(_ci(t.get(key)))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     per_seed = []
     for w in names:
@@ -65,12 +84,22 @@ def _table1(worlds: dict[str, Any]) -> list[str]:
 
 
 def _verdict(ours: dict[str, Any], paper: float | None) -> str:
-    if paper is None or ours.get("mean") is None:
-        return "no paper value"
+    if ours.get("mean") is None:
+        return "no value"
     m = ours["mean"]
-    if ours.get("low") is not None and ours["low"] <= paper <= ours["high"]:
-        return f"{m:.2f}, the paper's {paper:.1f} is inside our interval"
-    return f"{m:.2f} vs the paper's {paper:.1f} ({'higher' if m > paper else 'lower'})"
+    if paper is None:
+        return f"{_ci(ours)} (no paper value)"
+    if ours.get("low") is None:
+        n = ours.get("n") or 0
+        return (
+            f"{m:.2f} (the paper: {paper:.1f}; {n} seed{'s' if n != 1 else ''} "
+            "too few for an interval, so no comparison)"
+        )
+    low, high = ours["low"], ours["high"]
+    if low <= paper <= high:
+        return f"{_ci(ours)}, the paper's {paper:.1f} is inside our interval"
+    side = "below" if paper < low else "above"
+    return f"{_ci(ours)}, the paper's {paper:.1f} is {side} our interval"
 
 
 def _table1_text(worlds: dict[str, Any]) -> list[str]:
@@ -88,7 +117,7 @@ def _table1_text(worlds: dict[str, Any]) -> list[str]:
         out.append(
             f"- **{WORLD_TITLES.get(w, w)}**: top-5 {_verdict(t['top5'], t['top5'].get('paper'))};"
             f" top-10 {_verdict(t['top10'], t['top10'].get('paper'))}; Spearman "
-            f"{_stat(t['spearman'])} (Q-gap heuristic: {_stat(t['qgap_spearman'])}).{tie_note}"
+            f"{_ci(t['spearman'])} (Q-gap heuristic: {_ci(t['qgap_spearman'])}).{tie_note}"
         )
     return out
 
@@ -128,6 +157,9 @@ def _at_calls(world: str, s: dict[str, Any]) -> list[str]:
         if compared[r]
     ]
     lines.append("")
+    if any(too_few_seeds(s["at_calls"]["hula"].get(c)) for c in cols):
+        lines.append("Means over too few seeds for an interval: shown, not compared.")
+        return lines
     if parts:
         lines.append("; ".join(parts) + ".")
     if gap_to_oracle:
@@ -278,6 +310,7 @@ def write_report(out: Path, results: dict[str, Any], *, figures: bool = True) ->
     worlds = results["worlds"]
     settings = results["settings"]
     n_runs = len(results["runs"])
+    few = settings["seeds"] < MIN_SEEDS
     lines = [
         "# HULA: reproduction of the paper's experiments",
         "",
@@ -286,10 +319,15 @@ def write_report(out: Path, results: dict[str, Any], *, figures: bool = True) ->
         + ("; **quick mode** (short DQN training)" if settings["quick"] else "")
         + ". Every number below is in `results.json`, with each run's settings.",
         "",
+        *([too_few_note(settings["seeds"]), ""] if few else []),
         "## Table 1: do the learned and the true high-variance states agree?",
         "",
         "Share of the N highest-variance states (free cells) that the learned map and the ground "
-        "truth both put in their top N; mean ± half-width of the 95% t-interval over seeds.",
+        "truth both put in their top N: the mean over seeds and, in brackets, the 95% Wilson "
+        "score interval of the share over the cells pooled across seeds (k of N cells agree in "
+        "each seed; it stays within [0, 1] and treats the cells as independent). Spearman: the "
+        "mean and the 95% t-interval over seeds, clipped to [-1, 1]."
+        + (" No intervals: too few seeds." if few else ""),
         "",
         *_table1(worlds),
         "",

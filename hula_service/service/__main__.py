@@ -1,4 +1,5 @@
-"""``python -m hula_service.service serve ...``: the same command as ``hula serve``."""
+"""``python -m hula_service.service serve ...`` (and ``keys new ...``): the same commands as
+``hula serve`` (``hula keys new``)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from hula_service.service.cli import add_serve_parser
+from hula_service.service.cli import add_keys_parser, add_serve_parser
 
 EXIT_USAGE = 2
 
@@ -15,6 +16,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m hula_service.service")
     sub = parser.add_subparsers(dest="command", required=True)
     add_serve_parser(sub)
+    add_keys_parser(sub)
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))

@@ -1,4 +1,9 @@
-"""Per-request bookkeeping: a request id, one JSON log line, and the HTTP metrics."""
+"""Per-request bookkeeping: a request id, one JSON log line, and the HTTP metrics.
+
+The log line names the caller's key (``key``) on /v1, where the API key middleware has put
+the caller's identity into the request's state, and ``hula_key_requests_total`` counts each
+key's requests by status.
+"""
 
 from __future__ import annotations
 
@@ -6,9 +11,12 @@ import logging
 import os
 import re
 import time
+from typing import Any
 
+from prometheus_client import Counter
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from hula_service.service.auth import identity_of
 from hula_service.service.logs import ACCESS_LOGGER, emit
 from hula_service.service.metrics import Metrics
 
@@ -30,6 +38,12 @@ class AccessMiddleware:
     def __init__(self, app: ASGIApp, *, metrics: Metrics) -> None:
         self.app = app
         self.metrics = metrics
+        self.by_key = Counter(
+            "hula_key_requests",
+            "Requests on /v1 by the caller's key name and the answer's status",
+            ["key", "status"],
+            registry=metrics.registry,
+        )
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -58,14 +72,15 @@ class AccessMiddleware:
             template = getattr(route, "path", None) or "unmatched"
             method = scope["method"]
             self.metrics.observe_request(method, template, status, seconds)
-            emit(
-                log,
-                "request",
-                {
-                    "method": method,
-                    "path": scope["path"],
-                    "status": status,
-                    "duration_ms": round(seconds * 1000, 3),
-                    "request_id": rid,
-                },
-            )
+            fields: dict[str, Any] = {
+                "method": method,
+                "path": scope["path"],
+                "status": status,
+                "duration_ms": round(seconds * 1000, 3),
+                "request_id": rid,
+            }
+            identity = identity_of(scope)
+            if identity is not None:
+                fields["key"] = identity.name
+                self.by_key.labels(identity.name, str(status)).inc()
+            emit(log, "request", fields)

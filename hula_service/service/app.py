@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import gc
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -10,6 +11,7 @@ from typing import Any
 from fastapi import APIRouter, FastAPI
 from fastapi.routing import APIRoute
 from fastapi.telemetry import TelemetryConfig
+from fastapi_offline import FastAPIOffline
 
 from hula_service import __version__
 from hula_service.service.access import AccessMiddleware
@@ -23,6 +25,7 @@ from hula_service.service.problems import PROBLEM_JSON, install_problem_handlers
 from hula_service.service.registry import Registry, load_registry
 from hula_service.service.routers import health, policies, sessions
 from hula_service.service.settings import Settings
+from hula_service.service.writer import Storage
 
 DESCRIPTION = """\
 Decisions of trained HULA policies for robots that may ask a human expert for help.
@@ -36,6 +39,15 @@ Errors are `application/problem+json` (RFC 9457) with a stable `code`.
 """
 
 
+DOCS_URL = "/docs"
+DOCS_STATIC_URL = "/docs/static"
+"""Swagger UI's script, stylesheet and icon, served from the installed ``fastapi-offline``
+package (MIT; Swagger UI 5): the docs work without internet access, where FastAPI's default
+takes them from a CDN. (``swagger-ui-bundle`` ships Swagger UI 4, which cannot render the
+OpenAPI 3.1 schema FastAPI writes.)"""
+SWAGGER_UI_PARAMETERS: dict[str, Any] = {"validatorUrl": None}
+"""No badge from the public validator: the page asks nothing of any other host."""
+
 _NO_TELEMETRY: TelemetryConfig = {"tracing": False, "metrics": False, "logs": False}
 """Off, FastAPI skips OpenTelemetry entirely; otherwise it looks up the providers per request."""
 
@@ -44,25 +56,50 @@ def create_app(settings: Settings | None = None, *, registry: Registry | None = 
     """Build the service; loads the policies and opens the session database now."""
     settings = settings if settings is not None else Settings()
     registry = registry if registry is not None else load_registry(settings.policies_dir)
-    store = SessionStore(settings.database_path, busy_timeout_ms=settings.db_busy_timeout_ms)
+    keyring = settings.keyring()
+    store = SessionStore(
+        settings.database_path,
+        busy_timeout_ms=settings.db_busy_timeout_ms,
+        min_free_bytes=settings.db_min_free_bytes,
+    )
     store.initialize()
+    storage = Storage(store)
     metrics = Metrics()
 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
-        store.start_checkpoints()
+        # The storage check, the WAL checkpoints and the writer run in threads of their own.
+        await asyncio.to_thread(
+            store.start_background,
+            settings.db_check_every_s,
+            integrity_every_s=settings.db_integrity_check_s,
+        )
+        storage.start()
         yield
+        await asyncio.to_thread(storage.close)
         store.close()
 
-    app = FastAPI(
+    # FastAPI with its documented self-hosted docs: get_swagger_ui_html on /docs with the
+    # assets under DOCS_STATIC_URL. ReDoc stays off.
+    app = FastAPIOffline(
+        docs_url=DOCS_URL,
+        redoc_url=None,
+        static_url=DOCS_STATIC_URL,
         title="HULA service",
         version=__version__,
         description=DESCRIPTION,
         lifespan=lifespan,
-        redoc_url=None,
+        swagger_ui_parameters=SWAGGER_UI_PARAMETERS,
         telemetry=None if settings.opentelemetry else _NO_TELEMETRY,
     )
-    app.state.service = Service(settings=settings, registry=registry, store=store, metrics=metrics)
+    app.state.service = Service(
+        settings=settings,
+        registry=registry,
+        store=store,
+        metrics=metrics,
+        storage=storage,
+        keyring=keyring,
+    )
     install_problem_handlers(app)
 
     mount(app, health.router)
@@ -70,7 +107,7 @@ def create_app(settings: Settings | None = None, *, registry: Registry | None = 
     mount(app, sessions.router, prefix="/v1")
 
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
-    app.add_middleware(ApiKeyMiddleware, keys=settings.api_keys)
+    app.add_middleware(ApiKeyMiddleware, keyring=keyring)
     app.add_middleware(AccessMiddleware, metrics=metrics)  # added last: outermost
     _tidy_openapi(app)
     return app

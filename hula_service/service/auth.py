@@ -2,21 +2,26 @@
 
 An ASGI middleware rather than a route dependency: it answers before routing (an unknown /v1
 path without a key is 401, not 404) and costs a fraction of a FastAPI dependency per request.
-The schemes are documented in the OpenAPI schema by :data:`SECURITY_SCHEMES`.
+It puts the caller's :class:`~hula_service.service.keys.Identity` (the key's name and role)
+into the request's state, where the handlers check what the role may do and whose session it
+is, and the access log takes the name. The schemes are documented in the OpenAPI schema by
+:data:`SECURITY_SCHEMES`.
 """
 
 from __future__ import annotations
 
-import hmac
-from collections.abc import Mapping, Sequence
+import hashlib
+import logging
+from collections.abc import Mapping
 from typing import Any
 
-from pydantic import SecretStr
 from starlette.datastructures import Headers
 from starlette.requests import Request
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from hula_service.service.errors import Unauthorized
+from hula_service.service.keys import LOCAL, Identity, Keyring
+from hula_service.service.logs import emit_at
 from hula_service.service.problems import problem_response
 
 SECURITY_SCHEMES: dict[str, Any] = {
@@ -30,15 +35,10 @@ SECURITY_SCHEMES: dict[str, Any] = {
 }
 SECURITY: list[dict[str, list[str]]] = [{"bearer": []}, {"apiKey": []}]
 """Either scheme will do."""
-
-
-def key_matches(given: str, keys: Sequence[SecretStr]) -> bool:
-    """Compares against every key, so the time taken does not tell which one was close."""
-    candidate = given.encode()
-    found = False
-    for key in keys:
-        found |= hmac.compare_digest(candidate, key.get_secret_value().encode())
-    return found
+IDENTITY = "identity"
+"""The key of the caller's :class:`Identity` in the ASGI scope's ``state``."""
+AUTH_LOGGER = "hula.auth"
+log = logging.getLogger(AUTH_LOGGER)
 
 
 def presented_key(headers: Mapping[str, str]) -> str | None:
@@ -50,10 +50,10 @@ def presented_key(headers: Mapping[str, str]) -> str | None:
     return headers.get("x-api-key")
 
 
-def check_api_key(headers: Mapping[str, str], keys: Sequence[SecretStr]) -> None:
-    """Nothing to check without keys; else raise :class:`Unauthorized` unless one matches."""
-    if not keys:
-        return
+def authenticate(headers: Mapping[str, str], keyring: Keyring) -> Identity:
+    """The caller: :data:`LOCAL` without keys; else raise :class:`Unauthorized` unless known."""
+    if not keyring:
+        return LOCAL
     given = presented_key(headers)
     challenge = {"WWW-Authenticate": "Bearer"}
     if given is None:
@@ -61,23 +61,32 @@ def check_api_key(headers: Mapping[str, str], keys: Sequence[SecretStr]) -> None
             "an API key is required: send 'Authorization: Bearer KEY' or 'X-API-Key: KEY'",
             headers=challenge,
         )
-    if not key_matches(given, keys):
+    identity = keyring.identify(given)
+    if identity is None:
         raise Unauthorized("the API key is not valid", headers=challenge)
+    return identity
+
+
+def identity_of(scope: Scope) -> Identity | None:
+    found = scope.get("state", {}).get(IDENTITY)
+    return found if isinstance(found, Identity) else None
 
 
 class ApiKeyMiddleware:
-    """Guards every path under ``prefix`` when keys are set."""
+    """Identifies the caller on every path under ``prefix``; refuses unknown keys (401)."""
 
-    def __init__(self, app: ASGIApp, *, keys: Sequence[SecretStr], prefix: str = "/v1/") -> None:
+    def __init__(self, app: ASGIApp, *, keyring: Keyring, prefix: str = "/v1/") -> None:
         self.app = app
-        self.keys = tuple(keys)
+        self.keyring = keyring
         self.prefix = prefix
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if self.keys and scope["type"] == "http" and scope["path"].startswith(self.prefix):
+        if scope["type"] == "http" and scope["path"].startswith(self.prefix):
+            headers = Headers(scope=scope)
             try:
-                check_api_key(Headers(scope=scope), self.keys)
+                identity = authenticate(headers, self.keyring)
             except Unauthorized as exc:
+                self._log_refusal(scope, headers, exc)
                 response = problem_response(
                     Request(scope),
                     status=exc.status,
@@ -88,4 +97,39 @@ class ApiKeyMiddleware:
                 )
                 await response(scope, receive, send)
                 return
+            scope.setdefault("state", {})[IDENTITY] = identity
         await self.app(scope, receive, send)
+
+    @staticmethod
+    def _log_refusal(scope: Scope, headers: Headers, exc: Unauthorized) -> None:
+        given = presented_key(headers)
+        client = scope.get("client")
+        fields: dict[str, Any] = {
+            "reason": "missing key" if given is None else "unknown key",
+            "method": scope["method"],
+            "path": scope["path"],
+            "client": client[0] if client else None,
+            "request_id": scope.get("state", {}).get("request_id"),
+            "key": None,
+        }
+        if given is not None:
+            # Which stale key a robot still sends, without writing the key itself down.
+            fields["key_sha256_prefix"] = hashlib.sha256(given.encode()).hexdigest()[:12]
+        emit_at(log, logging.WARNING, "authentication failed", fields)
+
+
+def log_forbidden(scope: Scope, identity: Identity, action: str) -> None:
+    """The auth failure log of a valid key whose role may not do ``action`` (403)."""
+    emit_at(
+        log,
+        logging.WARNING,
+        "authorization refused",
+        {
+            "reason": f"role {identity.role} may not {action}",
+            "method": scope["method"],
+            "path": scope["path"],
+            "request_id": scope.get("state", {}).get("request_id"),
+            "key": identity.name,
+            "role": identity.role,
+        },
+    )

@@ -7,6 +7,12 @@ FastAPI's documented pattern for bodies it does not read itself: a route takes t
 declares its body with ``openapi_extra=json_body(Model)`` (so the OpenAPI schema is the same),
 and calls :func:`read_json`, whose validation errors are the usual 422 problems under ``body``.
 Every route with a body reads it this way, so all of them answer a non-JSON body alike (415).
+
+Before the body is parsed its bytes are counted: a valid body has no more object members than
+its model has fields (a few more are let through to be named as errors) and no more commas than
+numbers its observations can hold (the policy's shape and ``HULA_MAX_BATCH``), since none of
+the strings a request may hold contains ``:`` or ``,``. A 1 MB body of 200000 bad items is
+refused there in well under a millisecond, where validating it item by item took seconds.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from pydantic import BaseModel, ValidationError
 from pydantic.json_schema import models_json_schema
 
 from hula_service.service.errors import UnsupportedMediaType
+from hula_service.service.models import STATIC_LIMITS, BodyLimits, RequestBody
 
 M = TypeVar("M", bound=BaseModel)
 REF_TEMPLATE = "#/components/schemas/{model}"
@@ -53,11 +60,50 @@ def is_json(content_type: str | None) -> bool:
     )
 
 
-async def read_json(request: Request, model: type[M]) -> M:
-    """The request's body validated as ``model``; 415 unless it is sent as JSON, else 422."""
+def served_limits(request: Request) -> BodyLimits:
+    """The limits of any body this service takes: the served policies' largest observation."""
+    service = getattr(request.app.state, "service", None)
+    if service is None:
+        return STATIC_LIMITS
+    return BodyLimits(
+        observation_numbers=service.registry.observation_numbers,
+        max_batch=service.settings.max_batch,
+    )
+
+
+def _too_long(msg: str) -> RequestValidationError:
+    return RequestValidationError([{"loc": ("body",), "msg": msg, "type": "too_long"}])
+
+
+def check_size(raw: bytes, model: type[RequestBody], limits: BodyLimits) -> None:
+    """Refuse (422) a body with more members or values than any valid one (see the module)."""
+    members, most = raw.count(b":"), model.max_members()
+    if members > most:
+        raise _too_long(
+            f"{members} ':' separators, at most {most}: the body has too many fields "
+            f"({model.__name__} has {len(model.model_fields)})"
+        )
+    values, most = raw.count(b","), model.max_values(limits)
+    if values > most:
+        batch = f", at most {limits.max_batch} of them" if model.batched else ""
+        raise _too_long(
+            f"{values} ',' separators, at most {most}: the body holds more values than a "
+            f"{model.__name__} can (observations of {limits.served} hold at most "
+            f"{limits.observation_numbers} numbers{batch})"
+        )
+
+
+async def read_json(request: Request, model: type[M], limits: BodyLimits | None = None) -> M:
+    """The request's body validated as ``model``; 415 unless it is sent as JSON, else 422.
+
+    A :class:`RequestBody`'s size is checked first, under ``limits`` (by default: any served
+    policy's observation, ``HULA_MAX_BATCH``).
+    """
     if not is_json(request.headers.get("content-type")):
         raise UnsupportedMediaType("send the body as JSON, with 'Content-Type: application/json'")
     raw = await request.body()
+    if issubclass(model, RequestBody):
+        check_size(raw, model, served_limits(request) if limits is None else limits)
     try:
         return model.model_validate_json(raw)
     except ValidationError as exc:

@@ -8,7 +8,9 @@ beside the artifact as ``calibration.json``, keyed by the artifact's digest. The
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
+import logging
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -16,11 +18,25 @@ from typing import Any
 
 import numpy as np
 
-from hula_service.policy import POLICY_FILE, WEIGHTS_FILE, Policy
+from hula_service.policy import (
+    MAX_POLICY_JSON_BYTES,
+    MAX_WEIGHTS_BYTES,
+    POLICY_FILE,
+    WEIGHTS_FILE,
+    MissingFile,
+    Policy,
+    PolicyError,
+    read_regular_file,
+)
 
 CALIBRATION_FILE = "calibration.json"
 CALIBRATION_FORMAT = 1
 DEFAULT_POINTS = 20
+MAX_CALIBRATION_BYTES = 1 << 20
+"""Largest ``calibration.json`` read (1 MiB; a table of 20 points is about 3 kB)."""
+MAX_POINTS = 1000
+MAX_HORIZON = 1_000_000
+log = logging.getLogger("hula.service.calibration")
 
 
 @dataclass(frozen=True)
@@ -42,10 +58,10 @@ class Calibration:
 
 
 def artifact_digest(path: Path) -> str:
-    """SHA-256 of an artifact's metadata and weights."""
+    """SHA-256 of an artifact's metadata and weights (regular files within the size caps)."""
     h = hashlib.sha256()
-    for name in (POLICY_FILE, WEIGHTS_FILE):
-        h.update((path / name).read_bytes())
+    h.update(read_regular_file(path / POLICY_FILE, max_bytes=MAX_POLICY_JSON_BYTES))
+    h.update(read_regular_file(path / WEIGHTS_FILE, max_bytes=MAX_WEIGHTS_BYTES))
     return h.hexdigest()
 
 
@@ -99,34 +115,77 @@ def write_cache(path: Path, calibration: Calibration) -> Path:
     return out
 
 
-def read_cache(path: Path, digest: str) -> Calibration | None:
-    """The stored table if it belongs to this exact artifact, else ``None``."""
+def read_cache(path: Path, digest: str, *, algorithm: str | None = None) -> Calibration | None:
+    """The stored table if it belongs to this exact artifact, else ``None`` (none stored, or
+    one for another version of the artifact: logged).
+
+    A file that is there but cannot be used (not a regular file, too large, malformed, a table
+    that cannot answer a target) raises :class:`PolicyError` naming it. ``algorithm`` (``hula``:
+    the table must have points; ``penalty``: none) is checked when given.
+    """
+    file = path / CALIBRATION_FILE
     try:
-        data: Any = json.loads((path / CALIBRATION_FILE).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return None
-    if not isinstance(data, dict) or data.get("format") != CALIBRATION_FORMAT:
-        return None
-    if data.get("digest") != digest or not isinstance(data.get("points"), list):
-        return None
-    horizon = data.get("horizon")
-    if not isinstance(horizon, int) or isinstance(horizon, bool) or horizon < 1:
+        raw = read_regular_file(file, max_bytes=MAX_CALIBRATION_BYTES)
+    except MissingFile:
         return None
     try:
-        table = tuple(
-            Point(
-                threshold=None if p["threshold"] is None else float(p["threshold"]),
-                mean_calls=float(p["mean_calls"]),
-                mean_return=float(p["mean_return"]),
-                success_rate=float(p["success_rate"]),
-            )
-            for p in data["points"]
+        data: Any = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise PolicyError(f"cannot read {file}: {exc}") from None
+    if not isinstance(data, dict):
+        raise PolicyError(f"{file} must hold a JSON object")
+    if data.get("format") != CALIBRATION_FORMAT or data.get("digest") != digest:
+        log.warning(
+            "%s is for another version of the artifact (format or digest differ): "
+            "calibrating again",
+            file,
         )
-    except (KeyError, TypeError, ValueError):
         return None
-    finite = all(
-        math.isfinite(x)
-        for p in table
-        for x in (p.mean_calls, p.mean_return, p.success_rate, p.threshold or 0.0)
-    )
-    return Calibration(horizon=horizon, points=table) if finite else None
+    try:
+        return _parse_table(data, algorithm)
+    except PolicyError as exc:
+        raise PolicyError(f"{file}: {exc}") from None
+
+
+def _number(value: Any, name: str) -> float:
+    if not isinstance(value, int | float) or isinstance(value, bool) or not math.isfinite(value):
+        raise PolicyError(f"{name} must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _parse_table(data: dict[str, Any], algorithm: str | None) -> Calibration:
+    horizon = data.get("horizon")
+    if not isinstance(horizon, int) or isinstance(horizon, bool) or not 1 <= horizon <= MAX_HORIZON:
+        raise PolicyError(f"horizon must be a whole number in 1..{MAX_HORIZON}, got {horizon!r}")
+    raw_points = data.get("points")
+    if not isinstance(raw_points, list) or len(raw_points) > MAX_POINTS:
+        raise PolicyError(f"points must be a list of at most {MAX_POINTS} points")
+    fields = {"threshold", "mean_calls", "mean_return", "success_rate"}
+    table: list[Point] = []
+    for i, p in enumerate(raw_points):
+        where = f"points[{i}]"
+        if not isinstance(p, dict) or set(p) != fields:
+            raise PolicyError(f"{where} must be an object with exactly {sorted(fields)}")
+        threshold = p["threshold"]
+        point = Point(
+            threshold=None if threshold is None else _number(threshold, f"{where}.threshold"),
+            mean_calls=_number(p["mean_calls"], f"{where}.mean_calls"),
+            mean_return=_number(p["mean_return"], f"{where}.mean_return"),
+            success_rate=_number(p["success_rate"], f"{where}.success_rate"),
+        )
+        if point.mean_calls < 0 or not -1e-9 <= point.success_rate <= 1 + 1e-9:
+            raise PolicyError(f"{where}: mean_calls must be >= 0 and success_rate in [0, 1]")
+        table.append(point)
+    if table:
+        last = table[-1]
+        if last.threshold is not None or last.mean_calls != 0.0:
+            raise PolicyError("the last point must be threshold null (never ask) with 0 calls")
+        rest = [p.threshold for p in table[:-1]]
+        numbers = [t for t in rest if t is not None]
+        if len(numbers) < len(rest) or any(b <= a for a, b in itertools.pairwise(numbers)):
+            raise PolicyError("thresholds must be numbers ascending, then one null")
+    if algorithm == "hula" and not table:
+        raise PolicyError("points is empty: a HULA policy needs its table of thresholds")
+    if algorithm == "penalty" and table:
+        raise PolicyError("points must be empty for a penalty policy (it decides its own calls)")
+    return Calibration(horizon=horizon, points=tuple(table))

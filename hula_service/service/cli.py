@@ -1,7 +1,9 @@
-"""``hula serve``: run the service with uvicorn (``--workers N`` for several processes).
+"""``hula serve``: run the service with uvicorn (``--workers N`` for several processes), and
+``hula keys new``: a fresh API key and its keys-file entry.
 
-Wire it into ``hula_service.cli.build_parser`` with ``add_serve_parser(sub)``. Options override
-the ``HULA_`` environment variables; the workers read their settings from those variables.
+Wire them into ``hula_service.cli.build_parser`` with ``add_serve_parser(sub)`` and
+``add_keys_parser(sub)``. Options override the ``HULA_`` environment variables; the workers
+read their settings from those variables.
 """
 
 from __future__ import annotations
@@ -76,18 +78,27 @@ def _export(settings: Settings) -> None:
     os.environ["HULA_WORKERS"] = str(settings.workers)
     os.environ["HULA_DATA_DIR"] = str(settings.data_dir.resolve())
     os.environ["HULA_LOG_LEVEL"] = settings.log_level
+    if settings.keys_file is not None:
+        os.environ["HULA_KEYS_FILE"] = str(settings.keys_file.resolve())
     if settings.policies_dir is not None:
         os.environ["HULA_POLICIES_DIR"] = str(settings.policies_dir.resolve())
 
 
 def check(settings: Settings) -> None:
-    """Refuse what would fail in every worker: exposure without keys, bad policies, no database."""
+    """Refuse what would fail in every worker: exposure without keys, a bad keys file, bad
+    policies, no database."""
     refusal = settings.exposure_error()
     if refusal is not None:
         raise ServeError(refusal)
     from hula_service.policy import PolicyError
     from hula_service.service.db import SessionStore
+    from hula_service.service.keys import KeysError
     from hula_service.service.registry import load_registry
+
+    try:
+        settings.keyring()
+    except KeysError as exc:
+        raise ServeError(str(exc)) from None
 
     try:
         load_registry(settings.policies_dir)
@@ -131,4 +142,56 @@ def cmd_serve(args: argparse.Namespace) -> int:
     finally:
         if metrics_dir is not None:
             shutil.rmtree(metrics_dir, ignore_errors=True)
+    return 0
+
+
+def add_keys_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``keys`` command (``keys new``) to an ``add_subparsers()`` object."""
+    p: argparse.ArgumentParser = subparsers.add_parser(
+        "keys",
+        help="make API keys for the service",
+        description="Make API keys. The service keeps only each key's SHA-256, in the keys "
+        "file named by HULA_KEYS_FILE.",
+    )
+    sub = p.add_subparsers(dest="keys_command", required=True)
+    new = sub.add_parser(
+        "new",
+        help="print a fresh random key and its keys-file entry",
+        description="Print a fresh random key (give it to the robot or person; it is not "
+        "stored anywhere) and the TOML entry to add to the keys file.",
+    )
+    new.add_argument("--name", required=True, help="the key's name, in logs and metrics")
+    new.add_argument(
+        "--role",
+        required=True,
+        choices=["robot", "expert", "admin"],
+        help="robot: its own sessions; expert: answers help requests of every session; "
+        "admin: everything",
+    )
+    new.add_argument(
+        "--json", action="store_true", help="print the key and entry as one JSON object"
+    )
+    new.set_defaults(func=cmd_keys_new)
+    return p
+
+
+def cmd_keys_new(args: argparse.Namespace) -> int:
+    import hashlib
+    import json
+    import sys
+
+    from hula_service.service.keys import check_name, check_role, entry_toml, new_token
+
+    name, role = check_name(args.name), check_role(args.role)
+    token = new_token()
+    if args.json:
+        entry = {"name": name, "role": role, "sha256": hashlib.sha256(token.encode()).hexdigest()}
+        sys.stdout.write(json.dumps({"key": token, "entry": entry}) + "\n")
+        return 0
+    sys.stdout.write(
+        f"key: {token}\n"
+        "(shown once: give it to whoever uses it; the service keeps only its SHA-256)\n\n"
+        "add to the keys file (HULA_KEYS_FILE, TOML):\n\n"
+        f"{entry_toml(name, role, token)}"
+    )
     return 0

@@ -13,10 +13,14 @@ from typing import Annotated, cast
 
 from fastapi import Depends, Request
 
+from hula_service.service.auth import identity_of, log_forbidden
 from hula_service.service.db import SessionStore
+from hula_service.service.errors import Forbidden, Unauthorized
+from hula_service.service.keys import LOCAL, Action, Identity, Keyring
 from hula_service.service.metrics import Metrics
 from hula_service.service.registry import Registry
 from hula_service.service.settings import Settings
+from hula_service.service.writer import Storage
 
 
 @dataclass(frozen=True)
@@ -27,6 +31,8 @@ class Service:
     registry: Registry
     store: SessionStore
     metrics: Metrics
+    storage: Storage
+    keyring: Keyring
 
 
 def service_of(request: Request) -> Service:
@@ -38,3 +44,26 @@ async def get_service(request: Request) -> Service:
 
 
 ServiceDep = Annotated[Service, Depends(get_service)]
+
+_VERBS: dict[Action, str] = {
+    "create": "create sessions",
+    "read": "read sessions",
+    "step": "step sessions",
+    "report": "report expert actions",
+    "end": "end sessions",
+}
+
+
+def caller(request: Request, service: Service, action: Action) -> Identity:
+    """Who sent ``request``, refused (403) if their role may not do ``action`` at all."""
+    identity = identity_of(request.scope)
+    if identity is None:  # the API key middleware did not see this request
+        if len(service.keyring):
+            raise Unauthorized("an API key is required", headers={"WWW-Authenticate": "Bearer"})
+        identity = LOCAL
+    if not identity.may(action):
+        log_forbidden(request.scope, identity, action)
+        raise Forbidden(
+            f"key {identity.name!r} has the role {identity.role!r}, which may not {_VERBS[action]}"
+        )
+    return identity

@@ -30,6 +30,12 @@ class Unauthorized(ServiceError):
     status, code, title = 401, "unauthorized", "Unauthorized"
 
 
+class Forbidden(ServiceError):
+    """The key is valid, but its role may not do this (whatever the session)."""
+
+    status, code, title = 403, "forbidden", "Forbidden"
+
+
 class NotFound(ServiceError):
     status, code, title = 404, "not_found", "Not Found"
 
@@ -77,4 +83,11 @@ class InvalidInput(ServiceError):
 
 
 class Unavailable(ServiceError):
+    """Answered with ``Retry-After``: the storage is busy, full, lost or broken, or the service
+    is shutting down."""
+
     status, code, title = 503, "unavailable", "Service Unavailable"
+
+    def __init__(self, detail: str, *, retry_after_s: int = 1) -> None:
+        super().__init__(detail, headers={"Retry-After": str(retry_after_s)})
+        self.retry_after_s = retry_after_s

@@ -35,9 +35,14 @@ class JsonFormatter(logging.Formatter):
 
 def emit(logger: logging.Logger, message: str, fields: dict[str, Any]) -> None:
     """Log at INFO without ``Logger.info``'s look-up of the calling frame (a hot path)."""
-    if logger.isEnabledFor(logging.INFO):
+    emit_at(logger, logging.INFO, message, fields)
+
+
+def emit_at(logger: logging.Logger, level: int, message: str, fields: dict[str, Any]) -> None:
+    """Log ``message`` with ``fields`` (added to the JSON line) at ``level``."""
+    if logger.isEnabledFor(level):
         record = logger.makeRecord(
-            logger.name, logging.INFO, "", 0, message, (), None, extra={"fields": fields}
+            logger.name, level, "", 0, message, (), None, extra={"fields": fields}
         )
         logger.handle(record)
 

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from datetime import datetime
-from typing import TYPE_CHECKING, Annotated, Any, Literal, Union
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, Union
 
 from pydantic import (
     BaseModel,
@@ -16,8 +17,18 @@ from pydantic import (
     model_validator,
 )
 
+from hula_service.policy import MAX_WINDOW
+
 Number = Annotated[StrictFloat, Field(allow_inf_nan=False)]
 """A finite JSON number (integers are accepted; strings and booleans are not)."""
+MAX_INT = 2**31 - 1
+"""The largest whole number a request may hold (budgets, indexes, steps)."""
+MAX_SIDE = MAX_WINDOW
+"""The longest list in an observation: a window's side (a position has 2 numbers)."""
+MAX_BATCH_LIMIT = 65_536
+"""The most observations in one decide request whatever ``HULA_MAX_BATCH`` says."""
+FIELD_SLACK = 16
+"""Unknown fields a body may carry and still be parsed, each answered as an error."""
 
 
 def _depth(value: Any) -> int:
@@ -31,20 +42,23 @@ def _depth(value: Any) -> int:
     return depth
 
 
-def _nested(depths: tuple[int, ...]) -> Any:
+def _nested(depths: tuple[int, ...], *, batch: bool = False) -> Any:
     """Nested lists of finite numbers, numbers ``depths`` lists deep (checked in pydantic-core).
 
     The tags ('1-d', ...) pick the one type the input can be, so errors are about that type;
-    problem answers leave them out of ``loc``.
+    problem answers leave them out of ``loc``. Every list is capped (``MAX_SIDE`` items, the
+    outermost of a ``batch`` ``MAX_BATCH_LIMIT``) and stops at its first bad item, so a long
+    list of bad items costs one error, not one each.
     """
     members: list[Any] = []
     schemas: list[dict[str, Any]] = []
     for d in depths:
         t: Any = Number
         schema: dict[str, Any] = {"type": "number"}
-        for _ in range(d):
-            t = list[t]
-            schema = {"type": "array", "items": schema}
+        for level in range(d):
+            cap = MAX_BATCH_LIMIT if batch and level == d - 1 else MAX_SIDE
+            t = Annotated[list[t], Field(max_length=cap, fail_fast=True)]
+            schema = {"type": "array", "items": schema, "maxItems": cap}
         members.append(Annotated[t, Tag(f"{d}-d")])
         schemas.append(schema)
     want = " or ".join(f"{d}" for d in depths)
@@ -70,18 +84,53 @@ if TYPE_CHECKING:  # built at run time; to mypy, lists
 else:
     Observation = _nested((1, 2))
     """One observation: ``[row, col]`` for position worlds, a ``window`` x ``window`` grid."""
-    ObservationBatch = _nested((2, 3))
+    ObservationBatch = _nested((2, 3), batch=True)
     """A list of observations."""
 Threshold = Annotated[StrictFloat, Field(allow_inf_nan=False)]
 PolicyName = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]
 SessionId = Annotated[str, Field(pattern=r"^[0-9a-f]{32}$")]
-StepIndex = Annotated[int, Field(ge=0, le=2**53)]
+StepIndex = Annotated[int, Field(ge=0, le=MAX_INT)]
 Move = Annotated[int, Field(ge=0, le=3)]
 Decision = Literal["act", "ask"]
 
 
-class _Request(BaseModel):
+@dataclass(frozen=True)
+class BodyLimits:
+    """What one request body may hold, checked on its bytes before it is parsed."""
+
+    observation_numbers: int
+    """The most numbers in one observation (of the policy asked, or of any served one)."""
+    max_batch: int
+    """The most observations in one decide request."""
+    served: str = "the served policies"
+    """Whose observations, for messages: ``"the 'trap' policy"``."""
+
+
+STATIC_LIMITS = BodyLimits(observation_numbers=MAX_SIDE * MAX_SIDE, max_batch=MAX_BATCH_LIMIT)
+"""The limits of the request models themselves, with no policy or setting known."""
+
+
+class RequestBody(BaseModel):
     model_config = ConfigDict(strict=True, extra="forbid")
+    batched: ClassVar[bool] = False
+    """Whether the body may hold a batch of observations."""
+
+    @classmethod
+    def max_members(cls) -> int:
+        """The most ``name: value`` members a body may have (its fields, and a few more).
+
+        A bound on the body's colons, as none of its strings holds one: a model with strings
+        that may (free text, times) raises this and :meth:`max_values` by their length.
+        """
+        return len(cls.model_fields) + FIELD_SLACK
+
+    @classmethod
+    def max_values(cls, limits: BodyLimits) -> int:
+        """The most array items and members, together, that a body may have under ``limits``.
+
+        A bound on the body's commas: a valid body has fewer, whatever its whitespace.
+        """
+        return cls.max_members()
 
 
 # --- policies ----------------------------------------------------------------------------------
@@ -139,11 +188,13 @@ class PolicyDetail(PolicySummary):
     )
 
 
-class DecideRequest(_Request):
+class DecideRequest(RequestBody):
     """Give ``observation`` (one) or ``observations`` (a batch)."""
 
     observation: Observation | None = None
-    observations: ObservationBatch | None = None
+    observations: ObservationBatch | None = Field(
+        None, description="At most HULA_MAX_BATCH observations (1024 unless set)"
+    )
     threshold: Threshold | None = Field(
         None, description="Ask where the variance is at or above it (HULA policies only)"
     )
@@ -153,6 +204,13 @@ class DecideRequest(_Request):
         if (self.observation is None) == (self.observations is None):
             raise ValueError("give exactly one of 'observation' and 'observations'")
         return self
+
+    batched: ClassVar[bool] = True
+
+    @classmethod
+    def max_values(cls, limits: BodyLimits) -> int:
+        batch = limits.max_batch * (limits.observation_numbers + 1)
+        return cls.max_members() + max(limits.observation_numbers, batch)
 
 
 class DecisionOut(BaseModel):
@@ -172,7 +230,7 @@ class DecideResponse(BaseModel):
 # --- sessions ----------------------------------------------------------------------------------
 
 
-class SessionCreate(_Request):
+class SessionCreate(RequestBody):
     """A HULA policy needs ``threshold`` or ``target_calls``; a penalty policy takes neither."""
 
     policy: PolicyName
@@ -180,7 +238,7 @@ class SessionCreate(_Request):
         description="Expert calls allowed in this session"
     )
     threshold: Threshold | None = None
-    target_calls: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = Field(
+    target_calls: Annotated[float, Field(ge=0, le=MAX_INT, allow_inf_nan=False)] | None = Field(
         None, description="Expected calls per episode; the service picks the threshold"
     )
 
@@ -197,10 +255,10 @@ class Outcome(BaseModel):
     steps: int
 
 
-class SessionEnd(_Request):
+class SessionEnd(RequestBody):
     episode_return: Annotated[StrictFloat, Field(allow_inf_nan=False)]
     success: bool
-    steps: Annotated[int, Field(ge=0)]
+    steps: Annotated[int, Field(ge=0, le=MAX_INT)] = Field(description="Steps in the episode")
 
 
 class SessionOut(BaseModel):
@@ -221,9 +279,13 @@ class SessionOut(BaseModel):
     outcome: Outcome | None
 
 
-class StepRequest(_Request):
+class StepRequest(RequestBody):
     index: StepIndex = Field(description="The step's number in the episode; a retry reuses it")
     observation: Observation
+
+    @classmethod
+    def max_values(cls, limits: BodyLimits) -> int:
+        return cls.max_members() + limits.observation_numbers
 
 
 class StepResponse(BaseModel):
@@ -239,7 +301,7 @@ class StepResponse(BaseModel):
     replayed: bool = Field(description="A retry: the stored decision, nothing spent")
 
 
-class ExpertReport(_Request):
+class ExpertReport(RequestBody):
     action: Move
 
 

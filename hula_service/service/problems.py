@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import re
+import sqlite3
 from collections.abc import Mapping, Sequence
 from http import HTTPStatus
 from typing import Any
@@ -13,10 +14,14 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from hula_service.service.errors import ServiceError
+from hula_service.service.errors import ServiceError, Unavailable
+from hula_service.service.storage import RETRY_AFTER_S, storage_kind
 
 PROBLEM_JSON = "application/problem+json"
+MAX_LISTED_ERRORS = 20
+"""The most validation errors a 422 lists; its detail counts the rest."""
 log = logging.getLogger("hula.service")
 
 
@@ -38,7 +43,9 @@ class Problem(BaseModel):
     code: str = Field(description="Stable error code, e.g. 'unknown_session' or 'step_conflict'")
     instance: str | None = Field(None, description="The request path")
     request_id: str | None = None
-    errors: list[ErrorDetail] | None = None
+    errors: list[ErrorDetail] | None = Field(
+        None, description=f"Why, field by field: the first {MAX_LISTED_ERRORS} reasons"
+    )
 
 
 def problem_response(
@@ -135,9 +142,14 @@ def _readable(error: dict[str, Any]) -> dict[str, Any]:
 async def _validation_error(request: Request, exc: Exception) -> JSONResponse:
     if not isinstance(exc, RequestValidationError):  # pragma: no cover
         raise exc
-    errors = [_readable(e) for e in exc.errors()]
+    found = exc.errors()
+    errors = [_readable(e) for e in found[:MAX_LISTED_ERRORS]]
     first = errors[0] if errors else {"loc": [], "msg": "invalid request"}
-    more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+    more = ""
+    if len(found) > MAX_LISTED_ERRORS:
+        more = f" (and {len(found) - 1} more; {len(found) - MAX_LISTED_ERRORS} not listed)"
+    elif len(found) > 1:
+        more = f" (and {len(found) - 1} more)"
     return problem_response(
         request,
         status=422,
@@ -147,6 +159,20 @@ async def _validation_error(request: Request, exc: Exception) -> JSONResponse:
     )
 
 
+async def _storage_error(request: Request, exc: Exception) -> JSONResponse:
+    """A SQLite error that escaped the store: storage trouble is 503, never 500."""
+    if not isinstance(exc, sqlite3.Error):  # pragma: no cover
+        raise exc
+    kind = storage_kind(exc)
+    if kind is None:
+        return await _unexpected(request, exc)
+    log.error("session database error", exc_info=exc)
+    answer = Unavailable(
+        f"the session database failed ({kind}); try again", retry_after_s=RETRY_AFTER_S[kind]
+    )
+    return await _service_error(request, answer)
+
+
 async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
     log.error("unhandled error", exc_info=exc)
     return problem_response(
@@ -154,11 +180,59 @@ async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
     )
 
 
+async def _server_error(request: Request, exc: Exception) -> JSONResponse:
+    """The 500 of Starlette's ServerErrorMiddleware, which re-raises: uvicorn logs it.
+
+    Only an exception from an outer middleware gets here (:class:`UnexpectedErrors` takes
+    the rest); logging it here too would log its traceback twice.
+    """
+    return problem_response(
+        request, status=500, code="internal_error", detail="the service failed to answer"
+    )
+
+
+class UnexpectedErrors:
+    """Innermost middleware: an exception no handler took is a 500 problem, logged once here.
+
+    An ``Exception`` handler runs in Starlette's ServerErrorMiddleware, which answers and then
+    re-raises: uvicorn logged the same traceback a second time and closed the connection, so a
+    client's next request on it failed as well. Here the exception is answered and ends. One
+    raised after the answer has started is left to propagate (nothing more can be sent).
+    """
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = False
+
+        async def tracked(message: Message) -> None:
+            nonlocal started
+            if message["type"] == "http.response.start":
+                started = True
+            await send(message)
+
+        try:
+            await self.app(scope, receive, tracked)
+        except Exception as exc:
+            if started:
+                raise
+            response = await _unexpected(Request(scope), exc)
+            await response(scope, receive, send)
+
+
 def install_problem_handlers(app: FastAPI) -> None:
+    """The problem handlers, and :class:`UnexpectedErrors` (call before adding middleware, so
+    that it is the innermost)."""
     app.add_exception_handler(ServiceError, _service_error)
     app.add_exception_handler(StarletteHTTPException, _http_error)
     app.add_exception_handler(RequestValidationError, _validation_error)
-    app.add_exception_handler(Exception, _unexpected)
+    app.add_exception_handler(sqlite3.Error, _storage_error)
+    app.add_exception_handler(Exception, _server_error)
+    app.add_middleware(UnexpectedErrors)
 
 
 def problem_responses(*statuses: int) -> dict[int | str, dict[str, Any]]:

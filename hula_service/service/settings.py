@@ -1,31 +1,28 @@
 """Service settings: every field can be set by an ``HULA_``-prefixed environment variable.
 
-- ``HULA_HOST`` (``127.0.0.1``): address to listen on; a non-loopback one needs API keys.
-- ``HULA_PORT`` (``8000``), ``HULA_WORKERS`` (``1``): uvicorn's port and worker processes.
-- ``HULA_POLICIES_DIR``: policy artifacts to serve (default: the bundled ones).
-- ``HULA_DATA_DIR``: where ``sessions.sqlite3`` lives, ``$XDG_DATA_HOME/hula`` if that is set,
-  else ``~/.local/share/hula``.
-- ``HULA_API_KEYS``: comma-separated keys for /v1 (none: no authentication).
-- ``HULA_SESSION_TTL_S`` (``3600``): idle seconds after which a session expires.
-- ``HULA_MAX_BODY_BYTES`` (``1048576``), ``HULA_MAX_BATCH`` (``4096`` observations).
-- ``HULA_DB_BUSY_TIMEOUT_MS`` (``5000``): how long a write waits for another process's.
-- ``HULA_LOG_LEVEL`` (``info``).
-- ``HULA_OPENTELEMETRY`` (``false``): FastAPI's native OpenTelemetry traces, metrics and logs,
-  through the globally configured providers (``FASTAPI_OTEL_AUTO_CONFIGURE=true`` and the
-  ``OTEL_*`` variables configure them; needs ``pip install fastapi[opentelemetry]``).
+Each field's docstring is its documentation: ``python -m hula_service.service.settings
+--markdown`` prints the table of every setting (name, default, meaning) that README.md carries,
+and a test checks that the two agree.
 """
 
 from __future__ import annotations
 
+import argparse
 import ipaddress
 import os
+import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import Field, SecretStr, field_validator
+from pydantic_core import PydanticUndefined
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+from hula_service.service.keys import Keyring
+
 DATABASE_FILE = "sessions.sqlite3"
+ENV_PREFIX = "HULA_"
 
 
 def default_data_dir() -> Path:
@@ -47,26 +44,57 @@ def is_loopback(host: str) -> bool:
 class Settings(BaseSettings):
     """How the service runs. ``HULA_API_KEYS`` is a comma-separated list."""
 
-    model_config = SettingsConfigDict(env_prefix="HULA_", extra="ignore", frozen=True)
+    model_config = SettingsConfigDict(
+        env_prefix=ENV_PREFIX, extra="ignore", frozen=True, use_attribute_docstrings=True
+    )
 
     host: str = "127.0.0.1"
+    """Address to listen on; a non-loopback one is refused without keys (`HULA_API_KEYS` or
+    `HULA_KEYS_FILE`)."""
     port: Annotated[int, Field(ge=0, le=65535)] = 8000
+    """Port to listen on (0-65535)."""
     workers: Annotated[int, Field(ge=1, le=64)] = 1
+    """uvicorn worker processes (1-64); they share the session database."""
     policies_dir: Path | None = None
-    """Directory of policy artifacts (or one artifact); ``None`` serves the bundled policies."""
+    """Directory of policy artifacts (or one artifact) to serve; unset serves the bundled
+    policies (trap, shortcut, partial)."""
     data_dir: Path = Field(default_factory=default_data_dir)
-    """Where the session database lives."""
+    """Where the session database (`sessions.sqlite3`) lives."""
     api_keys: Annotated[tuple[SecretStr, ...], NoDecode] = ()
-    """Keys accepted on /v1; none means no authentication (allowed on loopback only)."""
-    session_ttl_s: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 3600.0
-    """A session with no step, report or end for this long expires."""
-    max_body_bytes: Annotated[int, Field(ge=1)] = 1_048_576
-    max_batch: Annotated[int, Field(ge=1)] = 4096
-    """Most observations in one decide request."""
-    db_busy_timeout_ms: Annotated[int, Field(ge=0)] = 5000
+    """Comma-separated keys accepted on /v1, sent as `Authorization: Bearer KEY` or
+    `X-API-Key: KEY`, each a `robot` key named `key-1`, `key-2`, ... in order; with no keys
+    here or in `HULA_KEYS_FILE`, no authentication (a single-user service), allowed on a
+    loopback address only."""
+    keys_file: Path | None = None
+    """A TOML or JSON file of named keys with roles (`robot`, `expert`, `admin`), each kept
+    as the SHA-256 of the key (`hula keys new` makes one); see Security."""
+    session_ttl_s: Annotated[float, Field(gt=0, le=31_536_000, allow_inf_nan=False)] = 3600.0
+    """Seconds after which a session with no step, report or end expires (answers 410); at
+    most 31536000 (a year)."""
+    max_body_bytes: Annotated[int, Field(ge=1, le=67_108_864)] = 1_048_576
+    """Largest request body in bytes (at most 67108864, 64 MiB); a larger one answers 413."""
+    max_batch: Annotated[int, Field(ge=1, le=65_536)] = 1024
+    """Most observations in one decide request (at most 65536). Parsing a batch holds the
+    worker's other requests: up to about 10 ms for 1024 window observations, 50 ms for 4096."""
+    db_busy_timeout_ms: Annotated[int, Field(ge=0, le=600_000)] = 5000
+    """Milliseconds a database write waits for another process's to finish (at most 600000)."""
+    db_min_free_bytes: Annotated[int, Field(ge=0)] = 32 * 1024 * 1024
+    """Free bytes kept on the database's disk: with less, writes answer 503 and `/readyz` is
+    not ready (0: no limit)."""
+    db_check_every_s: Annotated[float, Field(gt=0, le=60, allow_inf_nan=False)] = 1.0
+    """Seconds between the background storage checks (file still there, free space, a write
+    probe), which `/readyz` reports."""
+    db_integrity_check_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 60.0
+    """Seconds between `PRAGMA quick_check` runs of the database (reads all of it; 0: never);
+    a corrupted file answers 503 until restored."""
     log_level: Literal["debug", "info", "warning", "error"] = "info"
+    """Least severe log level written (`debug`, `info`, `warning` or `error`); logs are JSON
+    lines on stderr."""
     opentelemetry: bool = False
-    """FastAPI's native OpenTelemetry (on, it looks up the providers on every request)."""
+    """FastAPI's native OpenTelemetry traces, metrics and logs through the globally configured
+    providers (`FASTAPI_OTEL_AUTO_CONFIGURE=true` and the `OTEL_*` variables configure them;
+    needs `pip install fastapi[opentelemetry]`); on, it looks up the providers on every
+    request."""
 
     @field_validator("api_keys", mode="before")
     @classmethod
@@ -84,9 +112,61 @@ class Settings(BaseSettings):
 
     def exposure_error(self) -> str | None:
         """Why serving with these settings is refused, or ``None``."""
-        if self.api_keys or is_loopback(self.host):
+        if self.api_keys or self.keys_file is not None or is_loopback(self.host):
             return None
         return (
             f"refusing to serve on {self.host}, which is not a loopback address, without API "
-            "keys: set HULA_API_KEYS=key1,key2 or serve on 127.0.0.1"
+            "keys: set HULA_KEYS_FILE or HULA_API_KEYS=key1,key2, or serve on 127.0.0.1"
         )
+
+    def keyring(self) -> Keyring:
+        """The accepted keys (raises :class:`~hula_service.service.keys.KeysError`)."""
+        return Keyring.build(self.api_keys, self.keys_file)
+
+
+SHOWN_DEFAULTS = {"data_dir": "`$XDG_DATA_HOME/hula`, else `~/.local/share/hula`"}
+"""How the table shows the defaults that are computed when the settings are read."""
+
+
+def _shown_default(value: Any) -> str:
+    if value is None or value == ():
+        return "none"
+    if isinstance(value, bool):
+        return f"`{str(value).lower()}`"
+    if isinstance(value, float) and value.is_integer():
+        value = int(value)
+    return f"`{value}`"
+
+
+def settings_table() -> str:
+    """Every setting as a markdown table: variable, default, meaning (from the docstrings)."""
+    lines = ["| setting | default | meaning |", "|---|---|---|"]
+    for name, field in Settings.model_fields.items():
+        if field.description is None:
+            raise ValueError(f"setting {name} has no docstring to document it")
+        if name in SHOWN_DEFAULTS:
+            default = SHOWN_DEFAULTS[name]
+        elif field.default is PydanticUndefined:
+            raise ValueError(f"setting {name} has a computed default: add it to SHOWN_DEFAULTS")
+        else:
+            default = _shown_default(field.default)
+        meaning = " ".join(field.description.split()).replace("|", "\\|")
+        lines.append(f"| `{ENV_PREFIX}{name.upper()}` | {default} | {meaning} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m hula_service.service.settings",
+        description="Print the service's HULA_ settings.",
+    )
+    parser.add_argument(
+        "--markdown", action="store_true", help="as the markdown table in README.md (the default)"
+    )
+    parser.parse_args(argv)
+    sys.stdout.write(settings_table())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

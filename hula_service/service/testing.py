@@ -42,6 +42,7 @@ class LiveServer:
         env: dict[str, str] | None = None,
         log_path: Path | None = None,
         start_timeout_s: float = 30.0,
+        cpus: set[int] | None = None,
     ) -> None:
         self.data_dir = Path(data_dir)
         self.port = port or free_port()
@@ -50,6 +51,13 @@ class LiveServer:
         self.env = env or {}
         self.log_path = log_path or self.data_dir / f"server-{self.port}.log"
         self.start_timeout_s = start_timeout_s
+        if cpus is not None and (not cpus or not set(cpus) <= os.sched_getaffinity(0)):
+            raise ValueError(
+                f"cpus must be some of the cores this process may use "
+                f"({sorted(os.sched_getaffinity(0))}), got {sorted(cpus)}"
+            )
+        self.cpus = set(cpus) if cpus is not None else None
+        """CPU cores the server and its workers may run on (``None``: any); Linux only."""
         self.proc: subprocess.Popen[bytes] | None = None
         self._log: IO[bytes] | None = None
 
@@ -71,6 +79,7 @@ class LiveServer:
         env = {k: v for k, v in os.environ.items() if not k.startswith("HULA_")}
         env.update(self.env)
         self._log = self.log_path.open("ab")
+        cpus = self.cpus
         self.proc = subprocess.Popen(
             self.command(),
             stdin=subprocess.DEVNULL,
@@ -78,6 +87,8 @@ class LiveServer:
             stderr=subprocess.STDOUT,
             env=env,
             start_new_session=True,
+            # Pinned before it starts, so that every uvicorn worker inherits the cores.
+            preexec_fn=None if cpus is None else lambda: os.sched_setaffinity(0, cpus),
         )
         deadline = time.monotonic() + self.start_timeout_s
         while time.monotonic() < deadline:

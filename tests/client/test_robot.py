@@ -6,12 +6,15 @@ import io
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import httpx
 import pytest
 
 from hula_client.robot import main
 from hula_service.service.testing import LiveServer, free_port
+
+pytestmark = pytest.mark.slow  # a real server, and hula-robot in a subprocess
 
 
 def run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
@@ -82,6 +85,7 @@ def test_human_expert_at_the_terminal(
     assert code == 0, err
     assert json.loads(out)["mean_calls"] == 2
     assert "the robot asks for help" in err and "R" in err
+    assert "'x' is not a move: type one of w/a/s/d, up/down/left/right or 0-3" in err
 
 
 def test_errors(live_server: LiveServer, capsys: pytest.CaptureFixture[str]) -> None:
@@ -103,12 +107,32 @@ def test_errors(live_server: LiveServer, capsys: pytest.CaptureFixture[str]) -> 
     code, _, err = run(["--server", live_server.url, "--world", "nowhere", "--quiet"], capsys)
     assert code == 2 and "unknown world" in err
     code, _, err = run(["--server", live_server.url, "--policy", "nope", "--quiet"], capsys)
-    assert code == 1 and "no policy named 'nope'" in err
+    assert code == 1 and "no policy named 'nope' (it serves: partial, shortcut, trap)" in err
     dead = f"http://127.0.0.1:{free_port()}"
     code, _, err = run(["--server", dead, "--episodes", "1", "--quiet", "--timeout", "1"], capsys)
     assert code == 1 and "hula-robot: error" in err
-    code, _, err = run(["--episodes", "0"], capsys)
+    with pytest.raises(SystemExit) as exit_:
+        run(["--episodes", "0"], capsys)
+    assert exit_.value.code == 2
+
+
+def test_a_map_file_without_policy_says_what_is_missing(
+    live_server: LiveServer, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    world = tmp_path / "my_map.txt"
+    world.write_text("S...\n.#.G\n", encoding="utf-8")
+    code, _, err = run(["--server", live_server.url, "--world", str(world), "--quiet"], capsys)
     assert code == 2
+    assert err.startswith("hula-robot: error: ") and len(err.strip().splitlines()) == 1
+    assert "no policy named 'my_map'" in err  # what it looked for
+    assert "it serves: partial, shortcut, trap" in err  # what there is
+    assert "--policy NAME" in err and "map file" in err  # what to do
+    assert "404 Not Found" not in err
+    code, _, err = run(
+        ["--server", live_server.url, "--world", str(world), "--policy", "trap", "--quiet"],
+        capsys,
+    )
+    assert code == 2 and "policy 'trap' is for the trap world (10x10)" in err
 
 
 def test_console_script(live_server: LiveServer) -> None:

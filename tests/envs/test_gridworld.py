@@ -8,11 +8,12 @@ from typing import Any
 import gymnasium
 import numpy as np
 import pytest
+from gymnasium.utils import seeding
 from gymnasium.utils.env_checker import check_env
 
 import hula_envs
 from hula_envs import World, builtin_world
-from hula_envs.gridworld import UNIFORM_BLOCK, GridWorldEnv
+from hula_envs.gridworld import GridWorldEnv
 
 IDS = {
     "hula/TrapWorld-v0": ("trap", 200),
@@ -134,7 +135,7 @@ def run_episode(env: gymnasium.Env[Any, Any], seed: int, actions: list[int]) -> 
 
 @pytest.mark.parametrize("env_id", sorted(IDS))
 def test_seeding_reproducible(env_id: str) -> None:
-    actions = np.random.default_rng(7).integers(0, 4, size=3 * UNIFORM_BLOCK // 2).tolist()
+    actions = np.random.default_rng(7).integers(0, 4, size=6000).tolist()
     a = run_episode(gymnasium.make(env_id), 42, actions)
     b = run_episode(gymnasium.make(env_id), 42, actions)
     assert a == b
@@ -147,7 +148,7 @@ def test_reseeding_same_env_restarts_stream() -> None:
     env = GridWorldEnv("trap")
     actions = [0, 1, 2, 3] * 50
     first = run_episode(env, 5, actions)
-    env.step(0)  # leave the stream mid-block
+    env.step(0)  # move the stream on
     second = run_episode(env, 5, actions)
     assert first == second
 
@@ -162,6 +163,43 @@ def test_unseeded_reset_continues_stream() -> None:
     env2.reset()
     assert traj1 == traj2
     assert env1.state == env2.state
+
+
+@pytest.mark.parametrize("env_id", sorted(IDS))
+def test_draws_one_uniform_from_np_random_per_reset_and_step(env_id: str) -> None:
+    """As FrozenLake: reset and step each draw one uniform from ``np_random``, nothing else."""
+    env = gymnasium.make(env_id)
+    world = grid(env).world
+    rng, _ = seeding.np_random(17)  # what reset(seed=17) seeds np_random with
+    actions = np.random.default_rng(2).integers(0, 4, size=500).tolist()
+    obs, info = env.reset(seed=17)
+    s = world.sample_start(rng.random())
+    assert info["state"] == s and obs.tolist() == world.observe(s).tolist()
+    for a in actions:
+        k = world.sample_move(a, rng.random())
+        expected = int(world.move_next[s, k])
+        obs, reward, terminated, truncated, info = env.step(a)
+        assert info["state"] == expected and reward == world.move_reward[s, k]
+        assert info["prob"] == world.action_move_probs[a, k]
+        s = expected
+        if terminated or truncated:
+            obs, info = env.reset()
+            s = world.sample_start(rng.random())
+            assert info["state"] == s
+    # The draws come from whatever generator np_random is now, as in every Gymnasium env.
+    grid(env).np_random = np.random.default_rng(99)
+    replica = np.random.default_rng(99)
+    env.reset()
+    assert grid(env).state == world.sample_start(replica.random())
+
+
+def test_expert_move_draws_nothing() -> None:
+    env, twin = GridWorldEnv("trap"), GridWorldEnv("trap")
+    env.reset(seed=4)
+    twin.reset(seed=4)
+    env.exact_next_step()
+    env.step(1)
+    assert env.np_random.bit_generator.state == twin.np_random.bit_generator.state
 
 
 def test_slip_free_world_is_deterministic() -> None:
@@ -268,7 +306,25 @@ def test_step_before_reset() -> None:
 
 def test_bad_render_mode() -> None:
     with pytest.raises(ValueError, match="render_mode"):
-        GridWorldEnv("trap", render_mode="human")
+        GridWorldEnv("trap", render_mode="rgb")
+
+
+def test_human_render_prints_the_map(capsys: pytest.CaptureFixture[str]) -> None:
+    env = gymnasium.make("hula/TrapWorld-v0", render_mode="human")
+    env.reset(seed=0)
+    printed = capsys.readouterr().out
+    assert printed.count("A") == 1 and len(printed.strip().split("\n")) == 10
+    env.step(1)
+    assert capsys.readouterr().out.count("A") == 1
+    assert env.render() is None
+    assert capsys.readouterr().out.count("A") == 1
+
+
+def test_unknown_arguments_are_named() -> None:
+    with pytest.raises(ValueError, match=r"unknown argument\(s\) \['autoreset_mode'\].*make_vec"):
+        gymnasium.make("hula/TrapWorld-v0", autoreset_mode="NextStep")
+    with pytest.raises(ValueError, match=r"unknown argument\(s\) \['colour'\]"):
+        GridWorldEnv("trap", colour="red")
 
 
 def test_bad_constructor_arguments() -> None:

@@ -2,19 +2,20 @@
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 import pettingzoo
 import pytest
+from gymnasium import spaces
 from gymnasium.utils import seeding
-from pettingzoo.test import api_test, parallel_api_test, render_test, seed_test
-from pettingzoo.test.seed_test import parallel_seed_test
-from pettingzoo.utils.conversions import turn_based_aec_to_parallel
+from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test, render_test, seed_test
+from pettingzoo.utils.conversions import aec_to_parallel
 
 import hula_envs
-from hula_envs.hitl_gridworld_v0 import env, raw_env
+from hula_envs.hitl_gridworld_v0 import env, parallel_env, raw_env
 from hula_envs.rendering import render_ansi, render_rgb
 from hula_envs.world import Rewards, World, builtin_world, load_world
 
@@ -43,44 +44,80 @@ def make(world: str, **kwargs: Any) -> Any:
 
 # --- PettingZoo's own tests -------------------------------------------------------------------
 
+PZ_WORLDS = ["trap", "shortcut", "partial"]
+PZ_BUDGETS = [0, 1, 5]
+pz_cases = pytest.mark.parametrize(
+    ("name", "budget", "shared"),
+    [
+        pytest.param(name, budget, shared, id=f"{name}-budget{budget}{'-shared' * shared}")
+        for name in PZ_WORLDS
+        for budget in PZ_BUDGETS
+        for shared in (False, True)
+    ],
+)
+
+
+def pz_kwargs(name: str, budget: int, shared: bool) -> dict[str, Any]:
+    return {
+        "world": name,
+        "budget": budget,
+        "call_cost": CALL_COST,
+        "max_cycles": 60,
+        "shared_observation_space": shared,
+    }
+
 
 @quiet_api
-@pytest.mark.parametrize("name", sorted(WORLDS))
-def test_api(name: str) -> None:
-    e = make(WORLDS[name], budget=3)
+@pz_cases
+def test_api(name: str, budget: int, shared: bool) -> None:
+    e = env(**pz_kwargs(name, budget, shared))
     assert e.unwrapped.world.rewards.step != 0.0
     api_test(e, num_cycles=1000)
 
 
 @quiet_api
-@pytest.mark.parametrize("name", sorted(WORLDS))
-def test_seed(name: str) -> None:
-    seed_test(lambda: make(WORLDS[name], budget=3), num_cycles=500)
+@pz_cases
+def test_seed(name: str, budget: int, shared: bool) -> None:
+    seed_test(lambda: env(**pz_kwargs(name, budget, shared)), num_cycles=500)
 
 
 @quiet_api
-@pytest.mark.parametrize("name", sorted(WORLDS))
-def test_render(name: str) -> None:
+@pz_cases
+def test_render(name: str, budget: int, shared: bool, capsys: pytest.CaptureFixture[str]) -> None:
     def env_fn(render_mode: str | None = None) -> Any:
-        # render_test reads the metadata from an env built with render_mode="human", which this
-        # environment does not offer (its modes are "ansi" and "rgb_array").
-        return make(WORLDS[name], render_mode=None if render_mode == "human" else render_mode)
+        return env(render_mode=render_mode, **pz_kwargs(name, budget, shared))
 
     render_test(env_fn)
+    assert "A" in capsys.readouterr().out  # "human" printed the maps
 
 
 @quiet_api
-@pytest.mark.parametrize("name", sorted(WORLDS))
-def test_parallel_api(name: str) -> None:
-    parallel_api_test(turn_based_aec_to_parallel(make(WORLDS[name], budget=3)), num_cycles=1000)
+@pz_cases
+def test_parallel_api(name: str, budget: int, shared: bool) -> None:
+    parallel_api_test(parallel_env(**pz_kwargs(name, budget, shared)), num_cycles=1000)
 
 
 @quiet_api
-@pytest.mark.parametrize("name", sorted(WORLDS))
-def test_parallel_seed(name: str) -> None:
-    parallel_seed_test(lambda: turn_based_aec_to_parallel(make(WORLDS[name], budget=3)))
+@pz_cases
+def test_parallel_seed(name: str, budget: int, shared: bool) -> None:
+    parallel_seed_test(lambda: parallel_env(**pz_kwargs(name, budget, shared)))
 
 
+@quiet_api
+@pytest.mark.parametrize("name", ["small"])
+def test_pettingzoo_tests_on_map_text(name: str) -> None:
+    api_test(make(WORLDS[name], budget=3), num_cycles=1000)
+    seed_test(lambda: make(WORLDS[name], budget=3), num_cycles=500)
+    parallel_api_test(parallel_env(world=WORLDS[name], budget=3), num_cycles=1000)
+    parallel_seed_test(lambda: parallel_env(world=WORLDS[name], budget=3))
+
+
+needs_registry = pytest.mark.skipif(
+    not hasattr(pettingzoo, "aec_registry"), reason="PettingZoo < 1.27 has no registry"
+)
+
+
+@needs_registry
 def test_pettingzoo_make() -> None:
     e = pettingzoo.make("aec", "hula/hitl_gridworld-v0", world="partial", budget=2, max_cycles=30)
     e.reset(seed=0)
@@ -91,12 +128,27 @@ def test_pettingzoo_make() -> None:
     assert str(e.unwrapped) == "hitl_gridworld_v0"
 
 
+@needs_registry
+def test_pettingzoo_make_parallel() -> None:
+    p = pettingzoo.make("parallel", "hula/hitl_gridworld-v0", world="trap", budget=1, max_cycles=9)
+    assert isinstance(p, pettingzoo.ParallelEnv)
+    observations, _ = p.reset(seed=0)
+    assert set(observations) == {"robot", "expert"}
+    assert p.unwrapped.max_cycles == 9
+    assert p.unwrapped.budget == 1
+
+
 def test_lazy_module_and_metadata() -> None:
     assert hula_envs.hitl_gridworld_v0.env is env
+    assert hula_envs.hitl_gridworld_v0.parallel_env is parallel_env
     md = raw_env.metadata
     assert md["name"] == "hitl_gridworld_v0"
-    assert md["is_parallelizable"] is True
-    assert md["render_modes"] == ["ansi", "rgb_array"]
+    # Turn-based: PettingZoo's aec_to_parallel (one action of every agent per cycle) does not
+    # apply, and refuses the environment; parallel_env() is the turn-based conversion.
+    assert md["is_parallelizable"] is False
+    with pytest.raises(AssertionError, match="is_parallelizable"):
+        aec_to_parallel(env())
+    assert md["render_modes"] == ["human", "ansi", "rgb_array"]
     assert md["render_fps"] > 0
 
 
@@ -186,7 +238,7 @@ def test_budget_semantics() -> None:
     """Budget 2: two asks, the expert moves exactly as chosen, then ask is masked and illegal."""
     for seed in range(5):
         # Starts at least three moves from the goal, so two asks never end the episode.
-        e = make("trap", budget=2, starts=((0, 0), (0, 1), (4, 0), (3, 5)))
+        e = make("trap", budget=2, starts=((0, 0), (0, 1), (4, 0), (3, 5)), illegal="raise")
         e.reset(seed=seed)
         raw = e.unwrapped
         world = raw.world
@@ -423,8 +475,10 @@ def test_truncation_after_max_cycles_world_steps() -> None:
         ({"max_cycles": -5}, "max_cycles"),
         ({"max_cycles": 10.0}, "max_cycles"),
         ({"max_cycles": False}, "max_cycles"),
-        ({"render_mode": "human"}, "render_mode"),
         ({"render_mode": "rgb"}, "render_mode"),
+        ({"render_mode": "HUMAN"}, "render_mode"),
+        ({"shared_observation_space": 1}, "shared_observation_space"),
+        ({"shared_observation_space": "yes"}, "shared_observation_space"),
         ({"world": "no_such_world"}, "unknown world"),
         ({"world": "...\n...\n"}, "no goal"),
         ({"world": 42}, "map text"),
@@ -434,9 +488,29 @@ def test_truncation_after_max_cycles_world_steps() -> None:
     ],
 )
 def test_bad_constructor_arguments(kwargs: dict[str, Any], match: str) -> None:
-    for constructor in (env, raw_env):
+    for constructor in (env, raw_env, parallel_env):
         with pytest.raises(ValueError, match=match):
             constructor(**kwargs)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"illegal": "ignore"}, "illegal must be one of"),
+        ({"illegal": None}, "illegal must be one of"),
+        ({"illegal_reward": float("nan")}, "illegal_reward"),
+        ({"illegal_reward": "-1"}, "illegal_reward"),
+        ({"illegal_reward": True}, "illegal_reward"),
+        ({"illegal": "raise", "illegal_reward": -1.0}, "only with illegal='terminate'"),
+    ],
+)
+def test_bad_wrapper_arguments(kwargs: dict[str, Any], match: str) -> None:
+    for constructor in (env, parallel_env):
+        with pytest.raises(ValueError, match=match):
+            constructor(**kwargs)
+    # raw_env has no such options: they are taken for (invalid) world arguments.
+    with pytest.raises(ValueError, match="invalid world arguments"):
+        raw_env(**kwargs)
 
 
 def test_good_constructor_arguments() -> None:
@@ -470,7 +544,11 @@ BAD_ROBOT_ACTIONS: list[Any] = [5, -1, 100, np.int64(7), 1.0, "up", None, [1], n
 BAD_EXPERT_ACTIONS: list[Any] = [4, -1, np.int32(9), 2.0, "down", None]
 
 
-@pytest.mark.parametrize("constructor", [env, raw_env])
+def strict_env(**kwargs: Any) -> Any:
+    return env(illegal="raise", **kwargs)
+
+
+@pytest.mark.parametrize("constructor", [strict_env, raw_env])
 def test_bad_actions_raise_value_error_and_change_nothing(
     constructor: Callable[..., Any],
 ) -> None:
@@ -498,12 +576,34 @@ def test_bad_actions_raise_value_error_and_change_nothing(
 
 
 def test_out_of_range_message() -> None:
-    e = env()
+    for e in (env(illegal="raise"), raw_env()):
+        e.reset(seed=0)
+        with pytest.raises(ValueError, match=r"0-3 \(up, down, left, right\) or 4 \(ask\)"):
+            e.step(5)
+    e = raw_env(shared_observation_space=True, budget=1)
     e.reset(seed=0)
-    with pytest.raises(ValueError, match="not in the action space of 'robot'"):
-        e.step(5)
-    with pytest.raises(ValueError, match=r"0-3 \(up, down, left, right\) or 4 \(ask\)"):
-        raw_env().step(5)
+    e.step(ASK)
+    with pytest.raises(ValueError, match="ask, is masked out for the expert"):
+        e.step(ASK)
+
+
+@pytest.mark.parametrize("shared", [False, True])
+def test_out_of_bounds_actions_through_env_fail_pettingzoo_assertion(shared: bool) -> None:
+    """env() follows PettingZoo's AssertOutOfBoundsWrapper: AssertionError, nothing changes."""
+    e = env(world="trap", budget=1, shared_observation_space=shared)
+    e.reset(seed=5)
+    raw = e.unwrapped
+    for action in [5, -1, np.int64(7), 1.0, "up", None, [1], np.array([1])]:
+        before = snapshot(raw)
+        with pytest.raises(AssertionError, match="action space"):
+            e.step(action)
+        assert snapshot(raw) == before, action
+    e.step(ASK)
+    for action in [5, -1, 2.0, None, *([] if shared else [ASK])]:
+        before = snapshot(raw)
+        with pytest.raises(AssertionError, match="action space"):
+            e.step(action)
+        assert snapshot(raw) == before, action
 
 
 # --- rendering and seeding ------------------------------------------------------------------
@@ -542,3 +642,249 @@ def test_seeding_reproduces_and_reset_without_seed_continues() -> None:
     assert len(set(first)) > 1  # starts are drawn from all free cells
     world = a.unwrapped.world
     assert all(not world.terminal[s] for s in first)
+
+
+# --- illegal moves --------------------------------------------------------------------------
+
+ILLEGAL_LOGGER = "pettingzoo.utils.env_logger"
+
+
+def legal_returns(e: Any) -> dict[str, float]:
+    """Play out the episode: every agent steps None (all agents are done)."""
+    returns = {}
+    for agent in e.agent_iter():
+        _, reward, terminated, truncated, _ = e.last()
+        assert terminated and truncated  # TerminateIllegalWrapper sets both
+        returns[agent] = reward
+        e.step(None)
+    return returns
+
+
+@pytest.mark.parametrize("budget", [0, 2])
+def test_illegal_ask_terminates_with_penalty(budget: int, caplog: pytest.LogCaptureFixture) -> None:
+    """Asking with no budget left ends the episode, as PettingZoo's classic envs do."""
+    e = env(world="trap", budget=budget, call_cost=0.5, starts=((0, 0),))
+    e.reset(seed=0)
+    raw = e.unwrapped
+    for _ in range(budget):  # spend the budget
+        e.step(ASK)
+        e.step(RIGHT)
+    obs, *_ = e.last()
+    assert obs["action_mask"][ASK] == 0
+    state, steps = raw.true_state, raw.world_steps
+    with caplog.at_level(logging.WARNING, logger=ILLEGAL_LOGGER):
+        e.step(ASK)
+    assert "Illegal move" in caplog.text
+    # The world did not move, the ask was not made, and both agents are done.
+    assert (raw.true_state, raw.world_steps, raw.budget_left, raw.calls) == (
+        state,
+        steps,
+        0,
+        budget,
+    )
+    assert e.terminations == {"robot": True, "expert": True}
+    assert e.truncations == {"robot": True, "expert": True}
+    penalty = raw.world.rewards.trap  # the worst single-step reward by default
+    assert e.rewards == {"robot": penalty, "expert": 0.0}
+    for agent in ("robot", "expert"):  # done agents have no legal moves
+        np.testing.assert_array_equal(e.observe(agent)["action_mask"], 0)
+    assert e.agent_selection == "robot"
+    returns = legal_returns(e)
+    assert returns["robot"] == penalty
+    assert e.agents == []
+    # A new episode starts normally.
+    e.reset(seed=1)
+    assert e.agents == ["robot", "expert"]
+    assert not e.terminations["robot"] and not e.truncations["robot"]
+
+
+def test_illegal_expert_ask_in_shared_mode_penalizes_the_expert(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    e = env(world="trap", budget=1, shared_observation_space=True, illegal_reward=-7.0)
+    e.reset(seed=0)
+    e.step(ASK)
+    obs, *_ = e.last()
+    assert e.agent_selection == "expert"
+    np.testing.assert_array_equal(obs["action_mask"], [1, 1, 1, 1, 0])
+    with caplog.at_level(logging.WARNING, logger=ILLEGAL_LOGGER):
+        e.step(ASK)
+    assert "Illegal move" in caplog.text
+    assert e.rewards == {"robot": 0.0, "expert": -7.0}
+    assert e.unwrapped.world_steps == 0
+    returns = legal_returns(e)
+    assert returns == {"robot": 0.0, "expert": -7.0}  # the ask's call cost is 0 here
+
+
+def test_default_illegal_reward_is_the_worst_step_reward() -> None:
+    rewards = Rewards(step=-1.0, boundary=-3.0, obstacle=-40.0, trap=-20.0, goal=10.0)
+    e = env(world=SMALL_MAP, budget=0, rewards=rewards)
+    e.reset(seed=0)
+    e.step(ASK)
+    assert e.rewards["robot"] == -40.0
+
+
+def test_illegal_raise_mode_keeps_value_error() -> None:
+    e = env(world="trap", budget=0, illegal="raise")
+    e.reset(seed=0)
+    before = snapshot(e.unwrapped)
+    with pytest.raises(ValueError, match="budget"):
+        e.step(ASK)
+    assert snapshot(e.unwrapped) == before
+    assert not e.terminations["robot"]
+
+
+def test_parallel_env_illegal_ask_ends_the_episode() -> None:
+    p = parallel_env(world="trap", budget=0)
+    p.reset(seed=0)
+    _, rewards, terminations, truncations, _ = p.step({"robot": ASK, "expert": UP})
+    assert rewards == {"robot": p.unwrapped.world.rewards.trap, "expert": 0.0}
+    assert terminations == truncations == {"robot": True, "expert": True}
+    assert p.agents == []
+
+
+# --- Parallel API -----------------------------------------------------------------------------
+
+
+def test_parallel_env_only_the_acting_agent_counts() -> None:
+    world = World(map_text="S..\n...\n..G\n", slip=0.0)
+    p = parallel_env(world=world, budget=1, call_cost=1.0)
+    observations, infos = p.reset(seed=0)
+    raw = p.unwrapped
+    np.testing.assert_array_equal(observations["robot"]["action_mask"], [1, 1, 1, 1, 1])
+    np.testing.assert_array_equal(observations["expert"]["action_mask"], [0, 0, 0, 0])
+    # The robot acts; the expert's action (even one outside its space) is ignored.
+    observations, rewards, _, _, infos = p.step({"robot": RIGHT, "expert": 99})
+    assert raw.true_state == world.state_of(0, 1)
+    assert rewards == {"robot": -2.0, "expert": -2.0}
+    assert infos["robot"]["active_agent"] == infos["expert"]["active_agent"] == "robot"
+    # The robot asks: now the expert acts, and the robot's action is ignored.
+    observations, rewards, _, _, infos = p.step({"robot": ASK, "expert": 0})
+    assert rewards == {"robot": -1.0, "expert": -1.0}
+    assert infos["expert"]["active_agent"] == "expert"
+    np.testing.assert_array_equal(observations["robot"]["action_mask"], [0] * 5)
+    np.testing.assert_array_equal(observations["expert"]["action_mask"], [1] * 4)
+    observations, rewards, terminations, _, _ = p.step({"robot": UP, "expert": DOWN})
+    assert raw.true_state == world.state_of(1, 1)  # the expert's move, not the robot's
+    assert raw.world_steps == 2
+    assert not any(terminations.values())
+    # Two robot moves reach the goal; the episode ends for both.
+    p.step({"robot": DOWN, "expert": 0})
+    _, rewards, terminations, _, _ = p.step({"robot": RIGHT, "expert": 0})
+    assert terminations == {"robot": True, "expert": True}
+    assert rewards["robot"] == rewards["expert"] == world.rewards.goal
+    assert p.agents == []
+
+
+# --- shared observation space -----------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", PZ_WORLDS)
+def test_shared_observation_space(name: str) -> None:
+    e = env(world=name, budget=2, shared_observation_space=True)
+    e.reset(seed=4)
+    raw = e.unwrapped
+    world = raw.world
+    space = e.observation_space("robot")
+    assert e.observation_space("expert") == space
+    assert e.action_space("robot") == e.action_space("expert") == spaces.Discrete(5)
+    assert set(space.spaces) == {"observation", "budget_left", "action_mask"}
+    assert space["action_mask"].shape == (5,)
+    s = raw.true_state
+    robot = e.observe("robot")
+    # The robot's view is the world's observation, as without sharing.
+    np.testing.assert_array_equal(robot["observation"], world.observe(s))
+    np.testing.assert_array_equal(robot["action_mask"], [1, 1, 1, 1, 1])
+    e.step(ASK)
+    s = raw.true_state
+    expert, *_ = e.last()
+    np.testing.assert_array_equal(expert["action_mask"], [1, 1, 1, 1, 0])
+    np.testing.assert_array_equal(expert["budget_left"], [1])
+    view = expert["observation"]
+    if world.observation == "position":
+        np.testing.assert_array_equal(view, world.cell_of(s))
+        assert view.dtype == np.int64
+    else:  # the true cell in the first row of a zero window
+        assert view.dtype == np.float32
+        assert view.shape == world.observation_shape
+        np.testing.assert_array_equal(view[0, :2], world.cell_of(s))
+        assert not view.ravel()[2:].any()
+    for obs in (robot, expert, e.observe("robot")):
+        assert space.contains(obs)
+        assert obs["observation"].shape == space["observation"].shape
+        assert obs["observation"].dtype == space["observation"].dtype
+    # Every cell of the world fits the shared space, for both agents.
+    for state in range(world.n_states):
+        cell = np.array(world.cell_of(state), dtype=np.int64)
+        if world.observation == "window":
+            padded = np.zeros(world.observation_shape, dtype=np.float32)
+            padded[0, :2] = cell
+            cell = padded
+        for view in (world.observe(state), cell):
+            assert space["observation"].contains(view)
+
+
+def test_shared_observation_space_keeps_the_game() -> None:
+    """Sharing spaces changes no reward or move: the same seeds give the same returns."""
+    robot_actions = [ASK, RIGHT, DOWN, ASK, RIGHT, ASK] + [RIGHT, DOWN, DOWN, RIGHT, LEFT] * 20
+    for seed in range(3):
+        plain, end = drive(env(world="trap", budget=3, max_cycles=50), robot_actions, seed)
+        shared, end2 = drive(
+            env(world="trap", budget=3, max_cycles=50, shared_observation_space=True),
+            robot_actions,
+            seed,
+        )
+        assert (plain, end) == (shared, end2)
+
+
+# --- human rendering --------------------------------------------------------------------------
+
+
+def test_render_human_prints_the_map(capsys: pytest.CaptureFixture[str]) -> None:
+    e = env(world="trap", render_mode="human", budget=1)
+    e.reset(seed=0)
+    raw = e.unwrapped
+    first = render_ansi(raw.world, raw.true_state)
+    assert capsys.readouterr().out == first + "\n"  # reset draws the map
+    e.step(ASK)
+    e.step(RIGHT)
+    out = capsys.readouterr().out
+    assert out == first + "\n" + render_ansi(raw.world, raw.true_state) + "\n"  # each step
+    assert e.render() is None
+    assert capsys.readouterr().out == render_ansi(raw.world, raw.true_state) + "\n"
+
+
+# --- max_cycles -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("max_cycles", [1, 3, 8])
+@pytest.mark.parametrize("budget", [0, 2, 5])
+def test_max_cycles_counts_world_steps_not_turns(max_cycles: int, budget: int) -> None:
+    """max_cycles is world steps; asks do not count. PettingZoo's max_cycles_test expects each
+    agent to act once per cycle, which a turn-based environment with asks does not do."""
+    # Bumping the left edge of the start cell never ends the episode.
+    world = World(map_text="S.G\n", slip=0.0)
+    e = env(world=world, budget=budget, max_cycles=max_cycles)
+    e.reset(seed=0)
+    turns = {"robot": 0, "expert": 0}
+    for agent in e.agent_iter():
+        obs, _, terminated, truncated, _ = e.last()
+        if terminated or truncated:
+            assert (terminated, truncated) == (False, True)
+            e.step(None)
+            continue
+        turns[agent] += 1
+        e.step(ASK if agent == "robot" and obs["action_mask"][ASK] else LEFT)
+    asks = min(budget, max_cycles)
+    assert e.unwrapped.world_steps == max_cycles
+    assert e.unwrapped.calls == asks
+    assert turns == {"robot": max_cycles, "expert": asks}
+    # Through parallel_env, every turn is a parallel step: max_cycles + asks of them.
+    p = parallel_env(world=world, budget=budget, max_cycles=max_cycles)
+    observations, _ = p.reset(seed=0)
+    n = 0
+    while p.agents:
+        robot_asks = observations["robot"]["action_mask"][ASK] == 1
+        observations, *_ = p.step({"robot": ASK if robot_asks else LEFT, "expert": LEFT})
+        n += 1
+    assert n == max_cycles + asks

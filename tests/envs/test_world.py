@@ -10,7 +10,7 @@ import pytest
 from scipy.stats import chisquare
 
 from hula_envs import BUILTIN_WORLDS, Rewards, World, builtin_world, load_world
-from hula_envs.cells import DELTAS, FREE, GOAL, OBSTACLE, TRAP
+from hula_envs.cells import CHARS, DELTAS, FREE, GOAL, OBSTACLE, TRAP
 from hula_envs.gridworld import GridWorldEnv
 from hula_envs.maps import PARTIAL_MAP, SHORTCUT_MAP, TRAP_MAP
 
@@ -109,6 +109,100 @@ def test_table_rows_sum_to_one_and_match_moves(name: str) -> None:
             for p, nxt, reward, terminated in outcomes:
                 assert type(p) is float and type(nxt) is int
                 assert type(reward) is float and type(terminated) is bool
+
+
+def reference_moves(w: World) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The move table cell by cell, as the world's definition reads."""
+    rw = w.rewards
+    nxt = np.zeros((w.n_states, 4), dtype=np.int64)
+    reward = np.zeros((w.n_states, 4))
+    terminated = np.zeros((w.n_states, 4), dtype=np.bool_)
+    for s in range(w.n_states):
+        r, c = divmod(s, w.cols)
+        for d, (dr, dc) in enumerate(DELTAS):
+            if w.grid[r, c] != FREE:
+                nxt[s, d], terminated[s, d] = s, True
+                continue
+            nr, nc = r + dr, c + dc
+            if not (0 <= nr < w.rows and 0 <= nc < w.cols):
+                nxt[s, d], reward[s, d] = s, rw.boundary
+                continue
+            n, kind = nr * w.cols + nc, w.grid[nr, nc]
+            if kind == OBSTACLE:
+                nxt[s, d], reward[s, d] = s, rw.obstacle
+            elif kind in (TRAP, GOAL):
+                nxt[s, d], terminated[s, d] = n, True
+                reward[s, d] = rw.trap if kind == TRAP else rw.goal
+            else:
+                nxt[s, d], reward[s, d] = n, rw.step
+    return nxt, reward, terminated
+
+
+def random_world(seed: int, observation: str = "position", window: int = 5) -> World:
+    """A random map, starting from a few of the free cells that can reach a goal."""
+    rng = np.random.default_rng(seed)
+    rows, cols = (int(x) for x in rng.integers(2, 25, size=2))
+    cells = rng.choice(list(".#TG"), size=(rows, cols), p=[0.7, 0.12, 0.1, 0.08])
+    cells[0, 0], cells[0, 1] = ".", "G"  # at least one start
+    kinds = np.vectorize(CHARS.get)(cells)
+    reachable = sorted(cell for cell, d in bfs_distances(kinds).items() if d > 0)
+    return World(
+        map_text="\n".join("".join(row) for row in cells),
+        slip=float(rng.random()),
+        observation=observation,  # type: ignore[arg-type]
+        window=window,
+        starts=tuple(reachable[:: max(1, len(reachable) // 7)]),
+    )
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_tables_match_cell_by_cell_reference(seed: int) -> None:
+    """The tables (built with numpy) are the ones the definition gives cell by cell."""
+    w = random_world(seed, "window", window=3 + 2 * (seed % 3))
+    nxt, reward, terminated = reference_moves(w)
+    assert np.array_equal(w.move_next, nxt) and w.move_next.dtype == np.int64
+    assert np.array_equal(w.move_reward, reward) and w.move_reward.dtype == np.float64
+    assert np.array_equal(w.move_terminated, terminated)
+    # Windows: the cells around the agent, read straight off a padded grid.
+    h = w.window // 2
+    codes = {FREE: 0.0, OBSTACLE: -1.0, TRAP: -2.0, GOAL: 1.0}
+    for s in range(w.n_states):
+        r, c = w.cell_of(s)
+        expected = [
+            [
+                codes[int(w.grid[i, j])] if 0 <= i < w.rows and 0 <= j < w.cols else -5.0
+                for j in range(c - h, c + h + 1)
+            ]
+            for i in range(r - h, r + h + 1)
+        ]
+        assert w.observation_table[s].tolist() == expected
+    assert w.observation_table.dtype == np.float32 and w.observation_table.flags.c_contiguous
+    # Expert distances are the BFS distances over free cells.
+    expected_distance = np.full(w.n_states, -1)
+    for cell, d in bfs_distances(w.grid).items():
+        expected_distance[w.state_of(*cell)] = d
+    assert np.array_equal(w.goal_distance, expected_distance)
+    position = random_world(seed)
+    assert position.observation_table.tolist() == [
+        list(position.cell_of(s)) for s in range(position.n_states)
+    ]
+
+
+def test_transition_table_is_built_on_first_use() -> None:
+    w = builtin_world("trap")
+    assert "P" not in vars(w)
+    table = w.P
+    assert w.P is table and len(table) == w.n_states
+
+
+def test_sample_starts_matches_sample_start() -> None:
+    w = builtin_world("shortcut")
+    u = np.random.default_rng(3).random(5000)
+    u[:3] = [0.0, np.nextafter(1.0, 0.0), 0.5]
+    one = [w.sample_start(float(x)) for x in u]
+    assert w.sample_starts(u).tolist() == one
+    assert sorted(set(one)) == sorted(w.start_states.tolist())
+    assert one[0] == w.start_states[0] and one[1] == w.start_states[-1]
 
 
 def test_move_effects() -> None:
@@ -261,6 +355,8 @@ def test_no_expert_states_listed() -> None:
         ("...\n..\n..G\n", r"line 2: row has 2 cells but the first row has 3"),
         ("\n\n...\n..G\n.\n", r"line 5: row has 1 cells"),
         ("...\n.x.\n..G\n", r"line 2, column 2: unknown map character 'x'"),
+        ("..\u00e9\nG..\n", r"line 1, column 3: unknown map character '\u00e9'"),
+        ("S.G\n.\t.\n", r"line 2, column 2: unknown map character '\\t'"),
         ("...\n...\n", r"no goal"),
         ("S#.\n##G\n", r"line 1, column 1: no goal is reachable"),
         ("\n\nS.T\n..T\nTTG\n", r"line 3, column 1: no goal is reachable .*trap"),

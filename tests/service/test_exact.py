@@ -22,17 +22,24 @@ def test_exact_variance_matches_monte_carlo_on_trap_world(trap_policy) -> None:
     assert np.abs(mc.mean - truth.mean[states]).max() < 1.0
 
 
+def near(estimate, value: float, z: float = 4.0) -> bool:
+    """``value`` within ``z`` standard errors of a Monte Carlo estimate (its 95% interval is
+    1.96 of them each side): twelve 95% intervals would miss about half the time together."""
+    se = (estimate.high - estimate.low) / 2 / 1.96
+    return bool(abs(estimate.mean - value) <= z * se + 1e-12)
+
+
 @pytest.mark.parametrize("budget", [0, 1, 3, None])
-def test_deployment_dp_inside_monte_carlo_interval(trap_policy, budget) -> None:
+def test_deployment_dp_agrees_with_monte_carlo(trap_policy, budget) -> None:
     world = trap_policy.world
     rule = hula_rule(trap_policy, calls=15)
     dp = exact.deployment(
         world, exact.move_probs(world, rule.moves), rule.ask, budget=budget, horizon=200
     )
     mc = montecarlo.deployment(world, rule, budget=budget, horizon=200, episodes=20_000, seed=7)
-    assert mc.mean_return.contains(dp.mean_return), (dp, mc)
-    assert mc.mean_calls.contains(dp.mean_calls) or budget == 0, (dp, mc)
-    assert mc.success_rate.contains(dp.success_rate), (dp, mc)
+    assert near(mc.mean_return, dp.mean_return), (dp, mc)
+    assert near(mc.mean_calls, dp.mean_calls) or budget == 0, (dp, mc)
+    assert near(mc.success_rate, dp.success_rate), (dp, mc)
     if budget is not None:
         assert dp.mean_calls <= budget + 1e-12
 

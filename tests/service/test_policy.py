@@ -89,22 +89,35 @@ def test_validation_errors(saved: Path, tmp_path: Path) -> None:
 
 def test_corrupt_files(saved: Path) -> None:
     (saved / POLICY_FILE).write_text("{not json")
-    with pytest.raises(PolicyError, match="cannot read"):
+    with pytest.raises(PolicyError, match="cannot read") as caught:
         load_policy(saved)
+    assert str(saved / POLICY_FILE) in str(caught.value)
+
+
+def test_refusals_of_policy_json_name_it(saved: Path) -> None:
+    _edit(saved, algorithm="magic")
+    with pytest.raises(PolicyError) as caught:
+        load_policy(saved)
+    assert str(caught.value).startswith(f"{saved / POLICY_FILE}: unknown algorithm")
 
 
 def test_weights_shape_and_finiteness(saved: Path) -> None:
-    save_file({"q": np.zeros((3, 4)), "m": np.zeros((3, 4))}, str(saved / WEIGHTS_FILE))
-    with pytest.raises(PolicyError, match="shape"):
+    weights = str(saved / WEIGHTS_FILE)
+    save_file({"q": np.zeros((3, 4)), "m": np.zeros((3, 4))}, weights)
+    with pytest.raises(PolicyError, match=r"shape \[3, 4\], expected \[100, 4\]") as caught:
         load_policy(saved)
+    assert weights in str(caught.value)
     bad = np.zeros((100, 4))
     bad[5, 1] = np.nan
-    save_file({"q": bad, "m": np.zeros((100, 4))}, str(saved / WEIGHTS_FILE))
-    with pytest.raises(PolicyError, match="NaN"):
+    save_file({"q": bad, "m": np.zeros((100, 4))}, weights)
+    with pytest.raises(PolicyError, match="NaN") as caught:
         load_policy(saved)
-    save_file({"q": np.zeros((100, 4))}, str(saved / WEIGHTS_FILE))
-    with pytest.raises(PolicyError, match="expected tensors"):
+    assert weights in str(caught.value)
+    save_file({"q": np.zeros((100, 4))}, weights)
+    with pytest.raises(PolicyError, match="expected tensors") as caught:
         load_policy(saved)
+    assert weights in str(caught.value)
     (saved / WEIGHTS_FILE).write_bytes(b"\x80\x04garbage")  # e.g. a pickle: never loaded
-    with pytest.raises(PolicyError, match="cannot read"):
+    with pytest.raises(PolicyError, match="cannot read") as caught:
         load_policy(saved)
+    assert weights in str(caught.value)

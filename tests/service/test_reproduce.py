@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import shutil
 import subprocess
 import sys
@@ -13,7 +12,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-from scipy import stats
 
 from hula_service import __version__, analysis, exact
 from hula_service.deployment import hula_rule, penalty_rule
@@ -71,6 +69,7 @@ def results(local_run: Path) -> dict[str, Any]:
 # --- the files ------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_writes_every_file(local_run: Path, results: dict[str, Any]) -> None:
     assert {p.name for p in (local_run / "figures").iterdir()} == FIGURES
     import matplotlib.image
@@ -93,6 +92,7 @@ def test_writes_every_file(local_run: Path, results: dict[str, Any]) -> None:
     assert all(t["train_s"] >= 0 and t["cpu_s"] > 0 for t in timings["runs"].values())
 
 
+@pytest.mark.slow
 def test_results_record_settings_and_version(results: dict[str, Any]) -> None:
     assert results["package_version"] == __version__
     assert results["settings"]["seeds"] == 2
@@ -117,6 +117,7 @@ def _runs(results: dict[str, Any], world: str, algo: str) -> list[dict[str, Any]
 
 
 @pytest.mark.parametrize("world", ["trap", "shortcut", "partial"])
+@pytest.mark.slow
 def test_table1_matches_the_policies(local_run: Path, results: dict[str, Any], world: str) -> None:
     t1 = results["worlds"][world]["table1"]
     hula = _runs(results, world, "hula")
@@ -134,6 +135,7 @@ def test_table1_matches_the_policies(local_run: Path, results: dict[str, Any], w
         assert run["hula"]["agreement"]["spearman"] == pytest.approx(fresh["spearman"], abs=1e-8)
 
 
+@pytest.mark.slow
 def test_hula_curve_is_the_exact_deployment(local_run: Path, results: dict[str, Any]) -> None:
     for world in ("trap", "partial"):
         for run in _runs(results, world, "hula"):
@@ -153,6 +155,7 @@ def test_hula_curve_is_the_exact_deployment(local_run: Path, results: dict[str, 
             assert run["hula"]["curves"]["hula"][0]["mean_calls"] == 0.0
 
 
+@pytest.mark.slow
 def test_calling_everywhere_is_the_experts_return(results: dict[str, Any]) -> None:
     """With every state in the ask set the expert walks each start's shortest safe path."""
     from hula_envs.world import load_world
@@ -171,6 +174,7 @@ def test_calling_everywhere_is_the_experts_return(results: dict[str, Any]) -> No
         assert p1["p"] == 0.5 and p1["mean_calls"] > 0.0
 
 
+@pytest.mark.slow
 def test_penalty_points_and_caps(local_run: Path, results: dict[str, Any]) -> None:
     for world in ("shortcut", "partial"):
         for run in _runs(results, world, "penalty"):
@@ -197,6 +201,7 @@ def test_penalty_points_and_caps(local_run: Path, results: dict[str, Any]) -> No
             assert run["penalty"]["authors_horizon"]["horizon"] == 30
 
 
+@pytest.mark.slow
 def test_no_expert_calls_in_hula_training(results: dict[str, Any]) -> None:
     for world, summary in results["worlds"].items():
         assert summary["training_expert_calls"]["hula"] == [0, 0], world
@@ -204,15 +209,18 @@ def test_no_expert_calls_in_hula_training(results: dict[str, Any]) -> None:
         assert summary["training_expert_calls"]["penalty_total"] == sum(pen)
 
 
+@pytest.mark.slow
 def test_curves_are_mean_and_t_interval_over_seeds(results: dict[str, Any]) -> None:
     curves = results["worlds"]["shortcut"]["curves"]
     hula = _runs(results, "shortcut", "hula")
     point = next(p for p in curves["hula"] if p["n"] == 5)
     per_seed = [next(q for q in r["hula"]["curves"]["hula"] if q["n"] == 5) for r in hula]
     x = np.array([q["mean_return"] for q in per_seed])
-    half = stats.t.ppf(0.975, 1) * x.std(ddof=1) / math.sqrt(2)
     assert point["return"]["mean"] == pytest.approx(x.mean())
-    assert point["return"]["high"] - point["return"]["low"] == pytest.approx(2 * half, abs=1e-6)
+    assert point["return"]["std"] == pytest.approx(x.std(ddof=1), abs=1e-6)
+    # Two seeds are too few for an interval (aggregate.MIN_SEEDS): the mean alone.
+    assert point["return"]["n"] == 2
+    assert point["return"]["low"] is None and point["return"]["high"] is None
     assert point["calls"]["mean"] == pytest.approx(np.mean([q["mean_calls"] for q in per_seed]))
     pen = {p["penalty"]: p for p in curves["penalty"]}
     assert set(pen) == {-10.0, -25.0}
@@ -223,6 +231,7 @@ def test_curves_are_mean_and_t_interval_over_seeds(results: dict[str, Any]) -> N
         assert rule in results["worlds"]["shortcut"]["at_calls"]
 
 
+@pytest.mark.slow
 def test_monte_carlo_agrees_with_exact(results: dict[str, Any]) -> None:
     for world, summary in results["worlds"].items():
         mc = summary["monte_carlo_check"]
@@ -256,6 +265,7 @@ def test_batched_solver_equals_exact() -> None:
         deploy_many(world, moves, ask + 1.0, horizon=5)
 
 
+@pytest.mark.slow
 def test_report_shows_the_numbers(local_run: Path, results: dict[str, Any]) -> None:
     report = (local_run / "report.md").read_text()
     for name in FIGURES:
@@ -265,6 +275,14 @@ def test_report_shows_the_numbers(local_run: Path, results: dict[str, Any]) -> N
     assert f"{t1['top5']['mean']:.2f}" in row
     assert "| top-5, paper | 0.8 | 0.2 | 0.8 |" in report
     assert "| top-10, paper | 0.8 | 0.6 | 0.7 |" in report
+    # Two seeds: means only, and no claim about the paper's values from them.
+    assert "**2 seeds are too few for an interval**" in report
+    worlds = ("trap", "shortcut", "partial")  # the report's column order
+    means = [f"{results['worlds'][w]['table1']['top5']['mean']:.2f}" for w in worlds]
+    assert row == "| top-5, ours | " + " | ".join(means) + " |"
+    assert "±" not in report.split("## Comparison")[0]
+    assert "inside our interval" not in report and "outside our interval" not in report
+    assert "too few for an interval, so no comparison" in report
     for topic in ("Slip semantics", "corrected second-moment", "Discounted ground truth"):
         assert topic in report
     ro = results["rollouts"]
@@ -280,6 +298,7 @@ def test_report_shows_the_numbers(local_run: Path, results: dict[str, Any]) -> N
 # --- caching, interruption, failures ----------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_rerun_reuses_every_run_and_gives_the_same_results(local_run: Path) -> None:
     before = (local_run / "results.json").read_bytes()
     again = reproduce(TINY, local_run, jobs=2, progress=False, log=lambda _: None)
@@ -287,6 +306,7 @@ def test_rerun_reuses_every_run_and_gives_the_same_results(local_run: Path) -> N
     assert (local_run / "results.json").read_bytes() == before
 
 
+@pytest.mark.slow
 def test_resume_after_a_crash_redoes_only_what_was_unfinished(
     local_run: Path, tmp_path: Path
 ) -> None:
@@ -339,6 +359,10 @@ def test_failed_runs_are_reported_and_the_rest_kept(
     assert (tmp_path / "runs" / tasks[0].key / "record.json").is_file()
     monkeypatch.undo()
     assert rcli.cmd_reproduce(args) == 0
+    shown = capsys.readouterr().out
+    assert "1 seed is too few for an interval: means only" in shown
+    trap = next(line for line in shown.splitlines() if line.startswith("  trap "))
+    assert "top-5 " in trap and "[" not in trap  # the mean, no interval
     assert json.loads((tmp_path / "timings.json").read_text())["runs_computed"] == 1
 
 
@@ -427,6 +451,7 @@ def test_main_cli_registers_reproduce() -> None:
 # --- Ray --------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_ray_backend_gives_the_same_results(local_run: Path, tmp_path: Path) -> None:
     ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'hula[ray]')")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)

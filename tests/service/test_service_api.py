@@ -465,6 +465,26 @@ def test_api_keys_guard_v1_only(make: Make) -> None:
     assert client.get("/v1/policies", headers={"X-API-Key": "alpha-key"}).status_code == 200
 
 
+def test_docs_use_only_assets_the_service_serves(make: Make) -> None:
+    client = make(api_keys=(SecretStr("alpha-key"),))  # the docs need no key
+    page = client.get("/docs")
+    assert page.status_code == 200 and page.headers["content-type"].startswith("text/html")
+    assert not re.search(r"https?:|//", page.text)  # no URL on another host
+    assets = re.findall(r'(?:src|href)="([^"]*)"', page.text)
+    assert {a.rsplit("/", 1)[-1] for a in assets} >= {"swagger-ui-bundle.js", "swagger-ui.css"}
+    for url in assets:
+        assert url.startswith("/docs/static/"), url  # on this server, not a CDN
+        asset = client.get(url)
+        assert asset.status_code == 200 and len(asset.content) > 1000, url
+    assert re.search(r"url: '/openapi\.json'", page.text)
+    assert '"validatorUrl": null' in page.text  # no badge from the public validator
+    assert client.get("/openapi.json").status_code == 200
+    assert client.get("/docs/oauth2-redirect").status_code == 200
+    assert client.get("/redoc").status_code == 404  # ReDoc is off
+    schema = client.get("/openapi.json").json()
+    assert not [p for p in schema["paths"] if p.startswith("/docs")]
+
+
 def test_openapi_documents_problems_and_security(client: TestClient) -> None:
     schema = client.get("/openapi.json").json()
     assert "Problem" in schema["components"]["schemas"]

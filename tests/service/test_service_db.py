@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import asyncio
 import multiprocessing
+import os
 import sqlite3
 import threading
 import time
@@ -10,15 +12,17 @@ from pathlib import Path
 
 import pytest
 
-from hula_service.service.db import SessionStore
+from hula_service.service.db import SCHEMA_VERSION, SessionStore
 from hula_service.service.errors import (
     Conflict,
     SessionEnded,
     SessionExpired,
     StepConflict,
+    Unavailable,
     UnknownSession,
     UnknownStep,
 )
+from hula_service.service.writer import Storage
 
 TTL = 3600.0
 
@@ -60,7 +64,7 @@ def test_wal_mode_and_schema(tmp_path: Path) -> None:
     store = store_at(tmp_path)
     conn = sqlite3.connect(store.path)
     assert conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
-    assert conn.execute("PRAGMA user_version").fetchone()[0] == 1
+    assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION
     conn.execute("PRAGMA user_version = 99")
     conn.close()
     store.close()
@@ -173,3 +177,205 @@ def test_expiry_is_judged_in_the_transaction(tmp_path: Path) -> None:
     assert store.get_session(row.id, now=time.time()).status == "expired"
     with pytest.raises(SessionExpired):
         step(store, row.id, 0)
+
+
+# --- group commit, the writer thread, storage faults (issue 11) ---------------------------------
+
+
+def test_a_group_commits_together_and_undoes_only_what_failed(tmp_path: Path) -> None:
+    store = store_at(tmp_path)
+    sid, ended = session(store, 1), session(store, 1)
+    store.end_session(ended, episode_return=0.0, success=False, steps=0, now=time.time())
+    step(store, sid, 0)
+
+    def op(session_id: str, index: int, obs: str = "[0.0, 0.0]"):  # type: ignore[no-untyped-def]
+        return store.step_op(
+            session_id,
+            index,
+            observation=obs,
+            wants_ask=True,
+            action=1,
+            variance=5.0,
+            q_values=[1.0, 2.0, 3.0, 4.0],
+            now=time.time(),
+            ttl=TTL,
+        )
+
+    outcomes = store.run_group(
+        [op(sid, 1), op(sid, 0, "[9.0, 9.0]"), op(ended, 0), op("f" * 32, 0), op(sid, 2)]
+    )
+    assert [type(o.error) for o in outcomes] == [
+        type(None),
+        StepConflict,
+        SessionEnded,
+        UnknownSession,
+        type(None),
+    ]
+    assert [o.get().decision for o in (outcomes[0], outcomes[4])] == ["act", "act"]
+    row = store.get_session(sid, now=time.time())
+    assert (row.steps, row.asks, row.budget_left) == (3, 1, 0)
+
+
+def test_a_storage_error_fails_the_whole_group(tmp_path: Path) -> None:
+    store = store_at(tmp_path)
+    sid = session(store, 3)
+
+    def full(c: sqlite3.Connection) -> None:
+        raise sqlite3.OperationalError("database or disk is full")
+
+    good = store.step_op(
+        sid,
+        0,
+        observation="[0.0, 0.0]",
+        wants_ask=True,
+        action=1,
+        variance=5.0,
+        q_values=[1.0],
+        now=time.time(),
+        ttl=TTL,
+    )
+    outcomes = store.run_group([good, full])
+    for o in outcomes:
+        assert isinstance(o.error, Unavailable) and "full" in o.error.detail
+        assert o.error.headers == {"Retry-After": "5"}
+    assert store.get_session(sid, now=time.time()).steps == 0  # the good step went too
+    assert store.health.not_ready(background=False) == "database or disk is full"
+    assert not step(store, sid, 0).replayed  # a write that succeeds ends the trouble
+    assert store.health.not_ready(background=False) is None
+
+
+def test_the_writer_groups_concurrent_steps_and_never_overspends(tmp_path: Path) -> None:
+    store = store_at(tmp_path)
+    sid = session(store, 5)
+    storage = Storage(store)
+
+    async def run() -> list[str]:
+        ops = [
+            store.step_op(
+                sid,
+                i,
+                observation=f"[{i}.0, 0.0]",
+                wants_ask=True,
+                action=1,
+                variance=5.0,
+                q_values=[1.0],
+                now=time.time(),
+                ttl=TTL,
+            )
+            for i in range(64)
+        ]
+        done = await asyncio.gather(*(storage.write(op) for op in ops))
+        again = await storage.write(ops[3])  # a retry: the stored answer, nothing spent
+        assert again.replayed and again.decision == done[3].decision
+        return [s.decision for s in done]
+
+    try:
+        decisions = asyncio.run(run())
+    finally:
+        storage.close()
+    assert decisions.count("ask") == 5 and len(decisions) == 64
+    assert storage.writer.groups < 64  # some commits served several steps
+    assert store.get_session(sid, now=time.time()).budget_left == 0
+
+
+def test_the_event_loop_runs_while_a_write_waits_for_the_lock(tmp_path: Path) -> None:
+    store = SessionStore(tmp_path / "s.sqlite3", busy_timeout_ms=5000)
+    store.initialize()
+    sid = session(store, 2)
+    storage = Storage(store)
+    blocker = sqlite3.connect(store.path, isolation_level=None, check_same_thread=False)
+    blocker.execute("BEGIN IMMEDIATE")  # another writer holds the lock for 1.5 s
+    release = threading.Timer(1.5, lambda: blocker.execute("ROLLBACK"))
+
+    async def run() -> tuple[float, float]:
+        started = time.monotonic()
+        write = asyncio.ensure_future(
+            storage.write(
+                store.step_op(
+                    sid,
+                    0,
+                    observation="[0.0, 0.0]",
+                    wants_ask=True,
+                    action=1,
+                    variance=5.0,
+                    q_values=[1.0],
+                    now=time.time(),
+                    ttl=TTL,
+                )
+            )
+        )
+        worst = 0.0
+        while not write.done():  # the loop keeps turning: ~10 ms a tick
+            tick = time.monotonic()
+            await asyncio.sleep(0.01)
+            worst = max(worst, time.monotonic() - tick)
+        assert (await write).decision == "ask"
+        return worst, time.monotonic() - started
+
+    release.start()
+    try:
+        worst, waited = asyncio.run(run())
+    finally:
+        release.join()
+        blocker.close()
+        storage.close()
+    assert waited > 1.0  # it did wait for the lock, and then committed
+    assert worst < 0.5, worst  # and nothing else did
+
+
+def test_a_deleted_database_is_lost_and_rescued(tmp_path: Path) -> None:
+    store = store_at(tmp_path)
+    sid = session(store, 2)
+    step(store, sid, 0)
+    store.start_background(3600)  # its first check opens the connection a rescue copies from
+    for suffix in ("", "-wal", "-shm"):
+        Path(f"{store.path}{suffix}").unlink()
+    with pytest.raises(Unavailable, match="was deleted"):
+        step(store, sid, 1)
+    with pytest.raises(Unavailable, match="was deleted"):
+        store.get_session(sid, now=time.time())
+    assert "was deleted" in (store.check() or "")
+    assert not store.path.exists()  # no new, empty database in its place
+    [rescued] = tmp_path.glob("s.sqlite3.rescued-*")
+    store.close()
+    copy = sqlite3.connect(rescued)
+    assert copy.execute("SELECT session_id, idx FROM steps").fetchall() == [(sid, 0)]
+    copy.close()
+
+
+def test_a_replaced_database_is_lost(tmp_path: Path) -> None:
+    store = store_at(tmp_path)
+    sid = session(store, 2)
+    other = store_at(tmp_path / "other")
+    other.close()
+    os.replace(other.path, store.path)
+    with pytest.raises(Unavailable, match="was replaced") as exc:
+        step(store, sid, 0)
+    assert exc.value.headers == {"Retry-After": "60"}
+    store.close()
+
+
+def test_too_little_free_space_refuses_writes(tmp_path: Path) -> None:
+    store = SessionStore(tmp_path / "s.sqlite3", min_free_bytes=10**18)
+    store.initialize()
+    with pytest.raises(Unavailable, match="bytes are free"):
+        session(store, 1)
+    assert "bytes are free" in (store.health.not_ready(background=False) or "")
+    store.close()
+
+
+def test_a_corrupted_database_is_final(tmp_path: Path) -> None:
+    store = store_at(tmp_path)
+    sid = session(store, 2)
+    for i in range(20):
+        step(store, sid, i, obs=f"[{i}.0, 0.0]")
+    store.close()
+    size = store.path.stat().st_size
+    with store.path.open("r+b") as f:
+        f.seek(1024)
+        f.write(b"\xa5" * (size - 1024))
+    problem = store.check(integrity=True)
+    assert problem is not None and "corrupted" in problem
+    with pytest.raises(Unavailable, match="corrupted"):
+        step(store, sid, 30)
+    store.close()

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -78,6 +79,7 @@ def test_every_endpoint_with_the_client(server: LiveServer) -> None:
     assert any(x["status"] == 401 for x in access)
 
 
+@pytest.mark.slow
 def test_a_killed_server_loses_nothing(tmp_path: Path) -> None:
     data = tmp_path / "data"
     server = LiveServer(data_dir=data).start()
@@ -102,6 +104,7 @@ def test_a_killed_server_loses_nothing(tmp_path: Path) -> None:
         server.kill()
 
 
+@pytest.mark.slow
 def test_the_client_retries_through_a_restart(tmp_path: Path) -> None:
     data = tmp_path / "data"
     server = LiveServer(data_dir=data).start()
@@ -133,6 +136,7 @@ def test_the_client_retries_through_a_restart(tmp_path: Path) -> None:
         server.kill()
 
 
+@pytest.mark.slow
 def test_concurrent_steps_across_two_workers_spend_exactly_the_budget(tmp_path: Path) -> None:
     with LiveServer(data_dir=tmp_path / "data", workers=2) as server:
         pids: set[int] = set()
@@ -147,7 +151,11 @@ def test_concurrent_steps_across_two_workers_spend_exactly_the_budget(tmp_path: 
             return [x.decision for x in steps]
 
         async def run() -> None:
-            for _ in range(6):  # until both workers have answered steps; new connections each time
+            # Until both workers have answered steps, with new connections each time. The
+            # second worker may still be starting (importing torch) on a busy machine: a
+            # deadline, not a count of tries.
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline:
                 transport = httpx.AsyncHTTPTransport(limits=httpx.Limits(max_connections=64))
                 async with AsyncHulaClient(base_url=server.url, transport=transport) as client:
                     decisions = await one_session(client)

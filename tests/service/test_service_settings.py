@@ -10,7 +10,12 @@ import pytest
 from pydantic import SecretStr
 
 from hula_service.service.__main__ import main as serve_main
-from hula_service.service.settings import Settings, default_data_dir, is_loopback
+from hula_service.service.settings import (
+    Settings,
+    default_data_dir,
+    is_loopback,
+    settings_table,
+)
 
 
 def test_environment_variables(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
@@ -108,3 +113,36 @@ def test_hula_serve_is_wired_into_the_cli() -> None:
     except SystemExit:
         pytest.skip("hula serve is not wired into hula_service.cli yet")
     assert args.port == 9 and args.workers == 2
+
+
+README = Path(__file__).resolve().parents[2] / "README.md"
+TABLE_START = "<!-- settings table: generated from hula_service/service/settings.py -->\n"
+TABLE_END = "<!-- end of settings table -->"
+
+
+def test_readme_lists_every_setting_as_the_settings_class_documents_it() -> None:
+    text = README.read_text(encoding="utf-8")
+    assert text.count(TABLE_START) == 1 and text.count(TABLE_END) == 1
+    in_readme = text.split(TABLE_START, 1)[1].split(TABLE_END, 1)[0]
+    generated = settings_table()
+    assert in_readme == generated, (
+        "README.md's settings table is stale: replace it with the output of "
+        "`python -m hula_service.service.settings --markdown`"
+    )
+    rows = [line for line in generated.splitlines()[2:] if line.startswith("| `HULA_")]
+    assert len(rows) == len(Settings.model_fields)
+    for name in Settings.model_fields:
+        assert f"| `HULA_{name.upper()}` |" in generated
+    assert "| `HULA_PORT` | `8000` |" in generated
+    assert "| `HULA_OPENTELEMETRY` | `false` |" in generated
+    assert "`$XDG_DATA_HOME/hula`, else `~/.local/share/hula`" in generated
+
+
+def test_settings_table_from_the_command_line() -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", "hula_service.service.settings", "--markdown"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 0 and r.stdout == settings_table()

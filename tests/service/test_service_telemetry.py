@@ -51,6 +51,7 @@ def spans(tmp_path: Path, mode: str) -> list[str]:
     return names
 
 
+@pytest.mark.slow
 def test_opentelemetry_spans_only_when_turned_on(tmp_path: Path) -> None:
     assert spans(tmp_path, "off") == []
     on = spans(tmp_path, "on")

@@ -12,6 +12,7 @@ from hula_service.tabular import TabularConfig, train
 
 
 @pytest.mark.parametrize("world", ["trap", "shortcut"])
+@pytest.mark.slow
 def test_default_settings_agree_with_exact_variance(world) -> None:
     results = [
         agreement(train(TabularConfig(world=world, seed=s), progress=False)) for s in range(5)
@@ -22,6 +23,7 @@ def test_default_settings_agree_with_exact_variance(world) -> None:
     assert top5 >= 0.8 and top10 >= 0.9 and rho >= 0.95, results
 
 
+@pytest.mark.slow
 def test_seeded_runs_reproduce_bit_for_bit() -> None:
     cfg = TabularConfig(world="shortcut", episodes=3_000, num_envs=32, seed=11)
     a, b = train(cfg, progress=False), train(cfg, progress=False)
@@ -59,6 +61,7 @@ def test_hula_with_expert_beats_hula_alone(world) -> None:
     assert helped.mean_return > alone.mean_return + 5
 
 
+@pytest.mark.slow
 def test_hula_within_ten_percent_of_penalty_at_equal_calls(trap_policy) -> None:
     world = trap_policy.world
     curve = [_exact(world, hula_rule(trap_policy, calls=n)) for n in range(0, 81)]

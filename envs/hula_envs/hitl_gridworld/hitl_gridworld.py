@@ -5,14 +5,15 @@ A robot crosses a slippery grid world and may ask a human expert for help, a lim
 times per episode. The world is a :class:`hula_envs.world.World` (the paper's ``trap``,
 ``shortcut`` and ``partial`` maps, a map file, or map text of your own).
 
-| Creation           | `make("aec", "hula/hitl_gridworld-v0")`, `hitl_gridworld_v0.env()` |
+| Creation           | `make("aec", "hula/hitl_gridworld-v0")`, `hitl_gridworld_v0.env()`  |
 |--------------------|---------------------------------------------------------------------|
+| Parallel creation  | `make("parallel", "hula/hitl_gridworld-v0")`, `parallel_env()`      |
 | Actions            | Discrete                                                            |
-| Parallel API       | Yes, through `turn_based_aec_to_parallel`                           |
+| Parallel API       | Yes, `parallel_env()` (PettingZoo's `turn_based_aec_to_parallel`)   |
 | Manual Control     | No                                                                  |
 | Agents             | `agents= ['robot', 'expert']`                                       |
 | Agents             | 2                                                                   |
-| Action Values      | robot `[0, 4]`, expert `[0, 3]`                                     |
+| Action Values      | robot `[0, 4]`, expert `[0, 3]` (`[0, 4]`, ask masked, if shared)   |
 | Observation Values | robot: the world's observation; expert: the true `(row, col)`       |
 
 The robot acts on every turn. It either moves, and the world advances one step *with slip*, or
@@ -22,15 +23,25 @@ the robot. The two agents are a team: they receive the same reward.
 ### Action Space
 
 * robot: `Discrete(5)`: `0` up, `1` down, `2` left, `3` right, `4` ask the expert.
-* expert: `Discrete(4)`: `0` up, `1` down, `2` left, `3` right.
+* expert: `Discrete(4)`: `0` up, `1` down, `2` left, `3` right; `Discrete(5)` with
+  `shared_observation_space=True`, where `4` (ask) is always masked out for the expert.
 
 A robot move is replaced, with the world's slip probability, by one drawn uniformly from all
 four: a uniform draw `u` from the environment's `np_random` picks the move actually made,
 `k = world.sample_move(action, u)`. The expert's move is never replaced.
 
-An illegal action raises `ValueError` and changes nothing: asking with no budget left, an action
-outside the acting agent's space (such as `4` for the expert), a non-integer action, or `None`
-for an agent that is not done.
+#### Illegal moves
+
+An action whose `action_mask` entry is `0` is illegal: asking with no budget left, the expert's
+ask (with `shared_observation_space=True`), or any action of the agent whose turn it is not.
+As in PettingZoo's classic environments, `env()` wraps `raw_env` in PettingZoo's
+`TerminateIllegalWrapper`, `AssertOutOfBoundsWrapper` and `OrderEnforcingWrapper`: an illegal
+move logs a warning and ends the episode for both agents (`terminations` and `truncations` both
+`True`), the offender receiving `illegal_reward` and its teammate `0`; an action outside the
+acting agent's action space (or `None` from an agent that is not done) fails PettingZoo's
+`AssertionError` check. `env(illegal="raise")` is strict instead: only `OrderEnforcingWrapper`
+is added, and every illegal or malformed action raises `ValueError` and changes nothing, as it
+always does with `raw_env`.
 
 ### Observation Space
 
@@ -41,9 +52,17 @@ Each observation is a dict:
   `hula_envs.spaces.observation_space`); expert: the true cell, `MultiDiscrete([rows, cols])`
   `(row, col)`.
 * `"budget_left"`: `Box(0, budget, (1,), int64)`, the calls the robot may still make.
-* `"action_mask"`: int8, robot length 5, expert length 4. On its own turn the robot's mask is all
-  ones, except that ask is `0` once the budget is spent; the expert's mask is all ones on its
-  turn. The mask of the agent whose turn it is not, and of agents that are done, is all zeros.
+* `"action_mask"`: int8, robot length 5, expert length 4 (5 if shared). On its own turn the
+  robot's mask is all ones, except that ask is `0` once the budget is spent; the expert's mask is
+  all ones on its turn (ask `0` if shared). The mask of the agent whose turn it is not, and of
+  agents that are done, is all zeros.
+
+With `shared_observation_space=True` both agents have the same observation space (and the same
+action space, `Discrete(5)`), as Tianshou's `PettingZooEnv` and SuperSuit-style padding expect.
+In `position` worlds the robot's view and the true cell are both `(row, col)`, so only the
+expert's mask and action space change. In `window` worlds `"observation"` is a float32
+`Box` of the window's shape, its bounds widened to hold cell indices: the robot sees its window,
+the expert its true cell `(row, col)` in the first two entries of the first row, zero-padded.
 
 `infos` of both agents hold `"budget_left"` and `"calls"` (calls made this episode); the
 expert's also holds `"suggested_action"`, the scripted expert's move `world.expert_action[state]`
@@ -56,18 +75,28 @@ Both agents receive the reward of each world step (the world's `Rewards`: by def
 step or edge bump, `-5` for bumping an obstacle, `-102` for a trap and the map's goal reward for
 the goal). Each ask is charged `call_cost` to both agents at the ask itself, which also spends one
 unit of the budget and counts as a call; the expert's move then brings the world step's reward.
+An illegal move through `env()` brings its agent `illegal_reward` (see Illegal moves).
 
 ### Episode End
 
 The episode ends for both agents when a world step enters a trap or a goal (`terminations`), or
-after `max_cycles` world steps (`truncations`; asks are not world steps). Agents that are done
-must then step `None` and are removed, as usual in PettingZoo.
+after `max_cycles` world steps (`truncations`; asks are not world steps), or at an illegal move
+through `env()` (both). Agents that are done must then step `None` and are removed, as usual in
+PettingZoo.
+
+`max_cycles` counts world steps, not PettingZoo cycles: an ask and the expert's move take two
+turns for one world step, and the expert acts only when asked. PettingZoo's `max_cycles_test`,
+which assumes that every agent acts once per cycle, so that each agent acts `max_cycles` times
+before truncation, therefore does not apply to this turn-based environment.
 
 ### Arguments
 
 ``` python
 hitl_gridworld_v0.env(world="trap", budget=3, call_cost=0.0, max_cycles=200, render_mode=None,
+                      shared_observation_space=False, illegal="terminate", illegal_reward=None,
                       **world_kwargs)
+hitl_gridworld_v0.parallel_env(...)  # the same arguments
+hitl_gridworld_v0.raw_env(...)       # the same, less illegal and illegal_reward
 ```
 
 `world`: a built-in name (`"trap"`, `"shortcut"`, `"partial"`), a map file's path, map text, or a
@@ -79,31 +108,53 @@ hitl_gridworld_v0.env(world="trap", budget=3, call_cost=0.0, max_cycles=200, ren
 
 `max_cycles`: world steps before the episode is truncated (a positive integer).
 
-`render_mode`: `None`, `"ansi"` (the map as text, the robot drawn as `A`) or `"rgb_array"`.
+`render_mode`: `None`, `"human"` (prints the `"ansi"` map to stdout at each reset and step, and
+on `render()`, which returns `None`), `"ansi"` (the map as text, the robot drawn as `A`) or
+`"rgb_array"`.
+
+`shared_observation_space`: give both agents the same observation and action spaces (see
+Observation Space).
+
+`illegal`: `"terminate"` (PettingZoo's `TerminateIllegalWrapper`) or `"raise"` (`ValueError`);
+`env()` and `parallel_env()` only.
+
+`illegal_reward`: the offender's reward for an illegal move under `"terminate"`; `None` (the
+default) takes the world's worst single-step reward, `min(step, boundary, obstacle, trap)`
+(`-102` by default), so that an illegal move never pays better than a legal one.
 
 `world_kwargs`: passed to the world (`slip`, `rewards`, `observation`, `window`, `starts`, ...);
 not allowed with a `World` instance.
 
+### Parallel API
+
+`parallel_env()` is `turn_based_aec_to_parallel(env())`: every live agent submits an action at
+each parallel step, only the acting agent's is used, and the others are ignored; the masks (all
+zeros for the agent whose turn it is not) and `infos[agent]["active_agent"]` say who acts.
+PettingZoo's `aec_to_parallel` does not apply (`metadata["is_parallelizable"]` is `False`): it
+expects every agent to act in each cycle.
+
 ### Version History
 
-* v0: Initial version (hula_envs 0.1.0).
+* v0: Initial version (hula_envs 0.1.0), including `shared_observation_space`, `parallel_env`,
+  `render_mode="human"` and illegal moves that terminate the episode through `env()`.
 """
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import gymnasium
 import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
 from numpy.typing import NDArray
-from pettingzoo import AECEnv
+from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils import wrappers
+from pettingzoo.utils.conversions import turn_based_aec_to_parallel
 
-from hula_envs.cells import ACTION_NAMES
+from hula_envs.cells import ACTION_NAMES, OUTSIDE_CODE, WINDOW_CODES
 from hula_envs.rendering import render_ansi, render_rgb
 from hula_envs.spaces import observation_space
 from hula_envs.world import N_MOVES, World, load_world
@@ -113,9 +164,8 @@ __all__ = [
     "EXPERT",
     "ROBOT",
     "ROBOT_ACTION_NAMES",
-    "FastOrderEnforcingWrapper",
-    "OutOfBoundsValueErrorWrapper",
     "env",
+    "parallel_env",
     "raw_env",
 ]
 
@@ -127,91 +177,79 @@ ROBOT_ACTION_NAMES = (*ACTION_NAMES, "ask")
 
 Action = int | np.integer[Any]
 Observation = dict[str, NDArray[Any]]
+IllegalMode = Literal["terminate", "raise"]
+ILLEGAL_MODES = ("terminate", "raise")
 
 
 def _is_int(value: object) -> bool:
     return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
 
 
-def env(**kwargs: Any) -> AECEnv:
-    """The wrapped environment: :class:`raw_env` with PettingZoo's bounds and order checks.
+def _is_number(value: object) -> bool:
+    return (
+        isinstance(value, int | float | np.integer | np.floating)
+        and not isinstance(value, bool | np.bool_)
+        and math.isfinite(value)
+    )
 
-    Takes the arguments of :class:`raw_env`. The wrappers are subclasses of PettingZoo's
-    ``AssertOutOfBoundsWrapper`` and ``OrderEnforcingWrapper``: an action outside the acting
-    agent's action space raises ``ValueError`` (not ``AssertionError``), and ``last()`` and
-    ``step()`` skip the wrappers' attribute forwarding once the environment has been reset.
+
+def env(
+    *, illegal: IllegalMode = "terminate", illegal_reward: float | None = None, **kwargs: Any
+) -> AECEnv:
+    """The wrapped environment, as PettingZoo's classic environments wrap theirs.
+
+    ``illegal="terminate"`` (the default): :class:`raw_env` in PettingZoo's
+    ``TerminateIllegalWrapper(illegal_reward)``, ``AssertOutOfBoundsWrapper`` and
+    ``OrderEnforcingWrapper``; a masked-out action ends the episode, the offender receiving
+    ``illegal_reward`` (``None``: the world's worst single-step reward). ``illegal="raise"``:
+    :class:`raw_env` in ``OrderEnforcingWrapper`` only, so that every illegal action raises
+    ``ValueError``. The other arguments are those of :class:`raw_env`.
     """
-    environment: AECEnv = raw_env(**kwargs)
-    environment = OutOfBoundsValueErrorWrapper(environment)
-    environment = FastOrderEnforcingWrapper(environment)
+    if illegal not in ILLEGAL_MODES:
+        raise ValueError(f"illegal must be one of {list(ILLEGAL_MODES)}, got {illegal!r}")
+    if illegal_reward is not None and not _is_number(illegal_reward):
+        raise ValueError(f"illegal_reward must be None or a finite number, got {illegal_reward!r}")
+    if illegal_reward is not None and illegal == "raise":
+        raise ValueError("illegal_reward applies only with illegal='terminate'")
+    base = raw_env(**kwargs)
+    environment: AECEnv = base
+    if illegal == "terminate":
+        if illegal_reward is None:
+            r = base.world.rewards
+            illegal_reward = min(r.step, r.boundary, r.obstacle, r.trap)
+        environment = wrappers.TerminateIllegalWrapper(environment, float(illegal_reward))
+        environment = wrappers.AssertOutOfBoundsWrapper(environment)
+    environment = wrappers.OrderEnforcingWrapper(environment)
     return environment
 
 
-class OutOfBoundsValueErrorWrapper(wrappers.AssertOutOfBoundsWrapper):  # type: ignore[misc]
-    """:class:`~pettingzoo.utils.wrappers.AssertOutOfBoundsWrapper` raising ``ValueError``.
+def parallel_env(**kwargs: Any) -> ParallelEnv:
+    """The turn-based Parallel API version: ``turn_based_aec_to_parallel(env(**kwargs))``.
 
-    An action outside the acting agent's action space raises ``ValueError`` before the
-    environment sees it, so validation does not depend on ``assert`` (which ``python -O`` strips).
-    ``None`` goes through to the environment, which accepts it only from agents that are done.
+    At each parallel step every live agent submits an action; only the acting agent's is used.
     """
-
-    def step(self, action: Action | None) -> None:
-        if action is not None:
-            agent = self.env.agent_selection
-            space = self.env.action_space(agent)
-            if type(action) is int and isinstance(space, spaces.Discrete):
-                start = int(space.start)
-                inside = start <= action < start + int(space.n)
-            else:
-                inside = space.contains(action)
-            if not inside:
-                raise ValueError(
-                    f"action {action!r} is not in the action space of {agent!r} ({space})"
-                )
-        self.env.step(action)
-
-    def last(self, observe: bool = True) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        # The same as AECEnv.last, without forwarding each attribute through __getattr__.
-        return self.env.last(observe)  # type: ignore[no-any-return]
-
-
-class FastOrderEnforcingWrapper(wrappers.OrderEnforcingWrapper):  # type: ignore[misc]
-    """:class:`~pettingzoo.utils.wrappers.OrderEnforcingWrapper` with direct ``last`` and ``step``.
-
-    Before the first reset, and for ``step`` once no agent is left, they behave as PettingZoo's
-    (raise or warn); otherwise they call the wrapped environment directly instead of forwarding
-    each attribute through ``__getattr__``.
-    """
-
-    def step(self, action: Action | None) -> None:
-        if self._has_reset and self.env.agents:
-            self._has_updated = True
-            self.env.step(action)
-        else:  # PettingZoo's errors and warnings
-            super().step(action)
-
-    def last(self, observe: bool = True) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        if not self._has_reset:
-            return super().last(observe)  # type: ignore[no-any-return]
-        return self.env.last(observe)  # type: ignore[no-any-return]
+    return turn_based_aec_to_parallel(env(**kwargs))
 
 
 class raw_env(AECEnv):  # type: ignore[misc]  # PettingZoo's naming
     """The robot/expert AEC environment; see the module's documentation.
+
+    Every illegal action raises ``ValueError`` and changes nothing.
 
     Arguments:
         world: a built-in name, a map file's path, map text, or a :class:`World`.
         budget: the number of asks allowed per episode.
         call_cost: charged to both agents on each ask.
         max_cycles: world steps before the episode is truncated.
-        render_mode: ``None``, ``"ansi"`` or ``"rgb_array"``.
+        render_mode: ``None``, ``"human"``, ``"ansi"`` or ``"rgb_array"``.
+        shared_observation_space: give both agents the same observation and action spaces.
         **world_kwargs: passed to :func:`hula_envs.world.load_world`.
     """
 
     metadata: ClassVar[dict[str, Any]] = {
-        "render_modes": ["ansi", "rgb_array"],
+        "render_modes": ["human", "ansi", "rgb_array"],
         "name": "hitl_gridworld_v0",
-        "is_parallelizable": True,
+        "is_parallelizable": False,
         "render_fps": 4,
     }
 
@@ -222,16 +260,13 @@ class raw_env(AECEnv):  # type: ignore[misc]  # PettingZoo's naming
         call_cost: float = 0.0,
         max_cycles: int = 200,
         render_mode: str | None = None,
+        shared_observation_space: bool = False,
         **world_kwargs: Any,
     ) -> None:
         super().__init__()
         if not _is_int(budget) or budget < 0:
             raise ValueError(f"budget must be a non-negative integer, got {budget!r}")
-        if (
-            not isinstance(call_cost, int | float | np.integer | np.floating)
-            or isinstance(call_cost, bool | np.bool_)
-            or not math.isfinite(call_cost)
-        ):
+        if not _is_number(call_cost):
             raise ValueError(f"call_cost must be a finite number, got {call_cost!r}")
         if not _is_int(max_cycles) or max_cycles < 1:
             raise ValueError(f"max_cycles must be a positive integer, got {max_cycles!r}")
@@ -239,6 +274,10 @@ class raw_env(AECEnv):  # type: ignore[misc]  # PettingZoo's naming
             raise ValueError(
                 f"render_mode must be None or one of {self.metadata['render_modes']}, "
                 f"got {render_mode!r}"
+            )
+        if not isinstance(shared_observation_space, bool | np.bool_):
+            raise ValueError(
+                f"shared_observation_space must be a bool, got {shared_observation_space!r}"
             )
         if isinstance(world, World) and world_kwargs:
             raise ValueError(
@@ -254,29 +293,56 @@ class raw_env(AECEnv):  # type: ignore[misc]  # PettingZoo's naming
         self.call_cost = float(call_cost)
         self.max_cycles = int(max_cycles)
         self.render_mode = render_mode
+        self.shared_observation_space = bool(shared_observation_space)
 
         w = self.world
+        shared = self.shared_observation_space
+        n_expert = N_MOVES + 1 if shared else N_MOVES
         self.possible_agents: list[str] = [ROBOT, EXPERT]
         self.action_spaces: dict[str, spaces.Space[Any]] = {
             ROBOT: spaces.Discrete(N_MOVES + 1),
-            EXPERT: spaces.Discrete(N_MOVES),
+            EXPERT: spaces.Discrete(n_expert),
         }
+        # Observations of each state, by row: the robot's view and the expert's true cell.
+        self._cells: NDArray[np.int64] = np.stack(
+            np.divmod(np.arange(w.n_states, dtype=np.int64), w.cols), axis=1
+        )
         budget_space = spaces.Box(0, self.budget, shape=(1,), dtype=np.int64)
-        self.observation_spaces: dict[str, spaces.Space[Any]] = {
-            ROBOT: spaces.Dict(
+        cell_space = spaces.MultiDiscrete([w.rows, w.cols], dtype=np.int64)
+        robot_view = observation_space(w)
+        self._expert_views: NDArray[Any] = self._cells
+        if shared and w.observation == "window":
+            # The window's codes and the cell indices, in one float32 Box of the window's shape.
+            robot_view = spaces.Box(
+                low=min(OUTSIDE_CODE, *WINDOW_CODES.values(), 0.0),
+                high=max(*WINDOW_CODES.values(), float(w.rows - 1), float(w.cols - 1)),
+                shape=w.observation_shape,
+                dtype=np.float32,
+            )
+            padded = np.zeros((w.n_states, *w.observation_shape), dtype=np.float32)
+            padded[:, 0, :2] = self._cells
+            self._expert_views = padded
+        robot_space = spaces.Dict(
+            {
+                "observation": robot_view,
+                "budget_left": budget_space,
+                "action_mask": spaces.Box(0, 1, shape=(N_MOVES + 1,), dtype=np.int8),
+            }
+        )
+        expert_space = (
+            robot_space
+            if shared
+            else spaces.Dict(
                 {
-                    "observation": observation_space(w),
-                    "budget_left": budget_space,
-                    "action_mask": spaces.Box(0, 1, shape=(N_MOVES + 1,), dtype=np.int8),
-                }
-            ),
-            EXPERT: spaces.Dict(
-                {
-                    "observation": spaces.MultiDiscrete([w.rows, w.cols], dtype=np.int64),
+                    "observation": cell_space,
                     "budget_left": budget_space,
                     "action_mask": spaces.Box(0, 1, shape=(N_MOVES,), dtype=np.int8),
                 }
-            ),
+            )
+        )
+        self.observation_spaces: dict[str, spaces.Space[Any]] = {
+            ROBOT: robot_space,
+            EXPERT: expert_space,
         }
 
         # Plain Python tables: indexing them is much cheaper than indexing numpy arrays.
@@ -284,15 +350,14 @@ class raw_env(AECEnv):  # type: ignore[misc]  # PettingZoo's naming
         self._reward: list[list[float]] = w.move_reward.tolist()
         self._terminated: list[list[bool]] = w.move_terminated.tolist()
         self._suggested: list[int] = w.expert_action.tolist()
-        self._cells: NDArray[np.int64] = np.stack(
-            np.divmod(np.arange(w.n_states, dtype=np.int64), w.cols), axis=1
-        )
         self._robot_mask_ask = np.ones(N_MOVES + 1, dtype=np.int8)
         self._robot_mask_no_ask = self._robot_mask_ask.copy()
         self._robot_mask_no_ask[ASK] = 0
         self._robot_mask_none = np.zeros(N_MOVES + 1, dtype=np.int8)
-        self._expert_mask_all = np.ones(N_MOVES, dtype=np.int8)
-        self._expert_mask_none = np.zeros(N_MOVES, dtype=np.int8)
+        self._expert_mask_all = np.ones(n_expert, dtype=np.int8)
+        if shared:
+            self._expert_mask_all[ASK] = 0
+        self._expert_mask_none = np.zeros(n_expert, dtype=np.int8)
 
         self.np_random, self.np_random_seed = seeding.np_random()
         self._start_episode(int(w.start_states[0]))
@@ -305,7 +370,6 @@ class raw_env(AECEnv):  # type: ignore[misc]  # PettingZoo's naming
         self._budget_left = self.budget
         self._calls = 0
         self._steps = 0
-        self._done = False
         self.rewards: dict[str, float] = {ROBOT: 0.0, EXPERT: 0.0}
         self._cumulative_rewards: dict[str, float] = {ROBOT: 0.0, EXPERT: 0.0}
         self.terminations: dict[str, bool] = {ROBOT: False, EXPERT: False}
@@ -364,7 +428,12 @@ class raw_env(AECEnv):  # type: ignore[misc]  # PettingZoo's naming
             ) from None
 
     def observe(self, agent: str) -> Observation:
-        live = not self._done and agent == self.agent_selection
+        # Done agents (also those ended by TerminateIllegalWrapper, or removed) have no moves.
+        live = (
+            agent == self.agent_selection
+            and not self.terminations.get(agent, True)
+            and not self.truncations.get(agent, True)
+        )
         if agent == ROBOT:
             obs = self.world.observe(self._state)
             if not live:
@@ -374,7 +443,7 @@ class raw_env(AECEnv):  # type: ignore[misc]  # PettingZoo's naming
             else:
                 mask = self._robot_mask_no_ask
         elif agent == EXPERT:
-            obs = self._cells[self._state].copy()
+            obs = self._expert_views[self._state].copy()
             mask = self._expert_mask_all if live else self._expert_mask_none
         else:
             raise ValueError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
@@ -394,6 +463,8 @@ class raw_env(AECEnv):  # type: ignore[misc]  # PettingZoo's naming
             self.np_random, self.np_random_seed = seeding.np_random(seed)
         starts = self.world.start_states
         self._start_episode(int(starts[int(self.np_random.integers(len(starts)))]))
+        if self.render_mode == "human":
+            self.render()
 
     def _check_action(self, agent: str, action: object) -> int:
         """The action as an ``int``; ``ValueError`` if it is not legal now."""
@@ -420,6 +491,7 @@ class raw_env(AECEnv):  # type: ignore[misc]  # PettingZoo's naming
         elif not 0 <= a < N_MOVES:
             raise ValueError(
                 f"the expert's action must be a move, 0-3 (up, down, left, right), got {a}"
+                + (" (4, ask, is masked out for the expert)" if a == ASK else "")
             )
         return a
 
@@ -450,21 +522,24 @@ class raw_env(AECEnv):  # type: ignore[misc]  # PettingZoo's naming
             self._steps += 1
             self.agent_selection = ROBOT
             if self._terminated[s][move]:
-                self._done = True
                 self.terminations = {ROBOT: True, EXPERT: True}
             elif self._steps >= self.max_cycles:
-                self._done = True
                 self.truncations = {ROBOT: True, EXPERT: True}
         self.rewards = {ROBOT: reward, EXPERT: reward}
         self._accumulate_rewards()
         self._update_infos()
+        if self.render_mode == "human":
+            self.render()
 
     def render(self) -> str | NDArray[np.uint8] | None:
         if self.render_mode is None:
             gymnasium.logger.warn(
                 "You are calling render method without specifying any render mode: "
-                "pass render_mode='ansi' or 'rgb_array' to the constructor."
+                "pass render_mode='human', 'ansi' or 'rgb_array' to the constructor."
             )
+            return None
+        if self.render_mode == "human":
+            print(render_ansi(self.world, self._state), flush=True)
             return None
         if self.render_mode == "ansi":
             return render_ansi(self.world, self._state)

@@ -1,13 +1,25 @@
-"""Operations endpoints, open without a key: /healthz, /readyz and /metrics."""
+"""Operations endpoints, open without a key: /healthz, /readyz and /metrics.
+
+``/readyz`` is ready when a write would succeed: the database file is still the one opened,
+the disk has more than ``HULA_DB_MIN_FREE_BYTES`` free, and the latest write probe (every
+``HULA_DB_CHECK_EVERY_S`` seconds, in a background thread) committed without waiting long for
+the lock. It reads what the background check found, so it never waits for the database.
+"""
 
 from __future__ import annotations
 
 from fastapi import APIRouter, Response
+from fastapi.responses import JSONResponse
+from pydantic import Field
 
 from hula_service.service.deps import ServiceDep
 from hula_service.service.models import Health, Readiness
 
 router = APIRouter(tags=["operations"])
+
+
+class NotReady(Readiness):
+    detail: str | None = Field(None, description="Why not: the database, or no policies")
 
 
 @router.get("/healthz", response_model=Health, summary="The process is alive")
@@ -18,17 +30,25 @@ async def healthz() -> Health:
 @router.get(
     "/readyz",
     response_model=Readiness,
-    responses={503: {"model": Readiness, "description": "Not ready"}},
-    summary="Policies are loaded and the database answers",
+    responses={503: {"model": NotReady, "description": "Not ready"}},
+    summary="Policies are loaded and a write to the session database would succeed",
 )
-async def readyz(service: ServiceDep, response: Response) -> Readiness:
-    database = service.store.ping()
-    ready = database and len(service.registry) > 0
-    if not ready:
-        response.status_code = 503
-    return Readiness(
-        status="ready" if ready else "not_ready", policies=len(service.registry), database=database
+async def readyz(service: ServiceDep) -> Readiness | Response:
+    store = service.store
+    if store.checking:
+        problem = store.health.not_ready(background=True)
+    else:  # no background check (an app used without its lifespan): probe now, off the loop
+        problem = await service.storage.read(store.check)
+    policies = len(service.registry)
+    if problem is None and policies > 0:
+        return Readiness(status="ready", policies=policies, database=True)
+    body = NotReady(
+        status="not_ready",
+        policies=policies,
+        database=problem is None,
+        detail=problem if problem is not None else "no policies are served",
     )
+    return JSONResponse(body.model_dump(), status_code=503)
 
 
 @router.get(

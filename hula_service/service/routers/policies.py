@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import math
 from typing import Annotated
 
 from fastapi import APIRouter, Path, Request, Response
+from starlette.concurrency import run_in_threadpool
 
 from hula_service.service.bodies import json_body, read_json
 from hula_service.service.decisions import MOVE_NAMES
 from hula_service.service.deps import ServiceDep, service_of
 from hula_service.service.errors import InvalidInput
 from hula_service.service.models import (
+    BodyLimits,
     CalibrationPoint,
     DecideRequest,
     DecideResponse,
@@ -26,6 +29,10 @@ from hula_service.service.registry import ServedPolicy
 from hula_service.service.responses import json_response
 
 router = APIRouter(prefix="/policies", tags=["policies"])
+THREADED_BATCH = 256
+"""Batches of more observations are decided in a worker thread: the forward pass releases the
+GIL, so the event loop goes on answering meanwhile (under 256, the hop costs more than it
+frees)."""
 NamePath = Annotated[PolicyName, Path(description="A served policy's name")]
 
 
@@ -52,8 +59,13 @@ def _summary(served: ServedPolicy) -> PolicySummary:
 )
 async def decide(name: NamePath, request: Request) -> Response:
     service = service_of(request)
-    body = await read_json(request, DecideRequest)
     served = service.registry.get_policy(name)
+    limits = BodyLimits(
+        observation_numbers=math.prod(served.decider.shape),
+        max_batch=service.settings.max_batch,
+        served=f"the {name!r} policy",
+    )
+    body = await read_json(request, DecideRequest, limits)
     if body.threshold is not None and served.policy.algo == "penalty":
         msg = "a penalty policy decides its own calls; leave the threshold out"
         raise InvalidInput.at(["body", "threshold"], msg)
@@ -76,7 +88,12 @@ async def decide(name: NamePath, request: Request) -> Response:
             "q_values": one.q_values,
         }
         return json_response({"policy": name, "threshold": body.threshold, "decisions": [decision]})
-    _, v = decider.many(observations, threshold=body.threshold, field="observations")
+    if len(observations or ()) > THREADED_BATCH:
+        _, v = await run_in_threadpool(
+            decider.many, observations, threshold=body.threshold, field="observations"
+        )
+    else:
+        _, v = decider.many(observations, threshold=body.threshold, field="observations")
     asks = int(v.wants_ask.sum())
     if asks:
         service.metrics.decided(name, "decide", "ask", asks)

@@ -1,24 +1,28 @@
 """Sessions: a policy, a budget of expert calls and a threshold, stepped one observation at a time.
 
-The handlers call SQLite on the event loop: each call is one short transaction (well under a
-millisecond), and FastAPI's thread pool would cost two thread hops a request (the handler and
-the response's serialization), more than the transaction itself.
+Each session belongs to the key that created it (its name, the owner). A robot key sees only
+its own sessions: another's answer 404, as an unknown id does, so that a key cannot learn which
+ids exist. What a role may do at all is checked first (403). The handlers never call SQLite on
+the event loop: writes go to the worker's writer thread, which commits the steps waiting at a
+moment together; reads to a reader thread (:mod:`hula_service.service.writer`).
 """
 
 from __future__ import annotations
 
 import time
 from datetime import UTC, datetime
+from functools import partial
 from typing import Annotated
 
 from fastapi import APIRouter, Path, Request, Response
 
 from hula_service.service.bodies import json_body, read_json
 from hula_service.service.calibration import for_target
-from hula_service.service.db import SessionRow
+from hula_service.service.db import SessionConfig, SessionRow
 from hula_service.service.decisions import MOVE_NAMES
-from hula_service.service.deps import ServiceDep, service_of
-from hula_service.service.errors import Conflict, InvalidInput
+from hula_service.service.deps import Service, ServiceDep, caller, service_of
+from hula_service.service.errors import Conflict, InvalidInput, UnknownSession
+from hula_service.service.keys import Action
 from hula_service.service.models import (
     ExpertRecord,
     ExpertReport,
@@ -69,6 +73,18 @@ def _out(row: SessionRow) -> SessionOut:
     )
 
 
+async def _session(
+    request: Request, service: Service, session_id: str, action: Action
+) -> SessionConfig:
+    """The session, if the caller's role may do ``action`` (else 403) and the caller may see
+    it: another key's session is "no session", like an id that does not exist."""
+    identity = caller(request, service, action)
+    config = await service.storage.config(session_id)
+    if not identity.sees(config.owner):
+        raise UnknownSession(f"no session {session_id!r}")
+    return config
+
+
 def _served(registry: Registry, name: str) -> ServedPolicy:
     served = registry.get(name)
     if served is None:
@@ -80,27 +96,29 @@ def _served(registry: Registry, name: str) -> ServedPolicy:
 @router.post(
     "/{session_id}/steps",
     response_model=StepResponse,
-    responses=problem_responses(401, 404, 409, 410, 413, 415, 422, 503),
+    responses=problem_responses(401, 403, 404, 409, 410, 413, 415, 422, 503),
     summary="Decide one step: act, or ask the expert while budget is left",
     openapi_extra=json_body(StepRequest),
 )
 async def post_step(session_id: IdPath, request: Request) -> Response:
     service = service_of(request)
+    config = await _session(request, service, session_id, "step")
     body = await read_json(request, StepRequest)
-    config = service.store.session_config(session_id)
     served = _served(service.registry, config.policy)
     decider = served.decider
     one = decider.one(body.observation)
-    step = service.store.record_step(
-        session_id,
-        body.index,
-        observation=one.observation,
-        wants_ask=decider.wants_ask(one, config.threshold),
-        action=one.move,
-        variance=one.variance,
-        q_values=one.q_values,
-        now=time.time(),
-        ttl=service.settings.session_ttl_s,
+    step = await service.storage.write(
+        service.store.step_op(
+            session_id,
+            body.index,
+            observation=one.observation,
+            wants_ask=decider.wants_ask(one, config.threshold),
+            action=one.move,
+            variance=one.variance,
+            q_values=one.q_values,
+            now=time.time(),
+            ttl=service.settings.session_ttl_s,
+        )
     )
     metrics = service.metrics
     if not step.replayed:
@@ -129,11 +147,12 @@ async def post_step(session_id: IdPath, request: Request) -> Response:
     "",
     status_code=201,
     response_model=SessionOut,
-    responses=problem_responses(401, 404, 413, 415, 422, 503),
+    responses=problem_responses(401, 403, 404, 413, 415, 422, 503),
     summary="Start a session",
     openapi_extra=json_body(SessionCreate),
 )
 async def create_session(request: Request, response: Response, service: ServiceDep) -> SessionOut:
+    identity = caller(request, service, "create")
     body = await read_json(request, SessionCreate)
     served = service.registry.get_policy(body.policy)
     threshold, expected = body.threshold, None
@@ -150,14 +169,17 @@ async def create_session(request: Request, response: Response, service: ServiceD
         raise InvalidInput.at(
             ["body", "threshold"], "a HULA policy needs 'threshold' or 'target_calls'"
         )
-    row = service.store.create_session(
-        policy=served.name,
-        budget=body.budget,
-        threshold=threshold,
-        target_calls=body.target_calls,
-        expected_calls=expected,
-        now=time.time(),
-        ttl=service.settings.session_ttl_s,
+    row = await service.storage.write(
+        service.store.create_op(
+            policy=served.name,
+            budget=body.budget,
+            threshold=threshold,
+            target_calls=body.target_calls,
+            expected_calls=expected,
+            now=time.time(),
+            ttl=service.settings.session_ttl_s,
+            owner=identity.name,
+        )
     )
     service.metrics.sessions_created.labels(served.name).inc()
     response.headers["Location"] = f"/v1/sessions/{row.id}"
@@ -167,27 +189,39 @@ async def create_session(request: Request, response: Response, service: ServiceD
 @router.get(
     "/{session_id}",
     response_model=SessionOut,
-    responses=problem_responses(401, 404, 422),
+    responses=problem_responses(401, 403, 404, 422, 503),
     summary="A session's budget, counts, status and outcome",
 )
-async def get_session(session_id: IdPath, service: ServiceDep) -> SessionOut:
-    return _out(service.store.get_session(session_id, now=time.time()))
+async def get_session(session_id: IdPath, request: Request, service: ServiceDep) -> SessionOut:
+    identity = caller(request, service, "read")
+    row = await service.storage.read(
+        partial(service.store.get_session, session_id, now=time.time())
+    )
+    if not identity.sees(row.owner):
+        raise UnknownSession(f"no session {session_id!r}")
+    return _out(row)
 
 
 @router.post(
     "/{session_id}/steps/{index}/expert",
     response_model=ExpertRecord,
-    responses=problem_responses(401, 404, 409, 410, 413, 415, 422, 503),
+    responses=problem_responses(401, 403, 404, 409, 410, 413, 415, 422, 503),
     summary="Record the action the expert gave for an asked step",
     openapi_extra=json_body(ExpertReport),
 )
 async def report_expert(
     session_id: IdPath, index: IndexPath, request: Request, service: ServiceDep
 ) -> ExpertRecord:
+    config = await _session(request, service, session_id, "report")
     body = await read_json(request, ExpertReport)
-    config = service.store.session_config(session_id)
-    row = service.store.record_expert(
-        session_id, index, action=body.action, now=time.time(), ttl=service.settings.session_ttl_s
+    row = await service.storage.write(
+        service.store.expert_op(
+            session_id,
+            index,
+            action=body.action,
+            now=time.time(),
+            ttl=service.settings.session_ttl_s,
+        )
     )
     if not row.replayed:
         service.metrics.expert_reports.labels(config.policy).inc()
@@ -204,18 +238,21 @@ async def report_expert(
 @router.post(
     "/{session_id}/end",
     response_model=SessionOut,
-    responses=problem_responses(401, 404, 409, 410, 413, 415, 422, 503),
+    responses=problem_responses(401, 403, 404, 409, 410, 413, 415, 422, 503),
     summary="End a session with the episode's outcome",
     openapi_extra=json_body(SessionEnd),
 )
 async def end_session(session_id: IdPath, request: Request, service: ServiceDep) -> SessionOut:
+    await _session(request, service, session_id, "end")
     body = await read_json(request, SessionEnd)
-    row, replayed = service.store.end_session(
-        session_id,
-        episode_return=body.episode_return,
-        success=body.success,
-        steps=body.steps,
-        now=time.time(),
+    row, replayed = await service.storage.write(
+        service.store.end_op(
+            session_id,
+            episode_return=body.episode_return,
+            success=body.success,
+            steps=body.steps,
+            now=time.time(),
+        )
     )
     if not replayed:
         service.metrics.sessions_ended.labels(row.policy).inc()
