@@ -3,7 +3,7 @@
 #
 #   bash scripts/test.sh            everything: what CI runs (about 3 minutes on 2 cores)
 #   bash scripts/test.sh --fast     the same without the tests marked slow (pytest -m "not slow"):
-#                                   the edit-test loop (about 1 minute)
+#                                   the edit-test loop (under a minute)
 #
 # Other arguments go to pytest: bash scripts/test.sh --fast tests/envs -x -k seed
 # pytest's exit status is this script's; 5 (no tests collected) is a failure, said as such.

@@ -78,15 +78,15 @@ class Settings(BaseSettings):
     worker's other requests: up to about 10 ms for 1024 window observations, 50 ms for 4096."""
     db_busy_timeout_ms: Annotated[int, Field(ge=0, le=600_000)] = 5000
     """Milliseconds a database write waits for another process's to finish (at most 600000)."""
-    db_min_free_bytes: Annotated[int, Field(ge=0)] = 32 * 1024 * 1024
-    """Free bytes kept on the database's disk: with less, writes answer 503 and `/readyz` is
-    not ready (0: no limit)."""
+    db_min_free_bytes: Annotated[int, Field(ge=0, le=2**50)] = 32 * 1024 * 1024
+    """Free bytes kept on the database's disk (at most 2**50): with less, writes answer 503 and
+    `/readyz` is not ready (0: no limit)."""
     db_check_every_s: Annotated[float, Field(gt=0, le=60, allow_inf_nan=False)] = 1.0
     """Seconds between the background storage checks (file still there, free space, a write
     probe), which `/readyz` reports."""
-    db_integrity_check_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 60.0
-    """Seconds between `PRAGMA quick_check` runs of the database (reads all of it; 0: never);
-    a corrupted file answers 503 until restored."""
+    db_integrity_check_s: Annotated[float, Field(ge=0, le=86_400, allow_inf_nan=False)] = 60.0
+    """Seconds between `PRAGMA quick_check` runs of the database (reads all of it; 0: never;
+    at most 86400); a corrupted file answers 503 until restored."""
     log_level: Literal["debug", "info", "warning", "error"] = "info"
     """Least severe log level written (`debug`, `info`, `warning` or `error`); logs are JSON
     lines on stderr."""

@@ -451,8 +451,9 @@ def test_gymnasium_vector_wrappers(env_id: str, mode: AutoresetMode) -> None:
     """Gymnasium's vector wrappers take make_vec(..., "vector_entry_point") just as they take
     SyncVectorEnv in the same mode, and give the same results on it.
 
-    Gymnasium 1.4 refuses its observation wrappers on any SAME_STEP env and NormalizeObservation
-    on all but NEXT_STEP ones; it refuses ours exactly as it refuses SyncVectorEnv.
+    Gymnasium refuses its observation wrappers on any SAME_STEP env and NormalizeObservation on
+    all but NEXT_STEP ones (1.4 with ValueError, earlier releases with AssertionError); it refuses
+    ours exactly as it refuses SyncVectorEnv.
     """
     from gymnasium.wrappers import vector as vw
 
@@ -468,9 +469,9 @@ def test_gymnasium_vector_wrappers(env_id: str, mode: AutoresetMode) -> None:
     for name, wrap in wrappers.items():
         try:
             ref = wrap(sync(env_id, n, mode))
-        except ValueError as exc:
+        except (ValueError, AssertionError) as exc:  # Gymnasium < 1.4 asserts
             refused.add(name)
-            with pytest.raises(ValueError, match=re.escape(str(exc))):
+            with pytest.raises(type(exc), match=re.escape(str(exc))):
                 wrap(make(env_id, n, autoreset_mode=mode))
             continue
         vec = wrap(make(env_id, n, autoreset_mode=mode))
