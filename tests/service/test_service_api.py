@@ -21,27 +21,6 @@ PROBLEM = "application/problem+json"
 Make = Callable[..., TestClient]
 
 
-@pytest.fixture(scope="module")
-def registry() -> Registry:
-    return load_registry()
-
-
-@pytest.fixture
-def make(tmp_path: Path, registry: Registry) -> Iterator[Make]:
-    clients: list[TestClient] = []
-
-    def build(**settings: Any) -> TestClient:
-        app = create_app(Settings(data_dir=tmp_path / "data", **settings), registry=registry)
-        client = TestClient(app)
-        client.__enter__()
-        clients.append(client)
-        return client
-
-    yield build
-    for c in clients:
-        c.__exit__(None, None, None)
-
-
 @pytest.fixture
 def client(make: Make) -> TestClient:
     return make()

@@ -9,7 +9,7 @@ import logging
 import statistics
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -52,27 +52,6 @@ def _hostile_bodies(sid: str) -> list[tuple[str, bytes]]:
             ).encode(),
         ),
     ]
-
-
-@pytest.fixture(scope="module")
-def registry() -> Registry:
-    return load_registry()
-
-
-@pytest.fixture
-def make(tmp_path: Path, registry: Registry) -> Iterator[Make]:
-    clients: list[TestClient] = []
-
-    def build(**settings: Any) -> TestClient:
-        app = create_app(Settings(data_dir=tmp_path / "data", **settings), registry=registry)
-        client = TestClient(app)
-        client.__enter__()
-        clients.append(client)
-        return client
-
-    yield build
-    for c in clients:
-        c.__exit__(None, None, None)
 
 
 def _problem(r: httpx.Response, status: int = 422) -> dict[str, Any]:

@@ -7,7 +7,7 @@ import json
 import logging
 import sqlite3
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +19,7 @@ from hula_service.service.__main__ import main as service_main
 from hula_service.service.app import create_app
 from hula_service.service.db import SCHEMA_VERSION, SessionStore
 from hula_service.service.keys import Keyring, KeysError, load_keys_file
-from hula_service.service.registry import Registry, load_registry
+from hula_service.service.registry import Registry
 from hula_service.service.settings import Settings
 
 PROBLEM = "application/problem+json"
@@ -38,27 +38,6 @@ def toml_keys(*entries: dict[str, str]) -> str:
         f'[[keys]]\nname = "{e["name"]}"\nrole = "{e["role"]}"\nsha256 = "{e["sha256"]}"\n\n'
         for e in entries
     )
-
-
-@pytest.fixture(scope="module")
-def registry() -> Registry:
-    return load_registry()
-
-
-@pytest.fixture
-def make(tmp_path: Path, registry: Registry) -> Iterator[Make]:
-    clients: list[TestClient] = []
-
-    def build(**settings: Any) -> TestClient:
-        app = create_app(Settings(data_dir=tmp_path / "data", **settings), registry=registry)
-        client = TestClient(app)
-        client.__enter__()
-        clients.append(client)
-        return client
-
-    yield build
-    for c in clients:
-        c.__exit__(None, None, None)
 
 
 @pytest.fixture
