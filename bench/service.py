@@ -307,7 +307,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         tempfile.TemporaryDirectory(prefix="hula-bench-data-", dir=args.data_dir) as data,
     ):
         tmp = Path(tmp_name)
-        with LiveServer(data_dir=Path(data), workers=args.workers, cpus=server_cpus) as server:
+        # No rate limit: the benchmark is one key sending as fast as it can.
+        no_limit = {"HULA_RATE_LIMIT_PER_S": "0", "HULA_MAX_STEPS_PER_SESSION": "0"}
+        with LiveServer(
+            data_dir=Path(data), workers=args.workers, cpus=server_cpus, env=no_limit
+        ) as server:
             base = server.url
             reply = httpx.get(f"{base}/v1/policies/{args.policy}", timeout=10)
             if reply.status_code != 200:

@@ -312,11 +312,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_demo)
 
     from hula_service.reproduce.cli import add_parser as add_reproduce_parser
-    from hula_service.service.cli import add_keys_parser, add_serve_parser
+    from hula_service.service.cli import add_keys_parser, add_serve_parser, add_sessions_parser
 
     add_reproduce_parser(sub)
     add_serve_parser(sub)
     add_keys_parser(sub)
+    add_sessions_parser(sub)
     return parser
 
 

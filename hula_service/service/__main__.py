@@ -1,5 +1,5 @@
-"""``python -m hula_service.service serve ...`` (and ``keys new ...``): the same commands as
-``hula serve`` (``hula keys new``)."""
+"""``python -m hula_service.service serve ...`` (``keys new ...``, ``sessions purge ...``): the
+same commands as ``hula serve`` (``hula keys new``, ``hula sessions purge``)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from hula_service.service.cli import add_keys_parser, add_serve_parser
+from hula_service.service.cli import add_keys_parser, add_serve_parser, add_sessions_parser
 
 EXIT_USAGE = 2
 
@@ -17,6 +17,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     add_serve_parser(sub)
     add_keys_parser(sub)
+    add_sessions_parser(sub)
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))

@@ -1,6 +1,7 @@
 """Per-request bookkeeping: a request id, one JSON log line, and the HTTP metrics.
 
-The log line names the caller's key (``key``) on /v1, where the API key middleware has put
+The log line has the client's address (``client``; behind a proxy, the proxy's), and names
+the caller's key (``key``) on /v1, where the API key middleware has put
 the caller's identity into the request's state, and ``hula_key_requests_total`` counts each
 key's requests by status.
 """
@@ -40,7 +41,7 @@ class AccessMiddleware:
         self.metrics = metrics
         self.by_key = Counter(
             "hula_key_requests",
-            "Requests on /v1 by the caller's key name and the answer's status",
+            "Requests that need a key (/v1, /metrics) by the key's name and the answer's status",
             ["key", "status"],
             registry=metrics.registry,
         )
@@ -71,6 +72,7 @@ class AccessMiddleware:
             route = scope.get("route")
             template = getattr(route, "path", None) or "unmatched"
             method = scope["method"]
+            client = scope.get("client")
             self.metrics.observe_request(method, template, status, seconds)
             fields: dict[str, Any] = {
                 "method": method,
@@ -78,6 +80,7 @@ class AccessMiddleware:
                 "status": status,
                 "duration_ms": round(seconds * 1000, 3),
                 "request_id": rid,
+                "client": client[0] if client else None,
             }
             identity = identity_of(scope)
             if identity is not None:

@@ -1,9 +1,10 @@
-"""``hula serve``: run the service with uvicorn (``--workers N`` for several processes), and
-``hula keys new``: a fresh API key and its keys-file entry.
+"""``hula serve``: run the service with uvicorn (``--workers N`` for several processes),
+``hula keys new``: a fresh API key and its keys-file entry, and ``hula sessions purge``: delete
+the ended and expired sessions past the retention.
 
-Wire them into ``hula_service.cli.build_parser`` with ``add_serve_parser(sub)`` and
-``add_keys_parser(sub)``. Options override the ``HULA_`` environment variables; the workers
-read their settings from those variables.
+Wire them into ``hula_service.cli.build_parser`` with ``add_serve_parser(sub)``,
+``add_keys_parser(sub)`` and ``add_sessions_parser(sub)``. Options override the ``HULA_``
+environment variables; the workers read their settings from those variables.
 """
 
 from __future__ import annotations
@@ -115,6 +116,13 @@ def check(settings: Settings) -> None:
         store.close()
 
 
+def bind_address(host: str) -> str:
+    """The address uvicorn binds: an IPv6 one without the brackets of a URL (``[::1]``)."""
+    if host.startswith("[") and host.endswith("]"):
+        return host[1:-1]
+    return host
+
+
 def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
@@ -132,12 +140,18 @@ def cmd_serve(args: argparse.Namespace) -> int:
         uvicorn.run(
             APP_FACTORY,
             factory=True,
-            host=settings.host,
+            host=bind_address(settings.host),
             port=settings.port,
             workers=settings.workers,
             log_config=logging_config(settings.log_level),
             access_log=False,
             timeout_graceful_shutdown=5,
+            # h11 by default: only h11 caps the request line and headers (httptools reads a
+            # 50 MB header whole).
+            http=settings.http,
+            h11_max_incomplete_event_size=settings.max_header_bytes,
+            timeout_keep_alive=settings.timeout_keep_alive_s,
+            limit_concurrency=settings.limit_concurrency or None,
         )
     finally:
         if metrics_dir is not None:
@@ -193,5 +207,85 @@ def cmd_keys_new(args: argparse.Namespace) -> int:
         "(shown once: give it to whoever uses it; the service keeps only its SHA-256)\n\n"
         "add to the keys file (HULA_KEYS_FILE, TOML):\n\n"
         f"{entry_toml(name, role, token)}"
+    )
+    return 0
+
+
+def add_sessions_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``sessions`` command (``sessions purge``) to an ``add_subparsers()`` object."""
+    p: argparse.ArgumentParser = subparsers.add_parser(
+        "sessions",
+        help="manage the session database",
+        description="Manage the session database of the service (it may be running).",
+    )
+    sub = p.add_subparsers(dest="sessions_command", required=True)
+    purge = sub.add_parser(
+        "purge",
+        help="delete ended and expired sessions older than the retention",
+        description="Delete the ended and expired sessions (with their steps) last changed "
+        "more than N days ago, in small transactions, and print how many were deleted. Safe "
+        "while the service runs.",
+    )
+    purge.add_argument(
+        "--older-than-days",
+        type=_days,
+        metavar="N",
+        help="days kept (default HULA_RETENTION_DAYS, 30); 0 deletes every ended or expired "
+        "session",
+    )
+    purge.add_argument(
+        "--data-dir",
+        metavar="DIR",
+        help="where the session database lives (default HULA_DATA_DIR, else $XDG_DATA_HOME/hula)",
+    )
+    purge.set_defaults(func=cmd_sessions_purge)
+    return p
+
+
+def _days(text: str) -> float:
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of days: {text!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"days must be 0 or more, got {text!r}")
+    return value
+
+
+def cmd_sessions_purge(args: argparse.Namespace) -> int:
+    import sys
+
+    from pydantic import ValidationError
+
+    from hula_service.service.db import SessionStore
+    from hula_service.service.errors import Unavailable
+    from hula_service.service.retention import purge
+    from hula_service.service.settings import Settings
+
+    try:
+        settings = Settings(**({"data_dir": args.data_dir} if args.data_dir else {}))
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        name = ".".join(map(str, first["loc"]))
+        raise ServeError(f"setting {name} (HULA_{name.upper()}): {first['msg']}") from None
+    days = settings.retention_days if args.older_than_days is None else args.older_than_days
+    path = settings.database_path
+    if not path.exists():
+        raise ServeError(f"no session database at {path}")
+    store = SessionStore(path, busy_timeout_ms=settings.db_busy_timeout_ms)
+    try:
+        store.initialize()
+        deleted = purge(store, older_than_days=days)
+    except (OSError, sqlite3.Error) as exc:
+        raise ServeError(f"cannot purge the session database {path}: {exc}") from None
+    except Unavailable as exc:
+        raise ServeError(f"cannot purge the session database {path}: {exc.detail}") from None
+    finally:
+        store.close()
+    sys.stdout.write(
+        f"deleted {deleted} ended or expired sessions last changed over {days:g} days ago "
+        f"from {path}\n"
     )
     return 0

@@ -43,6 +43,13 @@ from hula_service.service.errors import (
     UnknownSession,
     UnknownStep,
 )
+from hula_service.service.limits import (
+    OFF,
+    Limits,
+    check_open_sessions,
+    check_steps,
+    take_token,
+)
 from hula_service.service.storage import STORAGE_LOGGER, StorageHealth, storage_kind
 
 Status = Literal["active", "ended", "expired"]
@@ -51,8 +58,9 @@ T = TypeVar("T")
 WriteOp = Callable[[sqlite3.Connection], T]
 """One change, run inside a transaction the caller owns."""
 
-SCHEMA_VERSION = 2
-"""1: sessions and steps; 2: the sessions' owner (the key name) and the probe row."""
+SCHEMA_VERSION = 3
+"""1: sessions and steps; 2: the sessions' owner (the key name) and the probe row; 3: the
+keys' rate buckets, and an index of the open sessions by owner (for the per-key cap)."""
 PAGE_SIZE = 1024
 WAL_SIZE_LIMIT = 32 * 1024 * 1024
 """The WAL file is cut back to this after a checkpoint."""
@@ -96,6 +104,13 @@ CREATE TABLE IF NOT EXISTS steps (
     expert_at REAL,
     PRIMARY KEY (session_id, idx)
 ) WITHOUT ROWID;
+CREATE TABLE IF NOT EXISTS rate_buckets (
+    key TEXT PRIMARY KEY,
+    tokens REAL NOT NULL,
+    updated_at REAL NOT NULL
+) WITHOUT ROWID;
+CREATE INDEX IF NOT EXISTS sessions_by_owner ON sessions (owner, status, expires_at);
+CREATE INDEX IF NOT EXISTS sessions_by_age ON sessions (updated_at);
 """
 PROBE_TABLE = (
     "CREATE TABLE IF NOT EXISTS probe ("
@@ -105,6 +120,12 @@ PROBE_PAD_BYTES = 8 * PAGE_SIZE
 """What the write probe writes: a few pages, as a group of steps would."""
 MIGRATIONS: dict[int, tuple[str, ...]] = {
     1: ("ALTER TABLE sessions ADD COLUMN owner TEXT",),
+    2: (
+        "CREATE TABLE IF NOT EXISTS rate_buckets (key TEXT PRIMARY KEY, tokens REAL NOT NULL, "
+        "updated_at REAL NOT NULL) WITHOUT ROWID",
+        "CREATE INDEX IF NOT EXISTS sessions_by_owner ON sessions (owner, status, expires_at)",
+        "CREATE INDEX IF NOT EXISTS sessions_by_age ON sessions (updated_at)",
+    ),
 }
 """From a version to the next: what to run. Sessions from before owners have none (NULL):
 only an admin key, or a service without keys, sees them."""
@@ -224,8 +245,11 @@ class SessionStore:
         busy_timeout_ms: int = 5000,
         config_cache: int = 4096,
         min_free_bytes: int = 0,
+        limits: Limits = OFF,
     ) -> None:
         self.path = Path(path)
+        self.limits = limits
+        """What the write transactions enforce: open sessions, steps, each key's rate."""
         self.busy_timeout_ms = busy_timeout_ms
         self.health = StorageHealth(
             self.path, busy_timeout_ms=busy_timeout_ms, min_free_bytes=min_free_bytes
@@ -575,10 +599,16 @@ class SessionStore:
         now: float,
         ttl: float,
         owner: str | None = None,
+        key: str | None = None,
     ) -> WriteOp[SessionRow]:
+        """A new session of ``owner``; ``key`` (the caller's name) pays a token of its rate."""
         sid = uuid.uuid4().hex
+        limits = self.limits
 
         def op(c: sqlite3.Connection) -> SessionRow:
+            if key is not None:
+                take_token(c, key, limits, now)
+            check_open_sessions(c, owner, limits, now)
             c.execute(
                 "INSERT INTO sessions (id, policy, budget, budget_left, threshold, target_calls, "
                 "expected_calls, status, created_at, updated_at, expires_at, owner) "
@@ -692,15 +722,21 @@ class SessionStore:
         q_values: list[float],
         now: float,
         ttl: float,
+        key: str | None = None,
     ) -> WriteOp[StepRow]:
         """Store a step; an ask is granted only while budget is left, spending one call.
 
         A step index seen before with the same observation returns the stored step unchanged.
+        ``key`` (the caller's name) pays a token of its rate.
         """
+        limits = self.limits
 
         def op(c: sqlite3.Connection) -> StepRow:
+            if key is not None:
+                take_token(c, key, limits, now)
             row = c.execute(
-                "SELECT s.status, s.expires_at, s.budget_left, st.observation, st.decision, "
+                "SELECT s.status, s.expires_at, s.budget_left, s.steps, st.observation, "
+                "st.decision, "
                 "st.action, st.variance, st.q_values, st.budget_left, st.exhausted "
                 "FROM sessions AS s LEFT JOIN steps AS st ON st.session_id = s.id AND st.idx = ? "
                 "WHERE s.id = ?",
@@ -708,7 +744,13 @@ class SessionStore:
             ).fetchone()
             if row is None:
                 raise UnknownSession(f"no session {session_id!r}")
-            status, expires_at, budget_left, old = row[0], row[1], int(row[2]), row[3:]
+            status, expires_at, budget_left, steps, old = (
+                row[0],
+                row[1],
+                int(row[2]),
+                int(row[3]),
+                row[4:],
+            )
             if old[0] is not None:
                 if old[0] != observation:
                     raise StepConflict(
@@ -726,6 +768,7 @@ class SessionStore:
                     replayed=True,
                 )
             self._check_open(session_id, status, expires_at, now)
+            check_steps(session_id, steps, limits)
             granted = False
             if wants_ask:  # the WHERE clause alone decides: the budget never goes below 0
                 granted = (
@@ -799,11 +842,21 @@ class SessionStore:
         )
 
     def expert_op(
-        self, session_id: str, index: int, *, action: int, now: float, ttl: float
+        self,
+        session_id: str,
+        index: int,
+        *,
+        action: int,
+        now: float,
+        ttl: float,
+        key: str | None = None,
     ) -> WriteOp[ExpertRow]:
         """Keep the expert's action for an asked step; the same report again is a no-op."""
+        limits = self.limits
 
         def op(c: sqlite3.Connection) -> ExpertRow:
+            if key is not None:
+                take_token(c, key, limits, now)
             self._open(c, session_id, now)
             row = c.execute(
                 "SELECT decision, expert_action, expert_at FROM steps "
@@ -840,15 +893,25 @@ class SessionStore:
         return self.write(self.expert_op(session_id, index, action=action, now=now, ttl=ttl))
 
     def end_op(
-        self, session_id: str, *, episode_return: float, success: bool, steps: int, now: float
+        self,
+        session_id: str,
+        *,
+        episode_return: float,
+        success: bool,
+        steps: int,
+        now: float,
+        key: str | None = None,
     ) -> WriteOp[tuple[SessionRow, bool]]:
         """End with the episode's outcome; ending again with the same outcome is a no-op.
 
         Gives the session and whether it was already ended.
         """
         outcome = (float(episode_return), bool(success), int(steps))
+        limits = self.limits
 
         def op(c: sqlite3.Connection) -> tuple[SessionRow, bool]:
+            if key is not None:
+                take_token(c, key, limits, now)
             row = c.execute(
                 "SELECT status, expires_at, outcome_return, outcome_success, outcome_steps "
                 "FROM sessions WHERE id = ?",

@@ -1,4 +1,5 @@
-"""Request and response bodies of the API (requests strict: no silent type coercion)."""
+"""Request and response bodies of the API (requests strict: no silent type coercion, but a
+whole-number float is the integer it equals, as in JSON Schema)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, Union
 
 from pydantic import (
     BaseModel,
+    BeforeValidator,
     ConfigDict,
     Discriminator,
     Field,
@@ -23,6 +25,21 @@ Number = Annotated[StrictFloat, Field(allow_inf_nan=False)]
 """A finite JSON number (integers are accepted; strings and booleans are not)."""
 MAX_INT = 2**31 - 1
 """The largest whole number a request may hold (budgets, indexes, steps)."""
+
+
+def _whole(value: Any) -> Any:
+    """A float with no fraction as the integer it is: JSON Schema counts ``3.0`` an integer."""
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+def whole_number(ge: int, le: int) -> Any:
+    """An integer field of a request, ``ge`` to ``le``: ``3`` or ``3.0``; not ``3.5``, ``"3"``
+    or ``true``."""
+    return Annotated[int, Field(ge=ge, le=le), BeforeValidator(_whole)]
+
+
 MAX_SIDE = MAX_WINDOW
 """The longest list in an observation: a window's side (a position has 2 numbers)."""
 MAX_BATCH_LIMIT = 65_536
@@ -89,8 +106,14 @@ else:
 Threshold = Annotated[StrictFloat, Field(allow_inf_nan=False)]
 PolicyName = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]
 SessionId = Annotated[str, Field(pattern=r"^[0-9a-f]{32}$")]
-StepIndex = Annotated[int, Field(ge=0, le=MAX_INT)]
-Move = Annotated[int, Field(ge=0, le=3)]
+if TYPE_CHECKING:
+    StepIndex = int
+    Move = int
+    Budget = int
+else:
+    StepIndex = whole_number(0, MAX_INT)
+    Move = whole_number(0, 3)
+    Budget = whole_number(0, 1_000_000_000)
 Decision = Literal["act", "ask"]
 
 
@@ -191,6 +214,15 @@ class PolicyDetail(PolicySummary):
 class DecideRequest(RequestBody):
     """Give ``observation`` (one) or ``observations`` (a batch)."""
 
+    model_config = ConfigDict(  # the rule of _one_of, for the schema: one of the two not null
+        json_schema_extra={
+            "oneOf": [
+                {"required": [field], "properties": {field: {"not": {"type": "null"}}}}
+                for field in ("observation", "observations")
+            ]
+        }
+    )
+
     observation: Observation | None = None
     observations: ObservationBatch | None = Field(
         None, description="At most HULA_MAX_BATCH observations (1024 unless set)"
@@ -233,10 +265,17 @@ class DecideResponse(BaseModel):
 class SessionCreate(RequestBody):
     """A HULA policy needs ``threshold`` or ``target_calls``; a penalty policy takes neither."""
 
-    policy: PolicyName
-    budget: Annotated[int, Field(ge=0, le=1_000_000_000)] = Field(
-        description="Expert calls allowed in this session"
+    model_config = ConfigDict(
+        json_schema_extra={
+            "not": {
+                "required": ["threshold", "target_calls"],
+                "properties": {"threshold": {"type": "number"}, "target_calls": {"type": "number"}},
+            }
+        }
     )
+
+    policy: PolicyName
+    budget: Budget = Field(description="Expert calls allowed in this session")
     threshold: Threshold | None = None
     target_calls: Annotated[float, Field(ge=0, le=MAX_INT, allow_inf_nan=False)] | None = Field(
         None, description="Expected calls per episode; the service picks the threshold"
@@ -258,7 +297,7 @@ class Outcome(BaseModel):
 class SessionEnd(RequestBody):
     episode_return: Annotated[StrictFloat, Field(allow_inf_nan=False)]
     success: bool
-    steps: Annotated[int, Field(ge=0, le=MAX_INT)] = Field(description="Steps in the episode")
+    steps: StepIndex = Field(description="Steps in the episode")
 
 
 class SessionOut(BaseModel):

@@ -95,6 +95,41 @@ class Settings(BaseSettings):
     providers (`FASTAPI_OTEL_AUTO_CONFIGURE=true` and the `OTEL_*` variables configure them;
     needs `pip install fastapi[opentelemetry]`); on, it looks up the providers on every
     request."""
+    public_metrics: bool = False
+    """`/metrics` answers without a key even when there are keys (off: it needs a key, of any
+    role, like /v1; without keys it is open)."""
+    public_docs: bool = True
+    """`/docs` and `/openapi.json` answer without a key even when there are keys (off: they
+    need a key, which a browser opening `/docs` does not send)."""
+    max_open_sessions_per_key: Annotated[int, Field(ge=0, le=10_000_000)] = 1000
+    """Most open (active, unexpired) sessions one key may have; one more answers 429
+    `too_many_sessions` with `Retry-After` (0: no limit). See Limits."""
+    max_steps_per_session: Annotated[int, Field(ge=0, le=2**62)] = 1_000_000
+    """Most steps one session may take (a 50 Hz robot for 5.5 hours); one more answers 409
+    `session_full` (0: no limit)."""
+    rate_limit_per_s: Annotated[float, Field(ge=0, le=1_000_000, allow_inf_nan=False)] = 200.0
+    """Requests a second each key may send that create, step, report to or end sessions, and
+    decide requests; beyond it they answer 429 `rate_limited` with `Retry-After` (0: no
+    limit). Reads are not limited; see Limits."""
+    rate_limit_burst: Annotated[float, Field(ge=1, le=10_000_000, allow_inf_nan=False)] = 400.0
+    """Requests a key may send at once above its rate (the token bucket's size)."""
+    retention_days: Annotated[float, Field(ge=0, le=36_500, allow_inf_nan=False)] = 30.0
+    """Days an ended or expired session (with its steps) is kept after its last change before
+    it is deleted (0: kept forever)."""
+    purge_every_s: Annotated[float, Field(gt=0, le=86_400, allow_inf_nan=False)] = 3600.0
+    """Seconds between the background purges of sessions past `HULA_RETENTION_DAYS`."""
+    timeout_keep_alive_s: Annotated[int, Field(ge=1, le=3600)] = 5
+    """Seconds an idle keep-alive connection stays open after its last response."""
+    max_header_bytes: Annotated[int, Field(ge=1024, le=1_048_576)] = 65_536
+    """Largest request line and headers in bytes (with `HULA_HTTP=h11`; at most 1048576): a
+    larger request answers 400 and its connection is closed."""
+    http: Literal["h11", "httptools"] = "h11"
+    """uvicorn's HTTP parser: `h11` caps headers at `HULA_MAX_HEADER_BYTES`; `httptools` has
+    no cap but serves about 1.6 times the requests per second (only behind a proxy that caps
+    headers, such as nginx)."""
+    limit_concurrency: Annotated[int, Field(ge=0, le=1_000_000)] = 1024
+    """Most connections and requests each worker takes at once; more answer 503 (0: no
+    limit). Leave room for long-lived clients."""
 
     @field_validator("api_keys", mode="before")
     @classmethod

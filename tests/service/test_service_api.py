@@ -73,7 +73,7 @@ def test_request_id_and_access_log(client: TestClient, caplog: pytest.LogCapture
     assert len(client.get("/healthz").headers["x-request-id"]) == 32
     fields = [rec.fields for rec in caplog.records if rec.name == "hula.access"]  # type: ignore[attr-defined]
     assert fields[0]["request_id"] == "abc-123"
-    assert set(fields[0]) == {"method", "path", "status", "duration_ms", "request_id"}
+    assert set(fields[0]) == {"method", "path", "status", "duration_ms", "request_id", "client"}
     assert fields[0]["status"] == 200 and fields[0]["path"] == "/healthz"
 
 
@@ -431,7 +431,8 @@ def test_api_keys_guard_v1_only(make: Make) -> None:
     client = make(api_keys=(SecretStr("alpha-key"), SecretStr("beta-key")))
     assert client.get("/healthz").status_code == 200
     assert client.get("/readyz").status_code == 200
-    assert client.get("/metrics").status_code == 200
+    problem(client.get("/metrics"), 401, "unauthorized")  # unless HULA_PUBLIC_METRICS
+    assert client.get("/metrics", headers={"X-API-Key": "alpha-key"}).status_code == 200
     p = problem(client.get("/v1/policies"), 401, "unauthorized")
     assert "API key" in p["detail"]
     assert client.get("/v1/policies").headers["www-authenticate"] == "Bearer"
@@ -474,8 +475,8 @@ def test_openapi_documents_problems_and_security(client: TestClient) -> None:
             for status, resp in op["responses"].items():
                 if int(status) >= 400 and path.startswith("/v1"):
                     assert list(resp["content"]) == [PROBLEM], (path, status)
-            if path.startswith("/v1"):
-                assert op["security"] and "401" in op["responses"], path
+            if path.startswith("/v1"):  # no keys: no scheme (with keys: test_service_small)
+                assert "security" not in op and "401" not in op["responses"], path
     schemas = schema["components"]["schemas"]
     refs = set(re.findall(r'"#/components/schemas/([^"]+)"', json.dumps(schema)))
     assert refs <= set(schemas), refs - set(schemas)  # every reference resolves

@@ -68,13 +68,18 @@ def test_every_endpoint_with_the_client(server: LiveServer) -> None:
         with pytest.raises(ValidationFailed) as bad:
             client.decide(policy="trap", observation=[0, 99])
         assert bad.value.errors[0]["loc"] == ["body", "observation"]
-        metrics = httpx.get(server.url + "/metrics").text
+        metrics = httpx.get(server.url + "/metrics", headers={"X-API-Key": KEY}).text
         assert 'hula_asks_granted_total{policy="trap"} 1.0' in metrics
         assert 'hula_budget_exhausted_total{policy="trap"} 1.0' in metrics
     with HulaClient(base_url=server.url, timeout=10) as anonymous, pytest.raises(Unauthorized):
         anonymous.list_policies()
-    lines = [json.loads(x) for x in server.logs().splitlines() if x.startswith("{")]
-    access = [x for x in lines if x["logger"] == "hula.access"]
+    deadline = time.monotonic() + 5  # the log line follows the answer
+    while True:
+        lines = [json.loads(x) for x in server.logs().splitlines() if x.startswith("{")]
+        access = [x for x in lines if x["logger"] == "hula.access"]
+        if any(x["status"] == 401 for x in access) or time.monotonic() > deadline:
+            break
+        time.sleep(0.05)
     assert access and {"method", "path", "status", "duration_ms", "request_id"} <= set(access[-1])
     assert any(x["status"] == 401 for x in access)
 

@@ -113,7 +113,7 @@ def test_plain_keys_are_robots_named_in_order(make: Make, caplog: pytest.LogCapt
     create(client, "k2")
     fields = [rec.fields for rec in caplog.records if rec.name == "hula.access"]  # type: ignore[attr-defined]
     assert fields[-1]["key"] == "key-2" and fields[-1]["status"] == 201
-    metrics = client.get("/metrics").text
+    metrics = client.get("/metrics", headers=auth("k1")).text  # a key: HULA_PUBLIC_METRICS
     assert 'hula_key_requests_total{key="key-2",status="201"} 1.0' in metrics
 
 
@@ -297,7 +297,7 @@ def test_a_version_1_database_gets_owners(tmp_path: Path) -> None:
     store.initialize()
     store.initialize()  # again: nothing more to do
     conn = sqlite3.connect(path)
-    assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 2
+    assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 3
     columns = [row[1] for row in conn.execute("PRAGMA table_info(sessions)")]
     assert columns[-1] == "owner"
     conn.close()

@@ -1,4 +1,5 @@
-"""Operations endpoints, open without a key: /healthz, /readyz and /metrics.
+"""Operations endpoints, open without a key: /healthz, /readyz (both also for ``HEAD``) and
+/metrics (which needs a key where there are keys, unless ``HULA_PUBLIC_METRICS``).
 
 ``/readyz`` is ready when a write would succeed: the database file is still the one opened,
 the disk has more than ``HULA_DB_MIN_FREE_BYTES`` free, and the latest write probe (every
@@ -12,7 +13,7 @@ from fastapi import APIRouter, Response
 from fastapi.responses import JSONResponse
 from pydantic import Field
 
-from hula_service.service.deps import ServiceDep
+from hula_service.service.deps import Service, ServiceDep
 from hula_service.service.models import Health, Readiness
 
 router = APIRouter(tags=["operations"])
@@ -27,6 +28,16 @@ async def healthz() -> Health:
     return Health(status="ok")
 
 
+@router.head(
+    "/healthz",
+    response_class=Response,
+    responses={200: {"description": "The process is alive", "content": {}}},
+    summary="The process is alive (no body)",
+)
+async def healthz_head() -> Response:
+    return Response(status_code=200)
+
+
 @router.get(
     "/readyz",
     response_model=Readiness,
@@ -34,6 +45,27 @@ async def healthz() -> Health:
     summary="Policies are loaded and a write to the session database would succeed",
 )
 async def readyz(service: ServiceDep) -> Readiness | Response:
+    body = await _readiness(service)
+    if body.status == "ready":
+        return Readiness(status="ready", policies=body.policies, database=True)
+    return JSONResponse(body.model_dump(), status_code=503)
+
+
+@router.head(
+    "/readyz",
+    response_class=Response,
+    responses={
+        200: {"description": "Ready", "content": {}},
+        503: {"description": "Not ready", "content": {}},
+    },
+    summary="Ready, as GET /readyz says, without a body",
+)
+async def readyz_head(service: ServiceDep) -> Response:
+    body = await _readiness(service)
+    return Response(status_code=200 if body.status == "ready" else 503)
+
+
+async def _readiness(service: Service) -> NotReady:
     store = service.store
     if store.checking:
         problem = store.health.not_ready(background=True)
@@ -41,14 +73,13 @@ async def readyz(service: ServiceDep) -> Readiness | Response:
         problem = await service.storage.read(store.check)
     policies = len(service.registry)
     if problem is None and policies > 0:
-        return Readiness(status="ready", policies=policies, database=True)
-    body = NotReady(
+        return NotReady(status="ready", policies=policies, database=True, detail=None)
+    return NotReady(
         status="not_ready",
         policies=policies,
         database=problem is None,
         detail=problem if problem is not None else "no policies are served",
     )
-    return JSONResponse(body.model_dump(), status_code=503)
 
 
 @router.get(

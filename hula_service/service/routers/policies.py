@@ -53,8 +53,11 @@ def _summary(served: ServedPolicy) -> PolicySummary:
 @router.post(
     "/{name}/decide",
     response_model=DecideResponse,
-    responses=problem_responses(401, 404, 413, 415, 422),
+    responses=problem_responses(401, 404, 413, 415, 422, 429),
     summary="Decide for one observation or a batch (stateless)",
+    description="The observation's shape and range are the policy's (`GET /v1/policies/{name}`"
+    " gives them): another answers 422. At most `HULA_RATE_LIMIT_PER_S` requests a second per "
+    "key (429 with `Retry-After` beyond).",
     openapi_extra=json_body(DecideRequest),
 )
 async def decide(name: NamePath, request: Request) -> Response:

@@ -22,7 +22,7 @@ from hula_service.service.db import SessionConfig, SessionRow
 from hula_service.service.decisions import MOVE_NAMES
 from hula_service.service.deps import Service, ServiceDep, caller, service_of
 from hula_service.service.errors import Conflict, InvalidInput, UnknownSession
-from hula_service.service.keys import Action
+from hula_service.service.keys import Action, Identity
 from hula_service.service.models import (
     ExpertRecord,
     ExpertReport,
@@ -75,14 +75,15 @@ def _out(row: SessionRow) -> SessionOut:
 
 async def _session(
     request: Request, service: Service, session_id: str, action: Action
-) -> SessionConfig:
-    """The session, if the caller's role may do ``action`` (else 403) and the caller may see
-    it: another key's session is "no session", like an id that does not exist."""
+) -> tuple[Identity, SessionConfig]:
+    """The caller and the session, if the caller's role may do ``action`` (else 403) and the
+    caller may see it: another key's session is "no session", like an id that does not
+    exist."""
     identity = caller(request, service, action)
     config = await service.storage.config(session_id)
     if not identity.sees(config.owner):
         raise UnknownSession(f"no session {session_id!r}")
-    return config
+    return identity, config
 
 
 def _served(registry: Registry, name: str) -> ServedPolicy:
@@ -96,13 +97,13 @@ def _served(registry: Registry, name: str) -> ServedPolicy:
 @router.post(
     "/{session_id}/steps",
     response_model=StepResponse,
-    responses=problem_responses(401, 403, 404, 409, 410, 413, 415, 422, 503),
+    responses=problem_responses(401, 403, 404, 409, 410, 413, 415, 422, 429, 503),
     summary="Decide one step: act, or ask the expert while budget is left",
     openapi_extra=json_body(StepRequest),
 )
 async def post_step(session_id: IdPath, request: Request) -> Response:
     service = service_of(request)
-    config = await _session(request, service, session_id, "step")
+    identity, config = await _session(request, service, session_id, "step")
     body = await read_json(request, StepRequest)
     served = _served(service.registry, config.policy)
     decider = served.decider
@@ -118,6 +119,7 @@ async def post_step(session_id: IdPath, request: Request) -> Response:
             q_values=one.q_values,
             now=time.time(),
             ttl=service.settings.session_ttl_s,
+            key=identity.name,
         )
     )
     metrics = service.metrics
@@ -147,7 +149,7 @@ async def post_step(session_id: IdPath, request: Request) -> Response:
     "",
     status_code=201,
     response_model=SessionOut,
-    responses=problem_responses(401, 403, 404, 413, 415, 422, 503),
+    responses=problem_responses(401, 403, 404, 413, 415, 422, 429, 503),
     summary="Start a session",
     openapi_extra=json_body(SessionCreate),
 )
@@ -179,6 +181,7 @@ async def create_session(request: Request, response: Response, service: ServiceD
             now=time.time(),
             ttl=service.settings.session_ttl_s,
             owner=identity.name,
+            key=identity.name,
         )
     )
     service.metrics.sessions_created.labels(served.name).inc()
@@ -205,14 +208,14 @@ async def get_session(session_id: IdPath, request: Request, service: ServiceDep)
 @router.post(
     "/{session_id}/steps/{index}/expert",
     response_model=ExpertRecord,
-    responses=problem_responses(401, 403, 404, 409, 410, 413, 415, 422, 503),
+    responses=problem_responses(401, 403, 404, 409, 410, 413, 415, 422, 429, 503),
     summary="Record the action the expert gave for an asked step",
     openapi_extra=json_body(ExpertReport),
 )
 async def report_expert(
     session_id: IdPath, index: IndexPath, request: Request, service: ServiceDep
 ) -> ExpertRecord:
-    config = await _session(request, service, session_id, "report")
+    identity, config = await _session(request, service, session_id, "report")
     body = await read_json(request, ExpertReport)
     row = await service.storage.write(
         service.store.expert_op(
@@ -221,6 +224,7 @@ async def report_expert(
             action=body.action,
             now=time.time(),
             ttl=service.settings.session_ttl_s,
+            key=identity.name,
         )
     )
     if not row.replayed:
@@ -238,12 +242,12 @@ async def report_expert(
 @router.post(
     "/{session_id}/end",
     response_model=SessionOut,
-    responses=problem_responses(401, 403, 404, 409, 410, 413, 415, 422, 503),
+    responses=problem_responses(401, 403, 404, 409, 410, 413, 415, 422, 429, 503),
     summary="End a session with the episode's outcome",
     openapi_extra=json_body(SessionEnd),
 )
 async def end_session(session_id: IdPath, request: Request, service: ServiceDep) -> SessionOut:
-    await _session(request, service, session_id, "end")
+    identity, _ = await _session(request, service, session_id, "end")
     body = await read_json(request, SessionEnd)
     row, replayed = await service.storage.write(
         service.store.end_op(
@@ -252,6 +256,7 @@ async def end_session(session_id: IdPath, request: Request, service: ServiceDep)
             success=body.success,
             steps=body.steps,
             now=time.time(),
+            key=identity.name,
         )
     )
     if not replayed:
