@@ -57,7 +57,9 @@ def test_health_ready_and_metrics(client: TestClient) -> None:
     assert "hula_http_request_duration_seconds_bucket" in text
 
 
-def test_readyz_reports_a_lost_database(client: TestClient) -> None:
+def test_readyz_reports_a_lost_database(make: Make) -> None:
+    # No background purge: closing the store under a running purge's connection would crash.
+    client = make(retention_days=0)
     store = client.app.state.service.store  # type: ignore[attr-defined]
     store.close()
     for p in store.path.parent.glob("sessions.sqlite3*"):
