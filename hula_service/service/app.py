@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import gc
+import os
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
@@ -13,6 +14,7 @@ from fastapi import APIRouter, FastAPI
 from fastapi.routing import APIRoute
 from fastapi.telemetry import TelemetryConfig
 from fastapi_offline import FastAPIOffline
+from uvicorn.middleware.proxy_headers import ProxyHeadersMiddleware
 
 from hula_envs.cells import OUTSIDE_CODE, WINDOW_CODES
 from hula_service import __version__
@@ -26,6 +28,8 @@ from hula_service.service.auth import (
 from hula_service.service.bodies import body_schemas
 from hula_service.service.bodylimit import BodyLimitMiddleware
 from hula_service.service.db import SessionStore
+from hula_service.service.deadlines import DeadlineMiddleware
+from hula_service.service.deadlines import configure as configure_deadline
 from hula_service.service.deps import Service
 from hula_service.service.limits import DecideRateLimit, Limits
 from hula_service.service.metrics import Metrics
@@ -399,12 +403,21 @@ def _tidy_openapi(app: FastAPI, *, keys: bool, loopback_hosts: bool) -> None:
 
 
 def app_from_env() -> FastAPI:
-    """The factory ``hula serve`` gives uvicorn: settings from ``HULA_`` variables."""
+    """The factory ``hula serve`` gives uvicorn: settings from ``HULA_`` variables.
+
+    Outermost, the request deadline (:mod:`hula_service.service.deadlines`), which finds a
+    connection by the addresses uvicorn gives; inside it uvicorn's proxy headers (trusting
+    ``FORWARDED_ALLOW_IPS``, by default loopback, as uvicorn does), which may rewrite them.
+    """
     settings = Settings()
     refusal = settings.exposure_error()
     if refusal is not None:
         raise RuntimeError(refusal)
+    configure_deadline(settings.timeout_request_s)
     app = create_app(settings, loopback_hosts=not settings.keyring())
+    trusted = os.environ.get("FORWARDED_ALLOW_IPS", "127.0.0.1,::1")
+    app.add_middleware(ProxyHeadersMiddleware, trusted_hosts=trusted)
+    app.add_middleware(DeadlineMiddleware)  # added last: outermost
     # What start-up made (torch, the policies, the app) lives as long as the process. Left to
     # the collector, each full collection walks those ~200k objects: ~75 ms, mid-request.
     gc.collect()

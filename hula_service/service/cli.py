@@ -126,6 +126,7 @@ def bind_address(host: str) -> str:
 def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
+    from hula_service.service.deadlines import PROTOCOLS
     from hula_service.service.logs import logging_config
     from hula_service.service.metrics import MULTIPROC_ENV
 
@@ -148,8 +149,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
             timeout_graceful_shutdown=5,
             # h11 by default: only h11 caps the request line and headers (httptools reads a
             # 50 MB header whole).
-            http=settings.http,
+            # uvicorn's own protocol, with a deadline for each request to arrive whole
+            http=PROTOCOLS[settings.http],
             h11_max_incomplete_event_size=settings.max_header_bytes,
+            proxy_headers=False,  # app_from_env applies them, inside the deadline middleware
             timeout_keep_alive=settings.timeout_keep_alive_s,
             limit_concurrency=settings.limit_concurrency or None,
         )

@@ -14,6 +14,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from hula_service.service.errors import ServiceError, Unavailable
@@ -217,6 +218,9 @@ class UnexpectedErrors:
 
         try:
             await self.app(scope, receive, tracked)
+        except ClientDisconnect:
+            # gone before its body was in (or cut off by the request deadline): no one to answer
+            log.info("the client left before its request's body was in: %s", scope["path"])
         except Exception as exc:
             if started:
                 raise

@@ -120,6 +120,10 @@ class Settings(BaseSettings):
     """Seconds between the background purges of sessions past `HULA_RETENTION_DAYS`."""
     timeout_keep_alive_s: Annotated[int, Field(ge=1, le=3600)] = 5
     """Seconds an idle keep-alive connection stays open after its last response."""
+    timeout_request_s: Annotated[float, Field(ge=0, le=3600, allow_inf_nan=False)] = 15.0
+    """Seconds a request may take to arrive whole (its line, headers and body), counted from
+    its first byte or from the connection's opening; slower connections are closed (0: no
+    limit). The time taken to answer is not counted."""
     max_header_bytes: Annotated[int, Field(ge=1024, le=1_048_576)] = 65_536
     """Largest request line and headers in bytes (with `HULA_HTTP=h11`; at most 1048576): a
     larger request answers 400 and its connection is closed."""

@@ -11,6 +11,7 @@ from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
+from jsonschema import Draft202012Validator
 from pydantic import SecretStr
 
 from hula_service.service.app import create_app
@@ -250,8 +251,18 @@ def test_penalty_policies_decide_their_own_calls(tmp_path: Path, penalty_dir: Pa
             "/v1/policies/penalty/decide", json={"observation": [0, 0], "threshold": 1.0}
         )
         assert problem(r, 422)["errors"][0]["loc"] == ["body", "threshold"]
-        r = client.post("/v1/sessions", json={"policy": "penalty", "budget": 1, "target_calls": 1})
-        problem(r, 422)
+        # the schema's rule for a penalty policy is the server's: neither threshold nor target
+        spec = client.get("/openapi.json").json()
+        create = Draft202012Validator({**spec, "$ref": "#/components/schemas/SessionCreate"})
+        for body, status in (
+            ({"policy": "penalty", "budget": 1, "target_calls": 1}, 422),
+            ({"policy": "penalty", "budget": 1, "threshold": 0.5}, 422),
+            ({"policy": "penalty", "budget": 1, "threshold": None}, 201),
+            ({"policy": "penalty", "budget": 1}, 201),
+        ):
+            assert create.is_valid(body) is (status == 201), body
+            r = client.post("/v1/sessions", json=body)
+            assert r.status_code == status, (body, r.text)
         sid = client.post("/v1/sessions", json={"policy": "penalty", "budget": 1}).json()["id"]
         calls = [i for i, g in enumerate(greedy.tolist()) if g == 4]
         assert calls, "the penalty policy calls somewhere"

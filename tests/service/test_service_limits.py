@@ -283,3 +283,60 @@ def test_idle_connections_are_closed_and_huge_headers_refused(tmp_path: Path) ->
             assert answer == b"" or answer.split(b" ")[1] in (b"400", b"431"), answer
         r = httpx.get(server.url + "/healthz", headers={"X-Small": "a" * 1000}, timeout=5)
         assert r.status_code == 200
+
+
+def closed_within(s: socket.socket, seconds: float, trickle: bytes = b"") -> float:
+    """Seconds until the server closes ``s``, sending it ``trickle`` a byte every 0.2 s."""
+    start = time.monotonic()
+    s.settimeout(0.2)
+    sent = 0
+    while time.monotonic() - start < seconds:
+        if sent < len(trickle):
+            try:
+                s.sendall(trickle[sent : sent + 1])
+            except OSError:
+                return time.monotonic() - start  # reset by the server: closed
+            sent += 1
+        try:
+            if s.recv(65536) == b"":
+                return time.monotonic() - start
+        except TimeoutError:
+            continue
+        except OSError:
+            return time.monotonic() - start
+    raise AssertionError(f"still open after {seconds} s, {sent} bytes sent")
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_requests_that_do_not_arrive_in_time_are_cut_off(tmp_path: Path) -> None:
+    env = {"HULA_TIMEOUT_REQUEST_S": "1", "HULA_TIMEOUT_KEEP_ALIVE_S": "30"}
+    address = ("127.0.0.1", 0)
+    with LiveServer(data_dir=tmp_path / "data", env=env) as server:
+        address = ("127.0.0.1", server.port)
+        # a connection that sends nothing
+        with socket.create_connection(address, timeout=10) as s:
+            assert 0.5 < closed_within(s, 8) < 5
+        # headers a byte at a time, never finished (slowloris)
+        with socket.create_connection(address, timeout=10) as s:
+            head = b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Slow: " + b"a" * 200
+            assert closed_within(s, 8, trickle=head) < 5
+        # whole headers, half the body
+        with socket.create_connection(address, timeout=10) as s:
+            s.sendall(
+                b"POST /v1/policies/trap/decide HTTP/1.1\r\nHost: 127.0.0.1\r\n"
+                b"content-type: application/json\r\ncontent-length: 100\r\n\r\n{\"obs"
+            )
+            assert closed_within(s, 8) < 5
+        # the clock runs for each request from its first byte, not for the connection, and
+        # requests forwarded by a trusted proxy (loopback) are found as well
+        with httpx.Client(base_url=server.url, timeout=10) as client:
+            for forwarded in ("", "203.0.113.9", ""):
+                headers = {"X-Forwarded-For": forwarded} if forwarded else {}
+                r = client.post("/v1/policies/trap/decide", json=DECIDE, headers=headers)
+                assert r.status_code == 200, r.text
+                time.sleep(1.5)  # idle between answers: the keep-alive timeout's business
+            assert client.get("/healthz").status_code == 200
+        log = server.log_path.read_text(encoding="utf-8")
+    assert log.count("no whole request in 1 s") >= 3, log[-3000:]
+    assert "Traceback" not in log, log[-3000:]
