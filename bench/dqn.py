@@ -12,8 +12,8 @@ import time
 
 import numpy as np
 
-from hula_service.dqn import DQNConfig, train
-from hula_service.policy import load_policy
+from hula_service.learn.dqn import DQNConfig, train
+from hula_service.policies.artifact import load_policy
 
 
 def decisions_per_second(policy, batch, seconds: float) -> float:

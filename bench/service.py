@@ -34,7 +34,7 @@ from pathlib import Path
 
 import httpx
 
-from hula_service.service.testing import LiveServer
+from hula_service.api.testing import LiveServer
 
 DONE = """
 done = function(summary, latency, requests)

@@ -15,7 +15,7 @@ import numpy as np
 
 import hula_envs  # noqa: F401  (registers the environments)
 from hula_envs.gridworld import GridWorldEnv
-from hula_service.tabular import TabularConfig, train
+from hula_service.learn.tabular import TabularConfig, train
 
 TARGET_SPEEDUP = 30.0
 

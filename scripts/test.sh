@@ -17,6 +17,7 @@ bash scripts/setup.sh dev,ray
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
 .venv/bin/mypy
+.venv/bin/lint-imports --no-cache  # the layers' contracts, [tool.importlinter] in pyproject.toml
 status=0
 .venv/bin/python -m pytest "${PYTEST_ARGS[@]}" || status=$?
 if [ "$status" = 5 ]; then

@@ -1,8 +1,9 @@
-"""Exact deployment of many rules at once: :func:`hula_service.exact.deployment`, batched.
+"""Exact deployment of many rules at once: :func:`hula_service.evaluate.exact.deployment`, batched.
 
 A curve has dozens of points and each is a dynamic programme over (steps left, state, budget);
 solving them together as one array programme costs about as much as solving one. The recursion
-is the same as :func:`hula_service.exact.deployment` (the tests check the two agree), and one
+is the same as :func:`hula_service.evaluate.exact.deployment` (the tests check the two
+agree), and one
 budgeted solve also gives every smaller budget: column ``b`` is "``b`` calls left".
 """
 
@@ -15,7 +16,7 @@ from numpy.typing import NDArray
 
 from hula_envs.cells import GOAL
 from hula_envs.world import World
-from hula_service.exact import expert_move_probs
+from hula_service.evaluate.exact import expert_move_probs
 
 
 @dataclass(frozen=True)

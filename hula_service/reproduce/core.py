@@ -10,8 +10,8 @@ from pathlib import Path
 from typing import Any
 
 from hula_service import __version__
-from hula_service.deployment import hula_rule, penalty_rule
-from hula_service.policy import load_policy
+from hula_service.evaluate.deployment import hula_rule, penalty_rule
+from hula_service.policies.artifact import load_policy
 from hula_service.reproduce.aggregate import summarize
 from hula_service.reproduce.plan import Backend, Settings, Task, build_tasks
 from hula_service.reproduce.rollout import rollout, start_cell

@@ -119,7 +119,7 @@ def variance_figure(world_name: str, run: dict[str, Any], path: Path) -> None:
         else "ground truth: variance pooled over cells sharing a window"
     )
     agreement = run["hula"]["agreement"]
-    from hula_service.metrics import top_n
+    from hula_service.evaluate.agreement import top_n
 
     shown: Any = None
     for ax, values, title in (

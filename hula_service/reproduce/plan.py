@@ -15,7 +15,7 @@ from typing import Any, Literal
 
 from hula_envs.world import load_world
 from hula_service import __version__
-from hula_service.analysis import default_horizon
+from hula_service.evaluate.analysis import default_horizon
 from hula_service.reproduce.reference import PENALTIES
 
 RECORD_FORMAT = 1
@@ -174,12 +174,12 @@ def resolve_config(
     if penalty is not None:
         overrides["call_cost"] = -penalty + 0.0  # + 0.0: no negative zero in the spec
     if world in DQN_WORLDS:
-        from hula_service.dqn import DQNConfig
+        from hula_service.learn.dqn import DQNConfig
 
         if s.dqn_episodes is not None:
             overrides["episodes"] = s.dqn_episodes
         return "dqn", _json_ready(DQNConfig(**overrides))
-    from hula_service.tabular import TabularConfig
+    from hula_service.learn.tabular import TabularConfig
 
     if s.tabular_episodes is not None:
         overrides["episodes"] = s.tabular_episodes

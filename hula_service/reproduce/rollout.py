@@ -8,7 +8,7 @@ import numpy as np
 
 from hula_envs.cells import GOAL, TRAP
 from hula_envs.world import World
-from hula_service.deployment import Rule
+from hula_service.evaluate.deployment import Rule
 
 
 def rollout(

@@ -19,10 +19,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from hula_service import __version__, analysis, montecarlo
-from hula_service.deployment import Rule, hula_rule, penalty_rule
-from hula_service.metrics import spearman, top_n, top_n_agreement
-from hula_service.policy import POLICY_FILE, WEIGHTS_FILE, Policy
+from hula_service import __version__
+from hula_service.evaluate import analysis, montecarlo
+from hula_service.evaluate.agreement import spearman, top_n, top_n_agreement
+from hula_service.evaluate.deployment import Rule, hula_rule, penalty_rule
+from hula_service.policies.policy import POLICY_FILE, WEIGHTS_FILE, Policy
 from hula_service.reproduce.batch import deploy_many
 from hula_service.reproduce.plan import RECORD_FORMAT, Task
 from hula_service.reproduce.threads import single_blas_thread
@@ -33,13 +34,13 @@ AGREEMENT_NS = (5, 10)
 def train_policy(task: Task) -> Policy:
     config = dict(task.config)
     if task.learner == "dqn":
-        from hula_service.dqn import DQNConfig
-        from hula_service.dqn import train as train_dqn
+        from hula_service.learn.dqn import DQNConfig
+        from hula_service.learn.dqn import train as train_dqn
 
         config["hidden"] = tuple(config["hidden"])
         return train_dqn(DQNConfig(**config), progress=False)
-    from hula_service.tabular import TabularConfig
-    from hula_service.tabular import train as train_tabular
+    from hula_service.learn.tabular import TabularConfig
+    from hula_service.learn.tabular import train as train_tabular
 
     return train_tabular(TabularConfig(**config), progress=False)
 

@@ -50,11 +50,11 @@ def seeded() -> Iterator[None]:
     """Tianshou draws exploration and random moves from NumPy's global generator (its own
     examples seed it): seeded here, so that the run does not depend on the tests before it,
     and put back afterwards."""
-    state = np.random.get_state()
-    np.random.seed(0)
+    state = np.random.get_state()  # noqa: NPY002 (Tianshou uses the global generator)
+    np.random.seed(0)  # noqa: NPY002
     torch.manual_seed(0)
     yield
-    np.random.set_state(state)
+    np.random.set_state(state)  # noqa: NPY002
 
 
 def mean_return(algorithm: Any, make_env: Any, episodes: int, seed: int) -> float:

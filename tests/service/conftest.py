@@ -7,11 +7,11 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
-from hula_service.policy import TabularPolicy
-from hula_service.service.app import create_app
-from hula_service.service.registry import Registry, load_registry
-from hula_service.service.settings import Settings
-from hula_service.tabular import TabularConfig, train
+from hula_service.api.app import create_app
+from hula_service.api.registry import Registry, load_registry
+from hula_service.api.settings import Settings
+from hula_service.learn.tabular import TabularConfig, train
+from hula_service.policies.policy import TabularPolicy
 
 
 @pytest.fixture(scope="session")

@@ -17,18 +17,19 @@ import numpy as np
 import pytest
 from safetensors.numpy import load_file, save_file
 
-from hula_service import dqn_policy, policy
-from hula_service.policy import (
+from hula_service.api.registry import bundled_dir, load_registry, serve_policy
+from hula_service.evaluate import calibration
+from hula_service.evaluate.calibration import CALIBRATION_FILE
+from hula_service.learn import network
+from hula_service.policies import mlp as dqn_policy
+from hula_service.policies import policy
+from hula_service.policies.artifact import load_artifact, load_policy
+from hula_service.policies.policy import (
     MAX_POLICY_JSON_BYTES,
     POLICY_FILE,
     WEIGHTS_FILE,
     PolicyError,
-    load_artifact,
-    load_policy,
 )
-from hula_service.service import calibration
-from hula_service.service.calibration import CALIBRATION_FILE
-from hula_service.service.registry import bundled_dir, load_registry, serve_policy
 
 pytestmark = pytest.mark.timeout(20)  # a FIFO or a device must never hang or exhaust a test
 
@@ -182,7 +183,7 @@ def test_huge_hidden_sizes_are_refused_without_allocating(
     def no_torch(*args: Any, **kwargs: Any) -> None:
         raise AssertionError("serving built a torch Network")
 
-    monkeypatch.setattr(dqn_policy.Network, "__init__", no_torch)
+    monkeypatch.setattr(network.Network, "__init__", no_torch)
     start = time.monotonic()
     _refused(part, str(part / POLICY_FILE), "parameters, more than the")
     assert time.monotonic() - start < 5
@@ -197,7 +198,7 @@ def test_a_dqn_artifact_loads_without_building_a_torch_network(
     def no_torch(*args: Any, **kwargs: Any) -> None:
         raise AssertionError("serving built a torch Network")
 
-    monkeypatch.setattr(dqn_policy.Network, "__init__", no_torch)
+    monkeypatch.setattr(network.Network, "__init__", no_torch)
     served = serve_policy("partial", _copy("partial", tmp_path))
     assert served.policy.kind == "dqn" and served.decider.shape == (5, 5)
 
@@ -209,7 +210,7 @@ def test_a_dqn_artifact_loads_without_building_a_torch_network(
 def test_tensor_shapes_are_those_of_the_torch_network(
     obs: int, hidden: list[int], n_actions: int, shared: bool
 ) -> None:
-    net = dqn_policy.Network(obs, hidden, n_actions, shared_trunk=shared)
+    net = network.Network(obs, hidden, n_actions, shared_trunk=shared)
     want = {k: tuple(v.shape) for k, v in net.state_dict().items()}
     arch = {"obs_size": obs, "hidden": hidden, "n_actions": n_actions, "shared_trunk": shared}
     assert dqn_policy.tensor_shapes(arch) == want

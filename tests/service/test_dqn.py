@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 import torch
 
-from hula_service import partial_truth
-from hula_service.dqn import DQNConfig, lambda_targets, train
-from hula_service.metrics import top_n_agreement
-from hula_service.policy import POLICY_FILE, PolicyError, load_policy
+from hula_service.evaluate import partial_truth
+from hula_service.evaluate.agreement import top_n_agreement
+from hula_service.learn.dqn import DQNConfig, lambda_targets, train
+from hula_service.policies.artifact import load_policy
+from hula_service.policies.policy import POLICY_FILE, PolicyError
 
 # Corridors of rows 1 and 3 look alike through a 3x3 window; only row 3 leads to the goal.
 TINY = "#######\n......#\n.######\n......G\n#######\n"

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from hula_envs.world import builtin_world
-from hula_service import exact, montecarlo
-from hula_service.deployment import hula_rule, penalty_rule
+from hula_service.evaluate import exact, montecarlo
+from hula_service.evaluate.deployment import hula_rule, penalty_rule
 
 
 def test_exact_variance_matches_monte_carlo_on_trap_world(trap_policy) -> None:
@@ -49,7 +49,7 @@ def test_deployment_with_random_asks_matches_monte_carlo() -> None:
     moves = np.full(world.n_states, 1)  # always down
     ask = np.full(world.n_states, 0.25)
     dp = exact.deployment(world, exact.move_probs(world, moves), ask, budget=2, horizon=60)
-    from hula_service.deployment import Rule
+    from hula_service.evaluate.deployment import Rule
 
     mc = montecarlo.deployment(
         world, Rule("random", moves, ask), budget=2, horizon=60, episodes=20_000, seed=3
@@ -79,7 +79,7 @@ def test_horizon_cuts_episodes_and_validation() -> None:
 
 
 def test_penalty_rule_calls_where_call_action_is_greedy(small_trap_policy) -> None:
-    from hula_service.tabular import TabularConfig, train
+    from hula_service.learn.tabular import TabularConfig, train
 
     p = train(
         TabularConfig(world="trap", algo="penalty", call_cost=-5.0, episodes=3_000, num_envs=64),

@@ -3,7 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hula_service.metrics import spearman, tied_at_cut, top_n, top_n_agreement
+from hula_service.evaluate.agreement import spearman, tied_at_cut, top_n, top_n_agreement
 
 
 def test_top_n_breaks_ties_by_row_major_order() -> None:

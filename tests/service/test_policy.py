@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from safetensors.numpy import save_file
 
-from hula_service.policy import POLICY_FILE, WEIGHTS_FILE, PolicyError, load_policy
+from hula_service.policies.artifact import load_policy
+from hula_service.policies.policy import POLICY_FILE, WEIGHTS_FILE, PolicyError
 
 
 def test_round_trip_gives_identical_answers(small_trap_policy, tmp_path: Path) -> None:

@@ -13,10 +13,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from hula_service import __version__, analysis, exact
-from hula_service.deployment import hula_rule, penalty_rule
-from hula_service.policy import load_policy
-from hula_service.reproduce import cli as rcli
+from hula_service import __version__
+from hula_service.evaluate import analysis, exact
+from hula_service.cli import reproduce as rcli
+from hula_service.evaluate.deployment import hula_rule, penalty_rule
+from hula_service.policies.artifact import load_policy
 from hula_service.reproduce import runner
 from hula_service.reproduce.batch import deploy_many
 from hula_service.reproduce.core import reproduce
@@ -431,14 +432,14 @@ def test_cli_bad_numbers_exit_2(tmp_path: Path) -> None:
 
 def test_module_entry_point() -> None:
     done = subprocess.run(
-        [sys.executable, "-m", "hula_service.reproduce", "--help"],
+        [sys.executable, "-m", "hula_service", "reproduce", "--help"],
         capture_output=True, text=True, timeout=120, check=False,
     )  # fmt: skip
     assert done.returncode == 0 and "--backend" in done.stdout and "--quick" in done.stdout
 
 
 def test_main_cli_registers_reproduce() -> None:
-    from hula_service import cli
+    from hula_service.cli import commands as cli
 
     parser = cli.build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))

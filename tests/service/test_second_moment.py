@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from hula_envs.world import World
-from hula_service import exact, montecarlo
-from hula_service.tabular import TabularConfig, train
+from hula_service.evaluate import exact, montecarlo
+from hula_service.learn.tabular import TabularConfig, train
 
 CHAIN = "S...G\n"
 GAMMA = 0.9

@@ -14,9 +14,9 @@ from fastapi.testclient import TestClient
 from jsonschema import Draft202012Validator
 from pydantic import SecretStr
 
-from hula_service.service.app import create_app
-from hula_service.service.registry import Registry, load_registry
-from hula_service.service.settings import Settings
+from hula_service.api.app import create_app
+from hula_service.api.registry import Registry, load_registry
+from hula_service.api.settings import Settings
 
 PROBLEM = "application/problem+json"
 Make = Callable[..., TestClient]
@@ -83,7 +83,7 @@ def test_request_id_and_access_log(client: TestClient, caplog: pytest.LogCapture
 def test_json_log_lines() -> None:
     import logging
 
-    from hula_service.service.logs import JsonFormatter
+    from hula_service.api.logs import JsonFormatter
 
     record = logging.LogRecord("hula.access", logging.INFO, "", 0, "request", (), None)
     record.fields = {"status": 200, "duration_ms": 1.5}
@@ -278,7 +278,7 @@ def test_penalty_policies_decide_their_own_calls(tmp_path: Path, penalty_dir: Pa
 
 @pytest.fixture(scope="module")
 def penalty_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from hula_service.tabular import TabularConfig, train
+    from hula_service.learn.tabular import TabularConfig, train
 
     config = TabularConfig(
         world="trap", algo="penalty", episodes=4000, num_envs=256, eps_start=0.6, eps_end=0.07

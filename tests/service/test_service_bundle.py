@@ -1,13 +1,13 @@
-"""The bundled policies and ``python -m hula_service.bundle``."""
+"""The bundled policies and ``python -m hula_service.reproduce.bundle``."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-from hula_service import bundle
-from hula_service.service import calibration
-from hula_service.service.registry import bundled_dir, load_registry, serve_policy
+from hula_service.api.registry import bundled_dir, load_registry, serve_policy
+from hula_service.evaluate import calibration
+from hula_service.reproduce import bundle
 
 
 def test_bundle_lists_what_is_bundled() -> None:
@@ -21,7 +21,9 @@ def test_bundled_calibrations_match_their_artifacts() -> None:
     for name, _ in bundle.BUNDLE:
         path = bundled_dir() / name
         cached = calibration.read_cache(path, calibration.artifact_digest(path))
-        assert cached is not None, f"{name}: regenerate with python -m hula_service.bundle"
+        assert cached is not None, (
+            f"{name}: regenerate with python -m hula_service.reproduce.bundle"
+        )
         assert cached.points[-1].threshold is None and cached.points[-1].mean_calls == 0.0
     served = load_registry()
     meta = json.loads((bundled_dir() / "trap" / "policy.json").read_text())

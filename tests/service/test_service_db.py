@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from hula_service.service.db import SCHEMA_VERSION, SessionStore
-from hula_service.service.errors import (
+from hula_service.api.db import SCHEMA_VERSION, SessionStore
+from hula_service.api.errors import (
     Conflict,
     SessionEnded,
     SessionExpired,
@@ -22,7 +22,7 @@ from hula_service.service.errors import (
     UnknownSession,
     UnknownStep,
 )
-from hula_service.service.writer import Storage
+from hula_service.api.writer import Storage
 
 TTL = 3600.0
 

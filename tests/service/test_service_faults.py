@@ -26,10 +26,10 @@ import httpx
 import pytest
 from fastapi.testclient import TestClient
 
-from hula_service.service.app import create_app
-from hula_service.service.registry import load_registry
-from hula_service.service.settings import Settings
-from hula_service.service.testing import LiveServer
+from hula_service.api.app import create_app
+from hula_service.api.registry import load_registry
+from hula_service.api.settings import Settings
+from hula_service.api.testing import LiveServer
 
 pytestmark = pytest.mark.timeout(180)
 KEY = "faults-test-key-0123456789"

@@ -19,14 +19,14 @@ import uvicorn
 from fastapi.testclient import TestClient
 from pydantic import ValidationError
 
-from hula_service.service import models
-from hula_service.service.__main__ import main as serve_main
-from hula_service.service.app import create_app
-from hula_service.service.problems import MAX_LISTED_ERRORS
-from hula_service.service.registry import Registry, load_registry
-from hula_service.service.routers.policies import THREADED_BATCH
-from hula_service.service.settings import Settings
-from hula_service.service.testing import LiveServer, free_port
+from hula_service.api import models
+from hula_service.api.app import create_app
+from hula_service.api.problems import MAX_LISTED_ERRORS
+from hula_service.api.registry import Registry, load_registry
+from hula_service.api.routers.policies import THREADED_BATCH
+from hula_service.api.settings import Settings
+from hula_service.api.testing import LiveServer, free_port
+from hula_service.cli import main as serve_main
 
 pytestmark = pytest.mark.timeout(120)
 Make = Callable[..., TestClient]

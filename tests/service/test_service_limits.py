@@ -16,11 +16,11 @@ import httpx
 import pytest
 from fastapi.testclient import TestClient
 
+from hula_service.api.db import SCHEMA_VERSION, SessionStore
+from hula_service.api.limits import MemoryBuckets
+from hula_service.api.retention import SECONDS_PER_DAY, purge
+from hula_service.api.testing import LiveServer
 from hula_service.cli import main as hula_main
-from hula_service.service.db import SCHEMA_VERSION, SessionStore
-from hula_service.service.limits import MemoryBuckets
-from hula_service.service.retention import SECONDS_PER_DAY, purge
-from hula_service.service.testing import LiveServer
 
 PROBLEM = "application/problem+json"
 Make = Callable[..., TestClient]
@@ -202,7 +202,7 @@ def test_purge_deletes_old_ended_and_expired_sessions_only(tmp_path: Path) -> No
 def test_sessions_purge_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     data = tmp_path / "data"
     made = _seed(data / "sessions.sqlite3", time.time())
-    cmd = [sys.executable, "-m", "hula_service.service", "sessions", "purge", "--data-dir"]
+    cmd = [sys.executable, "-m", "hula_service", "sessions", "purge", "--data-dir"]
     done = subprocess.run(
         [*cmd, str(data), "--older-than-days", "30"],
         capture_output=True,
@@ -325,7 +325,7 @@ def test_requests_that_do_not_arrive_in_time_are_cut_off(tmp_path: Path) -> None
         with socket.create_connection(address, timeout=10) as s:
             s.sendall(
                 b"POST /v1/policies/trap/decide HTTP/1.1\r\nHost: 127.0.0.1\r\n"
-                b"content-type: application/json\r\ncontent-length: 100\r\n\r\n{\"obs"
+                b'content-type: application/json\r\ncontent-length: 100\r\n\r\n{"obs'
             )
             assert closed_within(s, 8) < 5
         # the clock runs for each request from its first byte, not for the connection, and

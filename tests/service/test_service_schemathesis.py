@@ -32,9 +32,9 @@ with warnings.catch_warnings():
         status_code_conformance,
     )
 
-from hula_service.service.app import create_app
-from hula_service.service.settings import Settings
-from hula_service.service.testing import LiveServer
+from hula_service.api.app import create_app
+from hula_service.api.settings import Settings
+from hula_service.api.testing import LiveServer
 
 KEY = "schemathesis-key"
 CHECKS = [

@@ -9,13 +9,13 @@ from pathlib import Path
 import pytest
 from pydantic import SecretStr
 
-from hula_service.service.__main__ import main as serve_main
-from hula_service.service.settings import (
+from hula_service.api.settings import (
     Settings,
     default_data_dir,
     is_loopback,
     settings_table,
 )
+from hula_service.cli import main as serve_main
 
 
 def test_environment_variables(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
@@ -89,7 +89,7 @@ def test_serve_exits_2_from_a_shell(tmp_path: Path) -> None:
         [
             sys.executable,
             "-m",
-            "hula_service.service",
+            "hula_service",
             "serve",
             "--host",
             "0.0.0.0",
@@ -105,7 +105,7 @@ def test_serve_exits_2_from_a_shell(tmp_path: Path) -> None:
 
 
 def test_hula_serve_is_wired_into_the_cli() -> None:
-    from hula_service.cli import build_parser
+    from hula_service.cli.commands import build_parser
 
     parser = build_parser()
     try:
@@ -116,7 +116,7 @@ def test_hula_serve_is_wired_into_the_cli() -> None:
 
 
 README = Path(__file__).resolve().parents[2] / "README.md"
-TABLE_START = "<!-- settings table: generated from hula_service/service/settings.py -->\n"
+TABLE_START = "<!-- settings table: generated from hula_service/api/settings.py -->\n"
 TABLE_END = "<!-- end of settings table -->"
 
 
@@ -127,7 +127,7 @@ def test_readme_lists_every_setting_as_the_settings_class_documents_it() -> None
     generated = settings_table()
     assert in_readme == generated, (
         "README.md's settings table is stale: replace it with the output of "
-        "`python -m hula_service.service.settings --markdown`"
+        "`python -m hula_service.api.settings --markdown`"
     )
     rows = [line for line in generated.splitlines()[2:] if line.startswith("| `HULA_")]
     assert len(rows) == len(Settings.model_fields)
@@ -140,7 +140,7 @@ def test_readme_lists_every_setting_as_the_settings_class_documents_it() -> None
 
 def test_settings_table_from_the_command_line() -> None:
     r = subprocess.run(
-        [sys.executable, "-m", "hula_service.service.settings", "--markdown"],
+        [sys.executable, "-m", "hula_service.api.settings", "--markdown"],
         capture_output=True,
         text=True,
         timeout=60,

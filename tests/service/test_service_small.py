@@ -20,12 +20,12 @@ import pytest
 from fastapi.testclient import TestClient
 from pydantic import SecretStr
 
-from hula_service.service.app import create_app
-from hula_service.service.auth import host_name
-from hula_service.service.cli import bind_address
-from hula_service.service.registry import Registry
-from hula_service.service.settings import Settings
-from hula_service.service.testing import SERVE, LiveServer
+from hula_service.api.app import create_app
+from hula_service.api.auth import host_name
+from hula_service.api.registry import Registry
+from hula_service.api.settings import Settings
+from hula_service.api.testing import SERVE, LiveServer
+from hula_service.cli.serve import bind_address
 
 Make = Callable[..., TestClient]
 KEY = "small-key"

@@ -26,8 +26,8 @@ provider = TracerProvider()
 provider.add_span_processor(SimpleSpanProcessor(exporter))
 trace.set_tracer_provider(provider)
 
-from hula_service.service.app import create_app
-from hula_service.service.settings import Settings
+from hula_service.api.app import create_app
+from hula_service.api.settings import Settings
 warnings.filterwarnings("ignore", message="Using `httpx` with `starlette.testclient`")
 from fastapi.testclient import TestClient
 

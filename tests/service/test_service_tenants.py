@@ -15,12 +15,12 @@ import pytest
 from fastapi.testclient import TestClient
 from pydantic import SecretStr
 
-from hula_service.service.__main__ import main as service_main
-from hula_service.service.app import create_app
-from hula_service.service.db import SCHEMA_VERSION, SessionStore
-from hula_service.service.keys import Keyring, KeysError, load_keys_file
-from hula_service.service.registry import Registry
-from hula_service.service.settings import Settings
+from hula_service.api.app import create_app
+from hula_service.api.db import SCHEMA_VERSION, SessionStore
+from hula_service.api.keys import Keyring, KeysError, load_keys_file
+from hula_service.api.registry import Registry
+from hula_service.api.settings import Settings
+from hula_service.cli import main as service_main
 
 PROBLEM = "application/problem+json"
 ROBOT_A, ROBOT_B, EXPERT, ADMIN = "robot-a-token", "robot-b-token", "expert-token", "admin-token"

@@ -15,12 +15,12 @@ from fastapi.testclient import TestClient
 from numpy.typing import NDArray
 
 from hula_envs.world import load_world
-from hula_service.policy import Policy
-from hula_service.service.app import create_app
-from hula_service.service.calibration import calibrate
-from hula_service.service.decisions import Decider
-from hula_service.service.registry import Registry, ServedPolicy
-from hula_service.service.settings import Settings
+from hula_service.api.app import create_app
+from hula_service.api.decisions import Decider
+from hula_service.api.registry import Registry, ServedPolicy
+from hula_service.api.settings import Settings
+from hula_service.evaluate.calibration import calibrate
+from hula_service.policies.policy import Policy
 
 
 class WindowPolicy(Policy):

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hula_service import exact
-from hula_service.analysis import agreement
-from hula_service.deployment import hula_rule, penalty_rule
-from hula_service.tabular import TabularConfig, train
+from hula_service.evaluate import exact
+from hula_service.evaluate.analysis import agreement
+from hula_service.evaluate.deployment import hula_rule, penalty_rule
+from hula_service.learn.tabular import TabularConfig, train
 
 
 @pytest.mark.parametrize("world", ["trap", "shortcut"])

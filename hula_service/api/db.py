@@ -1,0 +1,948 @@
+"""The session store: SQLite in WAL mode, safe across threads and worker processes.
+
+Each thread has its own connection. Every change is one operation (a function of the
+connection, e.g. :meth:`SessionStore.step_op`) run inside a ``BEGIN IMMEDIATE`` transaction,
+so granting an ask and spending the budget happen together or not at all, and a process killed
+at any point leaves the database as it was before or after a whole step (``synchronous =
+NORMAL``: a commit survives the process, not a power cut, and costs no fsync).
+
+:meth:`SessionStore.run_group` runs several operations in one transaction, each in a savepoint
+of its own: an operation that fails (a step conflict, an ended session) is undone alone, the
+others commit together. The service's writer thread (:mod:`hula_service.api.writer`)
+commits the steps waiting at a moment this way; the plain methods (``record_step``, ...) run
+one operation in a transaction of its own.
+
+A background thread (:meth:`SessionStore.start_background`) checks every second that the file
+is still the one opened, that the disk has room and that a write succeeds (a probe row), and
+checkpoints the WAL (copying it into the database, with an fsync), so no request waits for the
+disk; the request connections checkpoint only if that falls behind. Storage errors answer 503
+(:mod:`hula_service.api.storage`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import sqlite3
+import threading
+import time
+import uuid
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Generic, Literal, TypeVar, cast
+
+from hula_service.api.errors import (
+    Conflict,
+    SessionEnded,
+    SessionExpired,
+    StepConflict,
+    Unavailable,
+    UnknownSession,
+    UnknownStep,
+)
+from hula_service.api.limits import (
+    OFF,
+    Limits,
+    check_open_sessions,
+    check_steps,
+    take_token,
+)
+from hula_service.api.storage import STORAGE_LOGGER, StorageHealth, storage_kind
+
+Status = Literal["active", "ended", "expired"]
+Decision = Literal["act", "ask"]
+T = TypeVar("T")
+WriteOp = Callable[[sqlite3.Connection], T]
+"""One change, run inside a transaction the caller owns."""
+
+SCHEMA_VERSION = 3
+"""1: sessions and steps; 2: the sessions' owner (the key name) and the probe row; 3: the
+keys' rate buckets, and an index of the open sessions by owner (for the per-key cap)."""
+PAGE_SIZE = 1024
+WAL_SIZE_LIMIT = 32 * 1024 * 1024
+"""The WAL file is cut back to this after a checkpoint."""
+CHECK_EVERY_S = 1.0
+INTEGRITY_EVERY_S = 60.0
+FALLBACK_CHECKPOINT_PAGES = 20_000
+"""WAL pages after which a request's own commit checkpoints (the background thread is behind)."""
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS sessions (
+    id TEXT PRIMARY KEY,
+    policy TEXT NOT NULL,
+    budget INTEGER NOT NULL,
+    budget_left INTEGER NOT NULL CHECK (budget_left >= 0),
+    threshold REAL,
+    target_calls REAL,
+    expected_calls REAL,
+    status TEXT NOT NULL CHECK (status IN ('active', 'ended')),
+    steps INTEGER NOT NULL DEFAULT 0,
+    asks INTEGER NOT NULL DEFAULT 0,
+    expert_reports INTEGER NOT NULL DEFAULT 0,
+    created_at REAL NOT NULL,
+    updated_at REAL NOT NULL,
+    expires_at REAL NOT NULL,
+    outcome_return REAL,
+    outcome_success INTEGER,
+    outcome_steps INTEGER,
+    owner TEXT
+);
+CREATE TABLE IF NOT EXISTS steps (
+    session_id TEXT NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
+    idx INTEGER NOT NULL,
+    observation TEXT NOT NULL,
+    decision TEXT NOT NULL CHECK (decision IN ('act', 'ask')),
+    action INTEGER NOT NULL,
+    variance REAL NOT NULL,
+    q_values TEXT NOT NULL,
+    budget_left INTEGER NOT NULL,
+    exhausted INTEGER NOT NULL,
+    created_at REAL NOT NULL,
+    expert_action INTEGER,
+    expert_at REAL,
+    PRIMARY KEY (session_id, idx)
+) WITHOUT ROWID;
+CREATE TABLE IF NOT EXISTS rate_buckets (
+    key TEXT PRIMARY KEY,
+    tokens REAL NOT NULL,
+    updated_at REAL NOT NULL
+) WITHOUT ROWID;
+CREATE INDEX IF NOT EXISTS sessions_by_owner ON sessions (owner, status, expires_at);
+CREATE INDEX IF NOT EXISTS sessions_by_age ON sessions (updated_at);
+"""
+PROBE_TABLE = (
+    "CREATE TABLE IF NOT EXISTS probe ("
+    "id INTEGER PRIMARY KEY CHECK (id = 1), writes INTEGER NOT NULL, at REAL NOT NULL, pad BLOB)"
+)
+PROBE_PAD_BYTES = 8 * PAGE_SIZE
+"""What the write probe writes: a few pages, as a group of steps would."""
+MIGRATIONS: dict[int, tuple[str, ...]] = {
+    1: ("ALTER TABLE sessions ADD COLUMN owner TEXT",),
+    2: (
+        "CREATE TABLE IF NOT EXISTS rate_buckets (key TEXT PRIMARY KEY, tokens REAL NOT NULL, "
+        "updated_at REAL NOT NULL) WITHOUT ROWID",
+        "CREATE INDEX IF NOT EXISTS sessions_by_owner ON sessions (owner, status, expires_at)",
+        "CREATE INDEX IF NOT EXISTS sessions_by_age ON sessions (updated_at)",
+    ),
+}
+"""From a version to the next: what to run. Sessions from before owners have none (NULL):
+only an admin key, or a service without keys, sees them."""
+log = logging.getLogger(STORAGE_LOGGER)
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """What never changes about a session."""
+
+    id: str
+    policy: str
+    threshold: float | None
+    owner: str | None
+
+
+@dataclass(frozen=True)
+class SessionRow:
+    id: str
+    policy: str
+    status: Status
+    budget: int
+    budget_left: int
+    threshold: float | None
+    target_calls: float | None
+    expected_calls: float | None
+    steps: int
+    asks: int
+    expert_reports: int
+    created_at: float
+    updated_at: float
+    expires_at: float
+    outcome: tuple[float, bool, int] | None
+    owner: str | None = None
+
+
+@dataclass(frozen=True)
+class StepRow:
+    index: int
+    decision: Decision
+    action: int
+    variance: float
+    q_values: list[float]
+    budget_left: int
+    exhausted: bool
+    replayed: bool
+
+
+@dataclass(frozen=True)
+class ExpertRow:
+    index: int
+    action: int
+    recorded_at: float
+    replayed: bool
+
+
+@dataclass(frozen=True)
+class Outcome(Generic[T]):
+    """What one operation of a group gave: a value, or the error to raise to its caller."""
+
+    value: T | None = None
+    error: BaseException | None = None
+
+    def get(self) -> T:
+        if self.error is not None:
+            raise self.error
+        return cast(T, self.value)
+
+
+_SESSION_COLUMNS = (
+    "id, policy, status, budget, budget_left, threshold, target_calls, expected_calls, steps, "
+    "asks, expert_reports, created_at, updated_at, expires_at, outcome_return, outcome_success, "
+    "outcome_steps, owner"
+)
+
+
+def _session(row: tuple[Any, ...], now: float) -> SessionRow:
+    status: Status = "expired" if row[2] == "active" and row[13] < now else row[2]
+    outcome = None if row[14] is None else (float(row[14]), bool(row[15]), int(row[16]))
+    return SessionRow(
+        id=row[0],
+        policy=row[1],
+        status=status,
+        budget=int(row[3]),
+        budget_left=int(row[4]),
+        threshold=row[5],
+        target_calls=row[6],
+        expected_calls=row[7],
+        steps=int(row[8]),
+        asks=int(row[9]),
+        expert_reports=int(row[10]),
+        created_at=float(row[11]),
+        updated_at=float(row[12]),
+        expires_at=float(row[13]),
+        outcome=outcome,
+        owner=row[17],
+    )
+
+
+def _copies(error: BaseException, n: int) -> list[Outcome[Any]]:
+    """``n`` outcomes failing with ``error``, a fresh exception each (each is raised apart)."""
+    if isinstance(error, Unavailable):
+        return [
+            Outcome(error=Unavailable(error.detail, retry_after_s=error.retry_after_s))
+            for _ in range(n)
+        ]
+    return [Outcome(error=error) for _ in range(n)]
+
+
+class SessionStore:
+    """Sessions, their steps and the expert's answers in one SQLite file."""
+
+    def __init__(
+        self,
+        path: Path,
+        *,
+        busy_timeout_ms: int = 5000,
+        config_cache: int = 4096,
+        min_free_bytes: int = 0,
+        limits: Limits = OFF,
+    ) -> None:
+        self.path = Path(path)
+        self.limits = limits
+        """What the write transactions enforce: open sessions, steps, each key's rate."""
+        self.busy_timeout_ms = busy_timeout_ms
+        self.health = StorageHealth(
+            self.path, busy_timeout_ms=busy_timeout_ms, min_free_bytes=min_free_bytes
+        )
+        self._local = threading.local()
+        self._all: list[sqlite3.Connection] = []
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._monitor: threading.Thread | None = None
+        self._rescued = False
+        self._configs: dict[str, SessionConfig] = {}
+        self._config_cache = config_cache
+
+    # --- connections --------------------------------------------------------------------------
+
+    def _connect(self, *, create: bool = False) -> sqlite3.Connection:
+        # mode=rw: a connection never makes a new, empty database where the file has gone.
+        uri = self.path.absolute().as_uri() + ("?mode=rwc" if create else "?mode=rw")
+        conn = sqlite3.connect(
+            uri,
+            uri=True,
+            timeout=self.busy_timeout_ms / 1000,
+            isolation_level=None,
+            check_same_thread=False,
+        )
+        try:
+            conn.execute(f"PRAGMA busy_timeout = {int(self.busy_timeout_ms)}")
+            conn.execute("PRAGMA synchronous = NORMAL")
+            conn.execute("PRAGMA foreign_keys = ON")
+            conn.execute(f"PRAGMA wal_autocheckpoint = {FALLBACK_CHECKPOINT_PAGES}")
+            conn.execute(f"PRAGMA journal_size_limit = {WAL_SIZE_LIMIT}")
+        except BaseException:
+            conn.close()
+            raise
+        return conn
+
+    def _conn(self) -> sqlite3.Connection:
+        conn: sqlite3.Connection | None = getattr(self._local, "conn", None)
+        if conn is None:
+            conn = self._connect()
+            self.health.remember_file()
+            self._local.conn = conn
+            with self._lock:
+                self._all.append(conn)
+        return conn
+
+    def _failure(self, exc: sqlite3.Error) -> BaseException:
+        """What a caller gets for ``exc``: 503 for storage trouble, else ``exc`` itself (500)."""
+        answer = self.health.error(exc)
+        if answer is None:
+            return exc
+        answer.__cause__ = exc
+        return answer
+
+    def initialize(self) -> None:
+        """Create the directory, the schema (or migrate it) and WAL mode (safe from every
+        worker at once)."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        conn = self._connect(create=True)
+        try:
+            # Small pages for small rows: each commit writes whole pages to the WAL (a new
+            # database only; the size cannot change once in WAL mode).
+            conn.execute(f"PRAGMA page_size = {PAGE_SIZE}")
+            mode = conn.execute("PRAGMA journal_mode = WAL").fetchone()[0]
+            if str(mode).lower() != "wal":
+                raise sqlite3.OperationalError(f"{self.path}: cannot use WAL mode (got {mode})")
+            conn.execute("BEGIN IMMEDIATE")
+            try:
+                self._migrate(conn)
+                conn.execute("COMMIT")
+            except BaseException:
+                if conn.in_transaction:
+                    conn.execute("ROLLBACK")
+                raise
+            self.health.remember_file()
+        finally:
+            conn.close()
+
+    def _migrate(self, c: sqlite3.Connection) -> None:
+        version = int(c.execute("PRAGMA user_version").fetchone()[0])
+        if version not in (0, SCHEMA_VERSION) and version not in MIGRATIONS:
+            raise sqlite3.OperationalError(
+                f"{self.path}: schema version {version} is not supported (this service "
+                f"reads versions 1 to {SCHEMA_VERSION})"
+            )
+        if version == 0:
+            for statement in SCHEMA.split(";"):
+                if statement.strip():
+                    c.execute(statement)
+        else:
+            while version < SCHEMA_VERSION:
+                for statement in MIGRATIONS[version]:
+                    c.execute(statement)
+                version += 1
+        c.execute(PROBE_TABLE)
+        c.execute("INSERT OR IGNORE INTO probe (id, writes, at) VALUES (1, 0, ?)", (time.time(),))
+        c.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+
+    # --- writes -------------------------------------------------------------------------------
+
+    def run_group(self, ops: Sequence[WriteOp[Any]]) -> list[Outcome[Any]]:
+        """Run ``ops`` in one transaction, each in its own savepoint, and commit them together.
+
+        An operation that raises is undone alone and gets its error; the others commit. A
+        storage error fails them all (nothing of them is stored); so does finding, before or
+        after the commit, that the file is no longer the database's: nothing is acknowledged
+        that would not be found again.
+        """
+        n = len(ops)
+        refusal = self.health.write_refusal()
+        if refusal is not None:
+            return _copies(refusal, n)
+        try:
+            self.health.verify_file()
+        except Unavailable as exc:
+            return _copies(exc, n)
+        try:
+            conn = self._conn()
+            conn.execute("BEGIN IMMEDIATE")
+        except sqlite3.Error as exc:
+            return _copies(self._failure(exc), n)
+        outcomes: list[Outcome[Any]] = []
+        try:
+            for op in ops:
+                conn.execute("SAVEPOINT item")
+                try:
+                    value = op(conn)
+                except sqlite3.Error as exc:
+                    if storage_kind(exc) is not None:
+                        raise  # the storage failed: the whole group fails
+                    conn.execute("ROLLBACK TO item")
+                    conn.execute("RELEASE item")
+                    outcomes.append(Outcome(error=exc))
+                    continue
+                except Exception as exc:
+                    conn.execute("ROLLBACK TO item")
+                    conn.execute("RELEASE item")
+                    outcomes.append(Outcome(error=exc))
+                    continue
+                conn.execute("RELEASE item")
+                outcomes.append(Outcome(value=value))
+            self.health.verify_file()
+            conn.execute("COMMIT")
+            self.health.verify_file()
+        except (sqlite3.Error, Unavailable) as exc:
+            with contextlib.suppress(sqlite3.Error):
+                if conn.in_transaction:
+                    conn.execute("ROLLBACK")
+            return _copies(exc if isinstance(exc, Unavailable) else self._failure(exc), n)
+        except BaseException:
+            with contextlib.suppress(sqlite3.Error):
+                if conn.in_transaction:
+                    conn.execute("ROLLBACK")
+            raise
+        self.health.ok()
+        return outcomes
+
+    def write(self, op: WriteOp[T]) -> T:
+        """Run one operation in a transaction of its own on this thread's connection."""
+        outcome: Outcome[T] = self.run_group([op])[0]
+        return outcome.get()
+
+    def read(self, fn: Callable[[sqlite3.Connection], T]) -> T:
+        """Run a read on this thread's connection; storage errors answer 503."""
+        refusal = self.health.read_refusal()
+        if refusal is not None:
+            raise refusal
+        self.health.verify_file()
+        try:
+            return fn(self._conn())
+        except sqlite3.Error as exc:
+            raise self._failure(exc) from exc
+
+    # --- the background check -----------------------------------------------------------------
+
+    def start_background(
+        self,
+        every_s: float = CHECK_EVERY_S,
+        *,
+        integrity_every_s: float = INTEGRITY_EVERY_S,
+        first_timeout_s: float | None = None,
+    ) -> None:
+        """Check the storage and checkpoint the WAL every ``every_s`` seconds in a daemon
+        thread, until :meth:`close`; returns once the first check is done (or timed out)."""
+        if self._monitor is not None:
+            return
+        self._stop.clear()
+        self.health.check_every_s = every_s
+        first = threading.Event()
+
+        def one(integrity: bool) -> None:
+            try:
+                self.check(integrity=integrity)
+            except Exception:  # a bug: readiness goes stale (not ready); keep checking
+                log.exception("the storage check failed")
+
+        def run() -> None:
+            last_integrity = time.monotonic()
+            one(False)
+            first.set()
+            while not self._stop.wait(every_s):
+                due = (
+                    integrity_every_s > 0 and time.monotonic() - last_integrity >= integrity_every_s
+                )
+                if due:
+                    last_integrity = time.monotonic()
+                one(due)
+
+        self._monitor = threading.Thread(target=run, name="hula-db-check", daemon=True)
+        self._monitor.start()
+        first.wait(
+            first_timeout_s if first_timeout_s is not None else self.busy_timeout_ms / 1000 + 2
+        )
+
+    @property
+    def checking(self) -> bool:
+        """Whether the background check runs."""
+        return self._monitor is not None
+
+    def check(self, *, integrity: bool = False) -> str | None:
+        """One round of the storage check; returns why a write would fail now, or ``None``.
+
+        The file is checked first (deleted or replaced: lost, and its contents rescued); then
+        a write probe in a new connection (which reads the schema from the file, not from a
+        connection's cache), with ``PRAGMA quick_check`` when ``integrity``; then the WAL is
+        checkpointed.
+        """
+        if self.health.final is not None:
+            self._rescue()
+            return self.health.not_ready(background=False)
+        try:
+            self.health.verify_file()
+        except Unavailable:
+            self._rescue()
+            return self.health.not_ready(background=False)
+        self.health.probe_started()
+        try:
+            self._probe()
+        except sqlite3.Error as exc:
+            self.health.error(exc)
+        else:
+            self.health.ok()
+        finally:
+            self.health.probe_done()
+        if integrity:
+            self._integrity_check()
+        # Busy or gone: the next round (or a request's own commit) does it.
+        with contextlib.suppress(sqlite3.Error):
+            self._conn().execute("PRAGMA wal_checkpoint(PASSIVE)").fetchall()
+            self.health.remember_wal()  # while this thread's connection keeps it open
+        return self.health.not_ready(background=False)
+
+    def _probe(self) -> None:
+        conn = self._connect()
+        try:
+            conn.execute("BEGIN IMMEDIATE")
+            try:
+                conn.execute(
+                    "UPDATE probe SET writes = writes + 1, at = ?, pad = randomblob(?) "
+                    "WHERE id = 1",
+                    (time.time(), PROBE_PAD_BYTES),
+                )
+                conn.execute("COMMIT")
+            except BaseException:
+                if conn.in_transaction:
+                    conn.execute("ROLLBACK")
+                raise
+        finally:
+            conn.close()
+
+    def _integrity_check(self) -> None:
+        """``PRAGMA quick_check``: reads every page (a reader: writers go on meanwhile)."""
+        try:
+            conn = self._connect()
+            try:
+                found = conn.execute("PRAGMA quick_check(1)").fetchone()
+            finally:
+                conn.close()
+        except sqlite3.Error as exc:
+            self.health.error(exc)
+            return
+        if found is None or found[0] != "ok":
+            answer = found[0] if found else "no answer"
+            self.health.set_final("corrupt", f"integrity check: {answer}")
+
+    def _rescue(self) -> None:
+        """Copy what this process still has of a deleted or replaced database to a new file."""
+        if self._rescued or self.health.final is None or self.health.final[0] != "lost":
+            return
+        conn: sqlite3.Connection | None = getattr(self._local, "conn", None)
+        if conn is None:
+            return  # this thread never opened the lost file: nothing of it to copy
+        self._rescued = True
+        target = self.path.with_name(
+            f"{self.path.name}.rescued-{os.getpid()}-{time.strftime('%Y%m%dT%H%M%S')}"
+        )
+        try:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            copy = sqlite3.connect(target)
+            try:
+                conn.backup(copy)
+            finally:
+                copy.close()
+        except (OSError, sqlite3.Error) as exc:
+            log.critical(
+                "could not rescue the lost session database to %s: %s",
+                target,
+                exc,
+                extra={"fields": {"storage": "lost"}},
+            )
+            return
+        log.critical(
+            "rescued the lost session database, as this worker had it, to %s: stop the service "
+            "and move it to %s to keep those sessions",
+            target,
+            self.path,
+            extra={"fields": {"storage": "lost", "rescued": str(target)}},
+        )
+
+    def ping(self) -> bool:
+        """Whether a write would succeed now (a write probe, off the background thread)."""
+        return self.check() is None
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._monitor is not None:
+            self._monitor.join(timeout=self.busy_timeout_ms / 1000 + 5)
+            self._monitor = None
+        with self._lock:
+            conns, self._all = self._all, []
+        for conn in conns:
+            with contextlib.suppress(sqlite3.Error):
+                conn.close()
+        self._local = threading.local()
+        self.health.forget_wal()
+
+    # --- sessions -----------------------------------------------------------------------------
+
+    def create_op(
+        self,
+        *,
+        policy: str,
+        budget: int,
+        threshold: float | None,
+        target_calls: float | None,
+        expected_calls: float | None,
+        now: float,
+        ttl: float,
+        owner: str | None = None,
+        key: str | None = None,
+    ) -> WriteOp[SessionRow]:
+        """A new session of ``owner``; ``key`` (the caller's name) pays a token of its rate."""
+        sid = uuid.uuid4().hex
+        limits = self.limits
+
+        def op(c: sqlite3.Connection) -> SessionRow:
+            if key is not None:
+                take_token(c, key, limits, now)
+            check_open_sessions(c, owner, limits, now)
+            c.execute(
+                "INSERT INTO sessions (id, policy, budget, budget_left, threshold, target_calls, "
+                "expected_calls, status, created_at, updated_at, expires_at, owner) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?, 'active', ?, ?, ?, ?)",
+                (
+                    sid,
+                    policy,
+                    budget,
+                    budget,
+                    threshold,
+                    target_calls,
+                    expected_calls,
+                    now,
+                    now,
+                    now + ttl,
+                    owner,
+                ),
+            )
+            return self._get(c, sid, now)
+
+        return op
+
+    def create_session(
+        self,
+        *,
+        policy: str,
+        budget: int,
+        threshold: float | None,
+        target_calls: float | None,
+        expected_calls: float | None,
+        now: float,
+        ttl: float,
+        owner: str | None = None,
+    ) -> SessionRow:
+        return self.write(
+            self.create_op(
+                policy=policy,
+                budget=budget,
+                threshold=threshold,
+                target_calls=target_calls,
+                expected_calls=expected_calls,
+                now=now,
+                ttl=ttl,
+                owner=owner,
+            )
+        )
+
+    @staticmethod
+    def _get(c: sqlite3.Connection, session_id: str, now: float) -> SessionRow:
+        row = c.execute(
+            f"SELECT {_SESSION_COLUMNS} FROM sessions WHERE id = ?", (session_id,)
+        ).fetchone()
+        if row is None:
+            raise UnknownSession(f"no session {session_id!r}")
+        return _session(row, now)
+
+    def get_session(self, session_id: str, *, now: float) -> SessionRow:
+        return self.read(lambda c: self._get(c, session_id, now))
+
+    def cached_config(self, session_id: str) -> SessionConfig | None:
+        """The session's config if this process has read it before (no database call)."""
+        return self._configs.get(session_id)
+
+    def session_config(self, session_id: str) -> SessionConfig:
+        found = self._configs.get(session_id)
+        if found is not None:
+            return found
+
+        def fetch(c: sqlite3.Connection) -> SessionConfig:
+            row = c.execute(
+                "SELECT id, policy, threshold, owner FROM sessions WHERE id = ?", (session_id,)
+            ).fetchone()
+            if row is None:
+                raise UnknownSession(f"no session {session_id!r}")
+            return SessionConfig(id=row[0], policy=row[1], threshold=row[2], owner=row[3])
+
+        config = self.read(fetch)
+        with self._lock:
+            if len(self._configs) >= self._config_cache:
+                self._configs.pop(next(iter(self._configs)))  # the oldest entry
+            self._configs[session_id] = config
+        return config
+
+    @staticmethod
+    def _check_open(session_id: str, status: str, expires_at: float, now: float) -> None:
+        if status == "ended":
+            raise SessionEnded(f"session {session_id} has ended")
+        if expires_at < now:
+            raise SessionExpired(f"session {session_id} expired after being idle")
+
+    def _open(self, c: sqlite3.Connection, session_id: str, now: float) -> None:
+        """Raise unless the session exists and can still take steps (inside a transaction)."""
+        row = c.execute(
+            "SELECT status, expires_at FROM sessions WHERE id = ?", (session_id,)
+        ).fetchone()
+        if row is None:
+            raise UnknownSession(f"no session {session_id!r}")
+        self._check_open(session_id, row[0], row[1], now)
+
+    # --- steps --------------------------------------------------------------------------------
+
+    def step_op(
+        self,
+        session_id: str,
+        index: int,
+        *,
+        observation: str,
+        wants_ask: bool,
+        action: int,
+        variance: float,
+        q_values: list[float],
+        now: float,
+        ttl: float,
+        key: str | None = None,
+    ) -> WriteOp[StepRow]:
+        """Store a step; an ask is granted only while budget is left, spending one call.
+
+        A step index seen before with the same observation returns the stored step unchanged.
+        ``key`` (the caller's name) pays a token of its rate.
+        """
+        limits = self.limits
+
+        def op(c: sqlite3.Connection) -> StepRow:
+            if key is not None:
+                take_token(c, key, limits, now)
+            row = c.execute(
+                "SELECT s.status, s.expires_at, s.budget_left, s.steps, st.observation, "
+                "st.decision, "
+                "st.action, st.variance, st.q_values, st.budget_left, st.exhausted "
+                "FROM sessions AS s LEFT JOIN steps AS st ON st.session_id = s.id AND st.idx = ? "
+                "WHERE s.id = ?",
+                (index, session_id),
+            ).fetchone()
+            if row is None:
+                raise UnknownSession(f"no session {session_id!r}")
+            status, expires_at, budget_left, steps, old = (
+                row[0],
+                row[1],
+                int(row[2]),
+                int(row[3]),
+                row[4:],
+            )
+            if old[0] is not None:
+                if old[0] != observation:
+                    raise StepConflict(
+                        f"step {index} of session {session_id} was already taken with a "
+                        "different observation"
+                    )
+                return StepRow(
+                    index,
+                    old[1],
+                    int(old[2]),
+                    float(old[3]),
+                    json.loads(old[4]),
+                    int(old[5]),
+                    bool(old[6]),
+                    replayed=True,
+                )
+            self._check_open(session_id, status, expires_at, now)
+            check_steps(session_id, steps, limits)
+            granted = False
+            if wants_ask:  # the WHERE clause alone decides: the budget never goes below 0
+                granted = (
+                    c.execute(
+                        "UPDATE sessions SET budget_left = budget_left - 1, asks = asks + 1, "
+                        "steps = steps + 1, updated_at = ?, expires_at = ? "
+                        "WHERE id = ? AND budget_left > 0",
+                        (now, now + ttl, session_id),
+                    ).rowcount
+                    == 1
+                )
+            if granted:
+                budget_left -= 1
+            else:
+                c.execute(
+                    "UPDATE sessions SET steps = steps + 1, updated_at = ?, expires_at = ? "
+                    "WHERE id = ?",
+                    (now, now + ttl, session_id),
+                )
+            decision: Decision = "ask" if granted else "act"
+            exhausted = wants_ask and not granted
+            c.execute(
+                "INSERT INTO steps (session_id, idx, observation, decision, action, variance, "
+                "q_values, budget_left, exhausted, created_at) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (
+                    session_id,
+                    index,
+                    observation,
+                    decision,
+                    action,
+                    variance,
+                    json.dumps(q_values),
+                    budget_left,
+                    int(exhausted),
+                    now,
+                ),
+            )
+            return StepRow(
+                index, decision, action, variance, q_values, budget_left, exhausted, replayed=False
+            )
+
+        return op
+
+    def record_step(
+        self,
+        session_id: str,
+        index: int,
+        *,
+        observation: str,
+        wants_ask: bool,
+        action: int,
+        variance: float,
+        q_values: list[float],
+        now: float,
+        ttl: float,
+    ) -> StepRow:
+        """:meth:`step_op` in a transaction of its own."""
+        return self.write(
+            self.step_op(
+                session_id,
+                index,
+                observation=observation,
+                wants_ask=wants_ask,
+                action=action,
+                variance=variance,
+                q_values=q_values,
+                now=now,
+                ttl=ttl,
+            )
+        )
+
+    def expert_op(
+        self,
+        session_id: str,
+        index: int,
+        *,
+        action: int,
+        now: float,
+        ttl: float,
+        key: str | None = None,
+    ) -> WriteOp[ExpertRow]:
+        """Keep the expert's action for an asked step; the same report again is a no-op."""
+        limits = self.limits
+
+        def op(c: sqlite3.Connection) -> ExpertRow:
+            if key is not None:
+                take_token(c, key, limits, now)
+            self._open(c, session_id, now)
+            row = c.execute(
+                "SELECT decision, expert_action, expert_at FROM steps "
+                "WHERE session_id = ? AND idx = ?",
+                (session_id, index),
+            ).fetchone()
+            if row is None:
+                raise UnknownStep(f"session {session_id} has no step {index}")
+            if row[0] != "ask":
+                raise Conflict(f"step {index} did not ask for the expert")
+            if row[1] is not None:
+                if int(row[1]) != action:
+                    raise Conflict(
+                        f"the expert's action for step {index} was already recorded as {row[1]}"
+                    )
+                return ExpertRow(index, action, float(row[2]), replayed=True)
+            c.execute(
+                "UPDATE steps SET expert_action = ?, expert_at = ? "
+                "WHERE session_id = ? AND idx = ?",
+                (action, now, session_id, index),
+            )
+            c.execute(
+                "UPDATE sessions SET expert_reports = expert_reports + 1, updated_at = ?, "
+                "expires_at = ? WHERE id = ?",
+                (now, now + ttl, session_id),
+            )
+            return ExpertRow(index, action, now, replayed=False)
+
+        return op
+
+    def record_expert(
+        self, session_id: str, index: int, *, action: int, now: float, ttl: float
+    ) -> ExpertRow:
+        return self.write(self.expert_op(session_id, index, action=action, now=now, ttl=ttl))
+
+    def end_op(
+        self,
+        session_id: str,
+        *,
+        episode_return: float,
+        success: bool,
+        steps: int,
+        now: float,
+        key: str | None = None,
+    ) -> WriteOp[tuple[SessionRow, bool]]:
+        """End with the episode's outcome; ending again with the same outcome is a no-op.
+
+        Gives the session and whether it was already ended.
+        """
+        outcome = (float(episode_return), bool(success), int(steps))
+        limits = self.limits
+
+        def op(c: sqlite3.Connection) -> tuple[SessionRow, bool]:
+            if key is not None:
+                take_token(c, key, limits, now)
+            row = c.execute(
+                "SELECT status, expires_at, outcome_return, outcome_success, outcome_steps "
+                "FROM sessions WHERE id = ?",
+                (session_id,),
+            ).fetchone()
+            if row is None:
+                raise UnknownSession(f"no session {session_id!r}")
+            if row[0] == "ended":
+                if (float(row[2]), bool(row[3]), int(row[4])) != outcome:
+                    raise SessionEnded(
+                        f"session {session_id} has already ended with another outcome"
+                    )
+                replayed = True
+            else:
+                if row[1] < now:
+                    raise SessionExpired(f"session {session_id} expired after being idle")
+                c.execute(
+                    "UPDATE sessions SET status = 'ended', outcome_return = ?, "
+                    "outcome_success = ?, outcome_steps = ?, updated_at = ? WHERE id = ?",
+                    (*outcome, now, session_id),
+                )
+                replayed = False
+            return self._get(c, session_id, now), replayed
+
+        return op
+
+    def end_session(
+        self, session_id: str, *, episode_return: float, success: bool, steps: int, now: float
+    ) -> tuple[SessionRow, bool]:
+        return self.write(
+            self.end_op(
+                session_id, episode_return=episode_return, success=success, steps=steps, now=now
+            )
+        )

@@ -1,0 +1,366 @@
+"""Request and response bodies of the API (requests strict: no silent type coercion, but a
+whole-number float is the integer it equals, as in JSON Schema)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from datetime import datetime
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, Union
+
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Discriminator,
+    Field,
+    StrictFloat,
+    Tag,
+    WithJsonSchema,
+    model_validator,
+)
+
+from hula_service.policies.policy import MAX_WINDOW
+
+Number = Annotated[StrictFloat, Field(allow_inf_nan=False)]
+"""A finite JSON number (integers are accepted; strings and booleans are not)."""
+MAX_INT = 2**31 - 1
+"""The largest whole number a request may hold (budgets, indexes, steps)."""
+
+
+def _whole(value: Any) -> Any:
+    """A float with no fraction as the integer it is: JSON Schema counts ``3.0`` an integer."""
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+def whole_number(ge: int, le: int) -> Any:
+    """An integer field of a request, ``ge`` to ``le``: ``3`` or ``3.0``; not ``3.5``, ``"3"``
+    or ``true``."""
+    return Annotated[int, Field(ge=ge, le=le), BeforeValidator(_whole)]
+
+
+MAX_SIDE = MAX_WINDOW
+"""The longest list in an observation: a window's side (a position has 2 numbers)."""
+MAX_BATCH_LIMIT = 65_536
+"""The most observations in one decide request whatever ``HULA_MAX_BATCH`` says."""
+FIELD_SLACK = 16
+"""Unknown fields a body may carry and still be parsed, each answered as an error."""
+
+
+def _depth(value: Any) -> int:
+    """How deep the numbers of nested lists sit, judged by the first items (0: not a list)."""
+    depth = 0
+    while isinstance(value, list):
+        depth += 1
+        if not value:
+            break
+        value = value[0]
+    return depth
+
+
+def _nested(depths: tuple[int, ...], *, batch: bool = False) -> Any:
+    """Nested lists of finite numbers, numbers ``depths`` lists deep (checked in pydantic-core).
+
+    The tags ('1-d', ...) pick the one type the input can be, so errors are about that type;
+    problem answers leave them out of ``loc``. Every list is capped (``MAX_SIDE`` items, the
+    outermost of a ``batch`` ``MAX_BATCH_LIMIT``) and stops at its first bad item, so a long
+    list of bad items costs one error, not one each.
+    """
+    members: list[Any] = []
+    schemas: list[dict[str, Any]] = []
+    for d in depths:
+        t: Any = Number
+        schema: dict[str, Any] = {"type": "number"}
+        for level in range(d):
+            cap = MAX_BATCH_LIMIT if batch and level == d - 1 else MAX_SIDE
+            t = Annotated[list[t], Field(max_length=cap, fail_fast=True)]
+            schema = {"type": "array", "items": schema, "maxItems": cap}
+        members.append(Annotated[t, Tag(f"{d}-d")])
+        schemas.append(schema)
+    want = " or ".join(f"{d}" for d in depths)
+    union: Any = Union[tuple(members)]  # noqa: UP007  (built from a tuple of types)
+
+    def tag(value: Any) -> str | None:
+        if value == []:  # an empty list fits the shallowest type
+            return f"{depths[0]}-d"
+        depth = _depth(value)
+        return f"{depth}-d" if depth in depths else None
+
+    discriminator = Discriminator(
+        tag,
+        custom_error_type="nesting",
+        custom_error_message=f"must be lists of numbers nested {want} deep",
+    )
+    return Annotated[union, discriminator, WithJsonSchema({"anyOf": schemas})]
+
+
+if TYPE_CHECKING:  # built at run time; to mypy, lists
+    Observation = list[Any]
+    ObservationBatch = list[Any]
+else:
+    Observation = _nested((1, 2))
+    """One observation: ``[row, col]`` for position worlds, a ``window`` x ``window`` grid."""
+    ObservationBatch = _nested((2, 3), batch=True)
+    """A list of observations."""
+Threshold = Annotated[StrictFloat, Field(allow_inf_nan=False)]
+PolicyName = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]
+SessionId = Annotated[str, Field(pattern=r"^[0-9a-f]{32}$")]
+if TYPE_CHECKING:
+    StepIndex = int
+    Move = int
+    Budget = int
+else:
+    StepIndex = whole_number(0, MAX_INT)
+    Move = whole_number(0, 3)
+    Budget = whole_number(0, 1_000_000_000)
+Decision = Literal["act", "ask"]
+
+
+@dataclass(frozen=True)
+class BodyLimits:
+    """What one request body may hold, checked on its bytes before it is parsed."""
+
+    observation_numbers: int
+    """The most numbers in one observation (of the policy asked, or of any served one)."""
+    max_batch: int
+    """The most observations in one decide request."""
+    served: str = "the served policies"
+    """Whose observations, for messages: ``"the 'trap' policy"``."""
+
+
+STATIC_LIMITS = BodyLimits(observation_numbers=MAX_SIDE * MAX_SIDE, max_batch=MAX_BATCH_LIMIT)
+"""The limits of the request models themselves, with no policy or setting known."""
+
+
+class RequestBody(BaseModel):
+    model_config = ConfigDict(strict=True, extra="forbid")
+    batched: ClassVar[bool] = False
+    """Whether the body may hold a batch of observations."""
+
+    @classmethod
+    def max_members(cls) -> int:
+        """The most ``name: value`` members a body may have (its fields, and a few more).
+
+        A bound on the body's colons, as none of its strings holds one: a model with strings
+        that may (free text, times) raises this and :meth:`max_values` by their length.
+        """
+        return len(cls.model_fields) + FIELD_SLACK
+
+    @classmethod
+    def max_values(cls, limits: BodyLimits) -> int:
+        """The most array items and members, together, that a body may have under ``limits``.
+
+        A bound on the body's commas: a valid body has fewer, whatever its whitespace.
+        """
+        return cls.max_members()
+
+
+# --- policies ----------------------------------------------------------------------------------
+
+
+class ObservationSpec(BaseModel):
+    kind: Literal["position", "window"]
+    shape: list[int]
+    dtype: str
+    low: float
+    high: float
+
+
+class WorldInfo(BaseModel):
+    name: str
+    rows: int
+    cols: int
+    slip: float
+    observation: Literal["position", "window"]
+    horizon: int = Field(description="Steps per episode used by the calibration")
+    map: str = Field(description="The map as text: . free, # obstacle, T trap, G goal, S start")
+
+
+class CalibrationPoint(BaseModel):
+    """Exact expected outcome per episode when asking at variance >= threshold (no budget)."""
+
+    threshold: float | None = Field(description="null: never ask")
+    mean_calls: float
+    mean_return: float
+    success_rate: float
+
+
+class PolicySummary(BaseModel):
+    name: str
+    kind: str
+    algorithm: Literal["hula", "penalty"]
+    world: str
+    observation: ObservationSpec
+    actions: list[str]
+    digest: str = Field(description="SHA-256 of the artifact's files")
+
+
+class PolicyList(BaseModel):
+    policies: list[PolicySummary]
+
+
+class PolicyDetail(PolicySummary):
+    world_info: WorldInfo
+    training: dict[str, Any]
+    settings: dict[str, Any]
+    calibration: list[CalibrationPoint] = Field(
+        description="Expected expert calls per episode by variance threshold, thresholds "
+        "ascending, the last null (never ask); empty for penalty policies, which decide their "
+        "own calls"
+    )
+
+
+class DecideRequest(RequestBody):
+    """Give ``observation`` (one) or ``observations`` (a batch)."""
+
+    model_config = ConfigDict(  # the rule of _one_of, for the schema: one of the two not null
+        json_schema_extra={
+            "oneOf": [
+                {"required": [field], "properties": {field: {"not": {"type": "null"}}}}
+                for field in ("observation", "observations")
+            ]
+        }
+    )
+
+    observation: Observation | None = None
+    observations: ObservationBatch | None = Field(
+        None, description="At most HULA_MAX_BATCH observations (1024 unless set)"
+    )
+    threshold: Threshold | None = Field(
+        None, description="Ask where the variance is at or above it (HULA policies only)"
+    )
+
+    @model_validator(mode="after")
+    def _one_of(self) -> DecideRequest:
+        if (self.observation is None) == (self.observations is None):
+            raise ValueError("give exactly one of 'observation' and 'observations'")
+        return self
+
+    batched: ClassVar[bool] = True
+
+    @classmethod
+    def max_values(cls, limits: BodyLimits) -> int:
+        batch = limits.max_batch * (limits.observation_numbers + 1)
+        return cls.max_members() + max(limits.observation_numbers, batch)
+
+
+class DecisionOut(BaseModel):
+    decision: Decision = Field(description="ask: call the expert instead of acting")
+    action: int = Field(description="The policy's own move, 0 up, 1 down, 2 left, 3 right")
+    action_name: str
+    variance: float
+    q_values: list[float]
+
+
+class DecideResponse(BaseModel):
+    policy: str
+    threshold: float | None
+    decisions: list[DecisionOut]
+
+
+# --- sessions ----------------------------------------------------------------------------------
+
+
+class SessionCreate(RequestBody):
+    """A HULA policy needs ``threshold`` or ``target_calls``; a penalty policy takes neither."""
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "not": {
+                "required": ["threshold", "target_calls"],
+                "properties": {"threshold": {"type": "number"}, "target_calls": {"type": "number"}},
+            }
+        }
+    )
+
+    policy: PolicyName
+    budget: Budget = Field(description="Expert calls allowed in this session")
+    threshold: Threshold | None = None
+    target_calls: Annotated[float, Field(ge=0, le=MAX_INT, allow_inf_nan=False)] | None = Field(
+        None, description="Expected calls per episode; the service picks the threshold"
+    )
+
+    @model_validator(mode="after")
+    def _not_both(self) -> SessionCreate:
+        if self.threshold is not None and self.target_calls is not None:
+            raise ValueError("give 'threshold' or 'target_calls', not both")
+        return self
+
+
+class Outcome(BaseModel):
+    episode_return: float
+    success: bool
+    steps: int
+
+
+class SessionEnd(RequestBody):
+    episode_return: Annotated[StrictFloat, Field(allow_inf_nan=False)]
+    success: bool
+    steps: StepIndex = Field(description="Steps in the episode")
+
+
+class SessionOut(BaseModel):
+    id: str
+    policy: str
+    status: Literal["active", "ended", "expired"]
+    budget: int
+    budget_left: int
+    threshold: float | None = Field(description="null: never ask (HULA) or not used (penalty)")
+    target_calls: float | None
+    expected_calls: float | None = Field(description="Calibrated calls per episode, if known")
+    steps: int
+    asks: int
+    expert_reports: int
+    created_at: datetime
+    updated_at: datetime
+    expires_at: datetime | None = Field(description="When an active session expires if idle")
+    outcome: Outcome | None
+
+
+class StepRequest(RequestBody):
+    index: StepIndex = Field(description="The step's number in the episode; a retry reuses it")
+    observation: Observation
+
+    @classmethod
+    def max_values(cls, limits: BodyLimits) -> int:
+        return cls.max_members() + limits.observation_numbers
+
+
+class StepResponse(BaseModel):
+    session_id: str
+    index: int
+    decision: Decision = Field(description="ask: call the expert, then report its action")
+    action: int = Field(description="The policy's own move (what to do when decision is act)")
+    action_name: str
+    variance: float
+    q_values: list[float]
+    budget_left: int
+    budget_exhausted: bool = Field(description="The policy wanted to ask but no budget was left")
+    replayed: bool = Field(description="A retry: the stored decision, nothing spent")
+
+
+class ExpertReport(RequestBody):
+    action: Move
+
+
+class ExpertRecord(BaseModel):
+    session_id: str
+    index: int
+    action: int
+    action_name: str
+    recorded_at: datetime
+    replayed: bool
+
+
+# --- operations --------------------------------------------------------------------------------
+
+
+class Health(BaseModel):
+    status: Literal["ok"]
+
+
+class Readiness(BaseModel):
+    status: Literal["ready", "not_ready"]
+    policies: int
+    database: bool

@@ -1,0 +1,251 @@
+"""RFC 9457 problem details: every error the service answers is ``application/problem+json``."""
+
+from __future__ import annotations
+
+import logging
+import re
+import sqlite3
+from collections.abc import Mapping, Sequence
+from http import HTTPStatus
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from pydantic import BaseModel, Field
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from hula_service.api.errors import ServiceError, Unavailable
+from hula_service.api.storage import RETRY_AFTER_S, storage_kind
+
+PROBLEM_JSON = "application/problem+json"
+MAX_LISTED_ERRORS = 20
+"""The most validation errors a 422 lists; its detail counts the rest."""
+log = logging.getLogger("hula.service")
+
+
+class ErrorDetail(BaseModel):
+    """One reason a request was refused: where in the request, and why."""
+
+    loc: list[str | int] = Field(description="Path to the field, e.g. ['body', 'observation', 0]")
+    msg: str
+    type: str
+
+
+class Problem(BaseModel):
+    """An error answer (RFC 9457) with a machine-readable ``code``."""
+
+    type: str = "about:blank"
+    title: str
+    status: int
+    detail: str
+    code: str = Field(description="Stable error code, e.g. 'unknown_session' or 'step_conflict'")
+    instance: str | None = Field(None, description="The request path")
+    request_id: str | None = None
+    errors: list[ErrorDetail] | None = Field(
+        None, description=f"Why, field by field: the first {MAX_LISTED_ERRORS} reasons"
+    )
+
+
+def problem_response(
+    request: Request | None,
+    *,
+    status: int,
+    code: str,
+    detail: str,
+    title: str | None = None,
+    errors: Sequence[dict[str, Any]] | None = None,
+    headers: Mapping[str, str] | None = None,
+) -> JSONResponse:
+    body: dict[str, Any] = {
+        "type": "about:blank",
+        "title": title or phrase(status),
+        "status": status,
+        "detail": detail,
+        "code": code,
+    }
+    if request is not None:
+        body["instance"] = request.url.path
+        rid = request.scope.get("state", {}).get("request_id")
+        if rid:
+            body["request_id"] = rid
+    if errors is not None:
+        body["errors"] = [
+            {
+                "loc": list(e.get("loc", ())),
+                "msg": str(e.get("msg", "")),
+                "type": str(e.get("type", "")),
+            }
+            for e in errors
+        ]
+    return JSONResponse(body, status_code=status, headers=headers, media_type=PROBLEM_JSON)
+
+
+_PHRASES = {413: "Content Too Large", 422: "Unprocessable Content"}  # RFC 9110 names
+
+
+def phrase(status: int) -> str:
+    if status in _PHRASES:
+        return _PHRASES[status]
+    try:
+        return HTTPStatus(status).phrase
+    except ValueError:
+        return "Error"
+
+
+def _slug(status: int) -> str:
+    return phrase(status).lower().replace(" ", "_").replace("-", "_")
+
+
+async def _service_error(request: Request, exc: Exception) -> JSONResponse:
+    if not isinstance(exc, ServiceError):  # pragma: no cover - registered for ServiceError only
+        raise exc
+    return problem_response(
+        request,
+        status=exc.status,
+        code=exc.code,
+        detail=exc.detail,
+        title=exc.title,
+        errors=exc.errors,
+        headers=exc.headers,
+    )
+
+
+async def _http_error(request: Request, exc: Exception) -> JSONResponse:
+    if not isinstance(exc, StarletteHTTPException):  # pragma: no cover
+        raise exc
+    detail = exc.detail if isinstance(exc.detail, str) else phrase(exc.status_code)
+    code = getattr(exc, "code", None) or _slug(exc.status_code)
+    return problem_response(
+        request, status=exc.status_code, code=code, detail=detail, headers=exc.headers
+    )
+
+
+def _location(loc: Sequence[Any]) -> str:
+    return ".".join(str(part) for part in loc) or "request"
+
+
+_UNION_TAG = re.compile(r"^\d+-d$")  # see models._nested
+
+
+def _readable(error: dict[str, Any]) -> dict[str, Any]:
+    loc = [p for p in error.get("loc", ()) if not (isinstance(p, str) and _UNION_TAG.match(p))]
+    msg, kind = str(error.get("msg", "")), error.get("type", "")
+    if kind == "json_invalid":  # FastAPI puts the character offset into loc, pydantic the line
+        reason = (error.get("ctx") or {}).get("error", msg)
+        where = f" at character {loc[1]}" if len(loc) > 1 else ""
+        loc, msg = ["body"], f"invalid JSON{where}: {reason}"
+    return {"loc": loc, "msg": msg, "type": kind}
+
+
+async def _validation_error(request: Request, exc: Exception) -> JSONResponse:
+    if not isinstance(exc, RequestValidationError):  # pragma: no cover
+        raise exc
+    found = exc.errors()
+    errors = [_readable(e) for e in found[:MAX_LISTED_ERRORS]]
+    first = errors[0] if errors else {"loc": [], "msg": "invalid request"}
+    more = ""
+    if len(found) > MAX_LISTED_ERRORS:
+        more = f" (and {len(found) - 1} more; {len(found) - MAX_LISTED_ERRORS} not listed)"
+    elif len(found) > 1:
+        more = f" (and {len(found) - 1} more)"
+    return problem_response(
+        request,
+        status=422,
+        code="validation_failed",
+        detail=f"{_location(first['loc'])}: {first['msg']}{more}",
+        errors=errors,
+    )
+
+
+async def _storage_error(request: Request, exc: Exception) -> JSONResponse:
+    """A SQLite error that escaped the store: storage trouble is 503, never 500."""
+    if not isinstance(exc, sqlite3.Error):  # pragma: no cover
+        raise exc
+    kind = storage_kind(exc)
+    if kind is None:
+        return await _unexpected(request, exc)
+    log.error("session database error", exc_info=exc)
+    answer = Unavailable(
+        f"the session database failed ({kind}); try again", retry_after_s=RETRY_AFTER_S[kind]
+    )
+    return await _service_error(request, answer)
+
+
+async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
+    log.error("unhandled error", exc_info=exc)
+    return problem_response(
+        request, status=500, code="internal_error", detail="the service failed to answer"
+    )
+
+
+async def _server_error(request: Request, exc: Exception) -> JSONResponse:
+    """The 500 of Starlette's ServerErrorMiddleware, which re-raises: uvicorn logs it.
+
+    Only an exception from an outer middleware gets here (:class:`UnexpectedErrors` takes
+    the rest); logging it here too would log its traceback twice.
+    """
+    return problem_response(
+        request, status=500, code="internal_error", detail="the service failed to answer"
+    )
+
+
+class UnexpectedErrors:
+    """Innermost middleware: an exception no handler took is a 500 problem, logged once here.
+
+    An ``Exception`` handler runs in Starlette's ServerErrorMiddleware, which answers and then
+    re-raises: uvicorn logged the same traceback a second time and closed the connection, so a
+    client's next request on it failed as well. Here the exception is answered and ends. One
+    raised after the answer has started is left to propagate (nothing more can be sent).
+    """
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = False
+
+        async def tracked(message: Message) -> None:
+            nonlocal started
+            if message["type"] == "http.response.start":
+                started = True
+            await send(message)
+
+        try:
+            await self.app(scope, receive, tracked)
+        except ClientDisconnect:
+            # gone before its body was in (or cut off by the request deadline): no one to answer
+            log.info("the client left before its request's body was in: %s", scope["path"])
+        except Exception as exc:
+            if started:
+                raise
+            response = await _unexpected(Request(scope), exc)
+            await response(scope, receive, send)
+
+
+def install_problem_handlers(app: FastAPI) -> None:
+    """The problem handlers, and :class:`UnexpectedErrors` (call before adding middleware, so
+    that it is the innermost)."""
+    app.add_exception_handler(ServiceError, _service_error)
+    app.add_exception_handler(StarletteHTTPException, _http_error)
+    app.add_exception_handler(RequestValidationError, _validation_error)
+    app.add_exception_handler(sqlite3.Error, _storage_error)
+    app.add_exception_handler(Exception, _server_error)
+    app.add_middleware(UnexpectedErrors)
+
+
+def problem_responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI ``responses`` entries for the problem answers a route can give."""
+    return {
+        status: {
+            "model": Problem,
+            "description": phrase(status),
+            "content": {PROBLEM_JSON: {"schema": {"$ref": "#/components/schemas/Problem"}}},
+        }
+        for status in statuses
+    }

@@ -1,0 +1,118 @@
+"""The policies a service answers for, loaded and calibrated at start."""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import re
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+from hula_service.api.decisions import Decider
+from hula_service.api.errors import UnknownPolicy
+from hula_service.evaluate import calibration
+from hula_service.policies.artifact import load_artifact
+from hula_service.policies.policy import POLICY_FILE, Policy, PolicyError, UnreadableFile
+
+NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+log = logging.getLogger("hula.service.registry")
+
+
+@dataclass(frozen=True)
+class ServedPolicy:
+    name: str
+    policy: Policy
+    digest: str
+    horizon: int
+    calibration: tuple[calibration.Point, ...]
+    decider: Decider
+
+
+class Registry(Mapping[str, ServedPolicy]):
+    """Served policies by name; :meth:`get_policy` raises :class:`UnknownPolicy`."""
+
+    def __init__(self, policies: Mapping[str, ServedPolicy]) -> None:
+        self._policies = dict(sorted(policies.items()))
+        shapes = [s.decider.shape for s in self._policies.values()]
+        self.observation_numbers = max((math.prod(s) for s in shapes), default=0)
+        """The most numbers in one observation of any served policy."""
+
+    def __getitem__(self, name: str) -> ServedPolicy:
+        return self._policies[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._policies)
+
+    def __len__(self) -> int:
+        return len(self._policies)
+
+    def get_policy(self, name: str) -> ServedPolicy:
+        served = self._policies.get(name)
+        if served is None:
+            known = ", ".join(self._policies) or "none"
+            raise UnknownPolicy(f"no policy named {name!r} (served: {known})")
+        return served
+
+
+def bundled_dir() -> Path:
+    return Path(str(resources.files("hula_service") / "bundled"))
+
+
+def serve_policy(name: str, path: Path) -> ServedPolicy:
+    """Load one artifact and its calibration (from the cache file when it matches)."""
+    if not NAME.match(name):
+        raise PolicyError(f"{path}: {name!r} is not a valid policy name (letters, digits, _ . -)")
+    artifact = load_artifact(path)
+    policy = artifact.policy
+    table = calibration.read_cache(
+        path, artifact.digest, algorithm=policy.algo
+    ) or calibration.calibrate(policy)
+    return ServedPolicy(
+        name=name,
+        policy=policy,
+        digest=artifact.digest,
+        horizon=table.horizon,
+        calibration=table.points,
+        decider=Decider(policy),
+    )
+
+
+def load_registry(root: Path | None = None) -> Registry:
+    """Every artifact directly under ``root`` (by directory name), or ``root`` itself.
+
+    ``None`` loads the bundled policies. A directory under ``root`` without a readable
+    ``policy.json`` (none, a dangling symlink, not a regular file) is skipped and logged at
+    WARNING; an artifact that is there but invalid raises :class:`PolicyError` naming the file.
+    """
+    base = bundled_dir() if root is None else Path(root)
+    if not base.is_dir():
+        raise PolicyError(f"no policy directory at {base}")
+    if os.path.lexists(base / POLICY_FILE):
+        return Registry({base.name: serve_policy(base.name, base)})
+    served: dict[str, ServedPolicy] = {}
+    skipped: list[str] = []
+    for d in sorted(base.iterdir()):
+        if not d.is_dir():
+            continue
+        reason = None
+        if not os.path.lexists(d / POLICY_FILE):
+            reason = f"no {POLICY_FILE}"
+        else:
+            try:
+                served[d.name] = serve_policy(d.name, d)
+            except UnreadableFile as exc:
+                if exc.path != d / POLICY_FILE:
+                    raise
+                reason = f"{POLICY_FILE} {exc.reason}"
+        if reason is not None:
+            log.warning("skipping %s: %s", d, reason)
+            skipped.append(f"{d.name} ({reason})")
+    if not served:
+        also = f"; skipped: {', '.join(skipped)}" if skipped else ""
+        raise PolicyError(
+            f"{base} holds no policy artifacts (directories with {POLICY_FILE}){also}"
+        )
+    return Registry(served)

@@ -1,0 +1,264 @@
+"""Sessions: a policy, a budget of expert calls and a threshold, stepped one observation at a time.
+
+Each session belongs to the key that created it (its name, the owner). A robot key sees only
+its own sessions: another's answer 404, as an unknown id does, so that a key cannot learn which
+ids exist. What a role may do at all is checked first (403). The handlers never call SQLite on
+the event loop: writes go to the worker's writer thread, which commits the steps waiting at a
+moment together; reads to a reader thread (:mod:`hula_service.api.writer`).
+"""
+
+from __future__ import annotations
+
+import time
+from datetime import UTC, datetime
+from functools import partial
+from typing import Annotated
+
+from fastapi import APIRouter, Path, Request, Response
+
+from hula_service.api.bodies import json_body, read_json
+from hula_service.api.db import SessionConfig, SessionRow
+from hula_service.api.decisions import MOVE_NAMES
+from hula_service.api.deps import Service, ServiceDep, caller, service_of
+from hula_service.api.errors import Conflict, InvalidInput, UnknownSession
+from hula_service.api.keys import Action, Identity
+from hula_service.api.models import (
+    ExpertRecord,
+    ExpertReport,
+    Outcome,
+    SessionCreate,
+    SessionEnd,
+    SessionId,
+    SessionOut,
+    StepIndex,
+    StepRequest,
+    StepResponse,
+)
+from hula_service.api.problems import problem_responses
+from hula_service.api.registry import Registry, ServedPolicy
+from hula_service.api.responses import json_response
+from hula_service.evaluate.calibration import for_target
+
+router = APIRouter(prefix="/sessions", tags=["sessions"])
+IdPath = Annotated[SessionId, Path(description="The session's id")]
+IndexPath = Annotated[StepIndex, Path(description="The step's index")]
+
+
+def _time(t: float) -> datetime:
+    return datetime.fromtimestamp(t, UTC)
+
+
+def _out(row: SessionRow) -> SessionOut:
+    outcome = None
+    if row.outcome is not None:
+        outcome = Outcome(
+            episode_return=row.outcome[0], success=row.outcome[1], steps=row.outcome[2]
+        )
+    return SessionOut(
+        id=row.id,
+        policy=row.policy,
+        status=row.status,
+        budget=row.budget,
+        budget_left=row.budget_left,
+        threshold=row.threshold,
+        target_calls=row.target_calls,
+        expected_calls=row.expected_calls,
+        steps=row.steps,
+        asks=row.asks,
+        expert_reports=row.expert_reports,
+        created_at=_time(row.created_at),
+        updated_at=_time(row.updated_at),
+        expires_at=_time(row.expires_at) if row.status != "ended" else None,
+        outcome=outcome,
+    )
+
+
+async def _session(
+    request: Request, service: Service, session_id: str, action: Action
+) -> tuple[Identity, SessionConfig]:
+    """The caller and the session, if the caller's role may do ``action`` (else 403) and the
+    caller may see it: another key's session is "no session", like an id that does not
+    exist."""
+    identity = caller(request, service, action)
+    config = await service.storage.config(session_id)
+    if not identity.sees(config.owner):
+        raise UnknownSession(f"no session {session_id!r}")
+    return identity, config
+
+
+def _served(registry: Registry, name: str) -> ServedPolicy:
+    served = registry.get(name)
+    if served is None:
+        raise Conflict(f"this session's policy {name!r} is no longer served")
+    return served
+
+
+# Routes are matched in order: the busiest first.
+@router.post(
+    "/{session_id}/steps",
+    response_model=StepResponse,
+    responses=problem_responses(401, 403, 404, 409, 410, 413, 415, 422, 429, 503),
+    summary="Decide one step: act, or ask the expert while budget is left",
+    openapi_extra=json_body(StepRequest),
+)
+async def post_step(session_id: IdPath, request: Request) -> Response:
+    service = service_of(request)
+    identity, config = await _session(request, service, session_id, "step")
+    body = await read_json(request, StepRequest)
+    served = _served(service.registry, config.policy)
+    decider = served.decider
+    one = decider.one(body.observation)
+    step = await service.storage.write(
+        service.store.step_op(
+            session_id,
+            body.index,
+            observation=one.observation,
+            wants_ask=decider.wants_ask(one, config.threshold),
+            action=one.move,
+            variance=one.variance,
+            q_values=one.q_values,
+            now=time.time(),
+            ttl=service.settings.session_ttl_s,
+            key=identity.name,
+        )
+    )
+    metrics = service.metrics
+    if not step.replayed:
+        metrics.decided(served.name, "step", step.decision)
+        if step.decision == "ask":
+            metrics.asks.labels(served.name).inc()
+        if step.exhausted:
+            metrics.budget_exhausted.labels(served.name).inc()
+    return json_response(
+        {
+            "session_id": session_id,
+            "index": step.index,
+            "decision": step.decision,
+            "action": step.action,
+            "action_name": MOVE_NAMES[step.action],
+            "variance": step.variance,
+            "q_values": step.q_values,
+            "budget_left": step.budget_left,
+            "budget_exhausted": step.exhausted,
+            "replayed": step.replayed,
+        }
+    )
+
+
+@router.post(
+    "",
+    status_code=201,
+    response_model=SessionOut,
+    responses=problem_responses(401, 403, 404, 413, 415, 422, 429, 503),
+    summary="Start a session",
+    openapi_extra=json_body(SessionCreate),
+)
+async def create_session(request: Request, response: Response, service: ServiceDep) -> SessionOut:
+    identity = caller(request, service, "create")
+    body = await read_json(request, SessionCreate)
+    served = service.registry.get_policy(body.policy)
+    threshold, expected = body.threshold, None
+    if served.policy.algo == "penalty":
+        if body.threshold is not None or body.target_calls is not None:
+            field = "threshold" if body.threshold is not None else "target_calls"
+            raise InvalidInput.at(
+                ["body", field], "a penalty policy decides its own calls; leave it out"
+            )
+    elif body.target_calls is not None:
+        point = for_target(served.calibration, body.target_calls)
+        threshold, expected = point.threshold, point.mean_calls
+    elif body.threshold is None:
+        raise InvalidInput.at(
+            ["body", "threshold"], "a HULA policy needs 'threshold' or 'target_calls'"
+        )
+    row = await service.storage.write(
+        service.store.create_op(
+            policy=served.name,
+            budget=body.budget,
+            threshold=threshold,
+            target_calls=body.target_calls,
+            expected_calls=expected,
+            now=time.time(),
+            ttl=service.settings.session_ttl_s,
+            owner=identity.name,
+            key=identity.name,
+        )
+    )
+    service.metrics.sessions_created.labels(served.name).inc()
+    response.headers["Location"] = f"/v1/sessions/{row.id}"
+    return _out(row)
+
+
+@router.get(
+    "/{session_id}",
+    response_model=SessionOut,
+    responses=problem_responses(401, 403, 404, 422, 503),
+    summary="A session's budget, counts, status and outcome",
+)
+async def get_session(session_id: IdPath, request: Request, service: ServiceDep) -> SessionOut:
+    identity = caller(request, service, "read")
+    row = await service.storage.read(
+        partial(service.store.get_session, session_id, now=time.time())
+    )
+    if not identity.sees(row.owner):
+        raise UnknownSession(f"no session {session_id!r}")
+    return _out(row)
+
+
+@router.post(
+    "/{session_id}/steps/{index}/expert",
+    response_model=ExpertRecord,
+    responses=problem_responses(401, 403, 404, 409, 410, 413, 415, 422, 429, 503),
+    summary="Record the action the expert gave for an asked step",
+    openapi_extra=json_body(ExpertReport),
+)
+async def report_expert(
+    session_id: IdPath, index: IndexPath, request: Request, service: ServiceDep
+) -> ExpertRecord:
+    identity, config = await _session(request, service, session_id, "report")
+    body = await read_json(request, ExpertReport)
+    row = await service.storage.write(
+        service.store.expert_op(
+            session_id,
+            index,
+            action=body.action,
+            now=time.time(),
+            ttl=service.settings.session_ttl_s,
+            key=identity.name,
+        )
+    )
+    if not row.replayed:
+        service.metrics.expert_reports.labels(config.policy).inc()
+    return ExpertRecord(
+        session_id=session_id,
+        index=row.index,
+        action=row.action,
+        action_name=MOVE_NAMES[row.action],
+        recorded_at=_time(row.recorded_at),
+        replayed=row.replayed,
+    )
+
+
+@router.post(
+    "/{session_id}/end",
+    response_model=SessionOut,
+    responses=problem_responses(401, 403, 404, 409, 410, 413, 415, 422, 429, 503),
+    summary="End a session with the episode's outcome",
+    openapi_extra=json_body(SessionEnd),
+)
+async def end_session(session_id: IdPath, request: Request, service: ServiceDep) -> SessionOut:
+    identity, _ = await _session(request, service, session_id, "end")
+    body = await read_json(request, SessionEnd)
+    row, replayed = await service.storage.write(
+        service.store.end_op(
+            session_id,
+            episode_return=body.episode_return,
+            success=body.success,
+            steps=body.steps,
+            now=time.time(),
+            key=identity.name,
+        )
+    )
+    if not replayed:
+        service.metrics.sessions_ended.labels(row.policy).inc()
+    return _out(row)

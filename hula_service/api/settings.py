@@ -1,0 +1,211 @@
+"""Service settings: every field can be set by an ``HULA_``-prefixed environment variable.
+
+Each field's docstring is its documentation: ``python -m hula_service.api.settings
+--markdown`` prints the table of every setting (name, default, meaning) that README.md carries,
+and a test checks that the two agree.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import Field, SecretStr, field_validator
+from pydantic_core import PydanticUndefined
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+from hula_service.api.keys import Keyring
+
+DATABASE_FILE = "sessions.sqlite3"
+ENV_PREFIX = "HULA_"
+
+
+def default_data_dir() -> Path:
+    """``$XDG_DATA_HOME/hula``, else ``~/.local/share/hula``."""
+    base = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
+    return Path(base) / "hula"
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` only accepts connections from this machine."""
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+class Settings(BaseSettings):
+    """How the service runs. ``HULA_API_KEYS`` is a comma-separated list."""
+
+    model_config = SettingsConfigDict(
+        env_prefix=ENV_PREFIX, extra="ignore", frozen=True, use_attribute_docstrings=True
+    )
+
+    host: str = "127.0.0.1"
+    """Address to listen on; a non-loopback one is refused without keys (`HULA_API_KEYS` or
+    `HULA_KEYS_FILE`)."""
+    port: Annotated[int, Field(ge=0, le=65535)] = 8000
+    """Port to listen on (0-65535)."""
+    workers: Annotated[int, Field(ge=1, le=64)] = 1
+    """uvicorn worker processes (1-64); they share the session database."""
+    policies_dir: Path | None = None
+    """Directory of policy artifacts (or one artifact) to serve; unset serves the bundled
+    policies (trap, shortcut, partial)."""
+    data_dir: Path = Field(default_factory=default_data_dir)
+    """Where the session database (`sessions.sqlite3`) lives."""
+    api_keys: Annotated[tuple[SecretStr, ...], NoDecode] = ()
+    """Comma-separated keys accepted on /v1, sent as `Authorization: Bearer KEY` or
+    `X-API-Key: KEY`, each a `robot` key named `key-1`, `key-2`, ... in order; with no keys
+    here or in `HULA_KEYS_FILE`, no authentication (a single-user service), allowed on a
+    loopback address only."""
+    keys_file: Path | None = None
+    """A TOML or JSON file of named keys with roles (`robot`, `expert`, `admin`), each kept
+    as the SHA-256 of the key (`hula keys new` makes one); see Security."""
+    session_ttl_s: Annotated[float, Field(gt=0, le=31_536_000, allow_inf_nan=False)] = 3600.0
+    """Seconds after which a session with no step, report or end expires (answers 410); at
+    most 31536000 (a year)."""
+    max_body_bytes: Annotated[int, Field(ge=1, le=67_108_864)] = 1_048_576
+    """Largest request body in bytes (at most 67108864, 64 MiB); a larger one answers 413."""
+    max_batch: Annotated[int, Field(ge=1, le=65_536)] = 1024
+    """Most observations in one decide request (at most 65536). Parsing a batch holds the
+    worker's other requests: up to about 10 ms for 1024 window observations, 50 ms for 4096."""
+    db_busy_timeout_ms: Annotated[int, Field(ge=0, le=600_000)] = 5000
+    """Milliseconds a database write waits for another process's to finish (at most 600000)."""
+    db_min_free_bytes: Annotated[int, Field(ge=0, le=2**50)] = 32 * 1024 * 1024
+    """Free bytes kept on the database's disk (at most 2**50): with less, writes answer 503 and
+    `/readyz` is not ready (0: no limit)."""
+    db_check_every_s: Annotated[float, Field(gt=0, le=60, allow_inf_nan=False)] = 1.0
+    """Seconds between the background storage checks (file still there, free space, a write
+    probe), which `/readyz` reports."""
+    db_integrity_check_s: Annotated[float, Field(ge=0, le=86_400, allow_inf_nan=False)] = 60.0
+    """Seconds between `PRAGMA quick_check` runs of the database (reads all of it; 0: never;
+    at most 86400); a corrupted file answers 503 until restored."""
+    log_level: Literal["debug", "info", "warning", "error"] = "info"
+    """Least severe log level written (`debug`, `info`, `warning` or `error`); logs are JSON
+    lines on stderr."""
+    opentelemetry: bool = False
+    """FastAPI's native OpenTelemetry traces, metrics and logs through the globally configured
+    providers (`FASTAPI_OTEL_AUTO_CONFIGURE=true` and the `OTEL_*` variables configure them;
+    needs `pip install fastapi[opentelemetry]`); on, it looks up the providers on every
+    request."""
+    public_metrics: bool = False
+    """`/metrics` answers without a key even when there are keys (off: it needs a key, of any
+    role, like /v1; without keys it is open)."""
+    public_docs: bool = True
+    """`/docs` and `/openapi.json` answer without a key even when there are keys (off: they
+    need a key, which a browser opening `/docs` does not send)."""
+    max_open_sessions_per_key: Annotated[int, Field(ge=0, le=10_000_000)] = 1000
+    """Most open (active, unexpired) sessions one key may have; one more answers 429
+    `too_many_sessions` with `Retry-After` (0: no limit). See Limits."""
+    max_steps_per_session: Annotated[int, Field(ge=0, le=2**62)] = 1_000_000
+    """Most steps one session may take (a 50 Hz robot for 5.5 hours); one more answers 409
+    `session_full` (0: no limit)."""
+    rate_limit_per_s: Annotated[float, Field(ge=0, le=1_000_000, allow_inf_nan=False)] = 200.0
+    """Requests a second each key may send that create, step, report to or end sessions, and
+    decide requests; beyond it they answer 429 `rate_limited` with `Retry-After` (0: no
+    limit). Reads are not limited; see Limits."""
+    rate_limit_burst: Annotated[float, Field(ge=1, le=10_000_000, allow_inf_nan=False)] = 400.0
+    """Requests a key may send at once above its rate (the token bucket's size)."""
+    retention_days: Annotated[float, Field(ge=0, le=36_500, allow_inf_nan=False)] = 30.0
+    """Days an ended or expired session (with its steps) is kept after its last change before
+    it is deleted (0: kept forever)."""
+    purge_every_s: Annotated[float, Field(gt=0, le=86_400, allow_inf_nan=False)] = 3600.0
+    """Seconds between the background purges of sessions past `HULA_RETENTION_DAYS`."""
+    timeout_keep_alive_s: Annotated[int, Field(ge=1, le=3600)] = 5
+    """Seconds an idle keep-alive connection stays open after its last response."""
+    timeout_request_s: Annotated[float, Field(ge=0, le=3600, allow_inf_nan=False)] = 15.0
+    """Seconds a request may take to arrive whole (its line, headers and body), counted from
+    its first byte or from the connection's opening; slower connections are closed (0: no
+    limit). The time taken to answer is not counted."""
+    max_header_bytes: Annotated[int, Field(ge=1024, le=1_048_576)] = 65_536
+    """Largest request line and headers in bytes (with `HULA_HTTP=h11`; at most 1048576): a
+    larger request answers 400 and its connection is closed."""
+    http: Literal["h11", "httptools"] = "h11"
+    """uvicorn's HTTP parser: `h11` caps headers at `HULA_MAX_HEADER_BYTES`; `httptools` has
+    no cap but serves about 1.6 times the requests per second (only behind a proxy that caps
+    headers, such as nginx)."""
+    limit_concurrency: Annotated[int, Field(ge=0, le=1_000_000)] = 1024
+    """Most connections and requests each worker takes at once; more answer 503 (0: no
+    limit). Leave room for long-lived clients."""
+
+    @field_validator("api_keys", mode="before")
+    @classmethod
+    def _split_keys(cls, value: Any) -> Any:
+        if isinstance(value, str):
+            value = value.split(",")
+        if isinstance(value, list | tuple):
+            keys = [v.get_secret_value() if isinstance(v, SecretStr) else v for v in value]
+            return tuple(k.strip() for k in keys if isinstance(k, str) and k.strip())
+        return value
+
+    @property
+    def database_path(self) -> Path:
+        return self.data_dir / DATABASE_FILE
+
+    def exposure_error(self) -> str | None:
+        """Why serving with these settings is refused, or ``None``."""
+        if self.api_keys or self.keys_file is not None or is_loopback(self.host):
+            return None
+        return (
+            f"refusing to serve on {self.host}, which is not a loopback address, without API "
+            "keys: set HULA_KEYS_FILE or HULA_API_KEYS=key1,key2, or serve on 127.0.0.1"
+        )
+
+    def keyring(self) -> Keyring:
+        """The accepted keys (raises :class:`~hula_service.api.keys.KeysError`)."""
+        return Keyring.build(self.api_keys, self.keys_file)
+
+
+SHOWN_DEFAULTS = {"data_dir": "`$XDG_DATA_HOME/hula`, else `~/.local/share/hula`"}
+"""How the table shows the defaults that are computed when the settings are read."""
+
+
+def _shown_default(value: Any) -> str:
+    if value is None or value == ():
+        return "none"
+    if isinstance(value, bool):
+        return f"`{str(value).lower()}`"
+    if isinstance(value, float) and value.is_integer():
+        value = int(value)
+    return f"`{value}`"
+
+
+def settings_table() -> str:
+    """Every setting as a markdown table: variable, default, meaning (from the docstrings)."""
+    lines = ["| setting | default | meaning |", "|---|---|---|"]
+    for name, field in Settings.model_fields.items():
+        if field.description is None:
+            raise ValueError(f"setting {name} has no docstring to document it")
+        if name in SHOWN_DEFAULTS:
+            default = SHOWN_DEFAULTS[name]
+        elif field.default is PydanticUndefined:
+            raise ValueError(f"setting {name} has a computed default: add it to SHOWN_DEFAULTS")
+        else:
+            default = _shown_default(field.default)
+        meaning = " ".join(field.description.split()).replace("|", "\\|")
+        lines.append(f"| `{ENV_PREFIX}{name.upper()}` | {default} | {meaning} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m hula_service.api.settings",
+        description="Print the service's HULA_ settings.",
+    )
+    parser.add_argument(
+        "--markdown", action="store_true", help="as the markdown table in README.md (the default)"
+    )
+    parser.parse_args(argv)
+    sys.stdout.write(settings_table())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,338 @@
+"""The ``hula`` command: train, evaluate, inspect policies, and list worlds.
+
+Every bad argument ends with one ``hula: error: ...`` line on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from hula_envs.maps import BUILTIN_WORLDS
+from hula_envs.world import load_world
+from hula_service.cli.argtypes import finite_float, non_negative_int, positive_int
+
+EXIT_USAGE = 2
+
+
+class CLIError(Exception):
+    """A user error: printed as one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """Reports a bad argument in one line (argparse would also print the usage)."""
+
+    def error(self, message: str) -> Any:
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+RENAMED = {"--calls": "--top-states"}
+"""Deprecated option names and the names that replace them."""
+
+
+class _Deprecated(argparse.Action):
+    """An old option name: works as its replacement, with a warning on stderr."""
+
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: Any,
+        option_string: str | None = None,
+    ) -> None:
+        new = RENAMED.get(option_string or "", "another option")
+        print(
+            f"{parser.prog}: warning: {option_string} is deprecated and will be removed: "
+            f"use {new} (the same number of highest-variance states to call in)",
+            file=sys.stderr,
+        )
+        setattr(namespace, self.dest, values)
+
+
+# --- commands ------------------------------------------------------------------------------
+
+
+def cmd_worlds(args: argparse.Namespace) -> int:
+    for name, b in BUILTIN_WORLDS.items():
+        w = load_world(name)
+        print(
+            f"{name:<9} {w.rows}x{w.cols}  slip {w.slip:<4g} starts {len(w.start_states):>3}  "
+            f"observation {w.observation:<8}  {b.description}"
+        )
+        if args.maps:
+            print(w.draw())
+    return 0
+
+
+def _check_out(out: str, *, force: bool) -> None:
+    """Refuse, before any training, to overwrite a policy (unless ``--force``) or a file."""
+    from hula_service.policies.policy import POLICY_FILE, WEIGHTS_FILE
+
+    path = Path(out)
+    if path.exists() and not path.is_dir():
+        raise CLIError(f"--out {out} is a file; the artifact is a directory")
+    if not force and any((path / name).exists() for name in (POLICY_FILE, WEIGHTS_FILE)):
+        raise CLIError(
+            f"--out {out} already holds a policy: pass --force to overwrite it, or choose "
+            "another directory"
+        )
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    world = load_world(args.world)
+    _check_out(args.out, force=args.force)
+    overrides: dict[str, Any] = {"world": args.world, "algo": args.algo, "seed": args.seed}
+    if world.observation == "window":
+        return _train_dqn(args, overrides)
+    from hula_service.learn.tabular import TabularConfig, train
+
+    if args.episodes is not None:
+        overrides["episodes"] = args.episodes
+    if args.call_cost is not None:
+        if args.algo != "penalty":
+            raise CLIError("--call-cost applies to --algo penalty only")
+        overrides["call_cost"] = args.call_cost
+    if args.algo == "penalty":
+        overrides.update(eps_start=0.6, eps_end=0.07)  # the authors' penalty schedule
+    if args.variance is not None:
+        overrides["variance"] = args.variance
+    policy = train(TabularConfig(**overrides), progress=not args.quiet)
+    return _saved(policy, args.out)
+
+
+def _train_dqn(args: argparse.Namespace, overrides: dict[str, Any]) -> int:
+    from hula_service.learn.dqn import DQNConfig, train
+
+    if args.variance is not None:
+        raise CLIError("--variance applies to tabular worlds; DQN learns the second moment")
+    if args.episodes is not None:
+        overrides["episodes"] = args.episodes
+    if args.call_cost is not None:
+        if args.algo != "penalty":
+            raise CLIError("--call-cost applies to --algo penalty only")
+        overrides["call_cost"] = args.call_cost
+    policy = train(DQNConfig(**overrides), progress=not args.quiet)
+    return _saved(policy, args.out)
+
+
+def _saved(policy: Any, path: str) -> int:
+    out = policy.save(path)
+    s = policy.stats
+    print(
+        f"trained {policy.algo} on {policy.world.name}: {s['episodes']} episodes, "
+        f"{s['env_steps']} steps in {s['wall_time_s']:.1f} s, "
+        f"{s['expert_calls']} expert calls in training -> {out}"
+    )
+    return 0
+
+
+def _load(path: str) -> Any:
+    from hula_service.policies.artifact import load_policy
+
+    return load_policy(path)
+
+
+def _fmt(entry: Any) -> str:
+    if isinstance(entry, dict):
+        return f"{entry['mean']:.3f} [{entry['low']:.3f}, {entry['high']:.3f}]"
+    return f"{entry:.3f}"
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from hula_service.evaluate.analysis import agreement, default_horizon, evaluate_rule
+    from hula_service.evaluate.deployment import policy_rule
+
+    policy = _load(args.policy)
+    rule = policy_rule(policy, threshold=args.threshold, calls=args.top_states)
+    horizon = args.horizon or default_horizon(policy.world)
+    result: dict[str, Any] = {
+        "policy": args.policy,
+        "world": policy.world.name,
+        "algorithm": policy.algo,
+        "rule": rule.name,
+        "budget": args.budget,
+        "horizon": horizon,
+        **evaluate_rule(
+            policy.world,
+            rule,
+            budget=args.budget,
+            horizon=horizon,
+            episodes=None if args.exact or args.episodes is None else args.episodes,
+            seed=args.seed,
+        ),
+    }
+    if policy.algo == "hula":
+        result["agreement"] = agreement(policy)
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    budget = "unlimited" if args.budget is None else str(args.budget)
+    print(
+        f"{policy.algo} on {policy.world.name}: rule {rule.name}, budget {budget}, "
+        f"horizon {horizon}, {result['method'].replace('_', ' ')}"
+    )
+    print(f"  mean return        {_fmt(result['mean_return'])}")
+    print(f"  calls per episode  {_fmt(result['mean_calls'])}")
+    print(f"  success rate       {_fmt(result['success_rate'])}")
+    if "agreement" in result:
+        a = result["agreement"]
+        for key in ("top5", "top10"):
+            if key in a:
+                tie = (
+                    "" if a[key]["tied_true"] <= 1 else f" ({a[key]['tied_true']} tied at the cut)"
+                )
+                print(f"  {key:<18} {a[key]['overlap']:.2f}{tie}")
+        print(f"  spearman           {a['spearman']:.3f}")
+    return 0
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    from hula_service.evaluate.analysis import true_variance, variance_map
+
+    policy = _load(args.policy)
+    _, _, est = policy.per_state()
+    true = true_variance(policy)
+    left = variance_map(policy.world, est).splitlines()
+    right = variance_map(policy.world, true).splitlines()
+    width = max(len(line) for line in left)
+    truth = "exact" if policy.world.observation == "position" else "pooled by window"
+    print(f"{'learned variance':<{width}}   true variance of its greedy policy ({truth})")
+    for a, b in zip(left, right, strict=True):
+        print(f"{a:<{width}}   {b}")
+    print(
+        f"0-9: tenths of each map's maximum (learned {est.max():.0f}, true {true.max():.0f}); "
+        "# obstacle, T trap, G goal"
+    )
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """A short look at the environments: one episode of the robot/expert AEC world."""
+    import numpy as np
+
+    from hula_envs import hitl_gridworld_v0
+
+    world = load_world(args.world)
+    env = hitl_gridworld_v0.env(world=world, budget=args.budget, render_mode="ansi")
+    env.reset(seed=args.seed)
+    rng = np.random.default_rng(args.seed)
+    total = 0.0
+    for agent in env.agent_iter(max_iter=2 * 60):
+        obs, reward, term, trunc, info = env.last()
+        if agent == "robot":
+            total += reward
+        if term or trunc:
+            env.step(None)
+            continue
+        if agent == "expert":
+            action = int(info["suggested_action"])
+        else:
+            mask = obs["action_mask"]
+            action = 4 if mask[4] and rng.random() < 0.3 else int(rng.integers(0, 4))
+        env.step(action)
+    print(env.unwrapped.render())
+    print(f"robot's return {total:g} with {env.unwrapped.calls} expert calls")
+    env.close()
+    return 0
+
+
+# --- parser --------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="hula", description="HULA: learn when to ask for help.")
+    sub = parser.add_subparsers(
+        dest="command", required=True, metavar="COMMAND", parser_class=_Parser
+    )
+
+    p = sub.add_parser("worlds", help="list the built-in worlds")
+    p.add_argument("--maps", action="store_true", help="draw each map")
+    p.set_defaults(func=cmd_worlds)
+
+    p = sub.add_parser("train", help="train a policy and write its artifact directory")
+    p.add_argument("--world", required=True, help="trap, shortcut, partial, or a map file")
+    p.add_argument("--algo", choices=["hula", "penalty"], default="hula")
+    p.add_argument("--variance", choices=["moment", "direct"], help="how HULA learns the variance")
+    p.add_argument("--call-cost", type=finite_float, help="penalty per expert call in training")
+    p.add_argument("--episodes", type=positive_int, help="training episodes")
+    p.add_argument("--seed", type=non_negative_int, default=0)
+    p.add_argument("--out", required=True, help="artifact directory to write")
+    p.add_argument("--force", action="store_true", help="overwrite a policy already in --out")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("evaluate", help="deployment return, calls and success of a policy")
+    p.add_argument("policy", help="artifact directory")
+    rule = p.add_mutually_exclusive_group()
+    rule.add_argument(
+        "--top-states",
+        type=non_negative_int,
+        metavar="N",
+        help="call the expert in the N states of highest estimated variance",
+    )
+    rule.add_argument(
+        "--calls",
+        dest="top_states",
+        type=non_negative_int,
+        metavar="N",
+        action=_Deprecated,
+        help=argparse.SUPPRESS,  # the old name of --top-states, which read like a call count
+    )
+    rule.add_argument(
+        "--threshold",
+        type=finite_float,
+        metavar="EPS",
+        help="call the expert where the estimated variance >= EPS",
+    )
+    p.add_argument(
+        "--budget", type=non_negative_int, help="expert calls per episode (default: unlimited)"
+    )
+    how = p.add_mutually_exclusive_group()
+    how.add_argument("--exact", action="store_true", help="exact dynamic programming (default)")
+    how.add_argument(
+        "--episodes", type=positive_int, metavar="K", help="Monte Carlo with K episodes"
+    )
+    p.add_argument("--horizon", type=positive_int, help="steps per episode (default: the world's)")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="Monte Carlo seed")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("show", help="draw the learned variance map next to the exact one")
+    p.add_argument("policy", help="artifact directory")
+    p.set_defaults(func=cmd_show)
+
+    p = sub.add_parser("demo", help="one episode of the robot/expert environment, drawn as text")
+    p.add_argument("--world", default="trap")
+    p.add_argument("--budget", type=non_negative_int, default=3)
+    p.add_argument("--seed", type=non_negative_int, default=0)
+    p.set_defaults(func=cmd_demo)
+
+    from hula_service.cli.reproduce import add_parser as add_reproduce_parser
+    from hula_service.cli.serve import add_keys_parser, add_serve_parser, add_sessions_parser
+
+    add_reproduce_parser(sub)
+    add_serve_parser(sub)
+    add_keys_parser(sub)
+    add_sessions_parser(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except (CLIError, ValueError, OSError) as exc:
+        print(f"hula: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("hula: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,294 @@
+"""``hula serve``: run the service with uvicorn (``--workers N`` for several processes),
+``hula keys new``: a fresh API key and its keys-file entry, and ``hula sessions purge``: delete
+the ended and expired sessions past the retention.
+
+Wire them into ``hula_service.cli.build_parser`` with ``add_serve_parser(sub)``,
+``add_keys_parser(sub)`` and ``add_sessions_parser(sub)``. Options override the ``HULA_``
+environment variables; the workers read their settings from those variables.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sqlite3
+import tempfile
+from typing import TYPE_CHECKING, Any
+
+from hula_service.cli.argtypes import whole
+
+if TYPE_CHECKING:
+    from hula_service.api.settings import Settings
+
+APP_FACTORY = "hula_service.api.app:app_from_env"
+
+
+class ServeError(ValueError):
+    """A setting or start-up problem, reported as one line with exit status 2."""
+
+
+def add_serve_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``serve`` command to an ``add_subparsers()`` object."""
+    p: argparse.ArgumentParser = subparsers.add_parser(
+        "serve",
+        help="run the HULA web service",
+        description="Serve policies over HTTP. Unset options come from HULA_* environment "
+        "variables (HULA_API_KEYS, HULA_DATA_DIR, HULA_SESSION_TTL_S, ...), then defaults.",
+    )
+    p.add_argument("--host", help="address to listen on (default 127.0.0.1)")
+    p.add_argument("--port", type=whole(0), metavar="N", help="port (default 8000)")
+    p.add_argument("--policies", metavar="DIR", help="policy artifacts to serve (default: bundled)")
+    p.add_argument("--workers", type=whole(1), metavar="N", help="worker processes (default 1)")
+    p.add_argument(
+        "--data-dir",
+        metavar="DIR",
+        help="where the session database lives (default $XDG_DATA_HOME/hula, else "
+        "~/.local/share/hula)",
+    )
+    p.add_argument("--log-level", choices=["debug", "info", "warning", "error"])
+    p.set_defaults(func=cmd_serve)
+    return p
+
+
+def _settings(args: argparse.Namespace) -> Settings:
+    from pydantic import ValidationError
+
+    from hula_service.api.settings import Settings
+
+    given = {
+        "host": args.host,
+        "port": args.port,
+        "policies_dir": args.policies,
+        "workers": args.workers,
+        "data_dir": args.data_dir,
+        "log_level": args.log_level,
+    }
+    try:
+        return Settings(**{k: v for k, v in given.items() if v is not None})
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        name = ".".join(map(str, first["loc"]))
+        raise ServeError(f"setting {name} (HULA_{name.upper()}): {first['msg']}") from None
+
+
+def _export(settings: Settings) -> None:
+    """Hand the resolved settings to the worker processes through the environment."""
+    os.environ["HULA_HOST"] = settings.host
+    os.environ["HULA_PORT"] = str(settings.port)
+    os.environ["HULA_WORKERS"] = str(settings.workers)
+    os.environ["HULA_DATA_DIR"] = str(settings.data_dir.resolve())
+    os.environ["HULA_LOG_LEVEL"] = settings.log_level
+    if settings.keys_file is not None:
+        os.environ["HULA_KEYS_FILE"] = str(settings.keys_file.resolve())
+    if settings.policies_dir is not None:
+        os.environ["HULA_POLICIES_DIR"] = str(settings.policies_dir.resolve())
+
+
+def check(settings: Settings) -> None:
+    """Refuse what would fail in every worker: exposure without keys, a bad keys file, bad
+    policies, no database."""
+    refusal = settings.exposure_error()
+    if refusal is not None:
+        raise ServeError(refusal)
+    from hula_service.api.db import SessionStore
+    from hula_service.api.keys import KeysError
+    from hula_service.api.registry import load_registry
+    from hula_service.policies.policy import PolicyError
+
+    try:
+        settings.keyring()
+    except KeysError as exc:
+        raise ServeError(str(exc)) from None
+
+    try:
+        load_registry(settings.policies_dir)
+    except PolicyError as exc:
+        raise ServeError(f"cannot serve the policies: {exc}") from None
+    store = SessionStore(settings.database_path, busy_timeout_ms=settings.db_busy_timeout_ms)
+    try:
+        store.initialize()
+    except (OSError, sqlite3.Error) as exc:
+        raise ServeError(
+            f"cannot open the session database {settings.database_path}: {exc}"
+        ) from None
+    finally:
+        store.close()
+
+
+def bind_address(host: str) -> str:
+    """The address uvicorn binds: an IPv6 one without the brackets of a URL (``[::1]``)."""
+    if host.startswith("[") and host.endswith("]"):
+        return host[1:-1]
+    return host
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from hula_service.api.deadlines import PROTOCOLS
+    from hula_service.api.logs import logging_config
+    from hula_service.api.metrics import MULTIPROC_ENV
+
+    settings = _settings(args)
+    check(settings)
+    _export(settings)
+    metrics_dir = None
+    if settings.workers > 1 and not os.environ.get(MULTIPROC_ENV):
+        metrics_dir = tempfile.mkdtemp(prefix="hula-metrics-")
+        os.environ[MULTIPROC_ENV] = metrics_dir
+    try:
+        uvicorn.run(
+            APP_FACTORY,
+            factory=True,
+            host=bind_address(settings.host),
+            port=settings.port,
+            workers=settings.workers,
+            log_config=logging_config(settings.log_level),
+            access_log=False,
+            timeout_graceful_shutdown=5,
+            # h11 by default: only h11 caps the request line and headers (httptools reads a
+            # 50 MB header whole).
+            # uvicorn's own protocol, with a deadline for each request to arrive whole
+            http=PROTOCOLS[settings.http],
+            h11_max_incomplete_event_size=settings.max_header_bytes,
+            proxy_headers=False,  # app_from_env applies them, inside the deadline middleware
+            timeout_keep_alive=settings.timeout_keep_alive_s,
+            limit_concurrency=settings.limit_concurrency or None,
+        )
+    finally:
+        if metrics_dir is not None:
+            shutil.rmtree(metrics_dir, ignore_errors=True)
+    return 0
+
+
+def add_keys_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``keys`` command (``keys new``) to an ``add_subparsers()`` object."""
+    p: argparse.ArgumentParser = subparsers.add_parser(
+        "keys",
+        help="make API keys for the service",
+        description="Make API keys. The service keeps only each key's SHA-256, in the keys "
+        "file named by HULA_KEYS_FILE.",
+    )
+    sub = p.add_subparsers(dest="keys_command", required=True)
+    new = sub.add_parser(
+        "new",
+        help="print a fresh random key and its keys-file entry",
+        description="Print a fresh random key (give it to the robot or person; it is not "
+        "stored anywhere) and the TOML entry to add to the keys file.",
+    )
+    new.add_argument("--name", required=True, help="the key's name, in logs and metrics")
+    new.add_argument(
+        "--role",
+        required=True,
+        choices=["robot", "expert", "admin"],
+        help="robot: its own sessions; expert: answers help requests of every session; "
+        "admin: everything",
+    )
+    new.add_argument(
+        "--json", action="store_true", help="print the key and entry as one JSON object"
+    )
+    new.set_defaults(func=cmd_keys_new)
+    return p
+
+
+def cmd_keys_new(args: argparse.Namespace) -> int:
+    import hashlib
+    import json
+    import sys
+
+    from hula_service.api.keys import check_name, check_role, entry_toml, new_token
+
+    name, role = check_name(args.name), check_role(args.role)
+    token = new_token()
+    if args.json:
+        entry = {"name": name, "role": role, "sha256": hashlib.sha256(token.encode()).hexdigest()}
+        sys.stdout.write(json.dumps({"key": token, "entry": entry}) + "\n")
+        return 0
+    sys.stdout.write(
+        f"key: {token}\n"
+        "(shown once: give it to whoever uses it; the service keeps only its SHA-256)\n\n"
+        "add to the keys file (HULA_KEYS_FILE, TOML):\n\n"
+        f"{entry_toml(name, role, token)}"
+    )
+    return 0
+
+
+def add_sessions_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``sessions`` command (``sessions purge``) to an ``add_subparsers()`` object."""
+    p: argparse.ArgumentParser = subparsers.add_parser(
+        "sessions",
+        help="manage the session database",
+        description="Manage the session database of the service (it may be running).",
+    )
+    sub = p.add_subparsers(dest="sessions_command", required=True)
+    purge = sub.add_parser(
+        "purge",
+        help="delete ended and expired sessions older than the retention",
+        description="Delete the ended and expired sessions (with their steps) last changed "
+        "more than N days ago, in small transactions, and print how many were deleted. Safe "
+        "while the service runs.",
+    )
+    purge.add_argument(
+        "--older-than-days",
+        type=_days,
+        metavar="N",
+        help="days kept (default HULA_RETENTION_DAYS, 30); 0 deletes every ended or expired "
+        "session",
+    )
+    purge.add_argument(
+        "--data-dir",
+        metavar="DIR",
+        help="where the session database lives (default HULA_DATA_DIR, else $XDG_DATA_HOME/hula)",
+    )
+    purge.set_defaults(func=cmd_sessions_purge)
+    return p
+
+
+def _days(text: str) -> float:
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of days: {text!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"days must be 0 or more, got {text!r}")
+    return value
+
+
+def cmd_sessions_purge(args: argparse.Namespace) -> int:
+    import sys
+
+    from pydantic import ValidationError
+
+    from hula_service.api.db import SessionStore
+    from hula_service.api.errors import Unavailable
+    from hula_service.api.retention import purge
+    from hula_service.api.settings import Settings
+
+    try:
+        settings = Settings(**({"data_dir": args.data_dir} if args.data_dir else {}))
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        name = ".".join(map(str, first["loc"]))
+        raise ServeError(f"setting {name} (HULA_{name.upper()}): {first['msg']}") from None
+    days = settings.retention_days if args.older_than_days is None else args.older_than_days
+    path = settings.database_path
+    if not path.exists():
+        raise ServeError(f"no session database at {path}")
+    store = SessionStore(path, busy_timeout_ms=settings.db_busy_timeout_ms)
+    try:
+        store.initialize()
+        deleted = purge(store, older_than_days=days)
+    except (OSError, sqlite3.Error) as exc:
+        raise ServeError(f"cannot purge the session database {path}: {exc}") from None
+    except Unavailable as exc:
+        raise ServeError(f"cannot purge the session database {path}: {exc.detail}") from None
+    finally:
+        store.close()
+    sys.stdout.write(
+        f"deleted {deleted} ended or expired sessions last changed over {days:g} days ago "
+        f"from {path}\n"
+    )
+    return 0

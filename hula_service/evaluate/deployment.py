@@ -1,0 +1,72 @@
+"""Deployment rules: in each state, the agent's own move and whether it calls the expert.
+
+A rule is what both the exact analysis and Monte Carlo evaluate, so every way of calling the
+expert (HULA's variance threshold or top-N states, the penalty agent's call action, heuristics)
+is compared on the same footing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hula_service.evaluate.agreement import top_n
+from hula_service.policies.policy import CALL_ACTION, Policy
+
+
+@dataclass(frozen=True)
+class Rule:
+    """``moves[s]``: the agent's own move (0-3); ``ask[s]``: probability of calling the expert."""
+
+    name: str
+    moves: NDArray[np.int64]
+    ask: NDArray[np.float64]
+
+    def called_states(self) -> NDArray[np.int64]:
+        return np.flatnonzero(self.ask > 0)
+
+
+def hula_rule(policy: Policy, *, threshold: float | None = None, calls: int | None = None) -> Rule:
+    """Call where the estimated variance is ``>= threshold``, or in the ``calls`` highest states.
+
+    With neither given, the agent never calls.
+    """
+    if threshold is not None and calls is not None:
+        raise ValueError("give a variance threshold or a number of states to call in, not both")
+    _, move, var = policy.per_state()
+    free = policy.world.free_states
+    ask = np.zeros(policy.world.n_states)
+    if threshold is not None:
+        if not np.isfinite(threshold):
+            raise ValueError("threshold must be a finite number")
+        ask[free] = (var[free] >= threshold).astype(np.float64)
+        name = f"threshold {threshold:g}"
+    elif calls is not None:
+        if not isinstance(calls, int) or calls < 0:
+            raise ValueError(f"the number of states to call in must be >= 0, got {calls!r}")
+        ask[top_n(var, free, min(calls, len(free)))] = 1.0
+        name = f"top {calls}"
+    else:
+        name = "no expert"
+    return Rule(name=name, moves=move, ask=ask)
+
+
+def penalty_rule(policy: Policy) -> Rule:
+    """The penalty agent calls where its greedy action is the call action."""
+    greedy, move, _ = policy.per_state()
+    return Rule(name="penalty", moves=move, ask=(greedy == CALL_ACTION).astype(np.float64))
+
+
+def policy_rule(
+    policy: Policy, *, threshold: float | None = None, calls: int | None = None
+) -> Rule:
+    """The natural rule of a policy: its own call action for the penalty baseline, else HULA's."""
+    if policy.algo == "penalty":
+        if threshold is not None or calls is not None:
+            raise ValueError(
+                "a penalty policy decides its own calls: --threshold/--top-states apply to HULA"
+            )
+        return penalty_rule(policy)
+    return hula_rule(policy, threshold=threshold, calls=calls)

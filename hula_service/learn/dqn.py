@@ -1,0 +1,329 @@
+"""DQN HULA and the DQN penalty baseline, for worlds seen through a window. Read top to bottom.
+
+Two networks (or one trunk with two heads) estimate Q and the second moment M of the return, in
+units of a fixed ``return_scale`` so that M (of the order of the squared return, tens of
+thousands here) trains as stably as Q. Targets are lambda-returns computed when an episode ends,
+with the target networks and ``a' = argmax Q(s', .)``:
+
+    B_{t+1} = (1 - lam) Q'(s_{t+1}, a') + lam G_{t+1}         G_t = r_t + gamma B_{t+1}
+    C_{t+1} = (1 - lam) M'(s_{t+1}, a') + lam H_{t+1}         H_t = r_t^2 + 2 gamma r_t B_{t+1}
+                                                                    + gamma^2 C_{t+1}
+
+``lam = 0`` is the one-step corrected update of the tabular learner; ``lam = 1`` is Monte Carlo
+(``H_t = G_t^2``). Under aliasing one-step targets bootstrap through pooled windows and converge
+to something other than the pooled variance of the return, which multi-step targets estimate.
+Nothing bootstraps past a terminal step.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from gymnasium.vector import AutoresetMode
+from torch import nn
+
+from hula_envs.vector import ExpertCallVectorEnv, GridWorldVectorEnv
+from hula_envs.world import World, load_world
+from hula_service.learn.network import Network, policy_from_network
+from hula_service.policies.mlp import DQNPolicy
+from hula_service.progress import progress_bar
+
+
+@dataclass(frozen=True)
+class DQNConfig:
+    """Settings of a DQN run; the defaults train the partial world in about two minutes."""
+
+    world: str = "partial"
+    """A built-in world name, a map file's path, or map text; seen through a window."""
+    window: int = 5
+    """Side of the square window the agent sees."""
+    slip: float | None = None
+    """Overrides the world's slip probability (the partial world has none)."""
+    algo: Literal["hula", "penalty"] = "hula"
+    """``hula``: 4 actions, no expert. ``penalty``: a fifth action calls the expert at a cost."""
+    hidden: tuple[int, ...] = (64, 64)
+    """Hidden layer widths of each network."""
+    shared_trunk: bool = False
+    """One trunk with a Q head and an M head instead of two separate networks."""
+    lam: float = 0.8
+    """Lambda of the multi-step targets: 0 is one-step TD, 1 is Monte Carlo."""
+    gamma: float = 0.9
+    """Discount factor."""
+    lr: float = 1e-3
+    """Adam step size."""
+    batch_size: int = 128
+    """Transitions per gradient update."""
+    buffer_size: int = 5_000
+    """Replay buffer capacity, in transitions."""
+    learning_starts: int = 1_000
+    """Transitions collected before the first update."""
+    updates_per_step: int = 2
+    """Gradient updates after each vector step (of ``num_envs`` transitions)."""
+    target_sync: int = 250
+    """Gradient updates between target network syncs."""
+    episodes: int = 6_000
+    """Training stops once this many episodes have ended, over all copies."""
+    num_envs: int = 8
+    """Copies of the world stepped at once."""
+    max_episode_steps: int = 25
+    """Episode limit in training; the default matches the authors' evaluation limit."""
+    bootstrap_truncated: bool = False
+    """Bootstrap at the episode limit. Off, targets are the truncated returns-to-go that the
+    ground truth pools (a bootstrap there would read the aliased, pooled values)."""
+    eps_start: float = 0.7
+    """Exploration rate at the first episode."""
+    eps_end: float = 0.05
+    """Floor of eps = max(eps_start * exp(-k * episode), eps_end)."""
+    eps_decay_fraction: float = 0.6
+    """Share of ``episodes`` after which epsilon reaches ``eps_end``."""
+    return_scale: float = 100.0
+    """Q is learned in units of this return and M in its square."""
+    call_cost: float = 1.0
+    """Penalty baseline only: subtracted from the reward of each expert call at training."""
+    seed: int = 0
+    """Seeds the world, the exploration, the initial weights and the minibatches."""
+
+    def __post_init__(self) -> None:
+        if self.algo not in ("hula", "penalty"):
+            raise ValueError(f"algo must be 'hula' or 'penalty', got {self.algo!r}")
+        if not 0.0 <= self.lam <= 1.0:
+            raise ValueError(f"lam must be in [0, 1], got {self.lam!r}")
+        if not 0.0 <= self.gamma < 1.0:
+            raise ValueError(f"gamma must be in [0, 1), got {self.gamma!r}")
+        positive = (
+            "batch_size",
+            "buffer_size",
+            "updates_per_step",
+            "target_sync",
+            "episodes",
+            "num_envs",
+            "max_episode_steps",
+        )
+        for name in positive:
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if not self.hidden or any(not isinstance(h, int) or h < 1 for h in self.hidden):
+            raise ValueError(f"hidden must be positive layer widths, got {self.hidden!r}")
+        if self.lr <= 0 or self.return_scale <= 0:
+            raise ValueError("lr and return_scale must be positive")
+        if not 0.0 < self.eps_end <= self.eps_start <= 1.0:
+            raise ValueError("epsilon must satisfy 0 < eps_end <= eps_start <= 1")
+        if not 0.0 < self.eps_decay_fraction <= 1.0:
+            raise ValueError("eps_decay_fraction must be in (0, 1]")
+        if not math.isfinite(self.call_cost):
+            raise ValueError("call_cost must be a finite number")
+        if not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+
+    def epsilon(self, episode: int) -> float:
+        decay = max(1.0, self.eps_decay_fraction * self.episodes)
+        k = math.log(self.eps_start / self.eps_end) / decay
+        return max(self.eps_start * math.exp(-k * episode), self.eps_end)
+
+
+class ReplayBuffer:
+    """A ring of (observation, action, Q target, M target), sampled with a torch.Generator."""
+
+    def __init__(self, capacity: int, obs_size: int) -> None:
+        self.obs = torch.zeros((capacity, obs_size))
+        self.action = torch.zeros(capacity, dtype=torch.int64)
+        self.q_target = torch.zeros(capacity)
+        self.m_target = torch.zeros(capacity)
+        self.capacity, self.size, self.pos = capacity, 0, 0
+
+    def add(
+        self, obs: torch.Tensor, action: torch.Tensor, q_t: torch.Tensor, m_t: torch.Tensor
+    ) -> None:
+        for i in range(0, len(obs), self.capacity):  # an episode longer than the buffer wraps
+            o, a, q, m = (
+                obs[i : i + self.capacity],
+                action[i : i + self.capacity],
+                q_t[i : i + self.capacity],
+                m_t[i : i + self.capacity],
+            )
+            idx = (self.pos + torch.arange(len(o))) % self.capacity
+            self.obs[idx], self.action[idx], self.q_target[idx], self.m_target[idx] = o, a, q, m
+            self.pos = int((self.pos + len(o)) % self.capacity)
+            self.size = min(self.capacity, self.size + len(o))
+
+    def sample(self, batch: int, gen: torch.Generator) -> tuple[torch.Tensor, ...]:
+        idx = torch.randint(0, self.size, (batch,), generator=gen)
+        return self.obs[idx], self.action[idx], self.q_target[idx], self.m_target[idx]
+
+
+def lambda_targets(
+    rewards: torch.Tensor,
+    q_next: torch.Tensor,
+    m_next: torch.Tensor,
+    terminal: bool,
+    gamma: float,
+    lam: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Q and M lambda-returns of one episode (scaled units), from its last step backwards.
+
+    ``q_next[t]``/``m_next[t]`` are the target networks' values at ``(s_{t+1}, a')``; the last
+    step bootstraps from them unless the episode ended in a terminal state.
+    """
+    rs, qs, ms = rewards.tolist(), q_next.tolist(), m_next.tolist()
+    n = len(rs)
+    q_t, m_t = [0.0] * n, [0.0] * n
+    g_after = h_after = 0.0  # lambda-returns from s_{t+1}; unused after a terminal step
+    for t in range(n - 1, -1, -1):
+        r = rs[t]
+        if t == n - 1:
+            b, c = (0.0, 0.0) if terminal else (qs[t], ms[t])
+        else:
+            b = (1 - lam) * qs[t] + lam * g_after
+            c = (1 - lam) * ms[t] + lam * h_after
+        g_after = r + gamma * b
+        h_after = r * r + 2 * gamma * r * b + gamma * gamma * c
+        q_t[t], m_t[t] = g_after, h_after
+    return torch.tensor(q_t), torch.tensor(m_t)
+
+
+def make_world(config: DQNConfig) -> World:
+    overrides: dict[str, Any] = {"observation": "window", "window": config.window}
+    if config.slip is not None:
+        overrides["slip"] = config.slip
+    return load_world(config.world, **overrides)
+
+
+def train(config: DQNConfig, *, progress: bool = True) -> DQNPolicy:
+    """Train DQN HULA (or the DQN penalty baseline) and return its policy."""
+    world = make_world(config)
+    n_actions = 5 if config.algo == "penalty" else 4
+    env: GridWorldVectorEnv | ExpertCallVectorEnv
+    # Same-step autoreset: an ended episode's last observation comes in infos["final_obs"].
+    kwargs: dict[str, Any] = {
+        "world": world,
+        "max_episode_steps": config.max_episode_steps,
+        "autoreset_mode": AutoresetMode.SAME_STEP,
+    }
+    if config.algo == "penalty":
+        env = ExpertCallVectorEnv(config.num_envs, call_cost=config.call_cost, **kwargs)
+    else:
+        env = GridWorldVectorEnv(config.num_envs, **kwargs)
+    obs_size = int(np.prod(world.observation_shape))
+    rng = np.random.default_rng(np.random.SeedSequence([config.seed, 2]))
+    gen = torch.Generator().manual_seed(config.seed)
+    net = Network(
+        obs_size, config.hidden, n_actions, shared_trunk=config.shared_trunk, generator=gen
+    )
+    target = Network(
+        obs_size, config.hidden, n_actions, shared_trunk=config.shared_trunk, generator=gen
+    )
+    target.load_state_dict(net.state_dict())
+    optim = torch.optim.Adam(net.parameters(), lr=config.lr, foreach=True)
+    buffer = ReplayBuffer(config.buffer_size, obs_size)
+    scale = config.return_scale
+    g, lam = config.gamma, config.lam
+
+    # Per-copy episode in progress: observations, actions, scaled rewards, next observations.
+    paths: list[list[list[Any]]] = [[[], [], [], []] for _ in range(config.num_envs)]
+    obs, _ = env.reset(seed=config.seed)
+    episodes = steps = updates = 0
+    loss_q = loss_m = float("nan")
+    recent: list[float] = []
+    losses: list[float] = []
+    returns = np.zeros(config.num_envs)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # tiny networks: threads cost more than they give
+    start = time.perf_counter()
+    try:
+        with progress_bar(
+            total=config.episodes, desc=f"dqn {config.algo} {world.name}", enabled=progress
+        ) as bar:
+            while episodes < config.episodes:
+                flat = torch.from_numpy(obs.reshape(config.num_envs, -1).astype(np.float32))
+                with torch.no_grad():
+                    actions = net.q(flat).argmax(dim=1).numpy()
+                explore = np.flatnonzero(rng.random(config.num_envs) < config.epsilon(episodes))
+                actions[explore] = rng.integers(0, n_actions, size=len(explore))
+                nxt, reward, terminated, truncated, infos = env.step(actions)
+                ended = terminated | truncated
+                final = nxt
+                if "final_obs" in infos:  # the ended copies' last observations, before reset
+                    final = nxt.copy()
+                    final[ended] = np.stack(infos["final_obs"][ended])
+                returns += reward
+                for i in range(config.num_envs):
+                    path = paths[i]
+                    path[0].append(flat[i])
+                    path[1].append(int(actions[i]))
+                    path[2].append(float(reward[i]) / scale)
+                    path[3].append(final[i].reshape(-1))
+                    if ended[i]:
+                        stop = bool(terminated[i]) or not config.bootstrap_truncated
+                        _store_episode(buffer, target, path, stop, g, lam)
+                        paths[i] = [[], [], [], []]
+                        recent.append(float(returns[i]))
+                        returns[i] = 0.0
+                        episodes += 1
+                        bar.update(1 if bar.n < config.episodes else 0)
+                obs = nxt
+                steps += config.num_envs
+                warm = buffer.size >= min(config.learning_starts, config.buffer_size)
+                for _ in range(config.updates_per_step if warm else 0):
+                    o, a, q_t, m_t = buffer.sample(config.batch_size, gen)
+                    q_pred, m_pred = net(o)
+                    lq = nn.functional.mse_loss(q_pred.gather(1, a[:, None]).squeeze(1), q_t)
+                    lm = nn.functional.mse_loss(m_pred.gather(1, a[:, None]).squeeze(1), m_t)
+                    optim.zero_grad()
+                    (lq + lm).backward()  # type: ignore[no-untyped-call]
+                    optim.step()
+                    loss_q, loss_m = lq.item(), lm.item()
+                    losses.append(loss_q + loss_m)
+                    updates += 1
+                    if updates % config.target_sync == 0:
+                        target.load_state_dict(net.state_dict())
+                if recent and bar.n % 50 == 0:
+                    bar.set_postfix(
+                        ret=f"{np.mean(recent[-100:]):.1f}", loss=f"{loss_q + loss_m:.4f}"
+                    )
+    finally:
+        torch.set_num_threads(threads)
+    wall = time.perf_counter() - start
+    stats = {
+        "env_steps": steps,
+        "episodes": episodes,
+        "gradient_updates": updates,
+        "wall_time_s": round(wall, 3),
+        "expert_calls": int(getattr(env, "total_calls", 0)),
+        "final_loss_q": loss_q,
+        "final_loss_m": loss_m,
+        "loss_first_100": float(np.mean(losses[:100])) if losses else float("nan"),
+        "loss_last_100": float(np.mean(losses[-100:])) if losses else float("nan"),
+        "mean_return_last_100": float(np.mean(recent[-100:])) if recent else float("nan"),
+    }
+    settings = asdict(config)
+    settings["hidden"] = list(config.hidden)
+    return policy_from_network(
+        net, world=world, algo=config.algo, settings=settings, stats=stats, return_scale=scale
+    )
+
+
+def _store_episode(
+    buffer: ReplayBuffer,
+    target: Network,
+    path: list[list[Any]],
+    stop: bool,
+    gamma: float,
+    lam: float,
+) -> None:
+    """Turn a finished episode into lambda-return targets; ``stop``: no bootstrap at its end."""
+    obs = torch.stack(path[0])
+    actions = torch.tensor(path[1], dtype=torch.int64)
+    rewards = torch.tensor(path[2])
+    with torch.no_grad():
+        nxt = torch.from_numpy(np.stack(path[3]).astype(np.float32))
+        q_next, m_next = target(nxt)
+        a_next = q_next.argmax(dim=1, keepdim=True)
+        qn, mn = q_next.gather(1, a_next).squeeze(1), m_next.gather(1, a_next).squeeze(1)
+    q_t, m_t = lambda_targets(rewards, qn, mn, stop, gamma, lam)
+    buffer.add(obs, actions, q_t, m_t)

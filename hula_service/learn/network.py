@@ -1,0 +1,94 @@
+"""The torch Q/M networks DQN HULA trains, and the numpy policy they become."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from hula_envs.world import World
+from hula_service.policies.mlp import DQNPolicy
+
+
+def _mlp(sizes: list[int]) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 1):
+        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
+        if i < len(sizes) - 2:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+class Network(nn.Module):
+    """Q and M heads over a flattened window: two MLPs, or one trunk with two linear heads."""
+
+    def __init__(
+        self,
+        obs_size: int,
+        hidden: tuple[int, ...] | list[int],
+        n_actions: int,
+        *,
+        shared_trunk: bool,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        super().__init__()
+        self.shared_trunk = shared_trunk
+        sizes = [obs_size, *hidden]
+        if shared_trunk:
+            self.trunk = nn.Sequential(_mlp(sizes), nn.ReLU())
+            self.q_head = nn.Linear(sizes[-1], n_actions)
+            self.m_head = nn.Linear(sizes[-1], n_actions)
+        else:
+            self.q_net = _mlp([*sizes, n_actions])
+            self.m_net = _mlp([*sizes, n_actions])
+        with torch.no_grad():  # PyTorch's default bounds, drawn from our generator
+            for module in self.modules():
+                if isinstance(module, nn.Linear):
+                    bound = 1.0 / math.sqrt(module.in_features)
+                    nn.init.uniform_(module.weight, -bound, bound, generator=generator)
+                    nn.init.uniform_(module.bias, -bound, bound, generator=generator)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.shared_trunk:
+            h = self.trunk(x)
+            return self.q_head(h), self.m_head(h)
+        return self.q_net(x), self.m_net(x)
+
+    def q(self, x: torch.Tensor) -> torch.Tensor:
+        if self.shared_trunk:
+            out: torch.Tensor = self.q_head(self.trunk(x))
+            return out
+        out = self.q_net(x)
+        return out
+
+
+def policy_from_network(
+    net: Network,
+    *,
+    world: World,
+    algo: str,
+    settings: dict[str, Any],
+    stats: dict[str, Any],
+    return_scale: float,
+) -> DQNPolicy:
+    """The serving policy of a trained network: its weights as numpy arrays."""
+    tensors = {k: v.detach().cpu().numpy() for k, v in net.state_dict().items()}
+    architecture = {
+        "obs_size": int(np.prod(world.observation_shape)),
+        "hidden": [int(h) for h in settings["hidden"]],
+        "n_actions": 5 if algo == "penalty" else 4,
+        "shared_trunk": bool(net.shared_trunk),
+        "activation": "relu",
+        "return_scale": float(return_scale),
+    }
+    return DQNPolicy(
+        world=world,
+        algo=algo,
+        settings=settings,
+        stats=stats,
+        tensors=tensors,
+        architecture=architecture,
+    )

@@ -1,0 +1,150 @@
+"""Loading a policy directory: ``policy.json`` (metadata) + ``weights.safetensors``.
+
+No pickle anywhere: weights are plain tensors in safetensors, everything else is JSON, and
+:func:`load_artifact` validates both before anything is used.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hula_envs.cells import ACTION_NAMES
+from hula_envs.world import World
+from hula_service.policies.mlp import DQNPolicy, check_architecture, tensor_shapes
+from hula_service.policies.policy import (
+    FORMAT_VERSION,
+    MAX_POLICY_JSON_BYTES,
+    POLICY_FILE,
+    WEIGHTS_FILE,
+    MissingFile,
+    Policy,
+    PolicyError,
+    TabularPolicy,
+    check_world_size,
+    parse_json,
+    read_regular_file,
+    read_weights,
+)
+
+
+def _tabular_shapes(world: World, algo: str, variance: str) -> dict[str, tuple[int, ...]]:
+    n_actions = 5 if algo == "penalty" else 4
+    shape = (world.n_states, n_actions)
+    return {"q": shape, "m" if variance == "moment" else "variance": shape}
+
+
+@dataclass(frozen=True)
+class Artifact:
+    """A loaded policy and the SHA-256 of its ``policy.json`` and weights, as read."""
+
+    policy: Policy
+    digest: str
+
+
+Builder = Callable[[dict[str, Any]], Policy]
+
+
+def load_artifact(path: str | Path) -> Artifact:
+    """Load and validate a policy directory, reading each file once.
+
+    Raises :class:`PolicyError` naming the file and the reason.
+    """
+    root = Path(path)
+    if not root.is_dir():
+        raise PolicyError(f"no policy directory at {root}")
+    meta_file, weights_file = root / POLICY_FILE, root / WEIGHTS_FILE
+    try:
+        raw_meta = read_regular_file(meta_file, max_bytes=MAX_POLICY_JSON_BYTES)
+    except MissingFile as exc:
+        msg = f"{root} is not a policy: {POLICY_FILE} {exc.reason}"
+        raise MissingFile(meta_file, exc.reason, msg) from None
+    meta = parse_json(meta_file, raw_meta)
+    try:
+        shapes, build = _from_meta(meta)
+    except PolicyError as exc:
+        raise PolicyError(f"{meta_file}: {exc}") from None
+    if not os.path.lexists(weights_file):
+        msg = f"{root} is not a policy: {WEIGHTS_FILE} is missing"
+        raise MissingFile(weights_file, "is missing", msg)
+    tensors, raw_weights = read_weights(weights_file, shapes)
+    try:
+        policy = build(tensors)
+    except PolicyError as exc:
+        raise PolicyError(f"{root}: {exc}") from None
+    digest = hashlib.sha256(raw_meta + raw_weights).hexdigest()
+    return Artifact(policy, digest)
+
+
+def _from_meta(meta: dict[str, Any]) -> tuple[dict[str, tuple[int, ...]], Builder]:
+    """From ``policy.json``: the weights' names and shapes, and what builds the policy."""
+    version = meta.get("format_version")
+    if version != FORMAT_VERSION:
+        raise PolicyError(
+            f"format_version {version!r} is not supported (expected {FORMAT_VERSION})"
+        )
+    for key in ("kind", "algorithm", "world", "settings", "training"):
+        if key not in meta:
+            raise PolicyError(f"missing field {key!r}")
+    for key in ("settings", "training"):
+        if not isinstance(meta[key], dict):
+            raise PolicyError(f"{key!r} must be a JSON object")
+    algo = meta["algorithm"]
+    if algo not in ("hula", "penalty"):
+        raise PolicyError(f"unknown algorithm {algo!r}")
+    kind = meta["kind"]
+    if kind not in ("tabular", "dqn"):
+        raise PolicyError(f"unknown policy kind {kind!r}")
+    check_world_size(meta["world"])
+    try:
+        world = World.from_spec(meta["world"])
+    except (ValueError, TypeError) as exc:
+        raise PolicyError(f"invalid world spec: {exc}") from None
+    obs_spec = meta.get("observation", {})
+    if not isinstance(obs_spec, dict):
+        raise PolicyError("'observation' must be a JSON object")
+    if obs_spec.get("shape") not in (None, list(world.observation_shape)):
+        raise PolicyError(
+            f"observation shape {obs_spec.get('shape')} does not match "
+            f"the world's {list(world.observation_shape)}"
+        )
+    names = [*ACTION_NAMES, "call"][: 5 if algo == "penalty" else 4]
+    if meta.get("actions", names) != names:
+        raise PolicyError(f"actions {meta.get('actions')!r} should be {names} for {algo}")
+    common = {"world": world, "algo": algo, "settings": meta["settings"], "stats": meta["training"]}
+    if kind == "tabular":
+        if world.observation != "position":
+            raise PolicyError("a tabular policy needs a world with position observations")
+        variance = meta.get("variance", "moment")
+        if variance not in ("moment", "direct"):
+            raise PolicyError(f"variance must be 'moment' or 'direct', got {variance!r}")
+        shapes = _tabular_shapes(world, algo, variance)
+        second = "m" if variance == "moment" else "variance"
+
+        def tabular(tensors: dict[str, Any]) -> Policy:
+            return TabularPolicy(
+                q=tensors["q"].astype(np.float64),
+                second=tensors[second].astype(np.float64),
+                variance_kind=variance,
+                **common,
+            )
+
+        return shapes, tabular
+    arch = check_architecture(meta.get("network"), world=world, algo=algo)
+    shapes = tensor_shapes(arch)
+
+    def dqn(tensors: dict[str, Any]) -> Policy:
+        return DQNPolicy(tensors=tensors, architecture=arch, **common)
+
+    return shapes, dqn
+
+
+def load_policy(path: str | Path) -> Policy:
+    """Load and validate a policy directory; raises :class:`PolicyError` with the reason."""
+    return load_artifact(path).policy

@@ -1,0 +1,406 @@
+"""Trained policies and their artifacts: ``policy.json`` (metadata) + ``weights.safetensors``.
+
+No pickle anywhere: weights are plain tensors in safetensors, everything else is JSON, and
+:func:`load_policy` validates both before anything is used.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import stat
+import tempfile
+from abc import ABC, abstractmethod
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from safetensors import SafetensorError, safe_open
+from safetensors.numpy import load as load_weights
+from safetensors.numpy import save_file
+
+from hula_envs.cells import ACTION_NAMES
+from hula_envs.world import World
+
+FORMAT_VERSION = 1
+POLICY_FILE = "policy.json"
+WEIGHTS_FILE = "weights.safetensors"
+CALL_ACTION = 4
+
+
+class PolicyError(ValueError):
+    """A policy artifact is missing, malformed or inconsistent."""
+
+
+class Policy(ABC):
+    """A trained agent: Q-values, return variance at the greedy action, and greedy actions.
+
+    Every method takes one observation or a batch (a leading batch axis) and answers in kind.
+    """
+
+    kind: str
+
+    def __init__(
+        self,
+        *,
+        world: World,
+        algo: str,
+        settings: dict[str, Any],
+        stats: dict[str, Any],
+    ) -> None:
+        self.world = world
+        self.algo = algo
+        self.settings = settings
+        self.stats = stats
+
+    @property
+    def n_actions(self) -> int:
+        return 5 if self.algo == "penalty" else 4
+
+    @property
+    def action_names(self) -> list[str]:
+        return [*ACTION_NAMES, "call"][: self.n_actions]
+
+    def observation_spec(self) -> dict[str, Any]:
+        table = self.world.observation_table
+        return {
+            "kind": self.world.observation,
+            "shape": list(self.world.observation_shape),
+            "dtype": str(table.dtype),
+            "low": float(table.min()),
+            "high": float(table.max()),
+        }
+
+    # --- batch checking ---------------------------------------------------------------------
+
+    def _batch(self, obs: Any) -> tuple[NDArray[Any], bool]:
+        """Observations as a validated batch, and whether a single one was given."""
+        try:
+            arr = np.asarray(obs, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"observation must be an array of numbers: {exc}") from exc
+        shape = self.world.observation_shape
+        single = arr.shape == shape
+        if single:
+            arr = arr[None]
+        if arr.shape[1:] != shape:
+            raise ValueError(
+                f"observation must have shape {list(shape)} (or [n, {', '.join(map(str, shape))}]"
+                f" for a batch), got {list(arr.shape)}"
+            )
+        if not np.isfinite(arr).all():
+            raise ValueError("observation contains NaN or infinite values")
+        return arr, single
+
+    # --- the answers ------------------------------------------------------------------------
+
+    @abstractmethod
+    def _q_and_var(self, batch: NDArray[Any]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Q-values ``(n, actions)`` and variance ``(n, actions)`` of a validated batch."""
+
+    def q_values(self, obs: Any) -> NDArray[np.float64]:
+        batch, single = self._batch(obs)
+        q, _ = self._q_and_var(batch)
+        return q[0] if single else q
+
+    def act(self, obs: Any) -> Any:
+        """The greedy action (for the penalty baseline 4 means: call the expert)."""
+        batch, single = self._batch(obs)
+        q, _ = self._q_and_var(batch)
+        a = np.argmax(q, axis=1)
+        return int(a[0]) if single else a
+
+    def variance(self, obs: Any) -> Any:
+        """Estimated return variance at the greedy action, clipped at 0."""
+        batch, single = self._batch(obs)
+        q, var = self._q_and_var(batch)
+        v = np.maximum(var[np.arange(len(q)), np.argmax(q, axis=1)], 0.0)
+        return float(v[0]) if single else v
+
+    def decide(
+        self, obs: Any
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+        """For a batch: greedy action, best move (0-3), variance and Q-values in one pass."""
+        batch, _ = self._batch(obs)
+        q, var = self._q_and_var(batch)
+        greedy = np.argmax(q, axis=1)
+        move = np.argmax(q[:, :4], axis=1)
+        v = np.maximum(var[np.arange(len(q)), greedy], 0.0)
+        return greedy, move, v, q
+
+    def per_state(self) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
+        """Greedy action, best move and variance for every state, through its observation."""
+        greedy, move, var, _ = self.decide(self.world.observation_table)
+        return greedy, move, var
+
+    # --- artifacts --------------------------------------------------------------------------
+
+    @abstractmethod
+    def tensors(self) -> dict[str, NDArray[Any]]:
+        """The weights to store."""
+
+    def metadata(self) -> dict[str, Any]:
+        from hula_service import __version__
+
+        return {
+            "format_version": FORMAT_VERSION,
+            "kind": self.kind,
+            "algorithm": self.algo,
+            "world": self.world.spec(),
+            "observation": self.observation_spec(),
+            "actions": self.action_names,
+            "settings": self.settings,
+            "training": {**self.stats, "package_version": __version__},
+        }
+
+    def save(self, path: str | Path) -> Path:
+        """Write the artifact directory (created if needed); files are replaced atomically."""
+        out = Path(path)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise PolicyError(f"cannot create {out}: {exc}") from exc
+        _atomic_write(out / WEIGHTS_FILE, lambda p: save_file(self.tensors(), p))
+        text = json.dumps(self.metadata(), indent=2, sort_keys=True) + "\n"
+        _atomic_write(out / POLICY_FILE, lambda p: Path(p).write_text(text, encoding="utf-8"))
+        return out
+
+
+def _atomic_write(target: Path, write: Any) -> None:
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, target)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+class TabularPolicy(Policy):
+    """Q and M (or the variance, when learned directly) as ``(states, actions)`` tables."""
+
+    kind = "tabular"
+
+    def __init__(
+        self,
+        *,
+        world: World,
+        q: NDArray[np.float64],
+        second: NDArray[np.float64],
+        variance_kind: str,
+        algo: str,
+        settings: dict[str, Any],
+        stats: dict[str, Any],
+    ) -> None:
+        super().__init__(world=world, algo=algo, settings=settings, stats=stats)
+        if world.observation != "position":
+            raise PolicyError("a tabular policy needs a fully observable world")
+        expected = (world.n_states, self.n_actions)
+        for name, table in (("q", q), ("second", second)):
+            if table.shape != expected:
+                raise PolicyError(
+                    f"{name} table has shape {list(table.shape)}, expected {list(expected)}"
+                )
+            if not np.isfinite(table).all():
+                raise PolicyError(f"{name} table contains NaN or infinite values")
+        if variance_kind not in ("moment", "direct"):
+            raise PolicyError(f"variance must be 'moment' or 'direct', got {variance_kind!r}")
+        self.q = np.asarray(q, dtype=np.float64)
+        self.second = np.asarray(second, dtype=np.float64)
+        self.variance_kind = variance_kind
+        var = self.second - self.q**2 if variance_kind == "moment" else self.second
+        self._var = var
+
+    def _states(self, batch: NDArray[Any]) -> NDArray[np.int64]:
+        rows, cols = batch[:, 0], batch[:, 1]
+        if not (np.equal(np.mod(batch, 1), 0).all()):
+            raise ValueError("position observations must be whole numbers (row, col)")
+        if (
+            (rows < 0).any()
+            or (rows >= self.world.rows).any()
+            or (cols < 0).any()
+            or (cols >= self.world.cols).any()
+        ):
+            raise ValueError(
+                f"position is outside the {self.world.rows}x{self.world.cols} map "
+                f"(row in 0..{self.world.rows - 1}, col in 0..{self.world.cols - 1})"
+            )
+        states: NDArray[np.int64] = (rows * self.world.cols + cols).astype(np.int64)
+        return states
+
+    def _q_and_var(self, batch: NDArray[Any]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        s = self._states(batch)
+        return self.q[s], self._var[s]
+
+    def tensors(self) -> dict[str, NDArray[Any]]:
+        name = "m" if self.variance_kind == "moment" else "variance"
+        return {"q": self.q, name: self.second}
+
+    def metadata(self) -> dict[str, Any]:
+        return {**super().metadata(), "variance": self.variance_kind}
+
+
+# --- reading artifacts -----------------------------------------------------------------------
+
+MAX_POLICY_JSON_BYTES = 1 << 20
+"""Largest ``policy.json`` read (1 MiB; a trained policy's is a few kB)."""
+MAX_WEIGHTS_HEADER_BYTES = 1 << 20
+"""Room for the safetensors header on top of the declared tensors' bytes."""
+MAX_PARAMETERS = 1 << 22
+"""Most numbers in a policy's weights (a DQN's Q and M together; the bundled one has 13k)."""
+MAX_WEIGHTS_BYTES = 8 + MAX_WEIGHTS_HEADER_BYTES + 8 * MAX_PARAMETERS
+"""The largest weights file of any servable artifact (float64 weights)."""
+MAX_WINDOW = 31
+"""Widest window observation served (window worlds are trained with 5)."""
+MAX_OBSERVATION_TABLE = 1 << 22
+"""Most numbers in a world's table of every state's observation (cells x observation size)."""
+FLOAT_DTYPES = ("F16", "F32", "F64")
+"""The safetensors dtypes a weight may have."""
+
+
+class UnreadableFile(PolicyError):
+    """A file of an artifact cannot be opened, or is not a regular file."""
+
+    def __init__(self, path: Path, reason: str, message: str | None = None) -> None:
+        super().__init__(message or f"{path} {reason}")
+        self.path = path
+        self.reason = reason
+
+
+class MissingFile(UnreadableFile):
+    """A file of an artifact does not exist (a dangling symlink included)."""
+
+
+def _kind(mode: int) -> str:
+    for test, name in (
+        (stat.S_ISDIR, "a directory"),
+        (stat.S_ISFIFO, "a FIFO"),
+        (stat.S_ISCHR, "a character device"),
+        (stat.S_ISBLK, "a block device"),
+        (stat.S_ISSOCK, "a socket"),
+    ):
+        if test(mode):
+            return name
+    return "a special file"
+
+
+def read_regular_file(path: Path, *, max_bytes: int) -> bytes:
+    """The bytes of a regular file of at most ``max_bytes``; :class:`PolicyError` otherwise.
+
+    Opened without blocking (a FIFO cannot hang the caller) and checked with ``fstat`` before
+    anything is read: a FIFO, a device (a symlink to ``/dev/zero``), a socket or a directory is
+    refused, and so is a file over the limit. Every refusal names the file.
+    """
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(path, flags)
+    except FileNotFoundError:
+        reason = "is a symlink to a missing file" if path.is_symlink() else "is missing"
+        raise MissingFile(path, reason) from None
+    except OSError as exc:
+        raise UnreadableFile(path, f"cannot be opened: {exc.strerror or exc}") from None
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise UnreadableFile(path, f"is {_kind(info.st_mode)}, not a regular file")
+        if info.st_size > max_bytes:
+            raise PolicyError(f"{path} is {info.st_size} bytes, more than the {max_bytes} allowed")
+        chunks: list[bytes] = []
+        size = 0
+        while True:
+            chunk = os.read(fd, min(1 << 20, max_bytes + 1 - size))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+            if size > max_bytes:
+                raise PolicyError(f"{path}: grew past the {max_bytes} bytes allowed while read")
+        return b"".join(chunks)
+    except OSError as exc:
+        raise PolicyError(f"cannot read {path}: {exc.strerror or exc}") from None
+    finally:
+        os.close(fd)
+
+
+def parse_json(path: Path, raw: bytes) -> dict[str, Any]:
+    try:
+        data = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise PolicyError(f"cannot read {path}: {exc}") from None
+    if not isinstance(data, dict):
+        raise PolicyError(f"{path} must hold a JSON object")
+    return data
+
+
+def _map_cells(map_text: str) -> int:
+    """An upper bound of a map's cells, from its text (before the world is built)."""
+    rows = [line.rstrip("\r \t") for line in map_text.split("\n")]
+    while rows and not rows[0]:
+        rows.pop(0)
+    while rows and not rows[-1]:
+        rows.pop()
+    return len(rows) * max((len(r) for r in rows), default=0)
+
+
+def check_world_size(spec: Any) -> None:
+    """Refuse a window or map whose observation table is too large, before it is built."""
+    if not isinstance(spec, dict):
+        raise PolicyError("the world spec must be a JSON object")
+    observation, window = spec.get("observation", "position"), spec.get("window", 5)
+    size = 2
+    if observation == "window" and isinstance(window, int) and not isinstance(window, bool):
+        if window > MAX_WINDOW:
+            raise PolicyError(f"world.window {window} is wider than the {MAX_WINDOW} supported")
+        size = window * window
+    text = spec.get("map_text")
+    if isinstance(text, str):
+        numbers = _map_cells(text) * size
+        if numbers > MAX_OBSERVATION_TABLE:
+            raise PolicyError(
+                f"the world's observations take {numbers} numbers (cells x observation size), "
+                f"more than the {MAX_OBSERVATION_TABLE} supported"
+            )
+
+
+def read_weights(path: Path, shapes: dict[str, tuple[int, ...]]) -> tuple[dict[str, Any], bytes]:
+    """The tensors of ``weights.safetensors``, exactly those named in ``shapes``, and its bytes.
+
+    The file's size is capped by the declared shapes, and the header's names, dtypes and
+    shapes are checked (``safe_open``) before any tensor is read. Errors name the file.
+    """
+    numbers = sum(math.prod(s) for s in shapes.values())
+    raw = read_regular_file(path, max_bytes=8 + MAX_WEIGHTS_HEADER_BYTES + 8 * numbers)
+    try:
+        with safe_open(str(path), framework="numpy") as f:
+            names = set(f.keys())
+            if names != set(shapes):
+                raise PolicyError(
+                    f"{path}: the weights do not match the architecture in {POLICY_FILE}: "
+                    f"expected tensors {sorted(shapes)}, got {sorted(names)}"
+                )
+            for name, want in shapes.items():
+                part = f.get_slice(name)
+                dtype, shape = part.get_dtype(), tuple(part.get_shape())
+                if dtype not in FLOAT_DTYPES:
+                    raise PolicyError(
+                        f"{path}: tensor {name!r} is {dtype}, expected one of {list(FLOAT_DTYPES)}"
+                    )
+                if shape != want:
+                    raise PolicyError(
+                        f"{path}: tensor {name!r} has shape {list(shape)}, expected {list(want)}"
+                    )
+        tensors = load_weights(raw)  # the bytes read (and digested), not the file again
+    except PolicyError:
+        raise
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise PolicyError(f"cannot read {path}: {exc}") from None
+    for name, want in shapes.items():
+        t = tensors.get(name)
+        if t is None or t.shape != want:  # the file changed since its header was checked
+            raise PolicyError(f"{path}: changed while it was read")
+        if not np.isfinite(t).all():
+            raise PolicyError(f"{path}: tensor {name!r} contains NaN or infinite values")
+    return tensors, raw
