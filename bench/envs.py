@@ -9,7 +9,8 @@ Measures, each for about ``--seconds`` seconds on one core:
 * the Gymnasium env through ``gymnasium.make`` (with the ``OrderEnforcing``,
   ``PassiveEnvChecker`` and ``TimeLimit`` wrappers it adds), random valid actions drawn
   beforehand: steps per second;
-* the same with :class:`hula_envs.expert_wrapper.ExpertCallWrapper` on top (no target);
+* the same with :class:`hula_envs.expert_wrapper.ExpertCallWrapper` inside the ``TimeLimit``
+  (``gymnasium.make(id, expert=True)``, 5 actions; no target);
 * the native vectorized env (``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")``),
   in its default ``NEXT_STEP`` autoreset mode and in ``SAME_STEP`` (the trainers'): steps x
   copies per second;
@@ -33,7 +34,6 @@ import numpy as np
 
 import hula_envs  # noqa: F401  (registers the ids)
 from hula_envs import World
-from hula_envs.expert_wrapper import ExpertCallWrapper
 
 GYM_IDS = {
     "trap": "hula/TrapWorld-v0",
@@ -58,11 +58,12 @@ def timed(seconds: float, run_chunk: Callable[[], int]) -> float:
 
 
 def bench_gym(env_id: str, seconds: float, seed: int, expert: bool = False) -> float:
-    env: gymnasium.Env[Any, Any] = gymnasium.make(env_id)
     n_actions = 4
     if expert:
-        env = ExpertCallWrapper(env, call_cost=1.0)
+        env: gymnasium.Env[Any, Any] = gymnasium.make(env_id, expert=True, call_cost=1.0)
         n_actions = 5
+    else:
+        env = gymnasium.make(env_id)
     env.reset(seed=seed)
     actions = np.random.default_rng(seed).integers(0, n_actions, size=CHUNK).tolist()
     step, reset = env.step, env.reset
@@ -198,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
         TARGETS["gym"],
     )
     report(
-        "  + ExpertCallWrapper (5 actions)",
+        "  with expert=True (5 actions)",
         bench_gym(env_id, args.seconds, args.seed, expert=True),
         "steps/s",
         None,

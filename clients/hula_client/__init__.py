@@ -4,14 +4,33 @@ expert calls, over HTTP with httpx.
     from hula_client import HulaClient
 
     with HulaClient(base_url="http://127.0.0.1:8000") as client:
-        session = client.create_session(policy="trap", budget=3, target_calls=3)
-        step = session.step([0, 0])
+        session = client.create_session("trap", budget=3, target_calls=2)
+        step = session.step([5, 7])
         if step.ask:
             session.report_expert(1)
         session.end(episode_return=-2.0, success=False)
 
-This package imports nothing from ``hula_service`` or ``hula_envs``. Errors:
-:mod:`hula_client.errors`.
+:class:`AsyncHulaClient` has the same operations as coroutines. Both are thin shells around
+one core without I/O (:mod:`hula_client._core`, :mod:`hula_client._calls`): it builds the
+requests, decides the retries and reads the answers into the pydantic models of
+:mod:`hula_client.models`.
+
+Every error raised is a :class:`HulaError`::
+
+    HulaError
+    ├── InvalidArgument (ValueError)    nothing was sent
+    │   └── InvalidArgumentType (TypeError)
+    ├── ServiceUnreachable              no answer, after the retries
+    │   └── RequestTimedOut
+    ├── DecodeError                     an answer not as documented
+    └── APIError                        an error status: status_code, headers, problem, ...
+        ├── BadRequest, Unauthorized, Forbidden, NotFound, Conflict, Gone,
+        ├── PayloadTooLarge, ValidationFailed, RateLimited (429)
+        └── ServerError (5xx)
+            └── ServiceUnavailable (503)
+
+(:mod:`hula_client.errors` says more.) This package imports nothing from ``hula_service`` or
+``hula_envs``.
 """
 
 from __future__ import annotations
@@ -26,13 +45,16 @@ from hula_client.errors import (
     Forbidden,
     Gone,
     HulaError,
+    InvalidArgument,
+    InvalidArgumentType,
     NotFound,
     PayloadTooLarge,
+    Problem,
     RateLimited,
+    RequestTimedOut,
     ServerError,
     ServiceUnavailable,
-    Timeout,
-    TransportError,
+    ServiceUnreachable,
     Unauthorized,
     ValidationFailed,
 )
@@ -67,22 +89,25 @@ __all__ = [
     "Gone",
     "HulaClient",
     "HulaError",
+    "InvalidArgument",
+    "InvalidArgumentType",
     "NotFound",
     "ObservationSpec",
     "Outcome",
     "PayloadTooLarge",
     "PolicyDetail",
     "PolicySummary",
+    "Problem",
     "RateLimited",
     "Readiness",
+    "RequestTimedOut",
     "Retry",
     "ServerError",
     "ServiceUnavailable",
+    "ServiceUnreachable",
     "Session",
     "SessionInfo",
     "StepResult",
-    "Timeout",
-    "TransportError",
     "Unauthorized",
     "ValidationFailed",
     "WorldInfo",

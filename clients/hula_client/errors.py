@@ -1,10 +1,12 @@
-"""Everything the client raises on a failed call is a :class:`HulaError`::
+"""Everything the client raises is a :class:`HulaError`::
 
     HulaError
-    ├── TransportError        no answer (refused, reset, timed out), after the retries
-    │   └── Timeout
+    ├── InvalidArgument       a wrong argument, found before anything was sent (a ValueError)
+    │   └── InvalidArgumentType     an argument of the wrong type (also a TypeError)
+    ├── ServiceUnreachable    no answer came (refused, reset, dropped), after the retries
+    │   └── RequestTimedOut         no answer within the client's timeout
     ├── DecodeError           an answer that is not what the API documents
-    └── APIError              the service answered with an error (problem+json)
+    └── APIError              the service answered with an error status (problem+json)
         ├── BadRequest              400
         ├── Unauthorized            401  missing or wrong API key
         ├── Forbidden               403
@@ -13,27 +15,39 @@
         ├── Gone                    410  the session expired
         ├── PayloadTooLarge         413
         ├── ValidationFailed        422  bad observation, threshold, ...: see ``errors``
-        ├── RateLimited             429
+        ├── RateLimited             429  see ``retry_after``
         └── ServerError             5xx
             └── ServiceUnavailable  503
 
-Wrong arguments to a method (a programming error) raise ``ValueError`` or ``TypeError``.
+The names differ from httpx's (``httpx.TimeoutException``, ``httpx.TransportError``) on
+purpose: an httpx error never leaves the client, it is raised as the cause of one of these.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+import httpx
+from pydantic import BaseModel, ConfigDict
+
 
 class HulaError(Exception):
     """Base class of the client's errors."""
 
 
-class TransportError(HulaError):
-    """The request got no answer: connection refused or reset, or a timeout."""
+class InvalidArgument(HulaError, ValueError):
+    """A method got an argument the API cannot take; nothing was sent."""
 
 
-class Timeout(TransportError):
+class InvalidArgumentType(InvalidArgument, TypeError):
+    """A method got an argument of the wrong type; nothing was sent."""
+
+
+class ServiceUnreachable(HulaError):
+    """The request got no answer: connection refused, reset or dropped, or a timeout."""
+
+
+class RequestTimedOut(ServiceUnreachable):
     """No answer within the client's timeout."""
 
 
@@ -41,35 +55,64 @@ class DecodeError(HulaError):
     """The service's answer could not be read as the API documents it."""
 
 
-class APIError(HulaError):
-    """The service answered with an error status; the problem details are attributes."""
+class Problem(BaseModel):
+    """An error answer's body (RFC 9457 problem details with the service's ``code``)."""
 
-    status: int
-    code: str
-    """Stable machine-readable code, e.g. ``unknown_session`` or ``step_conflict``."""
+    model_config = ConfigDict(frozen=True)
+
+    type: str = "about:blank"
     title: str
+    status: int
     detail: str
-    errors: list[dict[str, Any]]
+    code: str = "http_error"
+    """Stable machine-readable code, e.g. ``unknown_session`` or ``step_conflict``."""
+    instance: str | None = None
+    request_id: str | None = None
+    errors: list[dict[str, Any]] = []
     """For validation errors: ``{"loc": [...], "msg": ..., "type": ...}`` per problem."""
-    request_id: str | None
 
-    def __init__(
-        self,
-        *,
-        status: int,
-        code: str,
-        title: str,
-        detail: str,
-        errors: list[dict[str, Any]] | None = None,
-        request_id: str | None = None,
-    ) -> None:
-        super().__init__(f"{status} {title}: {detail}")
-        self.status = status
-        self.code = code
-        self.title = title
-        self.detail = detail
-        self.errors = errors or []
-        self.request_id = request_id
+
+class APIError(HulaError):
+    """The service answered with an error status: the answer's status, headers and problem."""
+
+    def __init__(self, *, status_code: int, headers: httpx.Headers, problem: Problem) -> None:
+        super().__init__(f"{status_code} {problem.title}: {problem.detail}")
+        self.status_code = status_code
+        self.headers = headers
+        self.problem = problem
+        self.request_id: str | None = headers.get("x-request-id") or problem.request_id
+        """The service's id of the request, as its logs name it."""
+
+    @property
+    def status(self) -> int:
+        """The same as ``status_code``."""
+        return self.status_code
+
+    @property
+    def code(self) -> str:
+        return self.problem.code
+
+    @property
+    def title(self) -> str:
+        return self.problem.title
+
+    @property
+    def detail(self) -> str:
+        return self.problem.detail
+
+    @property
+    def errors(self) -> list[dict[str, Any]]:
+        return self.problem.errors
+
+    @property
+    def retry_after(self) -> str | None:
+        """The ``Retry-After`` header as sent, if any."""
+        value: str | None = self.headers.get("retry-after")
+        return value
+
+    def __repr__(self) -> str:
+        rid = f", request_id={self.request_id!r}" if self.request_id else ""
+        return f"{type(self).__name__}({self.status_code}, code={self.code!r}{rid})"
 
 
 class BadRequest(APIError):

@@ -169,6 +169,7 @@ def run_episode(
 ) -> Episode:
     """One episode in its own session; ``expert(state, robot_move)`` gives the expert's move."""
     from hula_envs.cells import GOAL
+    from hula_envs.expert_wrapper import CALL_EXPERT
 
     world = env.unwrapped.world
     obs, info = env.reset(seed=seed)
@@ -183,8 +184,10 @@ def run_episode(
             move = expert(int(info["state"]), result.action)
             session.report_expert(move)
             calls += 1
-            env.unwrapped.exact_next_step()  # the expert's move does not slip
-        obs, reward, terminated, truncated, info = env.step(move)
+        # The built-in expert's move is ExpertCallWrapper's action 4: it never slips, and the
+        # TimeLimit around the wrapper counts it. Any other move is an ordinary step.
+        own = result.ask and move == int(world.expert_action[int(info["state"])])
+        obs, reward, terminated, truncated, info = env.step(CALL_EXPERT if own else move)
         total += float(reward)
         steps += 1
         if terminated or truncated:
@@ -200,6 +203,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         import gymnasium
         from tqdm import tqdm
 
+        from hula_envs.expert_wrapper import ExpertCallWrapper
         from hula_envs.gridworld import GridWorldEnv
         from hula_envs.maps import BUILTIN_WORLDS
     except ImportError as exc:
@@ -215,7 +219,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     world = base.world
     builtin = args.world in BUILTIN_WORLDS
     limit = BUILTIN_WORLDS[args.world].max_episode_steps if builtin else 200
-    env = gymnasium.wrappers.TimeLimit(base, max_episode_steps=limit)
+    env = gymnasium.wrappers.TimeLimit(ExpertCallWrapper(base), max_episode_steps=limit)
     # A map file's world is named after the file (its stem): the one guess there is.
     policy = args.policy or (args.world if builtin else world.name)
     guessed_for_map = args.policy is None and not builtin

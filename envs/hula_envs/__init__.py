@@ -1,7 +1,9 @@
 """HULA's grid worlds: Gymnasium environments and a PettingZoo robot/expert AEC environment.
 
 ``import hula_envs`` registers ``hula/TrapWorld-v0``, ``hula/ShortcutWorld-v0``,
-``hula/PartialWorld-v0`` and ``hula/GridWorld-v0`` (``map_text=``) with Gymnasium, and, where
+``hula/PartialWorld-v0`` and ``hula/GridWorld-v0`` (``map_text=``) with Gymnasium (each takes
+``expert=True``, with ``call_cost=`` and ``budget=``, for the expert's action 4:
+``gymnasium.make("hula/TrapWorld-v0", expert=True, call_cost=10.0)``), and, where
 PettingZoo has a registry (PettingZoo 1.27 and later), ``hula/hitl_gridworld-v0`` with
 PettingZoo's ``make("aec", ...)`` and ``make("parallel", ...)``. With older PettingZoo, use
 ``hula_envs.hitl_gridworld_v0.env()`` and ``parallel_env()`` directly.
@@ -43,7 +45,7 @@ def _register() -> None:
         if env_id not in gymnasium.registry:
             gymnasium.register(
                 id=env_id,
-                entry_point="hula_envs.gridworld:GridWorldEnv",
+                entry_point="hula_envs.gridworld:make_env",
                 vector_entry_point="hula_envs.vector:GridWorldVectorEnv",
                 max_episode_steps=BUILTIN_WORLDS[name].max_episode_steps,
                 kwargs={"world": name},
@@ -51,7 +53,7 @@ def _register() -> None:
     if "hula/GridWorld-v0" not in gymnasium.registry:
         gymnasium.register(
             id="hula/GridWorld-v0",
-            entry_point="hula_envs.gridworld:GridWorldEnv",
+            entry_point="hula_envs.gridworld:make_env",
             vector_entry_point="hula_envs.vector:GridWorldVectorEnv",
             max_episode_steps=200,
         )

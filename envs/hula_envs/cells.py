@@ -17,5 +17,7 @@ OUTSIDE_CODE = -5.0
 """Window code of cells beyond the map's edge."""
 
 ACTION_NAMES = ("up", "down", "left", "right")
+CALL_ACTION = 4
+"""The action after the four moves that calls the expert (the robot's "ask")."""
 DELTAS = ((-1, 0), (1, 0), (0, -1), (0, 1))
 """(row, col) change of each move, in action order."""

@@ -10,11 +10,24 @@ Example::
 
     import gymnasium as gym
     import hula_envs
-    from hula_envs.expert_wrapper import ExpertCallWrapper
 
-    env = ExpertCallWrapper(gym.make("hula/TrapWorld-v0"), call_cost=10.0, budget=None)
+    env = gym.make("hula/TrapWorld-v0", expert=True, call_cost=10.0, budget=None)
     obs, info = env.reset(seed=0)
     obs, reward, terminated, truncated, info = env.step(4)  # the expert moves
+
+The wrapper makes the expert's move itself, on the ``GridWorldEnv`` (with
+:meth:`~hula_envs.gridworld.GridWorldEnv.apply_move`), so it must sit right on it, inside the
+``TimeLimit`` and any other wrapper that should see the expert's moves as steps:
+``gym.make(..., expert=True)`` builds it so, and by hand the order is::
+
+    from gymnasium.wrappers import TimeLimit
+    from hula_envs.expert_wrapper import ExpertCallWrapper
+    from hula_envs.gridworld import GridWorldEnv
+
+    env = TimeLimit(ExpertCallWrapper(GridWorldEnv("trap"), call_cost=10.0), max_episode_steps=200)
+
+``ExpertCallWrapper(gym.make(...))`` (a ``TimeLimit`` inside, which would not count the expert's
+moves) raises ``ValueError``.
 """
 
 from __future__ import annotations
@@ -25,6 +38,7 @@ from typing import Any
 import gymnasium
 import numpy as np
 from gymnasium import spaces
+from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker
 from numpy.typing import NDArray
 
 from hula_envs.gridworld import Action, GridWorldEnv, StepResult, as_action
@@ -33,16 +47,32 @@ from hula_envs.world import N_MOVES
 CALL_EXPERT = N_MOVES
 """The action that calls the expert (4)."""
 
+TRANSPARENT_WRAPPERS: tuple[type[gymnasium.Wrapper[Any, Any, Any, Any]], ...] = (
+    PassiveEnvChecker,
+    OrderEnforcing,
+)
+"""The wrappers (``gymnasium.make`` adds them) that may sit between ``ExpertCallWrapper`` and the
+``GridWorldEnv``: they count nothing, so missing the expert's moves changes nothing."""
 
-class ExpertCallWrapper(gymnasium.Wrapper[NDArray[Any], Action, NDArray[Any], Action]):
+
+class ExpertCallWrapper(
+    gymnasium.Wrapper[NDArray[Any], Action, NDArray[Any], Action],
+    gymnasium.utils.RecordConstructorArgs,
+):
     """Adds action 4, "call the expert", to a :class:`~hula_envs.gridworld.GridWorldEnv`.
 
-    The expert's move goes through the wrapped environment's ``step`` (made exact, without slip,
-    by :meth:`GridWorldEnv.exact_next_step`), so the wrappers in between see it as a step: a
-    ``TimeLimit`` counts it, and truncates an episode of expert moves like any other.
+    The wrapper makes the expert's move itself, without slip, with the base environment's
+    :meth:`~hula_envs.gridworld.GridWorldEnv.apply_move`; ordinary moves go through ``step``.
+    The wrappers outside this one (a ``TimeLimit`` among them) see both alike, as steps: a
+    ``TimeLimit`` counts the expert's moves and truncates an episode of them like any other.
+    ``gymnasium.make(id, expert=True, call_cost=..., budget=...)`` builds it in that order.
 
     Arguments:
-        env: a ``GridWorldEnv``, bare or wrapped (for example by ``gymnasium.make``).
+        env: the ``GridWorldEnv``, bare or with only ``gymnasium.make``'s ``PassiveEnvChecker``
+            and ``OrderEnforcing`` around it (:data:`TRANSPARENT_WRAPPERS`). Any other wrapper in
+            between (a ``TimeLimit``: ``ExpertCallWrapper(gymnasium.make(id))``) would miss the
+            expert's moves, so it raises ``ValueError``: build ``gymnasium.make(id, expert=True)``
+            or ``TimeLimit(ExpertCallWrapper(GridWorldEnv(...)), max_episode_steps=...)``.
         call_cost: subtracted from the reward of each step the expert makes; may be negative
             (a bonus). The paper's penalty ``c`` is ``-call_cost``.
         budget: the most calls an episode may make (``None``: unlimited). A call with the budget
@@ -63,13 +93,26 @@ class ExpertCallWrapper(gymnasium.Wrapper[NDArray[Any], Action, NDArray[Any], Ac
         call_cost: float = 0.0,
         budget: int | None = None,
     ) -> None:
-        super().__init__(env)
         base = env.unwrapped
         if not isinstance(base, GridWorldEnv):
             raise ValueError(
                 "ExpertCallWrapper needs a hula_envs GridWorldEnv underneath, "
                 f"got {type(base).__name__}"
             )
+        between = wrappers_between(env)
+        misses = [w for w in between if type(w) not in TRANSPARENT_WRAPPERS]
+        if misses:
+            env_id = f"{env.spec.id!r}" if env.spec is not None else "id"
+            raise ValueError(
+                f"ExpertCallWrapper must sit right on the GridWorldEnv, inside "
+                f"{', '.join(type(w).__name__ for w in misses)}: it makes the expert's moves on "
+                f"the GridWorldEnv itself, which a wrapper in between would not see (a TimeLimit "
+                f"would not count them). Build gymnasium.make({env_id}, expert=True, "
+                f"call_cost=..., budget=...), or by hand "
+                f"TimeLimit(ExpertCallWrapper(GridWorldEnv(...)), max_episode_steps=...)"
+            )
+        gymnasium.utils.RecordConstructorArgs.__init__(self, call_cost=call_cost, budget=budget)
+        super().__init__(env)
         if (
             isinstance(call_cost, bool)
             or not isinstance(call_cost, int | float)
@@ -81,6 +124,7 @@ class ExpertCallWrapper(gymnasium.Wrapper[NDArray[Any], Action, NDArray[Any], Ac
         ):
             raise ValueError(f"budget must be None (unlimited) or an integer >= 0, got {budget!r}")
         self.grid_env: GridWorldEnv = base
+        self._order_enforcers = [w for w in between if isinstance(w, OrderEnforcing)]
         self.call_cost = float(call_cost)
         self.budget = budget
         self.action_space = spaces.Discrete(N_MOVES + 1)
@@ -132,6 +176,9 @@ class ExpertCallWrapper(gymnasium.Wrapper[NDArray[Any], Action, NDArray[Any], Ac
         if a < CALL_EXPERT:
             obs, reward, terminated, truncated, info = self.env.step(a)
             return obs, float(reward), terminated, truncated, self._add_info(info, called=False)
+        if not all(w.has_reset for w in self._order_enforcers):
+            # What OrderEnforcing.step says for an ordinary move, which goes through it.
+            raise gymnasium.error.ResetNeeded("Cannot call env.step() before calling env.reset()")
         base = self.grid_env
         if base.state < 0:
             raise ValueError("call reset() before step()")
@@ -146,11 +193,7 @@ class ExpertCallWrapper(gymnasium.Wrapper[NDArray[Any], Action, NDArray[Any], Ac
                 f"cannot call the expert: it has no safe move from state {base.state} "
                 f"(cell {base.world.cell_of(base.state)}; info['action_mask'][4] is 0 there)"
             )
-        base.exact_next_step()
-        try:
-            obs, reward, terminated, truncated, info = self.env.step(move)
-        finally:
-            base.cancel_exact_next_step()
+        obs, reward, terminated, truncated, info = base.apply_move(move)
         self.calls += 1
         self.total_calls += 1
         return (
@@ -160,3 +203,12 @@ class ExpertCallWrapper(gymnasium.Wrapper[NDArray[Any], Action, NDArray[Any], Ac
             truncated,
             self._add_info(info, called=True),
         )
+
+
+def wrappers_between(env: gymnasium.Env[Any, Any]) -> list[gymnasium.Wrapper[Any, Any, Any, Any]]:
+    """The wrappers of ``env``, outermost first, down to (not including) ``env.unwrapped``."""
+    out: list[gymnasium.Wrapper[Any, Any, Any, Any]] = []
+    while isinstance(env, gymnasium.Wrapper):
+        out.append(env)
+        env = env.env
+    return out

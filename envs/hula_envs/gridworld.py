@@ -56,7 +56,8 @@ Each move's reward is the total the agent receives (defaults of :class:`hula_env
 Everything random is drawn from ``self.np_random``, one uniform ``u`` at a time, as FrozenLake
 draws: ``reset`` takes start cell ``start_states[floor(u * n)]`` (``World.sample_start``) and
 each ``step`` the move actually made, ``world.sample_move(action, u)``. An expert move
-(:meth:`GridWorldEnv.exact_next_step`) draws nothing. ``reset(seed=s)`` seeds ``np_random`` as
+(:meth:`GridWorldEnv.apply_move`, which :class:`~hula_envs.expert_wrapper.ExpertCallWrapper`
+makes) draws nothing. ``reset(seed=s)`` seeds ``np_random`` as
 every Gymnasium environment does, so copy ``i`` of ``SyncVectorEnv(...).reset(seed=s)`` (seed
 ``s + i``) and copy ``i`` of the native vector env (:mod:`hula_envs.vector`) see the same draws.
 
@@ -72,6 +73,7 @@ import hula_envs
 
 gym.make("hula/TrapWorld-v0", render_mode=None, slip=0.45)
 gym.make("hula/GridWorld-v0", map_text="S..\\n.#G\\n", slip=0.1)
+gym.make("hula/TrapWorld-v0", expert=True, call_cost=10.0, budget=None)  # 5 actions
 ```
 
 * ``world``: a built-in name (``"trap"``, ``"shortcut"``, ``"partial"``), a map file's path,
@@ -84,6 +86,11 @@ gym.make("hula/GridWorld-v0", map_text="S..\\n.#G\\n", slip=0.1)
 * ``**world_kwargs``: passed to the world: ``slip``, ``rewards`` (a :class:`hula_envs.Rewards`
   or a dict of its fields), ``observation`` (``"position"`` or ``"window"``), ``window``,
   ``starts``, ``name``.
+* ``expert`` (``gymnasium.make`` only, through :func:`make_env`): ``True`` adds action 4, "call
+  the expert" (:class:`hula_envs.expert_wrapper.ExpertCallWrapper`), with its ``call_cost`` and
+  ``budget`` arguments. The wrapper sits right on the ``GridWorldEnv``, inside the ``TimeLimit``,
+  so the time limit counts the expert's moves: ``TimeLimit(ExpertCallWrapper(GridWorldEnv(...)))``
+  is also the order to build it in by hand.
 
 ## Version History
 * v0: Initial version release.
@@ -199,7 +206,6 @@ class GridWorldEnv(gymnasium.Env[NDArray[Any], Action]):
         # Views of the world's observation rows; each step returns a fresh copy of one.
         self._obs_rows: list[NDArray[Any]] = list(w.observation_table)
         self._state = -1
-        self._exact_next = False
 
     # --- state ----------------------------------------------------------------------------------
 
@@ -224,7 +230,6 @@ class GridWorldEnv(gymnasium.Env[NDArray[Any], Action]):
         super().reset(seed=seed)
         s = self.world.sample_start(float(self.np_random.random()))
         self._state = s
-        self._exact_next = False
         if self.render_mode == "human":
             self.render()
         return self._obs_rows[s].copy(), {
@@ -238,32 +243,15 @@ class GridWorldEnv(gymnasium.Env[NDArray[Any], Action]):
             raise ValueError("call reset() before step()")
         if type(action) is not int or not 0 <= action < N_MOVES:
             action = as_action(action, N_MOVES)
-        if self._exact_next:
-            self._exact_next = False
-            k = action
-            prob = 1.0
-        else:
-            # One uniform from np_random per step, as FrozenLake draws; the move is
-            # world.sample_move(action, u), inlined on plain lists.
-            u = self.np_random.random()
-            cdf = self._cdf[action]
-            k = 0
-            while k < N_MOVES - 1 and u >= cdf[k]:
-                k += 1
-            prob = self._probs[action][k]
-        if self._is_terminal[s]:
-            prob = 1.0
-        nxt = self._next[s][k]
-        self._state = nxt
-        if self.render_mode == "human":
-            self.render()
-        return (
-            self._obs_rows[nxt].copy(),
-            self._reward[s][k],
-            self._terminated[s][k],
-            False,
-            {"state": nxt, "prob": prob},
-        )
+        # One uniform from np_random per step, as FrozenLake draws; the move is
+        # world.sample_move(action, u), inlined on plain lists.
+        u = self.np_random.random()
+        cdf = self._cdf[action]
+        k = 0
+        while k < N_MOVES - 1 and u >= cdf[k]:
+            k += 1
+        prob = 1.0 if self._is_terminal[s] else self._probs[action][k]
+        return self._move(s, k, prob)
 
     def render(self) -> str | NDArray[np.uint8] | None:
         if self.render_mode is None:
@@ -283,38 +271,65 @@ class GridWorldEnv(gymnasium.Env[NDArray[Any], Action]):
 
     # --- unslipped moves (the expert's) ---------------------------------------------------------
 
-    def exact_next_step(self) -> None:
-        """Make the next :meth:`step` carry out its move exactly, without slip.
-
-        The expert's move never slips. Going through ``step`` (rather than :meth:`apply_move`)
-        lets the wrappers above this environment, ``TimeLimit`` among them, see the move.
-        ``reset`` cancels it.
-        """
-        if self._state < 0:
-            raise ValueError("call reset() before exact_next_step()")
-        self._exact_next = True
-
-    def cancel_exact_next_step(self) -> None:
-        """Undo :meth:`exact_next_step` if the step it was meant for did not happen."""
-        self._exact_next = False
-
     def apply_move(self, move: Action) -> StepResult:
         """Carry out ``move`` (0 up, 1 down, 2 left, 3 right) without slip, here and now.
 
-        This bypasses any wrapper (a ``TimeLimit`` does not count it); to make an unslipped move
-        that wrappers see, call :meth:`exact_next_step` and then ``step`` through them.
+        The expert's move never slips; :class:`~hula_envs.expert_wrapper.ExpertCallWrapper`
+        makes it with this method. It draws nothing from ``np_random`` and goes past every
+        wrapper above this environment (a ``TimeLimit`` there does not count it), which is why
+        ``ExpertCallWrapper`` must sit right on this environment, inside the ``TimeLimit``.
         Returns ``(obs, reward, terminated, False, info)`` like ``step``, with ``info["prob"]`` 1.
         """
         s = self._state
         if s < 0:
             raise ValueError("call reset() before apply_move()")
-        k = as_action(move, N_MOVES)
+        return self._move(s, as_action(move, N_MOVES), 1.0)
+
+    def _move(self, s: int, k: int, prob: float) -> StepResult:
+        """Make move ``k`` from state ``s``; ``prob`` is the outcome's probability for ``info``."""
         nxt = self._next[s][k]
         self._state = nxt
+        if self.render_mode == "human":
+            self.render()
         return (
             self._obs_rows[nxt].copy(),
             self._reward[s][k],
             self._terminated[s][k],
             False,
-            {"state": nxt, "prob": 1.0},
+            {"state": nxt, "prob": prob},
         )
+
+
+def make_env(
+    world: str | World | Any | None = None,
+    *,
+    expert: bool = False,
+    **kwargs: Any,
+) -> gymnasium.Env[NDArray[Any], Action]:
+    """The registered ids' entry point: a :class:`GridWorldEnv`, or one with the expert's action.
+
+    ``gymnasium.make("hula/TrapWorld-v0", expert=True, call_cost=10.0, budget=None)`` builds
+    ``TimeLimit(OrderEnforcing(PassiveEnvChecker(ExpertCallWrapper(GridWorldEnv("trap")))))``:
+    the expert's moves are steps the ``TimeLimit`` counts. Without ``expert`` (the default) it is
+    the plain ``GridWorldEnv``; ``call_cost`` and ``budget`` (``ExpertCallWrapper``'s arguments)
+    need ``expert=True``. The other arguments are ``GridWorldEnv``'s.
+    """
+    wrapper_kwargs = {k: kwargs.pop(k) for k in ("call_cost", "budget") if k in kwargs}
+    if not isinstance(expert, bool | np.bool_):
+        raise ValueError(f"expert must be True or False, got {expert!r}")
+    if wrapper_kwargs and not expert:
+        raise ValueError(
+            f"{' and '.join(sorted(wrapper_kwargs))} are arguments of the expert's action "
+            "(ExpertCallWrapper): pass expert=True as well"
+        )
+    env = GridWorldEnv(world, **kwargs)
+    if not expert:
+        return env
+    from hula_envs.expert_wrapper import ExpertCallWrapper  # it imports this module
+
+    return ExpertCallWrapper(env, **wrapper_kwargs)
+
+
+# gymnasium.make reads the render modes from its entry point's metadata (to add RenderCollection
+# for "rgb_array_list", for example), as it does for an environment class.
+make_env.metadata = GridWorldEnv.metadata  # type: ignore[attr-defined]

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hula_service.api.errors import InvalidInput
-from hula_service.policies.policy import CALL_ACTION, Policy
+from hula_service.policies.policy import Policy, asks
 
 MOVE_NAMES = ("up", "down", "left", "right")
 
@@ -27,6 +27,7 @@ MOVE_NAMES = ("up", "down", "left", "right")
 class Verdicts:
     """A batch's answers: whether each wants to ask, its move, variance and Q-values."""
 
+    greedy: NDArray[np.int64]
     wants_ask: NDArray[np.bool_]
     moves: NDArray[np.int64]
     variance: NDArray[np.float64]
@@ -37,8 +38,8 @@ class Verdicts:
 class Answer:
     """One observation's answer, before a threshold is applied."""
 
-    calls: bool
-    """A penalty policy's greedy action is the call action."""
+    greedy: int
+    """The greedy action (the call action where a penalty policy calls)."""
     move: int
     variance: float
     q_values: list[float]
@@ -59,7 +60,7 @@ class Decider:
 
     def __init__(self, policy: Policy) -> None:
         self.policy = policy
-        self.penalty = policy.algo == "penalty"
+        self.algo = policy.algo
         self.shape = policy.world.observation_shape
         table = np.asarray(policy.world.observation_table, dtype=np.float64)
         greedy, moves, variance, q = policy.decide(table)
@@ -67,7 +68,7 @@ class Decider:
         self._answers: dict[Any, Answer] = {}
         for i, row in enumerate(rows):
             self._answers[_key(row)] = Answer(
-                calls=bool(greedy[i] == CALL_ACTION),
+                greedy=int(greedy[i]),
                 move=int(moves[i]),
                 variance=float(variance[i]),
                 q_values=q[i].tolist(),
@@ -75,9 +76,7 @@ class Decider:
             )
 
     def wants_ask(self, answer: Answer, threshold: float | None) -> bool:
-        if self.penalty:
-            return answer.calls
-        return threshold is not None and answer.variance >= threshold
+        return bool(asks(self.algo, answer.greedy, answer.variance, threshold))
 
     def one(self, observation: Any, *, field: str = "observation") -> Answer:
         """Answer one observation; a refused one raises :class:`InvalidInput` naming ``field``."""
@@ -89,7 +88,7 @@ class Decider:
             return hit
         arr, v = self.many(observation, threshold=None, field=field, batch=False)
         return Answer(
-            calls=bool(self.penalty and v.wants_ask[0]),
+            greedy=int(v.greedy[0]),
             move=int(v.moves[0]),
             variance=float(v.variance[0]),
             q_values=v.q_values[0].tolist(),
@@ -127,7 +126,8 @@ class Decider:
         arr = self.as_batch(observations, field=field, batch=batch)
         if len(arr) == 0:
             empty = np.zeros((0,))
-            return arr, Verdicts(empty.astype(np.bool_), empty.astype(np.int64), empty, empty)
+            none = empty.astype(np.int64)
+            return arr, Verdicts(none, empty.astype(np.bool_), none, empty, empty)
         try:
             greedy, moves, variance, q = self.policy.decide(arr)
         except ValueError as exc:
@@ -135,13 +135,11 @@ class Decider:
             if batch:
                 loc.append(self._first_refused(arr))
             raise InvalidInput.at(loc, str(exc)) from exc
-        if self.penalty:
-            wants = greedy == CALL_ACTION
-        elif threshold is None:
-            wants = np.zeros(len(variance), dtype=np.bool_)
-        else:
-            wants = variance >= threshold
-        return arr, Verdicts(wants_ask=wants, moves=moves, variance=variance, q_values=q)
+        wants = asks(self.algo, greedy, variance, threshold)
+        verdicts = Verdicts(
+            greedy=greedy, wants_ask=wants, moves=moves, variance=variance, q_values=q
+        )
+        return arr, verdicts
 
     def _first_refused(self, batch: NDArray[np.float64]) -> int:
         """Index of the first observation the policy refuses (error path only)."""

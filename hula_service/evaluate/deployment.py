@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hula_service.evaluate.agreement import top_n
-from hula_service.policies.policy import CALL_ACTION, Policy
+from hula_service.policies.policy import Algo, Policy, asks
 
 
 @dataclass(frozen=True)
@@ -41,7 +41,7 @@ def hula_rule(policy: Policy, *, threshold: float | None = None, calls: int | No
     if threshold is not None:
         if not np.isfinite(threshold):
             raise ValueError("threshold must be a finite number")
-        ask[free] = (var[free] >= threshold).astype(np.float64)
+        ask[free] = asks(Algo.HULA, None, var[free], threshold).astype(np.float64)
         name = f"threshold {threshold:g}"
     elif calls is not None:
         if not isinstance(calls, int) or calls < 0:
@@ -55,15 +55,16 @@ def hula_rule(policy: Policy, *, threshold: float | None = None, calls: int | No
 
 def penalty_rule(policy: Policy) -> Rule:
     """The penalty agent calls where its greedy action is the call action."""
-    greedy, move, _ = policy.per_state()
-    return Rule(name="penalty", moves=move, ask=(greedy == CALL_ACTION).astype(np.float64))
+    greedy, move, var = policy.per_state()
+    ask = asks(Algo.PENALTY, greedy, var, None).astype(np.float64)
+    return Rule(name="penalty", moves=move, ask=ask)
 
 
 def policy_rule(
     policy: Policy, *, threshold: float | None = None, calls: int | None = None
 ) -> Rule:
     """The natural rule of a policy: its own call action for the penalty baseline, else HULA's."""
-    if policy.algo == "penalty":
+    if policy.algo == Algo.PENALTY:
         if threshold is not None or calls is not None:
             raise ValueError(
                 "a penalty policy decides its own calls: --threshold/--top-states apply to HULA"

@@ -11,6 +11,7 @@ from torch import nn
 
 from hula_envs.world import World
 from hula_service.policies.mlp import DQNPolicy
+from hula_service.policies.policy import Algo
 
 
 def _mlp(sizes: list[int]) -> nn.Sequential:
@@ -79,7 +80,7 @@ def policy_from_network(
     architecture = {
         "obs_size": int(np.prod(world.observation_shape)),
         "hidden": [int(h) for h in settings["hidden"]],
-        "n_actions": 5 if algo == "penalty" else 4,
+        "n_actions": Algo(algo).n_actions,
         "shared_trunk": bool(net.shared_trunk),
         "activation": "relu",
         "return_scale": float(return_scale),

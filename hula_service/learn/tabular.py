@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 
 from hula_envs.vector import ExpertCallVectorEnv, GridWorldVectorEnv
 from hula_envs.world import World, load_world
-from hula_service.policies.policy import TabularPolicy
+from hula_service.policies.policy import Algo, TabularPolicy
 from hula_service.progress import progress_bar
 
 
@@ -114,7 +114,7 @@ def _state_index(obs: NDArray[np.int64], cols: int) -> NDArray[np.int64]:
 def train(config: TabularConfig, *, progress: bool = True) -> TabularPolicy:
     """Train a tabular HULA or penalty agent and return its policy."""
     world = make_world(config)
-    n_actions = 5 if config.algo == "penalty" else 4
+    n_actions = Algo(config.algo).n_actions
     env: GridWorldVectorEnv | ExpertCallVectorEnv
     # Same-step autoreset: a copy that ends starts its next episode at once, and the ended
     # episode's last state comes in infos["final_info"]["state"].

@@ -15,7 +15,6 @@ from typing import Any
 
 import numpy as np
 
-from hula_envs.cells import ACTION_NAMES
 from hula_envs.world import World
 from hula_service.policies.mlp import DQNPolicy, check_architecture, tensor_shapes
 from hula_service.policies.policy import (
@@ -23,6 +22,7 @@ from hula_service.policies.policy import (
     MAX_POLICY_JSON_BYTES,
     POLICY_FILE,
     WEIGHTS_FILE,
+    Algo,
     MissingFile,
     Policy,
     PolicyError,
@@ -35,7 +35,7 @@ from hula_service.policies.policy import (
 
 
 def _tabular_shapes(world: World, algo: str, variance: str) -> dict[str, tuple[int, ...]]:
-    n_actions = 5 if algo == "penalty" else 4
+    n_actions = Algo(algo).n_actions
     shape = (world.n_states, n_actions)
     return {"q": shape, "m" if variance == "moment" else "variance": shape}
 
@@ -114,7 +114,7 @@ def _from_meta(meta: dict[str, Any]) -> tuple[dict[str, tuple[int, ...]], Builde
             f"observation shape {obs_spec.get('shape')} does not match "
             f"the world's {list(world.observation_shape)}"
         )
-    names = [*ACTION_NAMES, "call"][: 5 if algo == "penalty" else 4]
+    names = Algo(algo).action_names
     if meta.get("actions", names) != names:
         raise PolicyError(f"actions {meta.get('actions')!r} should be {names} for {algo}")
     common = {"world": world, "algo": algo, "settings": meta["settings"], "stats": meta["training"]}

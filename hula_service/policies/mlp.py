@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 
 from hula_envs.cells import OUTSIDE_CODE, WINDOW_CODES
 from hula_envs.world import World
-from hula_service.policies.policy import MAX_PARAMETERS, Policy, PolicyError
+from hula_service.policies.policy import MAX_PARAMETERS, Algo, Policy, PolicyError
 
 WINDOW_VALUES = np.array(sorted({OUTSIDE_CODE, *WINDOW_CODES.values()}), dtype=np.float64)
 _CODE_MIN = int(WINDOW_VALUES.min())
@@ -103,7 +103,7 @@ def check_architecture(arch: Any, *, world: World, algo: str) -> dict[str, Any]:
         raise PolicyError("network.return_scale must be a positive number")
     if world.observation != "window":
         raise PolicyError("a DQN policy needs a world with window observations")
-    n_actions = 5 if algo == "penalty" else 4
+    n_actions = Algo(algo).n_actions
     if arch["n_actions"] != n_actions:
         raise PolicyError(
             f"network.n_actions must be {n_actions} for {algo}, got {arch['n_actions']}"

@@ -12,8 +12,9 @@ import os
 import stat
 import tempfile
 from abc import ABC, abstractmethod
+from enum import StrEnum
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -21,13 +22,64 @@ from safetensors import SafetensorError, safe_open
 from safetensors.numpy import load as load_weights
 from safetensors.numpy import save_file
 
-from hula_envs.cells import ACTION_NAMES
-from hula_envs.world import World
+from hula_envs.cells import ACTION_NAMES, CALL_ACTION
+from hula_envs.world import N_MOVES, World
 
 FORMAT_VERSION = 1
 POLICY_FILE = "policy.json"
 WEIGHTS_FILE = "weights.safetensors"
-CALL_ACTION = 4
+
+
+class Algo(StrEnum):
+    """How a policy calls the expert, and so how many actions it has."""
+
+    HULA = "hula"
+    """Four moves; it asks where its variance is at or above a threshold."""
+    PENALTY = "penalty"
+    """The penalty baseline: a fifth action (:data:`CALL_ACTION`) calls the expert."""
+
+    @property
+    def n_actions(self) -> int:
+        return N_MOVES + 1 if self is Algo.PENALTY else N_MOVES
+
+    @property
+    def action_names(self) -> list[str]:
+        return [*ACTION_NAMES, "call"][: self.n_actions]
+
+
+class Decisions(NamedTuple):
+    """A batch's answers from :meth:`Policy.decide`."""
+
+    greedy: NDArray[np.int64]
+    """The greedy action (:data:`CALL_ACTION` for a penalty policy that calls)."""
+    move: NDArray[np.int64]
+    """The best of the four moves."""
+    variance: NDArray[np.float64]
+    """Estimated return variance at the greedy action, clipped at 0."""
+    q: NDArray[np.float64]
+    """Q-values ``(n, actions)``."""
+
+
+class StateDecisions(NamedTuple):
+    """:class:`Decisions` of every state of a world, through its observation."""
+
+    greedy: NDArray[np.int64]
+    move: NDArray[np.int64]
+    variance: NDArray[np.float64]
+
+
+def asks(algo: Algo | str, greedy: Any, variance: Any, threshold: float | None) -> Any:
+    """Where a policy asks the expert: a penalty policy where its greedy action is the call
+    action; HULA where the variance is at or above ``threshold`` (never without one).
+
+    The one calling rule: evaluation, reproduction, the service and the robot all use it.
+    Takes numbers or arrays (and answers in kind).
+    """
+    if algo == Algo.PENALTY:
+        return greedy == CALL_ACTION
+    if threshold is None:
+        return np.zeros(np.shape(variance), dtype=np.bool_) if np.ndim(variance) else False
+    return variance >= threshold
 
 
 class PolicyError(ValueError):
@@ -46,22 +98,22 @@ class Policy(ABC):
         self,
         *,
         world: World,
-        algo: str,
+        algo: Algo | str,
         settings: dict[str, Any],
         stats: dict[str, Any],
     ) -> None:
         self.world = world
-        self.algo = algo
+        self.algo = Algo(algo)
         self.settings = settings
         self.stats = stats
 
     @property
     def n_actions(self) -> int:
-        return 5 if self.algo == "penalty" else 4
+        return self.algo.n_actions
 
     @property
     def action_names(self) -> list[str]:
-        return [*ACTION_NAMES, "call"][: self.n_actions]
+        return self.algo.action_names
 
     def observation_spec(self) -> dict[str, Any]:
         table = self.world.observation_table
@@ -119,21 +171,19 @@ class Policy(ABC):
         v = np.maximum(var[np.arange(len(q)), np.argmax(q, axis=1)], 0.0)
         return float(v[0]) if single else v
 
-    def decide(
-        self, obs: Any
-    ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+    def decide(self, obs: Any) -> Decisions:
         """For a batch: greedy action, best move (0-3), variance and Q-values in one pass."""
         batch, _ = self._batch(obs)
         q, var = self._q_and_var(batch)
         greedy = np.argmax(q, axis=1)
-        move = np.argmax(q[:, :4], axis=1)
+        move = np.argmax(q[:, :N_MOVES], axis=1)
         v = np.maximum(var[np.arange(len(q)), greedy], 0.0)
-        return greedy, move, v, q
+        return Decisions(greedy, move, v, q)
 
-    def per_state(self) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
+    def per_state(self) -> StateDecisions:
         """Greedy action, best move and variance for every state, through its observation."""
         greedy, move, var, _ = self.decide(self.world.observation_table)
-        return greedy, move, var
+        return StateDecisions(greedy, move, var)
 
     # --- artifacts --------------------------------------------------------------------------
 

@@ -8,30 +8,38 @@ from typing import Any
 import gymnasium
 import numpy as np
 import pytest
+from gymnasium.utils import seeding
 from gymnasium.utils.env_checker import check_env
+from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, RecordEpisodeStatistics, TimeLimit
 
 import hula_envs  # noqa: F401  (registers the ids)
 from hula_envs.expert_wrapper import CALL_EXPERT, ExpertCallWrapper
 from hula_envs.gridworld import GridWorldEnv
 
 
-def wrap(env_id: str = "hula/TrapWorld-v0", **kwargs: Any) -> ExpertCallWrapper:
-    make_kwargs = {
-        k: kwargs.pop(k) for k in ("slip", "max_episode_steps", "map_text") if k in kwargs
-    }
-    return ExpertCallWrapper(gymnasium.make(env_id, **make_kwargs), **kwargs)
+def wrap(env_id: str = "hula/TrapWorld-v0", **kwargs: Any) -> gymnasium.Env[Any, Any]:
+    """``gymnasium.make(env_id, expert=True, ...)``: TimeLimit(...(ExpertCallWrapper(env)))."""
+    return gymnasium.make(env_id, expert=True, **kwargs)
 
 
-def put(env: ExpertCallWrapper, cell: tuple[int, int]) -> int:
-    s = env.grid_env.world.state_of(*cell)
-    env.grid_env.state = s
+def ecw(env: gymnasium.Env[Any, Any]) -> ExpertCallWrapper:
+    """The ``ExpertCallWrapper`` inside ``env``."""
+    while not isinstance(env, ExpertCallWrapper):
+        assert isinstance(env, gymnasium.Wrapper)
+        env = env.env
+    return env
+
+
+def put(env: gymnasium.Env[Any, Any], cell: tuple[int, int]) -> int:
+    s = ecw(env).grid_env.world.state_of(*cell)
+    ecw(env).grid_env.state = s
     return s
 
 
 def test_spaces_and_reset_info() -> None:
     env = wrap(call_cost=3.0, budget=4)
     assert env.action_space == gymnasium.spaces.Discrete(5)
-    assert env.observation_space == env.env.observation_space
+    assert env.observation_space == env.unwrapped.observation_space
     _, info = env.reset(seed=0)
     assert info["calls"] == 0 and info["budget_left"] == 4 and info["called"] is False
     mask = info["action_mask"]
@@ -42,7 +50,7 @@ def test_spaces_and_reset_info() -> None:
 def test_expert_move_never_slips() -> None:
     env = wrap(slip=1.0)
     env.reset(seed=0)
-    w = env.grid_env.world
+    w = ecw(env).grid_env.world
     for _ in range(100):
         s = put(env, (0, 0))
         _, reward, terminated, _, info = env.step(CALL_EXPERT)
@@ -61,7 +69,7 @@ def test_expert_move_never_slips() -> None:
 def test_expert_walks_shortest_safe_path_to_goal() -> None:
     env = wrap(call_cost=1.5, slip=0.45)
     env.reset(seed=0)
-    w = env.grid_env.world
+    w = ecw(env).grid_env.world
     s = put(env, (0, 0))
     total, steps, terminated = 0.0, 0, False
     while not terminated:
@@ -72,7 +80,7 @@ def test_expert_walks_shortest_safe_path_to_goal() -> None:
     assert steps == w.goal_distance[s]
     assert info["state"] == w.state_of(9, 9)
     assert total == pytest.approx((steps - 1) * -2.0 + 98.0 - 1.5 * steps)
-    assert env.calls == steps and info["calls"] == steps
+    assert ecw(env).calls == steps and info["calls"] == steps
     # Standing on the goal now: the expert has no move, the mask says so.
     assert info["action_mask"][CALL_EXPERT] == 0
     with pytest.raises(ValueError, match="no safe move"):
@@ -101,11 +109,11 @@ def test_budget() -> None:
         _, _, _, _, info = env.step(CALL_EXPERT)
         assert info["calls"] == k and info["budget_left"] == 2 - k
     assert info["action_mask"].tolist() == [1, 1, 1, 1, 0]
-    assert not env.can_call()
-    state = env.grid_env.state
+    assert not ecw(env).can_call()
+    state = ecw(env).grid_env.state
     with pytest.raises(ValueError, match="budget of 2 calls is spent"):
         env.step(CALL_EXPERT)
-    assert env.grid_env.state == state and env.calls == 2  # nothing happened
+    assert ecw(env).grid_env.state == state and ecw(env).calls == 2  # nothing happened
     _, _, _, _, info = env.step(1)  # ordinary moves still work
     assert info["action_mask"][CALL_EXPERT] == 0 and info["called"] is False
     # A new episode has a fresh budget; total_calls keeps counting.
@@ -113,7 +121,7 @@ def test_budget() -> None:
     assert info["budget_left"] == 2 and info["action_mask"][CALL_EXPERT] == 1
     put(env, (0, 0))
     env.step(CALL_EXPERT)
-    assert env.calls == 1 and env.total_calls == 3
+    assert ecw(env).calls == 1 and ecw(env).total_calls == 3
 
 
 def test_zero_budget_and_unlimited() -> None:
@@ -131,7 +139,7 @@ def test_zero_budget_and_unlimited() -> None:
         if info["state"] == 0:  # never: the expert always moves
             raise AssertionError
         unlimited.reset()
-    assert unlimited.total_calls == 300 and info["budget_left"] is None
+    assert ecw(unlimited).total_calls == 300 and info["budget_left"] is None
 
 
 def test_time_limit_counts_expert_steps() -> None:
@@ -153,12 +161,12 @@ def test_time_limit_counts_expert_steps() -> None:
 
 def test_builtin_time_limit_truncates_expert_only_episode() -> None:
     # Partial world: 25 steps. A dead-end start calling the expert every step still truncates
-    # if the path is longer; check the elapsed count through the TimeLimit wrapper.
+    # if the path is longer.
     env = wrap("hula/PartialWorld-v0")
     env.reset(seed=0)
-    w = env.grid_env.world
+    w = ecw(env).grid_env.world
     far = max(w.free_states.tolist(), key=lambda s: int(w.goal_distance[s]))
-    env.grid_env.state = far
+    ecw(env).grid_env.state = far
     steps, terminated, truncated = 0, False, False
     while not (terminated or truncated):
         _, _, terminated, truncated, _ = env.step(CALL_EXPERT)
@@ -167,11 +175,48 @@ def test_builtin_time_limit_truncates_expert_only_episode() -> None:
         assert truncated and steps == 25
     else:
         assert terminated and steps == w.goal_distance[far]
-    assert env.env._elapsed_steps == steps  # type: ignore[attr-defined]
+    # Counted by the wrappers outside too: RecordEpisodeStatistics sees every expert step.
+    stats = RecordEpisodeStatistics(wrap("hula/PartialWorld-v0"))
+    stats.reset(seed=0)
+    ecw(stats).grid_env.state = far
+    for n in range(1, steps + 1):
+        _, _, terminated, truncated, info = stats.step(CALL_EXPERT)
+        assert (terminated or truncated) == (n == steps)
+    assert info["episode"]["l"] == steps
 
 
-def test_works_on_bare_env_and_passes_checker() -> None:
-    env = ExpertCallWrapper(GridWorldEnv("shortcut"), call_cost=5.0)
+def test_hand_built_order_counts_expert_steps() -> None:
+    env = TimeLimit(ExpertCallWrapper(GridWorldEnv("trap", slip=1.0)), max_episode_steps=3)
+    env.reset(seed=0)
+    put(env, (0, 0))
+    flags = [env.step(CALL_EXPERT)[3] for _ in range(3)]
+    assert flags == [False, False, True]
+    assert ecw(env).calls == 3
+
+
+def test_wrong_order_raises_clear_error() -> None:
+    with pytest.raises(
+        ValueError, match=r"inside TimeLimit.*make\('hula/TrapWorld-v0', expert=True"
+    ):
+        ExpertCallWrapper(gymnasium.make("hula/TrapWorld-v0"))
+    hand = TimeLimit(GridWorldEnv("trap"), max_episode_steps=10)
+    with pytest.raises(ValueError, match=r"TimeLimit\(ExpertCallWrapper\(GridWorldEnv"):
+        ExpertCallWrapper(hand)
+    with pytest.raises(ValueError, match="inside RecordEpisodeStatistics"):
+        ExpertCallWrapper(RecordEpisodeStatistics(GridWorldEnv("trap")))
+    # gymnasium.make's checker and order enforcer count nothing: they may sit in between.
+    ok = ExpertCallWrapper(OrderEnforcing(PassiveEnvChecker(GridWorldEnv("trap"))))
+    ok.reset(seed=0)
+    assert ok.step(CALL_EXPERT)[4]["called"]
+
+
+@pytest.mark.parametrize("made", [False, True])
+def test_passes_checker(made: bool) -> None:
+    env: gymnasium.Env[Any, Any]
+    if made:
+        env = wrap("hula/ShortcutWorld-v0", call_cost=5.0)
+    else:
+        env = ExpertCallWrapper(GridWorldEnv("shortcut"), call_cost=5.0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # check_env warns about wrapped envs
         check_env(env, skip_render_check=True)
@@ -197,6 +242,30 @@ def test_seeded_reproducibility() -> None:
     assert rollout() == rollout()
 
 
+def test_expert_calls_draw_nothing() -> None:
+    """Ordinary moves draw one uniform each from np_random, as FrozenLake; the expert's none."""
+    env = wrap(slip=0.45)
+    world = ecw(env).grid_env.world
+    rng, _ = seeding.np_random(21)  # what reset(seed=21) seeds np_random with
+    _, info = env.reset(seed=21)
+    s = world.sample_start(rng.random())
+    assert info["state"] == s
+    for a in np.random.default_rng(4).integers(0, 5, size=400).tolist():
+        if a == CALL_EXPERT and not ecw(env).can_call():
+            continue
+        if a == CALL_EXPERT:
+            expected = int(world.move_next[s, world.expert_action[s]])
+        else:
+            expected = int(world.move_next[s, world.sample_move(a, rng.random())])
+        _, _, terminated, truncated, info = env.step(a)
+        assert info["state"] == expected
+        s = expected
+        if terminated or truncated:
+            _, info = env.reset()
+            s = world.sample_start(rng.random())
+            assert info["state"] == s
+
+
 def test_errors() -> None:
     with pytest.raises(ValueError, match="GridWorldEnv"):
         ExpertCallWrapper(gymnasium.make("CartPole-v1"))
@@ -209,18 +278,21 @@ def test_errors() -> None:
     env = wrap()
     with pytest.raises(ValueError, match=r"reset\(\) before step"):
         ExpertCallWrapper(GridWorldEnv("trap")).step(CALL_EXPERT)
+    with pytest.raises(gymnasium.error.ResetNeeded):
+        wrap().step(CALL_EXPERT)
     env.reset(seed=0)
     for action in (5, -1, 1.0, None):
         with pytest.raises(ValueError, match="action"):
-            env.step(action)  # type: ignore[arg-type]
+            env.step(action)
 
 
-def test_failed_call_leaves_no_exact_step_behind() -> None:
-    inner = gymnasium.make("hula/TrapWorld-v0", slip=1.0)
+def test_call_before_order_enforcer_reset_is_refused() -> None:
+    inner = OrderEnforcing(PassiveEnvChecker(GridWorldEnv("trap", slip=1.0)))
     base = inner.unwrapped
     assert isinstance(base, GridWorldEnv)
-    base.reset(seed=0)  # behind OrderEnforcing's back: its step() will refuse
+    base.reset(seed=0)  # behind OrderEnforcing's back: its step() refuses, and so does the call
     env = ExpertCallWrapper(inner)
+    state = base.state
     with pytest.raises(gymnasium.error.ResetNeeded):
         env.step(CALL_EXPERT)
-    assert not base._exact_next and env.calls == 0
+    assert base.state == state and env.calls == 0

@@ -56,7 +56,7 @@ def test_registration(env_id: str) -> None:
     name, steps = IDS[env_id]
     spec = gymnasium.spec(env_id)
     assert spec.max_episode_steps == steps
-    assert spec.entry_point == "hula_envs.gridworld:GridWorldEnv"
+    assert spec.entry_point == "hula_envs.gridworld:make_env"
     assert spec.vector_entry_point == "hula_envs.vector:GridWorldVectorEnv"
     env = gymnasium.make(env_id)
     assert isinstance(env.unwrapped, GridWorldEnv)
@@ -197,9 +197,11 @@ def test_expert_move_draws_nothing() -> None:
     env, twin = GridWorldEnv("trap"), GridWorldEnv("trap")
     env.reset(seed=4)
     twin.reset(seed=4)
-    env.exact_next_step()
-    env.step(1)
+    env.apply_move(1)
     assert env.np_random.bit_generator.state == twin.np_random.bit_generator.state
+    # Ordinary steps after it see the same draws as the twin's.
+    for a in (1, 3, 0, 2) * 10:
+        assert env.step(a)[4]["prob"] == twin.step(a)[4]["prob"]
 
 
 def test_slip_free_world_is_deterministic() -> None:
@@ -228,23 +230,100 @@ def test_apply_move_never_slips() -> None:
             assert reward == -2.0 and not terminated and truncated is False
 
 
-def test_exact_next_step_applies_once() -> None:
+def test_step_slips_again_after_apply_move() -> None:
     env = GridWorldEnv("trap", slip=1.0)
     env.reset(seed=0)
     start = env.world.state_of(4, 0)
     moved_right = 0
     for _ in range(200):
         env.state = start
-        env.exact_next_step()
-        _, _, _, _, info = env.step(3)
+        _, _, _, _, info = env.apply_move(3)
         assert info["state"] == start + 1 and info["prob"] == 1.0
         env.state = start
-        _, _, _, _, info = env.step(3)  # slips again
+        _, _, _, _, info = env.step(3)  # slips: nothing carries over from apply_move
         moved_right += info["state"] == start + 1
     assert 20 < moved_right < 90  # about a quarter with slip 1.0
-    env.exact_next_step()
-    env.reset()
-    assert not env._exact_next
+
+
+def test_human_render_shows_apply_move(capsys: pytest.CaptureFixture[str]) -> None:
+    env = GridWorldEnv("trap", render_mode="human")
+    env.reset(seed=0)
+    capsys.readouterr()
+    env.apply_move(1)
+    assert capsys.readouterr().out.count("A") == 1
+
+
+# --- the expert's action through gymnasium.make ----------------------------------------------
+
+
+def wrapper_names(env: gymnasium.Env[Any, Any]) -> list[str]:
+    names = []
+    while isinstance(env, gymnasium.Wrapper):
+        names.append(type(env).__name__)
+        env = env.env
+    return names
+
+
+@pytest.mark.parametrize("env_id", [*sorted(IDS), "hula/GridWorld-v0"])
+def test_make_with_expert(env_id: str) -> None:
+    env = gymnasium.make(env_id, expert=True, call_cost=2.0, budget=3)
+    # The expert's wrapper sits inside the TimeLimit, right on the GridWorldEnv.
+    assert wrapper_names(env) == [
+        "TimeLimit",
+        "OrderEnforcing",
+        "PassiveEnvChecker",
+        "ExpertCallWrapper",
+    ]
+    assert isinstance(env.unwrapped, GridWorldEnv)
+    assert env.action_space == gymnasium.spaces.Discrete(5)
+    _, info = env.reset(seed=0)
+    assert info["budget_left"] == 3
+    # The spec remakes the same thing.
+    again = gymnasium.make(env.spec)  # type: ignore[arg-type]
+    assert wrapper_names(again) == wrapper_names(env)
+    assert again.action_space == env.action_space
+    _, info = again.reset(seed=0)
+    assert info["budget_left"] == 3
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # check_env warns about wrapped envs
+        check_env(env, skip_render_check=True)
+
+
+def test_make_without_expert_is_the_plain_env() -> None:
+    env = gymnasium.make("hula/TrapWorld-v0", expert=False)
+    assert wrapper_names(env) == ["TimeLimit", "OrderEnforcing", "PassiveEnvChecker"]
+    assert env.action_space == gymnasium.spaces.Discrete(4)
+
+
+def test_make_expert_arguments_need_expert() -> None:
+    with pytest.raises(ValueError, match=r"call_cost.*expert=True"):
+        gymnasium.make("hula/TrapWorld-v0", call_cost=1.0)
+    with pytest.raises(ValueError, match=r"budget.*expert=True"):
+        gymnasium.make("hula/TrapWorld-v0", budget=None)
+    with pytest.raises(ValueError, match="expert must be True or False"):
+        gymnasium.make("hula/TrapWorld-v0", expert="yes")
+
+
+@pytest.mark.parametrize("env_id", sorted(IDS))
+def test_expert_env_reproduces_plain_env(env_id: str) -> None:
+    """With the same seed and only moves 0-3, expert=True changes nothing but the info keys."""
+    actions = np.random.default_rng(11).integers(0, 4, size=3000).tolist()
+
+    def strip(out: list[Any]) -> list[Any]:
+        keep = ("state", "prob")
+        return [(*x[:-1], {k: x[-1][k] for k in keep}) if isinstance(x, tuple) else x for x in out]
+
+    plain = run_episode(gymnasium.make(env_id), 8, actions)
+    expert = run_episode(gymnasium.make(env_id, expert=True, call_cost=1.0), 8, actions)
+    assert strip(plain[2:]) == strip(expert[2:]) and plain[0] == expert[0]
+
+
+def test_render_collection_through_make() -> None:
+    env = gymnasium.make("hula/TrapWorld-v0", render_mode="rgb_array_list", expert=True)
+    env.reset(seed=0)
+    env.step(4)
+    frames = env.render()
+    assert isinstance(frames, list) and len(frames) == 2
 
 
 @pytest.mark.parametrize("mode", ["ansi", "rgb_array"])
@@ -298,8 +377,6 @@ def test_step_before_reset() -> None:
         env.step(0)
     with pytest.raises(ValueError, match=r"reset\(\) before"):
         env.apply_move(0)
-    with pytest.raises(ValueError, match=r"reset\(\) before"):
-        env.exact_next_step()
     with pytest.raises(ValueError, match=r"reset\(\) before render"):
         GridWorldEnv("trap", render_mode="ansi").render()
 

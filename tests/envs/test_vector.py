@@ -375,15 +375,11 @@ def test_matches_sync_vector_env_with_seed_lists() -> None:
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
 def test_expert_calls_match_expert_call_wrapper(mode: AutoresetMode) -> None:
     """ExpertCallVectorEnv against SyncVectorEnv of ExpertCallWrapper copies."""
-    from hula_envs.expert_wrapper import ExpertCallWrapper
     from hula_envs.vector import ExpertCallVectorEnv
 
     n = 4
     ref = gymnasium.vector.SyncVectorEnv(
-        [
-            lambda: ExpertCallWrapper(gymnasium.make("hula/TrapWorld-v0"), call_cost=3.0)
-            for _ in range(n)
-        ],
+        [lambda: gymnasium.make("hula/TrapWorld-v0", expert=True, call_cost=3.0) for _ in range(n)],
         autoreset_mode=mode,
     )
     vec = ExpertCallVectorEnv(n, "trap", call_cost=3.0, max_episode_steps=200, autoreset_mode=mode)
@@ -399,7 +395,7 @@ def test_expert_calls_match_expert_call_wrapper(mode: AutoresetMode) -> None:
         for key in ("state", "_state", "prob", "_prob", "final_obs", "_final_obs"):
             if key in out[4] or key in out2[4]:
                 assert_same(out[4][key], out2[4][key], f"step {t} {key}")
-    assert vec.total_calls == sum(e.total_calls for e in ref.envs) > 100
+    assert vec.total_calls == sum(e.get_wrapper_attr("total_calls") for e in ref.envs) > 100
 
 
 def test_autoreset_mode_argument_and_metadata() -> None:

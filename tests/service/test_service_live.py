@@ -19,11 +19,11 @@ from hula_client import (
     NotFound,
     PayloadTooLarge,
     Retry,
-    TransportError,
+    ServiceUnreachable,
     Unauthorized,
     ValidationFailed,
 )
-from hula_service.service.testing import LiveServer
+from hula_service.api.testing import LiveServer
 
 pytestmark = pytest.mark.timeout(120)
 KEY = "live-test-key-0123456789"
@@ -95,7 +95,7 @@ def test_a_killed_server_loses_nothing(tmp_path: Path) -> None:
             assert session.step([0, 0]).ask
             server.kill()  # SIGKILL, workers and all
             once = HulaClient(base_url=server.url, retry=Retry(attempts=1))
-            with once, pytest.raises(TransportError):
+            with once, pytest.raises(ServiceUnreachable):
                 once.step(session_id=session.id, index=1, observation=[0, 1])
             server = LiveServer(data_dir=data, port=server.port).start()
             again = session.step([0, 0], index=0)

@@ -1,0 +1,281 @@
+"""What each call of the API sends and how its answer is read: no I/O here.
+
+A builder checks its arguments (raising :class:`~hula_client.errors.InvalidArgument` before
+anything is sent) and returns a :class:`Call`: method, path, JSON body, whether repeating it is
+safe, and the function that reads the final answer into a model or raises its error.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, Generic, Protocol, TypeVar
+from urllib.parse import quote
+
+import httpx
+from pydantic import BaseModel, ValidationError
+
+from hula_client.errors import (
+    APIError,
+    DecodeError,
+    InvalidArgument,
+    InvalidArgumentType,
+    Problem,
+    error_class,
+)
+from hula_client.models import (
+    DecisionResult,
+    Decisions,
+    ExpertRecord,
+    PolicyDetail,
+    PolicyList,
+    PolicySummary,
+    Readiness,
+    SessionInfo,
+    StepResult,
+)
+
+T = TypeVar("T")
+U = TypeVar("U")
+M = TypeVar("M", bound=BaseModel)
+
+
+class SupportsToList(Protocol):
+    """numpy arrays and anything else with ``tolist()``."""
+
+    def tolist(self) -> Any: ...
+
+
+ObservationLike = Sequence[Any] | SupportsToList
+"""A list (or tuple, or numpy array) of numbers, or of lists of numbers."""
+
+
+@dataclass(frozen=True)
+class Call(Generic[T]):
+    """One request to make, and how to read its final answer."""
+
+    method: str
+    path: str
+    read: Callable[[httpx.Response], T]
+    body: Any = None
+    """The JSON body, or ``None`` for none."""
+    idempotent: bool = True
+    """Whether sending it twice does what sending it once does (so retries are safe)."""
+    final: frozenset[int] = frozenset()
+    """Error statuses that are this call's answer: read, never retried."""
+
+    def then(self, after: Callable[[T], U]) -> Call[U]:
+        """The same request, its answer passed through ``after``."""
+        read = self.read
+        return Call(
+            self.method, self.path, lambda r: after(read(r)), self.body, self.idempotent, self.final
+        )
+
+
+# --- arguments ----------------------------------------------------------------------------
+
+
+def plain(value: Any) -> Any:
+    """An observation as JSON-ready nested lists of numbers."""
+    if hasattr(value, "tolist"):
+        value = value.tolist()
+    if isinstance(value, list | tuple):
+        return [plain(v) for v in value]
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise InvalidArgumentType(
+            f"observations hold numbers, got {type(value).__name__}: {value!r}"
+        )
+    if isinstance(value, float) and not math.isfinite(value):
+        raise InvalidArgument(f"observations hold finite numbers, got {value}")
+    return value
+
+
+def text(name: str, value: str) -> str:
+    if not isinstance(value, str):
+        raise InvalidArgumentType(f"{name} is a string, got {value!r}")
+    if not value:
+        raise InvalidArgument(f"{name} is a non-empty string")
+    return value
+
+
+def segment(name: str, value: str) -> str:
+    """One path segment, escaped (so ``../x`` stays one segment)."""
+    return quote(text(name, value), safe="")
+
+
+def whole(name: str, value: int, *, low: int = 0, high: int | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise InvalidArgumentType(f"{name} is a whole number, got {value!r}")
+    if value < low or (high is not None and value > high):
+        span = f"{low}..{high}" if high is not None else f">= {low}"
+        raise InvalidArgument(f"{name} is a whole number {span}, got {value!r}")
+    return value
+
+
+def number(name: str, value: float, *, low: float | None = None) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise InvalidArgumentType(f"{name} is a number, got {value!r}")
+    if not math.isfinite(value) or (low is not None and value < low):
+        bound = f" >= {low}" if low is not None else ""
+        raise InvalidArgument(f"{name} is a finite number{bound}, got {value!r}")
+    return float(value)
+
+
+# --- answers ------------------------------------------------------------------------------
+
+
+def api_error(response: httpx.Response) -> APIError:
+    """An error answer as the matching :class:`APIError`, problem details or not."""
+    status = response.status_code
+    fallback = {
+        "title": response.reason_phrase or "Error",
+        "status": status,
+        "detail": response.text[:500] or response.reason_phrase or "no detail",
+    }
+    data: Any = None
+    with contextlib.suppress(ValueError):
+        data = response.json()
+    problem = Problem.model_validate(fallback)
+    if isinstance(data, dict):
+        sent = {k: v for k, v in data.items() if v is not None}
+        with contextlib.suppress(ValidationError):  # not problem details: keep the fallback
+            problem = Problem.model_validate({**fallback, **sent})
+    return error_class(status)(status_code=status, headers=response.headers, problem=problem)
+
+
+def json_of(response: httpx.Response) -> Any:
+    """The JSON of a successful answer; an error answer raises its :class:`APIError`."""
+    if not response.is_success:
+        raise api_error(response)
+    try:
+        return response.json()
+    except ValueError as exc:
+        raise DecodeError(f"{_where(response)}: the answer is not JSON: {exc}") from None
+
+
+def parse(model: type[M], data: Any, response: httpx.Response) -> M:
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        raise DecodeError(f"{_where(response)}: not a {model.__name__}: {exc}") from None
+
+
+def reader(model: type[M]) -> Callable[[httpx.Response], M]:
+    """Reads a successful answer as ``model``."""
+    return lambda response: parse(model, json_of(response), response)
+
+
+def _where(response: httpx.Response) -> str:
+    return f"{response.request.method} {response.request.url.path} ({response.status_code})"
+
+
+def _ready(response: httpx.Response) -> Readiness:
+    if response.status_code != 503:
+        return reader(Readiness)(response)
+    try:  # not ready: the body says why
+        return parse(Readiness, response.json(), response)
+    except (ValueError, DecodeError):
+        raise api_error(response) from None
+
+
+# --- the calls ----------------------------------------------------------------------------
+
+
+def health() -> Call[bool]:
+    """Whether ``/healthz`` answers 200 (an unreachable service raises ServiceUnreachable)."""
+    return Call("GET", "/healthz", lambda r: r.is_success)
+
+
+def ready() -> Call[Readiness]:
+    """Whether the policies are loaded and the database answers (a 503 is not an error)."""
+    return Call("GET", "/readyz", _ready, final=frozenset({503}))
+
+
+def list_policies() -> Call[list[PolicySummary]]:
+    """The served policies."""
+    return Call("GET", "/v1/policies", reader(PolicyList)).then(lambda d: list(d.policies))
+
+
+def get_policy(name: str) -> Call[PolicyDetail]:
+    """World, algorithm, observation spec, training stats and the calibration table."""
+    return Call("GET", f"/v1/policies/{segment('name', name)}", reader(PolicyDetail))
+
+
+def _decide(policy: str, payload: dict[str, Any], threshold: float | None) -> Call[Decisions]:
+    if threshold is not None:
+        payload["threshold"] = number("threshold", threshold)
+    path = f"/v1/policies/{segment('policy', policy)}/decide"
+    return Call("POST", path, reader(Decisions), payload)
+
+
+def decide(
+    policy: str, observation: ObservationLike, *, threshold: float | None = None
+) -> Call[DecisionResult]:
+    """One stateless decision; with ``threshold``, ``ask`` where the variance reaches it."""
+    call = _decide(policy, {"observation": plain(observation)}, threshold)
+    return call.then(lambda d: d.decisions[0])
+
+
+def decide_batch(
+    policy: str,
+    observations: Sequence[ObservationLike] | SupportsToList,
+    *,
+    threshold: float | None = None,
+) -> Call[list[DecisionResult]]:
+    """Stateless decisions for a batch of observations, in their order."""
+    call = _decide(policy, {"observations": plain(observations)}, threshold)
+    return call.then(lambda d: list(d.decisions))
+
+
+def create_session(
+    policy: str,
+    *,
+    budget: int,
+    threshold: float | None = None,
+    target_calls: float | None = None,
+) -> Call[SessionInfo]:
+    """Start a session with ``budget`` expert calls (HULA: give threshold or target_calls)."""
+    payload: dict[str, Any] = {"policy": text("policy", policy), "budget": whole("budget", budget)}
+    if threshold is not None and target_calls is not None:
+        raise InvalidArgument("give threshold or target_calls, not both")
+    if threshold is not None:
+        payload["threshold"] = number("threshold", threshold)
+    if target_calls is not None:
+        payload["target_calls"] = number("target_calls", target_calls, low=0)
+    return Call("POST", "/v1/sessions", reader(SessionInfo), payload, idempotent=False)
+
+
+def get_session(session_id: str) -> Call[SessionInfo]:
+    """A session's state: status, budget left, steps, asks, outcome."""
+    return Call("GET", f"/v1/sessions/{segment('session_id', session_id)}", reader(SessionInfo))
+
+
+def step(session_id: str, *, index: int, observation: ObservationLike) -> Call[StepResult]:
+    """Decide step ``index``; sending the same index and observation again is a retry."""
+    payload = {"index": whole("index", index), "observation": plain(observation)}
+    path = f"/v1/sessions/{segment('session_id', session_id)}/steps"
+    return Call("POST", path, reader(StepResult), payload)
+
+
+def report_expert(session_id: str, *, index: int, action: int) -> Call[ExpertRecord]:
+    """Record the expert's move (0..3) for step ``index``, one that asked."""
+    path = f"/v1/sessions/{segment('session_id', session_id)}/steps/{whole('index', index)}/expert"
+    payload = {"action": whole("the expert's action", action, high=3)}
+    return Call("POST", path, reader(ExpertRecord), payload)
+
+
+def end_session(
+    session_id: str, *, episode_return: float, success: bool, steps: int
+) -> Call[SessionInfo]:
+    """End a session with its episode's outcome."""
+    if not isinstance(success, bool):
+        raise InvalidArgumentType(f"success is a bool, got {success!r}")
+    payload = {
+        "episode_return": number("episode_return", episode_return),
+        "success": success,
+        "steps": whole("steps", steps),
+    }
+    path = f"/v1/sessions/{segment('session_id', session_id)}/end"
+    return Call("POST", path, reader(SessionInfo), payload)

@@ -1,0 +1,93 @@
+"""A session's bookkeeping, shared by :class:`~hula_client.Session` and
+:class:`~hula_client.AsyncSession`: no I/O here.
+
+It numbers the steps, so that sending a step again (after an error) is a retry of the same
+step, which the service answers without spending budget twice; and it remembers the latest
+step that asked, for the expert's report.
+"""
+
+from __future__ import annotations
+
+from hula_client import _calls as calls
+from hula_client._calls import Call, ObservationLike
+from hula_client.errors import InvalidArgument
+from hula_client.models import ExpertRecord, SessionInfo, StepResult
+
+
+class SessionState:
+    def __init__(self, info: SessionInfo, *, next_index: int | None = None) -> None:
+        self.info = info
+        """The session as the service last described it (created, refreshed or ended)."""
+        self.next_index = (
+            info.steps if next_index is None else calls.whole("next_index", next_index)
+        )
+        """The index the next :meth:`step` without one sends."""
+        self.last_ask: int | None = None
+        """Index of the latest step answered ``ask``."""
+        self.budget_left = info.budget_left
+        """Expert calls left, as the latest answer said."""
+
+    def step(self, observation: ObservationLike, *, index: int | None = None) -> Call[StepResult]:
+        """Decide the next step (or step ``index``).
+
+        The index moves on only when an answer came: after an error, the same call again is a
+        retry of the same step, which the service answers without spending budget twice.
+        """
+        i = self.next_index if index is None else index
+        call = calls.step(self.info.id, index=i, observation=observation)
+        return call.then(lambda result: self._stepped(i, result))
+
+    def report_expert(self, action: int, *, index: int | None = None) -> Call[ExpertRecord]:
+        """Record the expert's move for the latest ``ask`` (or for step ``index``)."""
+        i = self.last_ask if index is None else index
+        if i is None:
+            raise InvalidArgument("no step of this session has asked for the expert yet")
+        return calls.report_expert(self.info.id, index=i, action=action)
+
+    def end(
+        self, *, episode_return: float, success: bool, steps: int | None = None
+    ) -> Call[SessionInfo]:
+        """End with the episode's outcome; ``steps`` defaults to the steps taken."""
+        taken = self.next_index if steps is None else steps
+        call = calls.end_session(
+            self.info.id, episode_return=episode_return, success=success, steps=taken
+        )
+        return call.then(self._described)
+
+    def refresh(self) -> Call[SessionInfo]:
+        """The session's state from the service (also kept as ``info``)."""
+        return calls.get_session(self.info.id).then(self._described)
+
+    def _stepped(self, index: int, result: StepResult) -> StepResult:
+        self.next_index = max(self.next_index, index + 1)
+        self.budget_left = result.budget_left
+        if result.ask:
+            self.last_ask = index
+        return result
+
+    def _described(self, info: SessionInfo) -> SessionInfo:
+        self.info = info
+        self.budget_left = info.budget_left
+        return info
+
+
+def create(
+    policy: str,
+    *,
+    budget: int,
+    threshold: float | None = None,
+    target_calls: float | None = None,
+) -> Call[SessionState]:
+    """Start a session with ``budget`` expert calls (HULA: give threshold or target_calls)."""
+    call = calls.create_session(
+        policy, budget=budget, threshold=threshold, target_calls=target_calls
+    )
+    return call.then(SessionState)
+
+
+def resume(session_id: str, *, next_index: int | None = None) -> Call[SessionState]:
+    """An existing session, continuing after its steps (or at ``next_index``)."""
+    if next_index is not None:
+        calls.whole("next_index", next_index)
+    call = calls.get_session(session_id)
+    return call.then(lambda info: SessionState(info, next_index=next_index))
