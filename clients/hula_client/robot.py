@@ -166,31 +166,34 @@ def run_episode(
     target_calls: float | None,
     expert: Callable[[int, int], int],
     seed: int | None,
+    max_steps: int,
 ) -> Episode:
-    """One episode in its own session; ``expert(state, robot_move)`` gives the expert's move."""
+    """One episode in its own session; ``expert(state, robot_move)`` gives the expert's move.
+
+    ``env`` is a ``GridWorldEnv``. The robot's own move is an ordinary (slippery) step; the
+    expert's move, the built-in one or a person's, never slips (``apply_move``). The episode is
+    cut off after ``max_steps`` steps of either kind.
+    """
     from hula_envs.cells import GOAL
-    from hula_envs.expert_wrapper import CALL_EXPERT
 
     world = env.unwrapped.world
     obs, info = env.reset(seed=seed)
     session = client.create_session(
-        policy=policy, budget=budget, threshold=threshold, target_calls=target_calls
+        policy, budget=budget, threshold=threshold, target_calls=target_calls
     )
     total, calls, steps, success = 0.0, 0, 0, False
     while True:
         result = session.step(obs)
-        move = result.action
         if result.ask:
             move = expert(int(info["state"]), result.action)
             session.report_expert(move)
             calls += 1
-        # The built-in expert's move is ExpertCallWrapper's action 4: it never slips, and the
-        # TimeLimit around the wrapper counts it. Any other move is an ordinary step.
-        own = result.ask and move == int(world.expert_action[int(info["state"])])
-        obs, reward, terminated, truncated, info = env.step(CALL_EXPERT if own else move)
+            obs, reward, terminated, _, info = env.unwrapped.apply_move(move)
+        else:
+            obs, reward, terminated, _, info = env.step(result.action)
         total += float(reward)
         steps += 1
-        if terminated or truncated:
+        if terminated or steps >= max_steps:
             success = bool(terminated and world.grid.reshape(-1)[int(info["state"])] == GOAL)
             break
     session.end(episode_return=total, success=success, steps=steps)
@@ -200,10 +203,8 @@ def run_episode(
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        import gymnasium
         from tqdm import tqdm
 
-        from hula_envs.expert_wrapper import ExpertCallWrapper
         from hula_envs.gridworld import GridWorldEnv
         from hula_envs.maps import BUILTIN_WORLDS
     except ImportError as exc:
@@ -218,8 +219,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     world = base.world
     builtin = args.world in BUILTIN_WORLDS
-    limit = BUILTIN_WORLDS[args.world].max_episode_steps if builtin else 200
-    env = gymnasium.wrappers.TimeLimit(ExpertCallWrapper(base), max_episode_steps=limit)
+    env = base
     # A map file's world is named after the file (its stem): the one guess there is.
     policy = args.policy or (args.world if builtin else world.name)
     guessed_for_map = args.policy is None and not builtin
@@ -270,6 +270,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         target_calls=target,
                         expert=person if args.human else builtin_expert,
                         seed=args.seed if i == 0 else None,
+                        max_steps=world.max_episode_steps,
                     )
                 )
                 n = len(episodes)

@@ -41,11 +41,9 @@ from gymnasium import spaces
 from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker
 from numpy.typing import NDArray
 
+from hula_envs.cells import CALL_ACTION
 from hula_envs.gridworld import Action, GridWorldEnv, StepResult, as_action
 from hula_envs.world import N_MOVES
-
-CALL_EXPERT = N_MOVES
-"""The action that calls the expert (4)."""
 
 TRANSPARENT_WRAPPERS: tuple[type[gymnasium.Wrapper[Any, Any, Any, Any]], ...] = (
     PassiveEnvChecker,
@@ -173,7 +171,7 @@ class ExpertCallWrapper(
 
     def step(self, action: Action) -> StepResult:
         a = as_action(action, N_MOVES + 1)
-        if a < CALL_EXPERT:
+        if a < CALL_ACTION:
             obs, reward, terminated, truncated, info = self.env.step(a)
             return obs, float(reward), terminated, truncated, self._add_info(info, called=False)
         if not all(w.has_reset for w in self._order_enforcers):

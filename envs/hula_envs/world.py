@@ -29,6 +29,9 @@ from hula_envs.cells import (
 from hula_envs.expert import neighbours, shortest_safe_moves
 from hula_envs.maps import BUILTIN_WORLDS
 
+DEFAULT_MAX_EPISODE_STEPS = 200
+"""The horizon of a world from a user's map."""
+
 MAX_SIDE = 256
 N_MOVES = 4
 
@@ -353,6 +356,16 @@ class World:
     def cell_of(self, state: int) -> tuple[int, int]:
         r, c = divmod(int(state), self.cols)
         return r, c
+
+    @property
+    def max_episode_steps(self) -> int:
+        """The episode horizon: the authors' limit for a built-in map, else
+        :data:`DEFAULT_MAX_EPISODE_STEPS` (the same map with other settings keeps its limit)."""
+        text = self.map_text.strip()
+        for builtin in BUILTIN_WORLDS.values():
+            if builtin.map_text.strip() == text:
+                return builtin.max_episode_steps
+        return DEFAULT_MAX_EPISODE_STEPS
 
     @property
     def free_states(self) -> NDArray[np.int64]:

@@ -143,12 +143,12 @@ def _fmt(entry: Any) -> str:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    from hula_service.evaluate.analysis import agreement, default_horizon, evaluate_rule
+    from hula_service.evaluate.analysis import agreement, evaluate_rule
     from hula_service.evaluate.deployment import policy_rule
 
     policy = _load(args.policy)
     rule = policy_rule(policy, threshold=args.threshold, calls=args.top_states)
-    horizon = args.horizon or default_horizon(policy.world)
+    horizon = args.horizon or policy.world.max_episode_steps
     result: dict[str, Any] = {
         "policy": args.policy,
         "world": policy.world.name,

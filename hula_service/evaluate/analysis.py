@@ -6,22 +6,11 @@ from typing import Any
 
 import numpy as np
 
-from hula_envs.maps import BUILTIN_WORLDS
 from hula_envs.world import World
 from hula_service.evaluate import exact, montecarlo, partial_truth
 from hula_service.evaluate.agreement import spearman, top_n_agreement
 from hula_service.evaluate.deployment import Rule
 from hula_service.policies.policy import Policy
-
-DEFAULT_HORIZON = 200
-
-
-def default_horizon(world: World) -> int:
-    """The authors' evaluation limit for a built-in map, else ``DEFAULT_HORIZON`` steps."""
-    for b in BUILTIN_WORLDS.values():
-        if b.map_text.strip() == world.map_text.strip():
-            return b.max_episode_steps
-    return DEFAULT_HORIZON
 
 
 def gamma_of(policy: Policy) -> float:
@@ -47,7 +36,7 @@ def true_variance(policy: Policy) -> np.ndarray:
         return true_moments(policy).variance
     _, move, _ = policy.per_state()
     pooled = partial_truth.pooled_variance(
-        policy.world, move, horizon=default_horizon(policy.world), gamma=gamma_of(policy)
+        policy.world, move, horizon=policy.world.max_episode_steps, gamma=gamma_of(policy)
     )
     return pooled.cell_variance()
 

@@ -70,11 +70,11 @@ def calibrate(policy: Policy, *, points: int = DEFAULT_POINTS) -> Calibration:
 
     Penalty policies decide their own calls: their table is empty.
     """
-    from hula_service.evaluate.analysis import default_horizon, evaluate_rule
+    from hula_service.evaluate.analysis import evaluate_rule
     from hula_service.evaluate.deployment import hula_rule
 
     world = policy.world
-    horizon = default_horizon(world)
+    horizon = world.max_episode_steps
     if policy.algo != "hula":
         return Calibration(horizon=horizon, points=())
     _, _, var = policy.per_state()

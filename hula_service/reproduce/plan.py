@@ -15,7 +15,6 @@ from typing import Any, Literal
 
 from hula_envs.world import load_world
 from hula_service import __version__
-from hula_service.evaluate.analysis import default_horizon
 from hula_service.reproduce.reference import PENALTIES
 
 RECORD_FORMAT = 1
@@ -192,7 +191,7 @@ def analysis_spec(world: str, algo: str, s: Settings) -> dict[str, Any]:
     w = load_world(world)
     n_free = len(w.free_states)
     ns = sorted({min(n, n_free) for n in s.top_ns} | {n_free})
-    out: dict[str, Any] = {"horizon": default_horizon(w), "mc_episodes": s.mc_episodes}
+    out: dict[str, Any] = {"horizon": w.max_episode_steps, "mc_episodes": s.mc_episodes}
     if algo == "hula":
         mc_ns = sorted({min(n, n_free) for n in MC_NS} | {n_free})
         out.update(top_ns=ns, random_ps=sorted(set(s.random_ps)), mc_ns=mc_ns)

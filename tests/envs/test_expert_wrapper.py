@@ -13,7 +13,7 @@ from gymnasium.utils.env_checker import check_env
 from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, RecordEpisodeStatistics, TimeLimit
 
 import hula_envs  # noqa: F401  (registers the ids)
-from hula_envs.expert_wrapper import CALL_EXPERT, ExpertCallWrapper
+from hula_envs.expert_wrapper import CALL_ACTION, ExpertCallWrapper
 from hula_envs.gridworld import GridWorldEnv
 
 
@@ -53,7 +53,7 @@ def test_expert_move_never_slips() -> None:
     w = ecw(env).grid_env.world
     for _ in range(100):
         s = put(env, (0, 0))
-        _, reward, terminated, _, info = env.step(CALL_EXPERT)
+        _, reward, terminated, _, info = env.step(CALL_ACTION)
         expected = int(w.move_next[s, w.expert_action[s]])
         assert info["state"] == expected and info["prob"] == 1.0 and info["called"] is True
         assert reward == -2.0 and not terminated
@@ -73,7 +73,7 @@ def test_expert_walks_shortest_safe_path_to_goal() -> None:
     s = put(env, (0, 0))
     total, steps, terminated = 0.0, 0, False
     while not terminated:
-        _, reward, terminated, truncated, info = env.step(CALL_EXPERT)
+        _, reward, terminated, truncated, info = env.step(CALL_ACTION)
         total += float(reward)
         steps += 1
         assert not truncated
@@ -82,9 +82,9 @@ def test_expert_walks_shortest_safe_path_to_goal() -> None:
     assert total == pytest.approx((steps - 1) * -2.0 + 98.0 - 1.5 * steps)
     assert ecw(env).calls == steps and info["calls"] == steps
     # Standing on the goal now: the expert has no move, the mask says so.
-    assert info["action_mask"][CALL_EXPERT] == 0
+    assert info["action_mask"][CALL_ACTION] == 0
     with pytest.raises(ValueError, match="no safe move"):
-        env.step(CALL_EXPERT)
+        env.step(CALL_ACTION)
 
 
 @pytest.mark.parametrize("call_cost", [0.0, 10.0, -1.0, 2])
@@ -95,7 +95,7 @@ def test_call_cost_accounting(call_cost: float) -> None:
     _, plain, *_ = env.step(3)  # a move onto a free cell: -2
     assert plain == -2.0
     put(env, (4, 0))
-    _, called, *_ = env.step(CALL_EXPERT)
+    _, called, *_ = env.step(CALL_ACTION)
     assert called == pytest.approx(-2.0 - call_cost)
     assert type(called) is float
 
@@ -106,36 +106,36 @@ def test_budget() -> None:
     assert info["budget_left"] == 2
     put(env, (0, 0))
     for k in (1, 2):
-        _, _, _, _, info = env.step(CALL_EXPERT)
+        _, _, _, _, info = env.step(CALL_ACTION)
         assert info["calls"] == k and info["budget_left"] == 2 - k
     assert info["action_mask"].tolist() == [1, 1, 1, 1, 0]
     assert not ecw(env).can_call()
     state = ecw(env).grid_env.state
     with pytest.raises(ValueError, match="budget of 2 calls is spent"):
-        env.step(CALL_EXPERT)
+        env.step(CALL_ACTION)
     assert ecw(env).grid_env.state == state and ecw(env).calls == 2  # nothing happened
     _, _, _, _, info = env.step(1)  # ordinary moves still work
-    assert info["action_mask"][CALL_EXPERT] == 0 and info["called"] is False
+    assert info["action_mask"][CALL_ACTION] == 0 and info["called"] is False
     # A new episode has a fresh budget; total_calls keeps counting.
     _, info = env.reset()
-    assert info["budget_left"] == 2 and info["action_mask"][CALL_EXPERT] == 1
+    assert info["budget_left"] == 2 and info["action_mask"][CALL_ACTION] == 1
     put(env, (0, 0))
-    env.step(CALL_EXPERT)
+    env.step(CALL_ACTION)
     assert ecw(env).calls == 1 and ecw(env).total_calls == 3
 
 
 def test_zero_budget_and_unlimited() -> None:
     env = wrap(budget=0)
     _, info = env.reset(seed=0)
-    assert info["action_mask"][CALL_EXPERT] == 0 and info["budget_left"] == 0
+    assert info["action_mask"][CALL_ACTION] == 0 and info["budget_left"] == 0
     with pytest.raises(ValueError, match="budget"):
-        env.step(CALL_EXPERT)
+        env.step(CALL_ACTION)
     unlimited = wrap(budget=None)
     _, info = unlimited.reset(seed=0)
     assert info["budget_left"] is None
     for _ in range(300):
         put(unlimited, (0, 0))
-        _, _, _, _, info = unlimited.step(CALL_EXPERT)
+        _, _, _, _, info = unlimited.step(CALL_ACTION)
         if info["state"] == 0:  # never: the expert always moves
             raise AssertionError
         unlimited.reset()
@@ -148,14 +148,14 @@ def test_time_limit_counts_expert_steps() -> None:
     put(env, (0, 0))  # 18 moves from the goal
     flags = []
     for _ in range(5):
-        _, _, terminated, truncated, _ = env.step(CALL_EXPERT)
+        _, _, terminated, truncated, _ = env.step(CALL_ACTION)
         assert not terminated
         flags.append(truncated)
     assert flags == [False, False, False, False, True]
     # Mixed calls and moves count alike.
     env.reset()
     put(env, (0, 0))
-    flags = [env.step(a)[3] for a in (CALL_EXPERT, 2, CALL_EXPERT, 2, CALL_EXPERT)]
+    flags = [env.step(a)[3] for a in (CALL_ACTION, 2, CALL_ACTION, 2, CALL_ACTION)]
     assert flags == [False, False, False, False, True]
 
 
@@ -169,7 +169,7 @@ def test_builtin_time_limit_truncates_expert_only_episode() -> None:
     ecw(env).grid_env.state = far
     steps, terminated, truncated = 0, False, False
     while not (terminated or truncated):
-        _, _, terminated, truncated, _ = env.step(CALL_EXPERT)
+        _, _, terminated, truncated, _ = env.step(CALL_ACTION)
         steps += 1
     if w.goal_distance[far] > 25:
         assert truncated and steps == 25
@@ -180,7 +180,7 @@ def test_builtin_time_limit_truncates_expert_only_episode() -> None:
     stats.reset(seed=0)
     ecw(stats).grid_env.state = far
     for n in range(1, steps + 1):
-        _, _, terminated, truncated, info = stats.step(CALL_EXPERT)
+        _, _, terminated, truncated, info = stats.step(CALL_ACTION)
         assert (terminated or truncated) == (n == steps)
     assert info["episode"]["l"] == steps
 
@@ -189,7 +189,7 @@ def test_hand_built_order_counts_expert_steps() -> None:
     env = TimeLimit(ExpertCallWrapper(GridWorldEnv("trap", slip=1.0)), max_episode_steps=3)
     env.reset(seed=0)
     put(env, (0, 0))
-    flags = [env.step(CALL_EXPERT)[3] for _ in range(3)]
+    flags = [env.step(CALL_ACTION)[3] for _ in range(3)]
     assert flags == [False, False, True]
     assert ecw(env).calls == 3
 
@@ -207,7 +207,7 @@ def test_wrong_order_raises_clear_error() -> None:
     # gymnasium.make's checker and order enforcer count nothing: they may sit in between.
     ok = ExpertCallWrapper(OrderEnforcing(PassiveEnvChecker(GridWorldEnv("trap"))))
     ok.reset(seed=0)
-    assert ok.step(CALL_EXPERT)[4]["called"]
+    assert ok.step(CALL_ACTION)[4]["called"]
 
 
 @pytest.mark.parametrize("made", [False, True])
@@ -221,7 +221,7 @@ def test_passes_checker(made: bool) -> None:
         warnings.simplefilter("ignore")  # check_env warns about wrapped envs
         check_env(env, skip_render_check=True)
     env.reset(seed=0)
-    obs2, _, _, _, info = env.step(CALL_EXPERT)
+    obs2, _, _, _, info = env.step(CALL_ACTION)
     assert obs2 in env.observation_space and info["called"]
 
 
@@ -251,9 +251,9 @@ def test_expert_calls_draw_nothing() -> None:
     s = world.sample_start(rng.random())
     assert info["state"] == s
     for a in np.random.default_rng(4).integers(0, 5, size=400).tolist():
-        if a == CALL_EXPERT and not ecw(env).can_call():
+        if a == CALL_ACTION and not ecw(env).can_call():
             continue
-        if a == CALL_EXPERT:
+        if a == CALL_ACTION:
             expected = int(world.move_next[s, world.expert_action[s]])
         else:
             expected = int(world.move_next[s, world.sample_move(a, rng.random())])
@@ -277,9 +277,9 @@ def test_errors() -> None:
             wrap(budget=budget)
     env = wrap()
     with pytest.raises(ValueError, match=r"reset\(\) before step"):
-        ExpertCallWrapper(GridWorldEnv("trap")).step(CALL_EXPERT)
+        ExpertCallWrapper(GridWorldEnv("trap")).step(CALL_ACTION)
     with pytest.raises(gymnasium.error.ResetNeeded):
-        wrap().step(CALL_EXPERT)
+        wrap().step(CALL_ACTION)
     env.reset(seed=0)
     for action in (5, -1, 1.0, None):
         with pytest.raises(ValueError, match="action"):
@@ -294,5 +294,5 @@ def test_call_before_order_enforcer_reset_is_refused() -> None:
     env = ExpertCallWrapper(inner)
     state = base.state
     with pytest.raises(gymnasium.error.ResetNeeded):
-        env.step(CALL_EXPERT)
+        env.step(CALL_ACTION)
     assert base.state == state and env.calls == 0

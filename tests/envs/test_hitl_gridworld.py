@@ -363,7 +363,21 @@ def test_reward_accounting(name: str, seed: int) -> None:
     budget, call_cost, max_cycles = 3, CALL_COST, 60
     world = load_world(WORLDS[name])
     assert len(world.no_expert_states) == 0  # the expert always has a move
-    pattern = [ASK, RIGHT, DOWN, RIGHT, ASK, DOWN, ASK, RIGHT, LEFT, UP, DOWN, DOWN, RIGHT]
+    pattern = [
+        ASK,
+        RIGHT,
+        DOWN,
+        RIGHT,
+        ASK,
+        DOWN,
+        ASK,
+        RIGHT,
+        LEFT,
+        UP,
+        DOWN,
+        DOWN,
+        RIGHT,
+    ]
     # The ask "slots" after the budget is spent are taken as the next move, as in the reference.
     actions = pattern * 10
     robot_actions: list[int] = []
@@ -826,7 +840,13 @@ def test_shared_observation_space(name: str) -> None:
 
 def test_shared_observation_space_keeps_the_game() -> None:
     """Sharing spaces changes no reward or move: the same seeds give the same returns."""
-    robot_actions = [ASK, RIGHT, DOWN, ASK, RIGHT, ASK] + [RIGHT, DOWN, DOWN, RIGHT, LEFT] * 20
+    robot_actions = [ASK, RIGHT, DOWN, ASK, RIGHT, ASK] + [
+        RIGHT,
+        DOWN,
+        DOWN,
+        RIGHT,
+        LEFT,
+    ] * 20
     for seed in range(3):
         plain, end = drive(env(world="trap", budget=3, max_cycles=50), robot_actions, seed)
         shared, end2 = drive(

@@ -154,13 +154,13 @@ from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils import wrappers
 from pettingzoo.utils.conversions import turn_based_aec_to_parallel
 
-from hula_envs.cells import ACTION_NAMES, OUTSIDE_CODE, WINDOW_CODES
+from hula_envs.cells import ACTION_NAMES, CALL_ACTION, OUTSIDE_CODE, WINDOW_CODES
 from hula_envs.rendering import render_ansi, render_rgb
 from hula_envs.spaces import observation_space
 from hula_envs.world import N_MOVES, World, load_world
 
 __all__ = [
-    "ASK",
+    "CALL_ACTION",
     "EXPERT",
     "ROBOT",
     "ROBOT_ACTION_NAMES",
@@ -171,8 +171,6 @@ __all__ = [
 
 ROBOT = "robot"
 EXPERT = "expert"
-ASK = N_MOVES
-"""The robot's ask action."""
 ROBOT_ACTION_NAMES = (*ACTION_NAMES, "ask")
 
 Action = int | np.integer[Any]
@@ -352,11 +350,11 @@ class raw_env(AECEnv):  # type: ignore[misc]  # PettingZoo's naming
         self._suggested: list[int] = w.expert_action.tolist()
         self._robot_mask_ask = np.ones(N_MOVES + 1, dtype=np.int8)
         self._robot_mask_no_ask = self._robot_mask_ask.copy()
-        self._robot_mask_no_ask[ASK] = 0
+        self._robot_mask_no_ask[CALL_ACTION] = 0
         self._robot_mask_none = np.zeros(N_MOVES + 1, dtype=np.int8)
         self._expert_mask_all = np.ones(n_expert, dtype=np.int8)
         if shared:
-            self._expert_mask_all[ASK] = 0
+            self._expert_mask_all[CALL_ACTION] = 0
         self._expert_mask_none = np.zeros(n_expert, dtype=np.int8)
 
         self.np_random, self.np_random_seed = seeding.np_random()
@@ -479,11 +477,11 @@ class raw_env(AECEnv):  # type: ignore[misc]  # PettingZoo's naming
         else:
             raise ValueError(f"the {agent}'s action must be an integer, got {action!r}")
         if agent == ROBOT:
-            if not 0 <= a <= ASK:
+            if not 0 <= a <= CALL_ACTION:
                 raise ValueError(
                     f"the robot's action must be 0-3 (up, down, left, right) or 4 (ask), got {a}"
                 )
-            if a == ASK and self._budget_left == 0:
+            if a == CALL_ACTION and self._budget_left == 0:
                 raise ValueError(
                     f"the robot cannot ask: its budget of {self.budget} calls is spent "
                     f"(ask is masked out in its action_mask)"
@@ -491,7 +489,7 @@ class raw_env(AECEnv):  # type: ignore[misc]  # PettingZoo's naming
         elif not 0 <= a < N_MOVES:
             raise ValueError(
                 f"the expert's action must be a move, 0-3 (up, down, left, right), got {a}"
-                + (" (4, ask, is masked out for the expert)" if a == ASK else "")
+                + (" (4, ask, is masked out for the expert)" if a == CALL_ACTION else "")
             )
         return a
 
@@ -507,7 +505,7 @@ class raw_env(AECEnv):  # type: ignore[misc]  # PettingZoo's naming
         a = self._check_action(agent, action)  # raises before anything changes
 
         self._cumulative_rewards[agent] = 0.0
-        if agent == ROBOT and a == ASK:
+        if agent == ROBOT and a == CALL_ACTION:
             self._budget_left -= 1
             self._calls += 1
             reward = 0.0 - self.call_cost
