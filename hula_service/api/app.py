@@ -10,7 +10,7 @@ from contextlib import asynccontextmanager
 from typing import Any
 
 import numpy as np
-from fastapi import APIRouter, FastAPI
+from fastapi import FastAPI
 from fastapi.routing import APIRoute
 from fastapi.telemetry import TelemetryConfig
 from fastapi_offline import FastAPIOffline
@@ -134,9 +134,9 @@ def create_app(
     )
     install_problem_handlers(app)
 
-    mount(app, health.router)
-    mount(app, policies.router, prefix="/v1")
-    mount(app, sessions.router, prefix="/v1")
+    for router, prefix in ((health.router, ""), (policies.router, "/v1"), (sessions.router, "/v1")):
+        # operation ids are the handlers' names: create_session, post_step, decide, ...
+        app.include_router(router, prefix=prefix, generate_unique_id_function=_operation_id)
 
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(  # inside the API key middleware: it reads the caller's identity
@@ -153,50 +153,8 @@ def create_app(
     return app
 
 
-_ROUTE_OPTIONS = (
-    "response_model",
-    "status_code",
-    "tags",
-    "dependencies",
-    "summary",
-    "description",
-    "response_description",
-    "responses",
-    "deprecated",
-    "operation_id",
-    "response_model_include",
-    "response_model_exclude",
-    "response_model_by_alias",
-    "response_model_exclude_unset",
-    "response_model_exclude_defaults",
-    "response_model_exclude_none",
-    "include_in_schema",
-    "response_class",
-    "name",
-    "callbacks",
-    "openapi_extra",
-)
-
-
 def _operation_id(route: APIRoute) -> str:
     return route.name  # the handler's name: create_session, post_step, decide, ...
-
-
-def mount(app: FastAPI, router: APIRouter, *, prefix: str = "") -> None:
-    """Add a router's routes to the app itself, as ``include_router`` used to.
-
-    ``include_router`` now keeps the router nested, and matching through it costs about 40 µs
-    a request here (a tenth of a decision). The routes are the same, options and all; their
-    OpenAPI operation ids are the handlers' names.
-    """
-    for route in router.routes:
-        if not isinstance(route, APIRoute):
-            raise TypeError(f"cannot mount {route!r}: only API routes are supported")
-        options = {name: getattr(route, name) for name in _ROUTE_OPTIONS}
-        options["generate_unique_id_function"] = _operation_id
-        app.router.add_api_route(
-            prefix + route.path, route.endpoint, methods=sorted(route.methods or ()), **options
-        )
 
 
 def guarded_paths(settings: Settings) -> tuple[str, ...]:

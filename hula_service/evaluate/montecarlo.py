@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import stats
 
 from hula_envs.cells import GOAL
 from hula_envs.world import World
@@ -28,9 +29,6 @@ class Estimate:
     low: float
     high: float
 
-    def contains(self, x: float) -> bool:
-        return self.low <= x <= self.high
-
     def as_dict(self) -> dict[str, float]:
         return {"mean": self.mean, "low": self.low, "high": self.high}
 
@@ -42,11 +40,11 @@ def mean_interval(x: NDArray[np.float64]) -> Estimate:
 
 
 def wilson_interval(successes: int, n: int) -> Estimate:
-    p = successes / n
-    denom = 1 + Z95**2 / n
-    centre = (p + Z95**2 / (2 * n)) / denom
-    half = Z95 * math.sqrt(p * (1 - p) / n + Z95**2 / (4 * n * n)) / denom
-    return Estimate(p, max(0.0, centre - half), min(1.0, centre + half))
+    """The success rate of ``n`` trials with its 95% Wilson score interval (scipy's)."""
+    if n < 1:
+        raise ValueError(f"a success rate needs at least one trial, got n={n!r}")
+    ci = stats.binomtest(successes, n).proportion_ci(confidence_level=0.95, method="wilson")
+    return Estimate(successes / n, float(ci.low), float(ci.high))
 
 
 @dataclass(frozen=True)

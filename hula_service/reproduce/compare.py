@@ -84,6 +84,19 @@ def _worlds(results: dict[str, Any]) -> set[str]:
     return set(results.get("settings", {}).get("worlds", []))
 
 
+def _settings(results: dict[str, Any], worlds: set[str], known: set[str]) -> dict[str, Any]:
+    """The settings but the list of worlds; those given per world (keyed by the ``known``
+    worlds' names) for ``worlds`` only."""
+    out: dict[str, Any] = {}
+    for key, value in results.get("settings", {}).items():
+        if key == "worlds":
+            continue
+        if isinstance(value, dict) and value and set(value) <= known:
+            value = {w: v for w, v in value.items() if w in worlds}
+        out[key] = value
+    return out
+
+
 def compare(first: dict[str, Any], second: dict[str, Any], *, rtol: float = 1e-9) -> Comparison:
     """Compare ``second`` (a reproduction, maybe of some worlds only) with ``first``."""
     out = Comparison()
@@ -100,9 +113,8 @@ def compare(first: dict[str, Any], second: dict[str, Any], *, rtol: float = 1e-9
     for world in sorted(worlds & _worlds(first)):
         a, b = first.get("worlds", {}).get(world), second.get("worlds", {}).get(world)
         _walk(a, b, f"worlds.{world}", rtol, out)
-    settings_a = {k: v for k, v in first.get("settings", {}).items() if k != "worlds"}
-    settings_b = {k: v for k, v in second.get("settings", {}).items() if k != "worlds"}
-    _walk(settings_a, settings_b, "settings", rtol, out)
+    known = _worlds(first) | worlds
+    _walk(_settings(first, worlds, known), _settings(second, worlds, known), "settings", rtol, out)
     if _worlds(first) == worlds:  # a whole reproduction: the rest too
         rest = {k: v for k, v in first.items() if k not in ("runs", "worlds", "settings")}
         _walk(rest, {k: v for k, v in second.items() if k in rest}, "", rtol, out)

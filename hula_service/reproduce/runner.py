@@ -140,6 +140,7 @@ def _pool(tasks: list[Task], jobs: int) -> Generator[Outcome, None, None]:
     saved = {k: os.environ.get(k) for k in _THREAD_VARS}
     for k in _THREAD_VARS:
         os.environ.setdefault(k, "1")
+    others = set(multiprocessing.active_children())  # whatever ran before: not the pool's
     pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
     completed = False
     try:
@@ -158,8 +159,11 @@ def _pool(tasks: list[Task], jobs: int) -> Generator[Outcome, None, None]:
             pool.shutdown(wait=True)
         else:  # interrupted: drop what has not started, stop what is running
             pool.shutdown(wait=False, cancel_futures=True)
-            for proc in list(getattr(pool, "_processes", {}).values()):
+            workers = [p for p in multiprocessing.active_children() if p not in others]
+            for proc in workers:
                 proc.terminate()
+            for proc in workers:
+                proc.join(timeout=5)
         for k, v in saved.items():
             if v is None:
                 os.environ.pop(k, None)

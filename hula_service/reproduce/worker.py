@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from threadpoolctl import threadpool_limits  # type: ignore[import-untyped]
 
 from hula_service import __version__
 from hula_service.evaluate import analysis, montecarlo
@@ -26,7 +27,6 @@ from hula_service.evaluate.deployment import Rule, hula_rule, penalty_rule
 from hula_service.policies.policy import POLICY_FILE, WEIGHTS_FILE, Policy
 from hula_service.reproduce.batch import deploy_many
 from hula_service.reproduce.plan import RECORD_FORMAT, Task
-from hula_service.reproduce.threads import single_blas_thread
 
 AGREEMENT_NS = (5, 10)
 
@@ -175,8 +175,14 @@ def policy_files(policy: Policy) -> dict[str, bytes]:
 
 
 def execute(spec: dict[str, Any]) -> dict[str, Any]:
-    """Train and analyse one run; returns ``{"record", "files", "timing"}``."""
-    with single_blas_thread():
+    """Train and analyse one run; returns ``{"record", "files", "timing"}``.
+
+    One BLAS thread throughout: OpenBLAS may split a matrix product differently for different
+    thread counts, which changes the last bits of a DQN policy's Q-values and can reorder
+    near-ties, so a run's numbers would depend on where it ran. Worker processes also get
+    ``OPENBLAS_NUM_THREADS=1`` in their environment (:mod:`~hula_service.reproduce.runner`).
+    """
+    with threadpool_limits(limits=1, user_api="blas"):
         return _execute(Task.from_spec(spec))
 
 

@@ -54,8 +54,8 @@ def test_deployment_with_random_asks_matches_monte_carlo() -> None:
     mc = montecarlo.deployment(
         world, Rule("random", moves, ask), budget=2, horizon=60, episodes=20_000, seed=3
     )
-    assert mc.mean_return.contains(dp.mean_return)
-    assert mc.mean_calls.contains(dp.mean_calls)
+    assert mc.mean_return.low <= dp.mean_return <= mc.mean_return.high
+    assert mc.mean_calls.low <= dp.mean_calls <= mc.mean_calls.high
 
 
 def test_horizon_cuts_episodes_and_validation() -> None:

@@ -4,18 +4,21 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from threadpoolctl import threadpool_limits
 
 from hula_service import __version__
-from hula_service.evaluate import analysis, exact
 from hula_service.cli import reproduce as rcli
+from hula_service.evaluate import analysis, exact
 from hula_service.evaluate.deployment import hula_rule, penalty_rule
 from hula_service.policies.artifact import load_policy
 from hula_service.reproduce import runner
@@ -23,7 +26,6 @@ from hula_service.reproduce.batch import deploy_many
 from hula_service.reproduce.core import reproduce
 from hula_service.reproduce.plan import Settings, Task, build_tasks
 from hula_service.reproduce.reference import PAPER_TABLE1
-from hula_service.reproduce.threads import single_blas_thread
 
 TINY = Settings(
     seeds=2,
@@ -129,7 +131,9 @@ def test_table1_matches_the_policies(local_run: Path, results: dict[str, Any], w
         assert t1[key]["mean"] == pytest.approx(np.mean(values))
         assert all(0.0 <= v <= 1.0 for v in values)
     for run in hula:  # recomputed from the saved artifact with the project's own analysis
-        with single_blas_thread():  # as the runs did: the same bits from a DQN policy
+        with threadpool_limits(
+            limits=1, user_api="blas"
+        ):  # as the runs did: the same bits from a DQN policy
             fresh = analysis.agreement(_policy(local_run, run))
         assert run["hula"]["agreement"]["top5"]["overlap"] == fresh["top5"]["overlap"]
         assert run["hula"]["agreement"]["top10"]["overlap"] == fresh["top10"]["overlap"]
@@ -144,7 +148,7 @@ def test_hula_curve_is_the_exact_deployment(local_run: Path, results: dict[str, 
             horizon = analysis.default_horizon(policy.world)
             assert run["spec"]["analysis"]["horizon"] == horizon
             for point in run["hula"]["curves"]["hula"]:
-                with single_blas_thread():
+                with threadpool_limits(limits=1, user_api="blas"):
                     rule = hula_rule(policy, calls=point["n"])
                 want = exact.deployment(
                     policy.world, exact.move_probs(policy.world, rule.moves), rule.ask,
@@ -375,6 +379,48 @@ def test_ctrl_c_keeps_finished_runs(tmp_path: Path, monkeypatch: pytest.MonkeyPa
     done = {p.parent.name for p in tmp_path.glob("runs/*/record.json")}
     assert done == {tasks[0].key, tasks[1].key}
     assert [p for p in tmp_path.rglob("*.tmp")] == []
+
+
+def _stalling_execute(spec: dict[str, Any]) -> dict[str, Any]:
+    """In a pool worker (spawn imports it from here): the first run is real, the third (next on
+    the first run's worker) fails after a second, the others hang until stopped."""
+    task = Task.from_spec(spec)
+    keys = [t.key for t in build_tasks(FOUR)]
+    if task.key == keys[0]:
+        return runner.execute(spec)
+    time.sleep(1.0 if task.key == keys[2] else 600.0)
+    raise RuntimeError("injected")
+
+
+FOUR = Settings(
+    seeds=1, worlds=("trap",), penalties={"trap": (-3.0, -10.0, -25.0)}, tabular_episodes=2000
+)
+
+
+@pytest.mark.slow
+def test_ctrl_c_in_a_pool_stops_its_workers_and_keeps_finished_runs(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    tasks = build_tasks(FOUR)
+    assert len(tasks) == 4 and all(t.learner != "dqn" for t in tasks)  # kept in this order
+    monkeypatch.setattr(runner, "execute", _stalling_execute)
+    before = set(multiprocessing.active_children())
+
+    def log(msg: str) -> None:  # Ctrl-C as the failure of the third run is reported
+        if "failed" in msg:
+            raise KeyboardInterrupt
+
+    start = time.perf_counter()
+    with pytest.raises(KeyboardInterrupt):
+        runner.run_tasks(tasks, tmp_path, jobs=2, progress=False, log=log)
+    assert time.perf_counter() - start < 120  # the hanging runs were stopped, not awaited
+    done = {p.parent.name for p in tmp_path.glob("runs/*/record.json")}
+    assert done == {tasks[0].key}
+    assert [p for p in tmp_path.rglob("*.tmp")] == []
+    deadline = time.monotonic() + 10
+    while set(multiprocessing.active_children()) - before and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert set(multiprocessing.active_children()) - before == set()
 
 
 # --- the command line -------------------------------------------------------------------------

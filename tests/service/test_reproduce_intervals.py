@@ -7,6 +7,7 @@ import math
 import pytest
 from scipy import stats
 
+from hula_service.evaluate import montecarlo
 from hula_service.reproduce.aggregate import MIN_SEEDS, interval, share_interval, too_few_seeds
 from hula_service.reproduce.report import _verdict, too_few_note
 
@@ -66,3 +67,29 @@ def test_verdicts_claim_only_what_an_interval_supports() -> None:
     said = _verdict(few, 0.8)
     assert "too few for an interval, so no comparison" in said and "inside" not in said
     assert "±" not in said
+
+
+def _score_interval(k: int, n: int) -> tuple[float, float]:
+    """The Wilson score interval written out (what montecarlo computed before scipy did)."""
+    z = 1.959963984540054
+    p = k / n
+    denom = 1 + z**2 / n
+    centre = (p + z**2 / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z**2 / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+@pytest.mark.parametrize(("k", "n"), [(0, 1), (1, 1), (0, 400), (7, 400), (200, 400), (400, 400),
+                                      (999, 1000), (3, 7)])  # fmt: skip
+def test_monte_carlo_success_rate_is_the_wilson_score_interval(k: int, n: int) -> None:
+    est = montecarlo.wilson_interval(k, n)
+    low, high = _score_interval(k, n)
+    assert est.mean == k / n
+    assert est.low == pytest.approx(low, rel=1e-14, abs=1e-15)
+    assert est.high == pytest.approx(high, rel=1e-14, abs=1e-15)
+    assert (est.low == 0.0) == (k == 0) and (est.high == 1.0) == (k == n)
+
+
+def test_monte_carlo_success_rate_needs_a_trial() -> None:
+    with pytest.raises(ValueError, match="at least one trial"):
+        montecarlo.wilson_interval(0, 0)
