@@ -19,7 +19,7 @@ import pettingzoo
 
 from hula_envs.cells import ACTION_NAMES
 from hula_envs.maps import BUILTIN_WORLDS
-from hula_envs.world import Rewards, World, builtin_world, load_world
+from hula_envs.world import Rewards, World, builtin_world, load_world, make_world
 
 __all__ = [
     "ACTION_NAMES",
@@ -29,6 +29,7 @@ __all__ = [
     "builtin_world",
     "hitl_gridworld_v0",
     "load_world",
+    "make_world",
 ]
 __version__ = "0.1.0"
 

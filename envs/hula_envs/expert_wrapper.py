@@ -32,7 +32,6 @@ moves) raises ``ValueError``.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import gymnasium
@@ -42,6 +41,7 @@ from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker
 from numpy.typing import NDArray
 
 from hula_envs.cells import CALL_ACTION
+from hula_envs.checks import check_budget, check_call_cost
 from hula_envs.gridworld import Action, GridWorldEnv, StepResult, as_action
 from hula_envs.world import N_MOVES
 
@@ -111,20 +111,10 @@ class ExpertCallWrapper(
             )
         gymnasium.utils.RecordConstructorArgs.__init__(self, call_cost=call_cost, budget=budget)
         super().__init__(env)
-        if (
-            isinstance(call_cost, bool)
-            or not isinstance(call_cost, int | float)
-            or not math.isfinite(call_cost)
-        ):
-            raise ValueError(f"call_cost must be a finite number, got {call_cost!r}")
-        if budget is not None and (
-            isinstance(budget, bool) or not isinstance(budget, int) or budget < 0
-        ):
-            raise ValueError(f"budget must be None (unlimited) or an integer >= 0, got {budget!r}")
+        self.call_cost = check_call_cost(call_cost)
+        self.budget = check_budget(budget, allow_none=True)
         self.grid_env: GridWorldEnv = base
         self._order_enforcers = [w for w in between if isinstance(w, OrderEnforcing)]
-        self.call_cost = float(call_cost)
-        self.budget = budget
         self.action_space = spaces.Discrete(N_MOVES + 1)
         self.calls = 0
         self.total_calls = 0

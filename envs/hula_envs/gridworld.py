@@ -98,7 +98,6 @@ gym.make("hula/TrapWorld-v0", expert=True, call_cost=10.0, budget=None)  # 5 act
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from typing import Any
 
 import gymnasium
@@ -106,9 +105,9 @@ import numpy as np
 from gymnasium import logger, spaces
 from numpy.typing import NDArray
 
-from hula_envs.rendering import render_ansi, render_rgb
+from hula_envs.rendering import render_frame
 from hula_envs.spaces import observation_space
-from hula_envs.world import N_MOVES, Rewards, World, load_world
+from hula_envs.world import N_MOVES, World, make_world
 
 StepResult = tuple[NDArray[Any], float, bool, bool, dict[str, Any]]
 Action = int | np.integer[Any]
@@ -134,43 +133,6 @@ def as_action(action: Any, n: int) -> int:
     return result
 
 
-WORLD_ARGUMENTS = ("slip", "rewards", "observation", "window", "starts", "name")
-"""The keyword arguments an environment passes on to its :class:`~hula_envs.World`."""
-
-
-def make_world(
-    world: str | World | Any | None, map_text: str | None, world_kwargs: dict[str, Any]
-) -> World:
-    """The world of an environment's ``world=`` / ``map_text=`` / ``**world_kwargs`` arguments."""
-    if world is not None and map_text is not None:
-        raise ValueError("give either world or map_text, not both")
-    unknown = sorted(set(world_kwargs) - set(WORLD_ARGUMENTS))
-    if unknown:
-        hint = ""
-        if "autoreset_mode" in unknown:
-            hint = (
-                " (autoreset_mode is an argument of the vector env: "
-                "gymnasium.make_vec(..., vectorization_mode='vector_entry_point', "
-                "autoreset_mode=...), or vector_kwargs={'autoreset_mode': ...} for 'sync')"
-            )
-        raise ValueError(
-            f"unknown argument(s) {unknown}; the world takes {list(WORLD_ARGUMENTS)}{hint}"
-        )
-    kwargs = dict(world_kwargs)
-    rewards = kwargs.get("rewards")
-    if isinstance(rewards, Mapping):
-        kwargs["rewards"] = Rewards.from_dict(rewards)
-    if isinstance(world, World):
-        if kwargs:
-            raise ValueError(
-                f"world is already a World; cannot also apply {sorted(kwargs)} to it "
-                f"(build the World with them instead)"
-            )
-        return world
-    source = map_text if map_text is not None else ("trap" if world is None else world)
-    return load_world(source, **kwargs)
-
-
 class GridWorldEnv(gymnasium.Env[NDArray[Any], Action]):
     """A HULA grid world; see this module's docstring for the full description."""
 
@@ -190,7 +152,7 @@ class GridWorldEnv(gymnasium.Env[NDArray[Any], Action]):
                 f"render_mode must be None or one of {self.metadata['render_modes']}, "
                 f"got {render_mode!r}"
             )
-        self.world: World = make_world(world, map_text, world_kwargs)
+        self.world: World = make_world(world, map_text=map_text, **world_kwargs)
         self.render_mode = render_mode
         self.observation_space = observation_space(self.world)
         self.action_space = spaces.Discrete(N_MOVES)
@@ -262,12 +224,7 @@ class GridWorldEnv(gymnasium.Env[NDArray[Any], Action]):
             return None
         if self._state < 0:
             raise ValueError("call reset() before render()")
-        if self.render_mode == "human":
-            print(render_ansi(self.world, self._state), flush=True)
-            return None
-        if self.render_mode == "ansi":
-            return render_ansi(self.world, self._state)
-        return render_rgb(self.world, self._state)
+        return render_frame(self.world, self._state, self.render_mode)
 
     # --- unslipped moves (the expert's) ---------------------------------------------------------
 

@@ -50,3 +50,16 @@ def render_rgb(world: World, state: int) -> NDArray[np.uint8]:
         AGENT_COLOUR
     )
     return img
+
+
+def render_frame(world: World, state: int, mode: str) -> str | NDArray[np.uint8] | None:
+    """The frame of render mode ``mode``: text for ``ansi``, an image for ``rgb_array``.
+
+    ``human`` prints the text map to stdout, as the toy-text environments do, and returns ``None``.
+    """
+    if mode == "human":
+        print(render_ansi(world, state), flush=True)
+        return None
+    if mode == "ansi":
+        return render_ansi(world, state)
+    return render_rgb(world, state)

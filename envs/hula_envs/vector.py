@@ -20,10 +20,10 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
-from hula_envs.gridworld import make_world
-from hula_envs.rendering import render_ansi, render_rgb
+from hula_envs.checks import check_budget, check_call_cost
+from hula_envs.rendering import render_frame
 from hula_envs.spaces import observation_space
-from hula_envs.world import N_MOVES, World
+from hula_envs.world import N_MOVES, World, make_world
 
 StepReturn = tuple[
     NDArray[Any], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]
@@ -109,7 +109,7 @@ class GridWorldVectorEnv(VectorEnv[NDArray[Any], NDArray[np.int64], NDArray[Any]
             raise ValueError(f"render_mode must be one of {modes}, got {render_mode!r}")
         self.autoreset_mode = as_autoreset_mode(autoreset_mode)
         self.metadata = {**GridWorldVectorEnv.metadata, "autoreset_mode": self.autoreset_mode}
-        self.world = make_world(world, map_text, world_kwargs)
+        self.world = make_world(world, map_text=map_text, **world_kwargs)
         self.num_envs = num_envs
         self.max_episode_steps = max_episode_steps
         self.render_mode = render_mode
@@ -396,11 +396,9 @@ class GridWorldVectorEnv(VectorEnv[NDArray[Any], NDArray[np.int64], NDArray[Any]
         """Hook for subclasses that keep per-episode state: the copies ``idx`` were reset."""
 
     def render(self) -> tuple[Any, ...] | None:
-        if self.render_mode == "ansi":
-            return tuple(render_ansi(self.world, int(s)) for s in self.states)
-        if self.render_mode == "rgb_array":
-            return tuple(render_rgb(self.world, int(s)) for s in self.states)
-        return None
+        if self.render_mode is None:
+            return None
+        return tuple(render_frame(self.world, int(s), self.render_mode) for s in self.states)
 
 
 class ExpertCallVectorEnv(GridWorldVectorEnv):
@@ -424,18 +422,8 @@ class ExpertCallVectorEnv(GridWorldVectorEnv):
         **kwargs: Any,
     ) -> None:
         super().__init__(num_envs, world, **kwargs)
-        if (
-            not isinstance(call_cost, int | float)
-            or isinstance(call_cost, bool)
-            or not np.isfinite(call_cost)
-        ):
-            raise ValueError(f"call_cost must be a finite number, got {call_cost!r}")
-        if budget is not None and (
-            not isinstance(budget, int) or isinstance(budget, bool) or budget < 0
-        ):
-            raise ValueError(f"budget must be a non-negative integer or None, got {budget!r}")
-        self.call_cost = float(call_cost)
-        self.budget = budget
+        self.call_cost = check_call_cost(call_cost)
+        self.budget = check_budget(budget, allow_none=True)
         self.single_action_space = spaces.Discrete(N_MOVES + 1)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self.calls = np.zeros(num_envs, dtype=np.int64)

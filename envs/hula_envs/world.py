@@ -466,3 +466,46 @@ def load_world(source: str | Path | World, **overrides: Any) -> World:
         overrides.setdefault("name", path.stem)
         return World(map_text=text, **overrides)
     return World(map_text=source, **overrides)
+
+
+WORLD_ARGUMENTS = ("slip", "rewards", "observation", "window", "starts", "name")
+"""The keyword arguments an environment passes on to its :class:`World`."""
+
+
+def make_world(
+    world: str | Path | World | None = None, *, map_text: str | None = None, **world_kwargs: Any
+) -> World:
+    """The one world factory: the world of a ``world=`` / ``map_text=`` / ``**world_kwargs`` call.
+
+    ``world`` is what :func:`load_world` takes (a built-in name, a map file's path, map text or
+    a :class:`World`; default ``"trap"``), ``map_text`` map text instead of it, and
+    ``world_kwargs`` the world's :data:`WORLD_ARGUMENTS` (``rewards`` may be a dict). Every
+    environment and trainer builds its world here; ``ValueError`` for arguments that do not fit.
+    """
+    if world is not None and map_text is not None:
+        raise ValueError("give either world or map_text, not both")
+    unknown = sorted(set(world_kwargs) - set(WORLD_ARGUMENTS))
+    if unknown:
+        hint = ""
+        if "autoreset_mode" in unknown:
+            hint = (
+                " (autoreset_mode is an argument of the vector env: "
+                "gymnasium.make_vec(..., vectorization_mode='vector_entry_point', "
+                "autoreset_mode=...), or vector_kwargs={'autoreset_mode': ...} for 'sync')"
+            )
+        raise ValueError(
+            f"unknown argument(s) {unknown}; the world takes {list(WORLD_ARGUMENTS)}{hint}"
+        )
+    kwargs = dict(world_kwargs)
+    rewards = kwargs.get("rewards")
+    if isinstance(rewards, Mapping):
+        kwargs["rewards"] = Rewards.from_dict(rewards)
+    if isinstance(world, World):
+        if kwargs:
+            raise ValueError(
+                f"world is already a World; cannot also apply {sorted(kwargs)} to it "
+                f"(build the World with them instead)"
+            )
+        return world
+    source = map_text if map_text is not None else ("trap" if world is None else world)
+    return load_world(source, **kwargs)

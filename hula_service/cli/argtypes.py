@@ -1,10 +1,18 @@
-"""Argument types shared by the ``hula`` subcommands: each rejects bad input in one line."""
+"""What the ``hula`` subcommands share: argument types that reject bad input in one line, the
+parser that reports a bad argument in one line, and :func:`run`, which runs a parsed command."""
 
 from __future__ import annotations
 
 import argparse
 import math
+import sys
 from collections.abc import Callable
+from typing import Any
+
+EXIT_USAGE = 2
+"""Exit status of a user error: a bad argument, or a ``ValueError`` (or ``OSError``) it led to."""
+EXIT_INTERRUPTED = 130
+"""Exit status after Ctrl-C, as a shell reports SIGINT."""
 
 
 def whole(low: int) -> Callable[[str], int]:
@@ -34,3 +42,26 @@ def finite_float(text: str) -> float:
     if not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
     return value
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """Reports a bad argument in one line (argparse would also print the usage), exit status 2."""
+
+    def error(self, message: str) -> Any:
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+def run(args: argparse.Namespace, *, prog: str, interrupted: str = "interrupted") -> int:
+    """Run the parsed command ``args.func(args)`` and return its exit status.
+
+    A ``ValueError`` or ``OSError`` (a user error) ends with one ``PROG: error: ...`` line on
+    stderr and status 2; Ctrl-C with ``PROG: INTERRUPTED`` and status 130.
+    """
+    try:
+        return int(args.func(args))
+    except (ValueError, OSError) as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"{prog}: {interrupted}", file=sys.stderr)
+        return EXIT_INTERRUPTED

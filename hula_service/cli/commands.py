@@ -14,20 +14,17 @@ from typing import Any
 
 from hula_envs.maps import BUILTIN_WORLDS
 from hula_envs.world import load_world
-from hula_service.cli.argtypes import finite_float, non_negative_int, positive_int
+from hula_service.cli.argtypes import (
+    OneLineParser,
+    finite_float,
+    non_negative_int,
+    positive_int,
+    run,
+)
 
-EXIT_USAGE = 2
 
-
-class CLIError(Exception):
-    """A user error: printed as one line, exit status 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    """Reports a bad argument in one line (argparse would also print the usage)."""
-
-    def error(self, message: str) -> Any:
-        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+class CLIError(ValueError):
+    """A user error: printed as one line, exit status 2 (:func:`~hula_service.cli.argtypes.run`)."""
 
 
 RENAMED = {"--calls": "--top-states"}
@@ -83,39 +80,29 @@ def _check_out(out: str, *, force: bool) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    world = load_world(args.world)
+    window = load_world(args.world).observation == "window"  # seen through a window: DQN
     _check_out(args.out, force=args.force)
-    overrides: dict[str, Any] = {"world": args.world, "algo": args.algo, "seed": args.seed}
-    if world.observation == "window":
-        return _train_dqn(args, overrides)
-    from hula_service.learn.tabular import TabularConfig, train
-
-    if args.episodes is not None:
-        overrides["episodes"] = args.episodes
-    if args.call_cost is not None:
-        if args.algo != "penalty":
-            raise CLIError("--call-cost applies to --algo penalty only")
-        overrides["call_cost"] = args.call_cost
-    if args.algo == "penalty":
-        overrides.update(eps_start=0.6, eps_end=0.07)  # the authors' penalty schedule
-    if args.variance is not None:
-        overrides["variance"] = args.variance
-    policy = train(TabularConfig(**overrides), progress=not args.quiet)
-    return _saved(policy, args.out)
-
-
-def _train_dqn(args: argparse.Namespace, overrides: dict[str, Any]) -> int:
-    from hula_service.learn.dqn import DQNConfig, train
-
-    if args.variance is not None:
+    if window and args.variance is not None:
         raise CLIError("--variance applies to tabular worlds; DQN learns the second moment")
-    if args.episodes is not None:
-        overrides["episodes"] = args.episodes
-    if args.call_cost is not None:
-        if args.algo != "penalty":
-            raise CLIError("--call-cost applies to --algo penalty only")
-        overrides["call_cost"] = args.call_cost
-    policy = train(DQNConfig(**overrides), progress=not args.quiet)
+    if args.call_cost is not None and args.algo != "penalty":
+        raise CLIError("--call-cost applies to --algo penalty only")
+    overrides: dict[str, Any] = {"world": args.world, "algo": args.algo, "seed": args.seed}
+    for name in ("episodes", "call_cost", "variance"):
+        if getattr(args, name) is not None:
+            overrides[name] = getattr(args, name)
+    policy: Any
+    if window:
+        from hula_service.learn.dqn import DQNConfig
+        from hula_service.learn.dqn import train as train_dqn
+
+        policy = train_dqn(DQNConfig(**overrides), progress=not args.quiet)
+    else:
+        from hula_service.learn.tabular import TabularConfig
+        from hula_service.learn.tabular import train as train_tabular
+
+        if args.algo == "penalty":  # the authors' penalty schedule
+            overrides.update(eps_start=0.6, eps_end=0.07)
+        policy = train_tabular(TabularConfig(**overrides), progress=not args.quiet)
     return _saved(policy, args.out)
 
 
@@ -147,7 +134,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from hula_service.evaluate.deployment import policy_rule
 
     policy = _load(args.policy)
-    rule = policy_rule(policy, threshold=args.threshold, calls=args.top_states)
+    rule = policy_rule(policy, threshold=args.threshold, top_states=args.top_states)
     horizon = args.horizon or policy.world.max_episode_steps
     result: dict[str, Any] = {
         "policy": args.policy,
@@ -244,9 +231,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="hula", description="HULA: learn when to ask for help.")
+    parser = OneLineParser(prog="hula", description="HULA: learn when to ask for help.")
     sub = parser.add_subparsers(
-        dest="command", required=True, metavar="COMMAND", parser_class=_Parser
+        dest="command", required=True, metavar="COMMAND", parser_class=OneLineParser
     )
 
     p = sub.add_parser("worlds", help="list the built-in worlds")
@@ -322,16 +309,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args))
-    except (CLIError, ValueError, OSError) as exc:
-        print(f"hula: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except KeyboardInterrupt:
-        print("hula: interrupted", file=sys.stderr)
-        return 130
+    return run(build_parser().parse_args(argv), prog="hula")
 
 
 if __name__ == "__main__":

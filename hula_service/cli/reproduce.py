@@ -12,9 +12,8 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-from hula_service.cli.argtypes import positive_int
+from hula_service.cli.argtypes import OneLineParser, positive_int, run
 
-EXIT_USAGE = 2
 EXIT_FAILED_RUNS = 1
 
 DESCRIPTION = """\
@@ -180,26 +179,15 @@ def _ci(stat: dict[str, Any], fmt: str = ".2f") -> str:
     return f"{mean} [{format(stat['low'], fmt)}, {format(stat['high'], fmt)}]"
 
 
-class _Parser(argparse.ArgumentParser):
-    """Reports a bad argument in one line."""
-
-    def error(self, message: str) -> Any:
-        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="hula reproduce", description=DESCRIPTION)
+    p = OneLineParser(prog="hula reproduce", description=DESCRIPTION)
     configure(p)
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        return int(args.func(args))
-    except (ValueError, OSError) as exc:
-        print(f"hula reproduce: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except KeyboardInterrupt:
-        print("hula reproduce: interrupted (finished runs are kept)", file=sys.stderr)
-        return 130
+    return run(
+        build_parser().parse_args(argv),
+        prog="hula reproduce",
+        interrupted="interrupted (finished runs are kept)",
+    )

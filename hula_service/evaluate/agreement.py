@@ -64,3 +64,18 @@ def spearman(estimated: NDArray[np.float64], true: NDArray[np.float64]) -> float
     if np.ptp(estimated) == 0 or np.ptp(true) == 0:
         return float("nan")
     return float(spearmanr(estimated, true).statistic)
+
+
+def agreement_of(
+    estimated: NDArray[np.float64],
+    true: NDArray[np.float64],
+    free: NDArray[np.int64],
+    ns: tuple[int, ...] = (5, 10),
+) -> dict[str, Any]:
+    """Top-N agreement for each N of ``ns`` (those up to the number of free states) and the
+    Spearman correlation of ``estimated`` against ``true`` over the ``free`` states."""
+    out: dict[str, Any] = {
+        f"top{n}": top_n_agreement(estimated, true, free, n).as_dict() for n in ns if n <= len(free)
+    }
+    out["spearman"] = spearman(estimated[free], true[free])
+    return out

@@ -8,7 +8,7 @@ import numpy as np
 
 from hula_envs.world import World
 from hula_service.evaluate import exact, montecarlo, partial_truth
-from hula_service.evaluate.agreement import spearman, top_n_agreement
+from hula_service.evaluate.agreement import agreement_of
 from hula_service.evaluate.deployment import Rule
 from hula_service.policies.policy import Policy
 
@@ -43,14 +43,8 @@ def true_variance(policy: Policy) -> np.ndarray:
 
 def agreement(policy: Policy, ns: tuple[int, ...] = (5, 10)) -> dict[str, Any]:
     """Top-N agreement and Spearman of the learned against the true variance (free states)."""
-    free = policy.world.free_states
     _, _, est = policy.per_state()
-    true = true_variance(policy)
-    out: dict[str, Any] = {
-        f"top{n}": top_n_agreement(est, true, free, n).as_dict() for n in ns if n <= len(free)
-    }
-    out["spearman"] = spearman(est[free], true[free])
-    return out
+    return agreement_of(est, true_variance(policy), policy.world.free_states, ns)
 
 
 def evaluate_rule(

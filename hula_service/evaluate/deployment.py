@@ -28,12 +28,22 @@ class Rule:
         return np.flatnonzero(self.ask > 0)
 
 
-def hula_rule(policy: Policy, *, threshold: float | None = None, calls: int | None = None) -> Rule:
-    """Call where the estimated variance is ``>= threshold``, or in the ``calls`` highest states.
+def ask_in_top(values: NDArray[np.float64], free: NDArray[np.int64], n: int) -> NDArray[np.float64]:
+    """Ask always in the ``n`` free states of highest ``values`` (ties: row-major order)."""
+    ask = np.zeros(len(values))
+    ask[top_n(values, free, min(n, len(free)))] = 1.0
+    return ask
+
+
+def hula_rule(
+    policy: Policy, *, threshold: float | None = None, top_states: int | None = None
+) -> Rule:
+    """Call where the estimated variance is ``>= threshold``, or in the ``top_states`` states
+    of highest variance.
 
     With neither given, the agent never calls.
     """
-    if threshold is not None and calls is not None:
+    if threshold is not None and top_states is not None:
         raise ValueError("give a variance threshold or a number of states to call in, not both")
     _, move, var = policy.per_state()
     free = policy.world.free_states
@@ -43,11 +53,11 @@ def hula_rule(policy: Policy, *, threshold: float | None = None, calls: int | No
             raise ValueError("threshold must be a finite number")
         ask[free] = asks(Algo.HULA, None, var[free], threshold).astype(np.float64)
         name = f"threshold {threshold:g}"
-    elif calls is not None:
-        if not isinstance(calls, int) or calls < 0:
-            raise ValueError(f"the number of states to call in must be >= 0, got {calls!r}")
-        ask[top_n(var, free, min(calls, len(free)))] = 1.0
-        name = f"top {calls}"
+    elif top_states is not None:
+        if not isinstance(top_states, int) or isinstance(top_states, bool) or top_states < 0:
+            raise ValueError(f"the number of states to call in must be >= 0, got {top_states!r}")
+        ask = ask_in_top(var, free, top_states)
+        name = f"top {top_states}"
     else:
         name = "no expert"
     return Rule(name=name, moves=move, ask=ask)
@@ -61,13 +71,13 @@ def penalty_rule(policy: Policy) -> Rule:
 
 
 def policy_rule(
-    policy: Policy, *, threshold: float | None = None, calls: int | None = None
+    policy: Policy, *, threshold: float | None = None, top_states: int | None = None
 ) -> Rule:
     """The natural rule of a policy: its own call action for the penalty baseline, else HULA's."""
     if policy.algo == Algo.PENALTY:
-        if threshold is not None or calls is not None:
+        if threshold is not None or top_states is not None:
             raise ValueError(
                 "a penalty policy decides its own calls: --threshold/--top-states apply to HULA"
             )
         return penalty_rule(policy)
-    return hula_rule(policy, threshold=threshold, calls=calls)
+    return hula_rule(policy, threshold=threshold, top_states=top_states)

@@ -3,7 +3,8 @@
 - :func:`return_moments`: mean, second moment and variance of the discounted return of a
   stationary policy from every state, by two sparse linear solves (reference section 4).
 - :func:`deployment`: expected undiscounted return, expert calls and success rate of a deployment
-  rule with a budget of expert calls, by dynamic programming over (steps left, state, budget).
+  rule with a budget of expert calls, by dynamic programming over (steps left, state, budget);
+  :func:`deploy_many`, the same for many rules (and every smaller budget) in one solve.
 """
 
 from __future__ import annotations
@@ -120,51 +121,104 @@ def deployment(
     (the expert's move never slips and spends one call), and otherwise makes its own move,
     drawn from ``probs[s]`` (its action after slip). Episodes last at most ``horizon`` steps.
     """
-    if not isinstance(horizon, int) or horizon < 1:
-        raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
-    if budget is not None and (not isinstance(budget, int) or budget < 0):
-        raise ValueError(f"budget must be a non-negative integer or None, got {budget!r}")
     q = _check_rule(world, probs, ask)
-    # Column b holds "b calls left"; with no budget one column suffices: asking is never refused.
-    unlimited = budget is None
-    b_max = 0 if budget is None else min(budget, horizon)
+    solved = _deploy(world, probs[:, None, :], q[:, None], horizon=horizon, budget=budget)
+    return DeploymentResult(**solved.point(0))
+
+
+@dataclass(frozen=True)
+class Deployments:
+    """``(rules, budgets)`` arrays: expected return, calls and success from the start states."""
+
+    mean_return: NDArray[np.float64]
+    mean_calls: NDArray[np.float64]
+    success_rate: NDArray[np.float64]
+
+    def point(self, rule: int, budget: int = -1) -> dict[str, float]:
+        return {
+            "mean_return": float(self.mean_return[rule, budget]),
+            "mean_calls": float(self.mean_calls[rule, budget]),
+            "success_rate": float(self.success_rate[rule, budget]),
+        }
+
+
+def deploy_many(
+    world: World,
+    moves: NDArray[np.int64],
+    ask: NDArray[np.float64],
+    *,
+    horizon: int,
+    budget: int | None = None,
+) -> Deployments:
+    """:func:`deployment` of many rules at once: rule ``r`` makes move ``moves[r, s]`` and asks
+    with probability ``ask[r, s]`` in state s.
+
+    A curve has dozens of points; solving them together as one array programme costs about as
+    much as solving one. With ``budget=None`` asking is never refused (one column); otherwise
+    column ``b`` holds the outcome of starting with ``b`` calls, ``b = 0..budget``.
+    """
+    moves = np.atleast_2d(np.asarray(moves, dtype=np.int64))
+    ask = np.atleast_2d(np.asarray(ask, dtype=np.float64))
+    if moves.shape != ask.shape or moves.shape[1] != world.n_states:
+        raise ValueError(f"moves and ask must both have shape (rules, {world.n_states})")
+    if ((ask < 0) | (ask > 1)).any():
+        raise ValueError("ask must give probabilities in [0, 1]")
+    if ((moves < 0) | (moves >= N_MOVES)).any():
+        raise ValueError("moves must be 0..3")
+    q = np.where(world.expert_action[:, None] >= 0, ask.T, 0.0)  # (S, R)
+    return _deploy(world, world.action_move_probs[moves.T], q, horizon=horizon, budget=budget)
+
+
+def _deploy(
+    world: World,
+    probs: NDArray[np.float64],
+    q: NDArray[np.float64],
+    *,
+    horizon: int,
+    budget: int | None,
+) -> Deployments:
+    """The dynamic programme over (steps left, state, rule, calls left): ``probs`` (S, R, 4)
+    are each rule's move probabilities, ``q`` (S, R) its probability of asking where the
+    expert has a move."""
+    if not isinstance(horizon, int) or isinstance(horizon, bool) or horizon < 1:
+        raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
+    if budget is not None and (
+        not isinstance(budget, int) or isinstance(budget, bool) or budget < 0
+    ):
+        raise ValueError(f"budget must be a non-negative integer or None, got {budget!r}")
+    n_states, n_rules = q.shape
+    cols = 1 if budget is None else min(budget, horizon) + 1
     nxt, rew, term = world.move_next, world.move_reward, world.move_terminated
     live = ~term
     goal = term & (world.grid.reshape(-1)[nxt] == GOAL)
-    e_probs = expert_move_probs(world)
-    # Expected one-step reward and success of the agent's own move and of the expert's move.
-    own_r, exp_r = (probs * rew).sum(1), (e_probs * rew).sum(1)
-    own_g, exp_g = (probs * goal).sum(1), (e_probs * goal).sum(1)
-    own_w, exp_w = probs * live, e_probs * live  # continuation weights (S, 4)
-    can_ask = np.zeros((world.n_states, b_max + 1))
-    can_ask[:, 0 if unlimited else 1 :] = q[:, None]
-
-    def backup(
-        x: NDArray[np.float64], own_now: NDArray[np.float64], exp_now: NDArray[np.float64]
-    ) -> NDArray[np.float64]:
-        """One more step of look-ahead: ``own_now``/``exp_now`` are the immediate terms."""
-        if unlimited:
-            spent = x
-        else:
-            spent = np.zeros_like(x)
-            spent[:, 1:] = x[:, :-1]  # after a call, one call less is left
-        own = own_now[:, None] + np.einsum("sk,skb->sb", own_w, x[nxt])
-        expert = exp_now[:, None] + np.einsum("sk,skb->sb", exp_w, spent[nxt])
-        out: NDArray[np.float64] = (1.0 - can_ask) * own + can_ask * expert
-        return out
-
-    zero, one = np.zeros(world.n_states), np.ones(world.n_states)
-    ret = np.zeros((world.n_states, b_max + 1))
-    calls, succ = ret.copy(), ret.copy()
-    for _ in range(horizon):
-        ret, calls, succ = (
-            backup(ret, own_r, exp_r),
-            backup(calls, zero, one),
-            backup(succ, own_g, exp_g),
-        )
-    start = world.start_distribution
-    return DeploymentResult(
-        mean_return=float(start @ ret[:, b_max]),
-        mean_calls=float(start @ calls[:, b_max]),
-        success_rate=float(start @ succ[:, b_max]),
+    e_probs = expert_move_probs(world)  # (S, 4)
+    # Immediate terms (S, R, 3) / (S, 3): return, calls, success, for own and expert moves.
+    own_now = np.stack(
+        [
+            (probs * rew[:, None]).sum(2),
+            np.zeros((n_states, n_rules)),
+            (probs * goal[:, None]).sum(2),
+        ],
+        axis=2,
     )
+    exp_now = np.stack([(e_probs * rew).sum(1), np.ones(n_states), (e_probs * goal).sum(1)], 1)
+    own_w = probs * live[:, None]  # (S, R, 4)
+    exp_w = e_probs * live  # (S, 4)
+    can = np.zeros((n_states, n_rules, 1, cols))
+    can[..., 0 if budget is None else 1 :] = q[:, :, None, None]
+    x = np.zeros((n_states, n_rules, 3, cols))
+    own_w4 = own_w[:, :, :, None, None]
+    for _ in range(horizon):
+        if budget is None:
+            spent = x
+        else:  # after a call, one call less is left
+            spent = np.zeros_like(x)
+            spent[..., 1:] = x[..., :-1]
+        own = own_now[..., None] + own_w4[:, :, 0] * x[nxt[:, 0]]
+        expert = exp_now[:, None, :, None] + exp_w[:, 0, None, None, None] * spent[nxt[:, 0]]
+        for k in range(1, N_MOVES):
+            own += own_w4[:, :, k] * x[nxt[:, k]]
+            expert += exp_w[:, k, None, None, None] * spent[nxt[:, k]]
+        x = own + can * (expert - own)
+    out = np.einsum("s,srqb->qrb", world.start_distribution, x)
+    return Deployments(mean_return=out[0], mean_calls=out[1], success_rate=out[2])

@@ -7,6 +7,7 @@ Intervals are 95%: normal for means, Wilson for the success rate.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -14,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import stats
 
-from hula_envs.cells import GOAL
+from hula_envs.cells import GOAL, TRAP
 from hula_envs.world import World
 from hula_service.evaluate.deployment import Rule
 
@@ -63,26 +64,45 @@ class MCDeploymentResult:
         }
 
 
-def deployment(
+StepHook = Callable[[NDArray[np.int64], NDArray[np.bool_], NDArray[np.int64]], None]
+"""Called after each step with the states left, where the expert was called, the states reached."""
+
+
+@dataclass(frozen=True)
+class Episodes:
+    """Undiscounted return, expert calls, success and length of each simulated episode."""
+
+    returns: NDArray[np.float64]
+    calls: NDArray[np.float64]
+    success: NDArray[np.bool_]
+    steps: NDArray[np.int64]
+
+
+def run_episodes(
     world: World,
     rule: Rule,
+    starts: NDArray[np.int64],
     *,
     budget: int | None,
     horizon: int,
-    episodes: int,
-    seed: int,
-) -> MCDeploymentResult:
-    """Run ``episodes`` episodes of ``rule`` from the start distribution; undiscounted returns."""
-    if not isinstance(episodes, int) or episodes < 2:
-        raise ValueError(f"episodes must be an integer >= 2, got {episodes!r}")
-    rng = np.random.default_rng(seed)
-    starts = world.start_states
-    state = starts[rng.integers(0, len(starts), size=episodes)]
-    left = np.full(episodes, horizon if budget is None else budget, dtype=np.int64)
-    ret = np.zeros(episodes)
-    calls = np.zeros(episodes)
-    success = np.zeros(episodes, dtype=np.bool_)
-    alive = np.ones(episodes, dtype=np.bool_)
+    rng: np.random.Generator,
+    on_step: StepHook | None = None,
+) -> Episodes:
+    """Episodes of ``rule`` from each of ``starts``, all at once: the one episode runner.
+
+    In each step every running episode draws two uniforms from ``rng`` (ask, then slip): it
+    calls the expert (whose move never slips) while budget is left with probability
+    ``rule.ask``, else makes ``rule.moves`` with the world's slip. At most ``horizon`` steps.
+    """
+    if not isinstance(horizon, int) or isinstance(horizon, bool) or horizon < 1:
+        raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
+    state = np.array(starts, dtype=np.int64)
+    n = len(state)
+    left = np.full(n, horizon if budget is None else budget, dtype=np.int64)
+    ret, calls = np.zeros(n), np.zeros(n)
+    success = np.zeros(n, dtype=np.bool_)
+    alive = np.ones(n, dtype=np.bool_)
+    steps = np.zeros(n, dtype=np.int64)
     ask_p = np.where(world.expert_action >= 0, rule.ask, 0.0)
     for _ in range(horizon):
         idx = np.flatnonzero(alive)
@@ -98,15 +118,77 @@ def deployment(
         ret[idx] += world.move_reward[s, moves]
         calls[idx] += ask
         left[idx] -= ask
+        steps[idx] += 1
         success[idx] = term & (world.grid.reshape(-1)[nxt] == GOAL)
         state[idx] = nxt
         alive[idx] = ~term
+        if on_step is not None:
+            on_step(s, ask, nxt)
+    return Episodes(returns=ret, calls=calls, success=success, steps=steps)
+
+
+def deployment(
+    world: World,
+    rule: Rule,
+    *,
+    budget: int | None,
+    horizon: int,
+    episodes: int,
+    seed: int,
+) -> MCDeploymentResult:
+    """Run ``episodes`` episodes of ``rule`` from the start distribution; undiscounted returns."""
+    if not isinstance(episodes, int) or episodes < 2:
+        raise ValueError(f"episodes must be an integer >= 2, got {episodes!r}")
+    rng = np.random.default_rng(seed)
+    starts = world.start_states[rng.integers(0, len(world.start_states), size=episodes)]
+    run = run_episodes(world, rule, starts, budget=budget, horizon=horizon, rng=rng)
     return MCDeploymentResult(
         episodes=episodes,
-        mean_return=mean_interval(ret),
-        mean_calls=mean_interval(calls),
-        success_rate=wilson_interval(int(success.sum()), episodes),
+        mean_return=mean_interval(run.returns),
+        mean_calls=mean_interval(run.calls),
+        success_rate=wilson_interval(int(run.success.sum()), episodes),
     )
+
+
+def rollout(
+    world: World, rule: Rule, *, budget: int | None, horizon: int, seed: int, start: int
+) -> dict[str, Any]:
+    """One seeded episode from ``start``: the cells visited, where the expert was called, the
+    return and how it ended (for the rollout figure)."""
+    path = [list(world.cell_of(int(start)))]
+    called: list[list[int]] = []
+
+    def record(s: NDArray[np.int64], ask: NDArray[np.bool_], nxt: NDArray[np.int64]) -> None:
+        if ask[0]:
+            called.append(list(world.cell_of(int(s[0]))))
+        path.append(list(world.cell_of(int(nxt[0]))))
+
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 23]))
+    run = run_episodes(
+        world, rule, np.array([start]), budget=budget, horizon=horizon, rng=rng, on_step=record
+    )
+    steps = int(run.steps[0])
+    end = world.state_of(*path[-1])
+    ended = steps < horizon or bool(world.terminal[end])
+    kind = int(world.grid.reshape(-1)[end])
+    outcome = "goal" if kind == GOAL else "trap" if kind == TRAP else "ended"
+    return {
+        "rule": rule.name,
+        "budget": budget,
+        "seed": seed,
+        "start": list(world.cell_of(int(start))),
+        "path": path,
+        "calls": called,
+        "return": float(run.returns[0]),
+        "steps": steps,
+        "outcome": outcome if ended else "time limit",
+    }
+
+
+def start_cell(world: World, seed: int) -> int:
+    """The start both agents of a rollout share, drawn from the world's start set."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 29]))
+    return int(world.start_states[rng.integers(0, len(world.start_states))])
 
 
 @dataclass(frozen=True)
@@ -121,7 +203,7 @@ class MCMoments:
 
 def return_moments(
     world: World,
-    probs: NDArray[np.float64],
+    moves: NDArray[np.int64],
     gamma: float,
     *,
     states: NDArray[np.int64],
@@ -129,14 +211,14 @@ def return_moments(
     seed: int,
     tolerance: float = 1e-10,
 ) -> MCMoments:
-    """Sample ``episodes`` discounted returns from each of ``states`` under move probabilities.
+    """Sample ``episodes`` discounted returns from each of ``states``, making ``moves[s]`` (with
+    the world's slip) in each state ``s``.
 
     Episodes are cut once ``gamma ** t`` falls below ``tolerance``.
     """
     rng = np.random.default_rng(seed)
     max_steps = math.ceil(math.log(tolerance) / math.log(gamma)) if gamma > 0 else 1
-    cdf = np.cumsum(probs, axis=1)
-    cdf[:, -1] = 1.0
+    moves = np.asarray(moves, dtype=np.int64)
     s0 = np.repeat(np.asarray(states, dtype=np.int64), episodes)
     state = s0.copy()
     ret = np.zeros(len(s0))
@@ -147,11 +229,11 @@ def return_moments(
         if len(idx) == 0:
             break
         s = state[idx]
-        moves = np.minimum((rng.random(len(idx))[:, None] >= cdf[s]).sum(axis=1), 3)
-        ret[idx] += disc[idx] * world.move_reward[s, moves]
+        made = world.sample_moves(moves[s], rng.random(len(idx)))
+        ret[idx] += disc[idx] * world.move_reward[s, made]
         disc[idx] *= gamma
-        state[idx] = world.move_next[s, moves]
-        alive[idx] = ~world.move_terminated[s, moves]
+        state[idx] = world.move_next[s, made]
+        alive[idx] = ~world.move_terminated[s, made]
     g = ret.reshape(len(states), episodes)
     mean = g.mean(axis=1)
     var = g.var(axis=1, ddof=1)

@@ -24,11 +24,9 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-from gymnasium.vector import AutoresetMode
 from torch import nn
 
-from hula_envs.vector import ExpertCallVectorEnv, GridWorldVectorEnv
-from hula_envs.world import World, load_world
+from hula_service.learn.common import check_settings, training_env, training_world
 from hula_service.learn.network import Network, policy_from_network
 from hula_service.policies.mlp import DQNPolicy
 from hula_service.progress import progress_bar
@@ -89,37 +87,26 @@ class DQNConfig:
     """Seeds the world, the exploration, the initial weights and the minibatches."""
 
     def __post_init__(self) -> None:
-        if self.algo not in ("hula", "penalty"):
-            raise ValueError(f"algo must be 'hula' or 'penalty', got {self.algo!r}")
+        check_settings(
+            self,
+            positive=(
+                "batch_size",
+                "buffer_size",
+                "updates_per_step",
+                "target_sync",
+                "episodes",
+                "num_envs",
+                "max_episode_steps",
+            ),
+        )
         if not 0.0 <= self.lam <= 1.0:
             raise ValueError(f"lam must be in [0, 1], got {self.lam!r}")
-        if not 0.0 <= self.gamma < 1.0:
-            raise ValueError(f"gamma must be in [0, 1), got {self.gamma!r}")
-        positive = (
-            "batch_size",
-            "buffer_size",
-            "updates_per_step",
-            "target_sync",
-            "episodes",
-            "num_envs",
-            "max_episode_steps",
-        )
-        for name in positive:
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
         if not self.hidden or any(not isinstance(h, int) or h < 1 for h in self.hidden):
             raise ValueError(f"hidden must be positive layer widths, got {self.hidden!r}")
         if self.lr <= 0 or self.return_scale <= 0:
             raise ValueError("lr and return_scale must be positive")
-        if not 0.0 < self.eps_end <= self.eps_start <= 1.0:
-            raise ValueError("epsilon must satisfy 0 < eps_end <= eps_start <= 1")
         if not 0.0 < self.eps_decay_fraction <= 1.0:
             raise ValueError("eps_decay_fraction must be in (0, 1]")
-        if not math.isfinite(self.call_cost):
-            raise ValueError("call_cost must be a finite number")
-        if not isinstance(self.seed, int) or self.seed < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
 
     def epsilon(self, episode: int) -> float:
         decay = max(1.0, self.eps_decay_fraction * self.episodes)
@@ -187,28 +174,12 @@ def lambda_targets(
     return torch.tensor(q_t), torch.tensor(m_t)
 
 
-def make_world(config: DQNConfig) -> World:
-    overrides: dict[str, Any] = {"observation": "window", "window": config.window}
-    if config.slip is not None:
-        overrides["slip"] = config.slip
-    return load_world(config.world, **overrides)
-
-
 def train(config: DQNConfig, *, progress: bool = True) -> DQNPolicy:
     """Train DQN HULA (or the DQN penalty baseline) and return its policy."""
-    world = make_world(config)
+    world = training_world(config, observation="window", window=config.window)
     n_actions = 5 if config.algo == "penalty" else 4
-    env: GridWorldVectorEnv | ExpertCallVectorEnv
     # Same-step autoreset: an ended episode's last observation comes in infos["final_obs"].
-    kwargs: dict[str, Any] = {
-        "world": world,
-        "max_episode_steps": config.max_episode_steps,
-        "autoreset_mode": AutoresetMode.SAME_STEP,
-    }
-    if config.algo == "penalty":
-        env = ExpertCallVectorEnv(config.num_envs, call_cost=config.call_cost, **kwargs)
-    else:
-        env = GridWorldVectorEnv(config.num_envs, **kwargs)
+    env = training_env(config, world, max_episode_steps=config.max_episode_steps)
     obs_size = int(np.prod(world.observation_shape))
     rng = np.random.default_rng(np.random.SeedSequence([config.seed, 2]))
     gen = torch.Generator().manual_seed(config.seed)

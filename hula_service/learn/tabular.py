@@ -19,14 +19,13 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
-from gymnasium.vector import AutoresetMode
 from numpy.typing import NDArray
 
-from hula_envs.vector import ExpertCallVectorEnv, GridWorldVectorEnv
-from hula_envs.world import World, load_world
+from hula_envs.world import World
+from hula_service.learn.common import check_settings, training_env, training_world
 from hula_service.policies.policy import Algo, TabularPolicy
 from hula_service.progress import progress_bar
 
@@ -65,28 +64,15 @@ class TabularConfig:
     """Seeds the world and the exploration; equal seeds reproduce bit for bit."""
 
     def __post_init__(self) -> None:
-        if self.algo not in ("hula", "penalty"):
-            raise ValueError(f"algo must be 'hula' or 'penalty', got {self.algo!r}")
+        check_settings(self, positive=("episodes", "num_envs"))
         if self.variance not in ("moment", "direct"):
             raise ValueError(f"variance must be 'moment' or 'direct', got {self.variance!r}")
-        if not 0.0 <= self.gamma < 1.0:
-            raise ValueError(f"gamma must be in [0, 1), got {self.gamma!r}")
-        for name in ("episodes", "num_envs"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
         if self.step_size is not None and not 0.0 < self.step_size <= 1.0:
             raise ValueError(f"step_size must be in (0, 1], got {self.step_size!r}")
         if not 0.5 < self.step_size_power <= 1.0:
             raise ValueError(f"step_size_power must be in (0.5, 1], got {self.step_size_power!r}")
-        if not 0.0 < self.eps_end <= self.eps_start <= 1.0:
-            raise ValueError("epsilon must satisfy 0 < eps_end <= eps_start <= 1")
         if self.eps_decay_episodes is not None and self.eps_decay_episodes < 1:
             raise ValueError("eps_decay_episodes must be a positive integer")
-        if not math.isfinite(self.call_cost):
-            raise ValueError("call_cost must be a finite number")
-        if not isinstance(self.seed, int) or self.seed < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
 
     def epsilon(self, episode: int) -> float:
         decay = self.eps_decay_episodes or max(1, self.episodes // 2)
@@ -94,11 +80,9 @@ class TabularConfig:
         return self.eps_start * math.exp(-lam * episode)
 
 
-def make_world(config: TabularConfig) -> World:
-    overrides: dict[str, Any] = {}
-    if config.slip is not None:
-        overrides["slip"] = config.slip
-    world = load_world(config.world, **overrides)
+def position_world(config: TabularConfig) -> World:
+    """The world of ``config``; ``ValueError`` where it is seen through a window."""
+    world = training_world(config)
     if world.observation != "position":
         raise ValueError(
             f"world {world.name!r} is partially observable: tabular learning needs positions "
@@ -113,18 +97,9 @@ def _state_index(obs: NDArray[np.int64], cols: int) -> NDArray[np.int64]:
 
 def train(config: TabularConfig, *, progress: bool = True) -> TabularPolicy:
     """Train a tabular HULA or penalty agent and return its policy."""
-    world = make_world(config)
+    world = position_world(config)
     n_actions = Algo(config.algo).n_actions
-    env: GridWorldVectorEnv | ExpertCallVectorEnv
-    # Same-step autoreset: a copy that ends starts its next episode at once, and the ended
-    # episode's last state comes in infos["final_info"]["state"].
-    same_step = AutoresetMode.SAME_STEP
-    if config.algo == "penalty":
-        env = ExpertCallVectorEnv(
-            config.num_envs, world=world, call_cost=config.call_cost, autoreset_mode=same_step
-        )
-    else:
-        env = GridWorldVectorEnv(config.num_envs, world=world, autoreset_mode=same_step)
+    env = training_env(config, world)
     rng = np.random.default_rng(np.random.SeedSequence([config.seed, 1]))
     n_cells = world.n_states * n_actions
     q = np.zeros((world.n_states, n_actions))

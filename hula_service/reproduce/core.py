@@ -11,10 +11,10 @@ from typing import Any
 
 from hula_service import __version__
 from hula_service.evaluate.deployment import hula_rule, penalty_rule
+from hula_service.evaluate.montecarlo import rollout, start_cell
 from hula_service.policies.artifact import load_policy
 from hula_service.reproduce.aggregate import summarize
 from hula_service.reproduce.plan import Backend, Settings, Task, build_tasks
-from hula_service.reproduce.rollout import rollout, start_cell
 from hula_service.reproduce.runner import (
     POLICY_DIR,
     RunSummary,
@@ -87,7 +87,7 @@ def make_rollouts(out: Path, tasks: list[Task], settings: Settings) -> dict[str,
     world = hula.world
     horizon = int(hula_task.analysis["horizon"])
     start = start_cell(world, seed=0)
-    h_rule = hula_rule(hula, calls=ROLLOUT_HULA_CALLS)
+    h_rule = hula_rule(hula, top_states=ROLLOUT_HULA_CALLS)
     p_rule = penalty_rule(pen)
     h = rollout(world, h_rule, budget=ROLLOUT_BUDGET, horizon=horizon, seed=0, start=start)
     p = rollout(pen.world, p_rule, budget=None, horizon=horizon, seed=0, start=start)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,7 @@ from hula_service.reproduce.reference import (
     AUTHORS_HULA,
     AUTHORS_PENALTY,
     AUTHORS_PENALTY_CAPPED,
+    RefPoint,
 )
 
 DPI = 110
@@ -33,6 +35,27 @@ STYLE: dict[str, dict[str, Any]] = {
     "random_states": {"color": "tab:gray", "marker": "x", "lw": 1.1, "ms": 4, "ls": ":"},
     "random_p": {"color": "tab:olive", "marker": ".", "lw": 1.1, "ms": 5, "ls": ":"},
 }
+
+AUTHORS_STYLE: dict[str, dict[str, Any]] = {
+    "hula": {
+        "ls": ":",
+        "color": "navy",
+        "marker": "o",
+        "mec": "navy",
+        "lw": 1.0,
+        "capsize": 0,
+        "label": "authors: HULA",
+    },
+    "penalty": {
+        "ls": "",
+        "marker": "s",
+        "mec": "darkred",
+        "ecolor": "darkred",
+        "ms": 9,
+        "label": "authors: penalty agents",
+    },
+}
+"""Hollow markers of the authors' points (:func:`_authors_points` adds the rest)."""
 
 
 def draw_map(
@@ -161,13 +184,42 @@ def _num(x: Any, fmt: str = ".2f") -> str:
     return "n/a" if x is None else format(x, fmt)
 
 
-def _err(stats: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+def _err(stats: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray | None]:
+    """The means of ``stats`` and their error bars (``None`` where one has no interval)."""
     mean = np.array([s["mean"] for s in stats], dtype=np.float64)
     if any(s["low"] is None for s in stats):
-        return mean, mean, None
+        return mean, None
     low = np.array([s["low"] for s in stats], dtype=np.float64)
     high = np.array([s["high"] for s in stats], dtype=np.float64)
-    return mean, mean, np.vstack([mean - low, high - mean])
+    return mean, np.vstack([mean - low, high - mean])
+
+
+Curve = tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray | None]
+
+
+def _curve(points: list[dict[str, Any]], seen_x: list[float], seen_y: list[float]) -> Curve:
+    """Calls and returns of ``points`` with their error bars: ``x, xerr, y, yerr``.
+
+    The means are added to ``seen_x`` and ``seen_y``, from which the plot's limits are drawn.
+    """
+    x, xerr = _err([p["calls"] for p in points])
+    y, yerr = _err([p["return"] for p in points])
+    seen_x += x.tolist()
+    seen_y += y.tolist()
+    return x, xerr, y, yerr
+
+
+def _authors_points(ax: Any, points: Sequence[RefPoint], **style: Any) -> None:
+    """The authors' points (calls, return) with their error bars in both directions."""
+    xe = np.array([[p.calls - p.calls_lo for p in points], [p.calls_hi - p.calls for p in points]])
+    ye = np.array([[p.ret - p.ret_lo for p in points], [p.ret_hi - p.ret for p in points]])
+    ax.errorbar(
+        [p.calls for p in points],
+        [p.ret for p in points],
+        xerr=xe,
+        yerr=ye,
+        **{"mfc": "white", "ms": 8, "mew": 1.5, "zorder": 7, **style},
+    )
 
 
 def _limits(values: list[float], floor: float | None = None) -> tuple[float, float]:
@@ -186,11 +238,7 @@ def curves_figure(world_name: str, summary: dict[str, Any], seeds: int, path: Pa
     seen_x: list[float] = []
     seen_y: list[float] = []
     for rule in ("random_p", "random_states", "qgap", "oracle", "hula"):
-        pts = curves[rule]
-        x, _, xerr = _err([p["calls"] for p in pts])
-        y, _, yerr = _err([p["return"] for p in pts])
-        seen_x += x.tolist()
-        seen_y += y.tolist()
+        x, _, y, yerr = _curve(curves[rule], seen_x, seen_y)
         style = dict(STYLE[rule])
         ls = style.pop("ls", "-")
         ax.plot(x, y, label=RULE_LABELS[rule], ls=ls, **style)
@@ -205,10 +253,7 @@ def curves_figure(world_name: str, summary: dict[str, Any], seeds: int, path: Pa
                 label="HULA: 95% CI of the return over seeds",
             )
     pen = curves["penalty"]
-    x, _, xerr = _err([p["calls"] for p in pen])
-    y, _, yerr = _err([p["return"] for p in pen])
-    seen_x += x.tolist()
-    seen_y += y.tolist()
+    x, xerr, y, yerr = _curve(pen, seen_x, seen_y)
     ax.errorbar(
         x,
         y,
@@ -230,50 +275,10 @@ def curves_figure(world_name: str, summary: dict[str, Any], seeds: int, path: Pa
         )
     ref_h = AUTHORS_HULA.get(world_name, ())
     if ref_h:
-        rx = [p.calls for p in ref_h]
-        ry = [p.ret for p in ref_h]
-        xe = np.array(
-            [[p.calls - p.calls_lo for p in ref_h], [p.calls_hi - p.calls for p in ref_h]]
-        )
-        ye = np.array([[p.ret - p.ret_lo for p in ref_h], [p.ret_hi - p.ret for p in ref_h]])
-        ax.errorbar(
-            rx,
-            ry,
-            xerr=xe,
-            yerr=ye,
-            ls=":",
-            color="navy",
-            marker="o",
-            mfc="white",
-            mec="navy",
-            ms=8,
-            mew=1.5,
-            lw=1.0,
-            capsize=0,
-            label="authors: HULA",
-            zorder=7,
-        )
+        _authors_points(ax, ref_h, **AUTHORS_STYLE["hula"])
     ref_p = AUTHORS_PENALTY.get(world_name, ())
     if ref_p:
-        xe = np.array(
-            [[p.calls - p.calls_lo for p in ref_p], [p.calls_hi - p.calls for p in ref_p]]
-        )
-        ye = np.array([[p.ret - p.ret_lo for p in ref_p], [p.ret_hi - p.ret for p in ref_p]])
-        ax.errorbar(
-            [p.calls for p in ref_p],
-            [p.ret for p in ref_p],
-            xerr=xe,
-            yerr=ye,
-            ls="",
-            marker="s",
-            mfc="white",
-            mec="darkred",
-            ecolor="darkred",
-            ms=9,
-            mew=1.5,
-            label="authors: penalty agents",
-            zorder=7,
-        )
+        _authors_points(ax, ref_p, **AUTHORS_STYLE["penalty"])
         for p in ref_p:
             if p.penalty is not None:
                 ax.annotate(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -21,20 +22,22 @@ def _f(x: Any, fmt: str = ".2f") -> str:
 
 def _stat(s: dict[str, Any] | None, fmt: str = ".2f") -> str:
     """``mean ± half-width`` of a 95% t-interval (just the mean with too few seeds for one)."""
-    if s is None or s.get("mean") is None:
-        return "–"
-    if s.get("low") is None:
-        return format(s["mean"], fmt)
-    return f"{format(s['mean'], fmt)} ± {format((s['high'] - s['low']) / 2, fmt)}"
+    return _summary(s, fmt, lambda low, high: f"± {format((high - low) / 2, fmt)}")
 
 
 def _ci(s: dict[str, Any] | None, fmt: str = ".2f") -> str:
     """``mean [low, high]``: for intervals that need not be symmetric (Wilson, clipped)."""
+    return _summary(s, fmt, lambda low, high: f"[{format(low, fmt)}, {format(high, fmt)}]")
+
+
+def _summary(s: dict[str, Any] | None, fmt: str, interval: Callable[[float, float], str]) -> str:
+    """The mean of ``s`` and, where it has one, its interval, as ``interval(low, high)`` puts it."""
     if s is None or s.get("mean") is None:
         return "–"
+    mean = format(s["mean"], fmt)
     if s.get("low") is None:
-        return format(s["mean"], fmt)
-    return f"{format(s['mean'], fmt)} [{format(s['low'], fmt)}, {format(s['high'], fmt)}]"
+        return mean
+    return f"{mean} {interval(s['low'], s['high'])}"
 
 
 def too_few_note(seeds: int) -> str:
@@ -176,6 +179,14 @@ def _at_calls(world: str, s: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _value_or_range(point: dict[str, Any], key: str) -> str:
+    """An authors' point's ``key`` (``calls`` or ``return``): ``lo..hi`` where it is a range."""
+    if f"{key}_range" in point:
+        lo, hi = point[f"{key}_range"]
+        return f"{lo:g}..{hi:g}"
+    return f"{point[key]:g}"
+
+
 def _comparison(world: str, s: dict[str, Any]) -> list[str]:
     comp = s["comparison"]
     lines = [f"**{WORLD_TITLES.get(world, world)}**", ""]
@@ -186,16 +197,7 @@ def _comparison(world: str, s: dict[str, Any]) -> list[str]:
             "|---|---|---|",
         ]
         for r in rows:
-            x = (
-                f"{r['calls_range'][0]:g}..{r['calls_range'][1]:g}"
-                if "calls_range" in r
-                else f"{r['calls']:g}"
-            )
-            y = (
-                f"{r['return_range'][0]:g}..{r['return_range'][1]:g}"
-                if "return_range" in r
-                else f"{r['return']:g}"
-            )
+            x, y = _value_or_range(r, "calls"), _value_or_range(r, "return")
             lines.append(
                 f"| ({x}, {y}) | {_f(r['ours_return'], '.1f')} | {_f(r['difference'], '+.1f')} |"
             )
@@ -212,16 +214,7 @@ def _comparison(world: str, s: dict[str, Any]) -> list[str]:
         lines += ["| authors' penalty agent | ours (calls, return) |", "|---|---|"]
         for r in rows:
             c = f"c={r['penalty']:g}: " if "penalty" in r else ""
-            x = (
-                f"{r['calls_range'][0]:g}..{r['calls_range'][1]:g}"
-                if "calls_range" in r
-                else f"{r['calls']:g}"
-            )
-            y = (
-                f"{r['return_range'][0]:g}..{r['return_range'][1]:g}"
-                if "return_range" in r
-                else f"{r['return']:g}"
-            )
+            x, y = _value_or_range(r, "calls"), _value_or_range(r, "return")
             if "ours_calls" in r:
                 ours = f"({_f(r['ours_calls'], '.1f')}, {_f(r['ours_return'], '.1f')})"
             elif "ours_return_at_calls" in r:

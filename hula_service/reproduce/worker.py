@@ -22,10 +22,10 @@ from threadpoolctl import threadpool_limits  # type: ignore[import-untyped]
 
 from hula_service import __version__
 from hula_service.evaluate import analysis, montecarlo
-from hula_service.evaluate.agreement import spearman, top_n, top_n_agreement
-from hula_service.evaluate.deployment import Rule, hula_rule, penalty_rule
+from hula_service.evaluate.agreement import agreement_of
+from hula_service.evaluate.deployment import Rule, ask_in_top, hula_rule, penalty_rule
+from hula_service.evaluate.exact import deploy_many
 from hula_service.policies.policy import POLICY_FILE, WEIGHTS_FILE, Policy
-from hula_service.reproduce.batch import deploy_many
 from hula_service.reproduce.plan import RECORD_FORMAT, Task
 
 AGREEMENT_NS = (5, 10)
@@ -52,14 +52,6 @@ def _mc(policy: Policy, rule: Rule, horizon: int, episodes: int, seed: int) -> d
     return mc.as_dict()
 
 
-def _top_ask(
-    score: NDArray[np.float64], free: NDArray[np.int64], n: int, n_states: int
-) -> NDArray[np.float64]:
-    ask = np.zeros(n_states)
-    ask[top_n(score, free, n)] = 1.0
-    return ask
-
-
 def mc_seed(task: Task, index: int) -> int:
     """A Monte Carlo seed of its own for each point of each run."""
     words = [int(b, 16) for b in (task.key[-12:-6], task.key[-6:])]
@@ -71,18 +63,6 @@ def q_gap(policy: Policy) -> NDArray[np.float64]:
     q = policy.q_values(policy.world.observation_table)[:, :4]
     gap: NDArray[np.float64] = q.max(axis=1) - q.min(axis=1)
     return gap
-
-
-def _agreement(
-    est: NDArray[np.float64], true: NDArray[np.float64], free: NDArray[np.int64]
-) -> dict[str, Any]:
-    out: dict[str, Any] = {
-        f"top{n}": top_n_agreement(est, true, free, n).as_dict()
-        for n in AGREEMENT_NS
-        if n <= len(free)
-    }
-    out["spearman"] = spearman(est[free], true[free])
-    return out
 
 
 def _on_free(values: NDArray[np.float64], free: NDArray[np.int64]) -> list[float]:
@@ -105,9 +85,9 @@ def analyse_hula(policy: Policy, task: Task) -> dict[str, Any]:
     # Every rule of every curve, solved together: (curve, {"n": N} or {"p": p}, ask).
     rules: list[tuple[str, dict[str, Any], NDArray[np.float64]]] = []
     for n in spec["top_ns"]:
-        rules.append(("hula", {"n": n}, hula_rule(policy, calls=n).ask))
-        rules.append(("qgap", {"n": n}, _top_ask(gap, free, n, world.n_states)))
-        rules.append(("oracle", {"n": n}, _top_ask(true, free, n, world.n_states)))
+        rules.append(("hula", {"n": n}, hula_rule(policy, top_states=n).ask))
+        rules.append(("qgap", {"n": n}, ask_in_top(gap, free, n)))
+        rules.append(("oracle", {"n": n}, ask_in_top(true, free, n)))
         ask = np.zeros(world.n_states)
         ask[perm[:n]] = 1.0
         rules.append(("random_states", {"n": n}, ask))
@@ -128,8 +108,8 @@ def analyse_hula(policy: Policy, task: Task) -> dict[str, Any]:
             point["mc"] = _mc(policy, rule, horizon, mc_episodes, seed=seed)
         curves[curve].append(point)
     return {
-        "agreement": _agreement(learned, true, free),
-        "qgap_agreement": _agreement(gap, true, free),
+        "agreement": agreement_of(learned, true, free, AGREEMENT_NS),
+        "qgap_agreement": agreement_of(gap, true, free, AGREEMENT_NS),
         "maps": {
             "learned": _on_free(learned, free),
             "true": _on_free(true, free),

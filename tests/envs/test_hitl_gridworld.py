@@ -497,8 +497,8 @@ def test_truncation_after_max_cycles_world_steps() -> None:
         ({"world": "...\n...\n"}, "no goal"),
         ({"world": 42}, "map text"),
         ({"slip": 2.0}, "slip"),
-        ({"bogus": 1}, "invalid world arguments"),
-        ({"world": builtin_world("trap"), "slip": 0.1}, "World instance"),
+        ({"bogus": 1}, r"unknown argument\(s\) \[.bogus.\]"),
+        ({"world": builtin_world("trap"), "slip": 0.1}, "already a World"),
     ],
 )
 def test_bad_constructor_arguments(kwargs: dict[str, Any], match: str) -> None:
@@ -523,7 +523,7 @@ def test_bad_wrapper_arguments(kwargs: dict[str, Any], match: str) -> None:
         with pytest.raises(ValueError, match=match):
             constructor(**kwargs)
     # raw_env has no such options: they are taken for (invalid) world arguments.
-    with pytest.raises(ValueError, match="invalid world arguments"):
+    with pytest.raises(ValueError, match="unknown argument"):
         raw_env(**kwargs)
 
 

@@ -16,7 +16,7 @@ def test_exact_variance_matches_monte_carlo_on_trap_world(trap_policy) -> None:
     probs = exact.move_probs(world, move)
     truth = exact.return_moments(world, probs, 0.9)
     states = world.free_states[::7]
-    mc = montecarlo.return_moments(world, probs, 0.9, states=states, episodes=20_000, seed=0)
+    mc = montecarlo.return_moments(world, move, 0.9, states=states, episodes=20_000, seed=0)
     z = np.abs(mc.variance - truth.variance[states]) / np.maximum(mc.variance_se, 1e-9)
     assert (z < 4.5).all(), z
     assert np.abs(mc.mean - truth.mean[states]).max() < 1.0
@@ -32,7 +32,7 @@ def near(estimate, value: float, z: float = 4.0) -> bool:
 @pytest.mark.parametrize("budget", [0, 1, 3, None])
 def test_deployment_dp_agrees_with_monte_carlo(trap_policy, budget) -> None:
     world = trap_policy.world
-    rule = hula_rule(trap_policy, calls=15)
+    rule = hula_rule(trap_policy, top_states=15)
     dp = exact.deployment(
         world, exact.move_probs(world, rule.moves), rule.ask, budget=budget, horizon=200
     )

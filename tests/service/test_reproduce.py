@@ -20,9 +20,9 @@ from hula_service import __version__
 from hula_service.cli import reproduce as rcli
 from hula_service.evaluate import analysis, exact
 from hula_service.evaluate.deployment import hula_rule, penalty_rule
+from hula_service.evaluate.exact import deploy_many
 from hula_service.policies.artifact import load_policy
 from hula_service.reproduce import runner
-from hula_service.reproduce.batch import deploy_many
 from hula_service.reproduce.core import reproduce
 from hula_service.reproduce.plan import Settings, Task, build_tasks
 from hula_service.reproduce.reference import PAPER_TABLE1
@@ -145,11 +145,11 @@ def test_hula_curve_is_the_exact_deployment(local_run: Path, results: dict[str, 
     for world in ("trap", "partial"):
         for run in _runs(results, world, "hula"):
             policy = _policy(local_run, run)
-            horizon = analysis.default_horizon(policy.world)
+            horizon = policy.world.max_episode_steps
             assert run["spec"]["analysis"]["horizon"] == horizon
             for point in run["hula"]["curves"]["hula"]:
                 with threadpool_limits(limits=1, user_api="blas"):
-                    rule = hula_rule(policy, calls=point["n"])
+                    rule = hula_rule(policy, top_states=point["n"])
                 want = exact.deployment(
                     policy.world, exact.move_probs(policy.world, rule.moves), rule.ask,
                     budget=None, horizon=horizon,

@@ -41,9 +41,7 @@ def test_exact_variance_matches_long_monte_carlo(chain_policy) -> None:
     move, truth = _greedy_moments(chain_policy)
     world = chain_policy.world
     free = world.free_states
-    mc = montecarlo.return_moments(
-        world, exact.move_probs(world, move), GAMMA, states=free, episodes=40_000, seed=0
-    )
+    mc = montecarlo.return_moments(world, move, GAMMA, states=free, episodes=40_000, seed=0)
     np.testing.assert_allclose(mc.mean, truth.mean[free], atol=4 * mc.variance.max() ** 0.5 / 200)
     z = np.abs(mc.variance - truth.variance[free]) / mc.variance_se
     assert (z < 4).all(), z
@@ -74,7 +72,7 @@ def test_paper_uncorrected_formula_is_measurably_wrong(chain_policy) -> None:
     world = chain_policy.world
     free = world.free_states
     probs = exact.move_probs(world, move)
-    mc = montecarlo.return_moments(world, probs, GAMMA, states=free, episodes=40_000, seed=1)
+    mc = montecarlo.return_moments(world, move, GAMMA, states=free, episodes=40_000, seed=1)
     mc_second = mc.variance + mc.mean**2
     paper = _paper_second_moment(world, probs, truth.mean)
     # The corrected second moment agrees with sampled returns; the printed one is far off.

@@ -56,7 +56,7 @@ def _exact(world, rule, budget=None):
 def test_hula_with_expert_beats_hula_alone(world) -> None:
     p = train(TabularConfig(world=world), progress=False)
     alone = _exact(p.world, hula_rule(p))
-    helped = _exact(p.world, hula_rule(p, calls=20), budget=5)
+    helped = _exact(p.world, hula_rule(p, top_states=20), budget=5)
     assert alone.mean_calls == 0 and helped.mean_calls > 0
     assert helped.mean_return > alone.mean_return + 5
 
@@ -64,7 +64,7 @@ def test_hula_with_expert_beats_hula_alone(world) -> None:
 @pytest.mark.slow
 def test_hula_within_ten_percent_of_penalty_at_equal_calls(trap_policy) -> None:
     world = trap_policy.world
-    curve = [_exact(world, hula_rule(trap_policy, calls=n)) for n in range(0, 81)]
+    curve = [_exact(world, hula_rule(trap_policy, top_states=n)) for n in range(0, 81)]
     for cost in (5.0, 10.0):
         pen = train(
             TabularConfig(

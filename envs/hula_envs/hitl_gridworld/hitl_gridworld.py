@@ -141,7 +141,6 @@ expects every agent to act in each cycle.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
@@ -155,9 +154,10 @@ from pettingzoo.utils import wrappers
 from pettingzoo.utils.conversions import turn_based_aec_to_parallel
 
 from hula_envs.cells import ACTION_NAMES, CALL_ACTION, OUTSIDE_CODE, WINDOW_CODES
-from hula_envs.rendering import render_ansi, render_rgb
+from hula_envs.checks import check_budget, check_call_cost, is_int, is_number
+from hula_envs.rendering import render_frame
 from hula_envs.spaces import observation_space
-from hula_envs.world import N_MOVES, World, load_world
+from hula_envs.world import N_MOVES, World, make_world
 
 __all__ = [
     "CALL_ACTION",
@@ -179,18 +179,6 @@ IllegalMode = Literal["terminate", "raise"]
 ILLEGAL_MODES = ("terminate", "raise")
 
 
-def _is_int(value: object) -> bool:
-    return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
-
-
-def _is_number(value: object) -> bool:
-    return (
-        isinstance(value, int | float | np.integer | np.floating)
-        and not isinstance(value, bool | np.bool_)
-        and math.isfinite(value)
-    )
-
-
 def env(
     *, illegal: IllegalMode = "terminate", illegal_reward: float | None = None, **kwargs: Any
 ) -> AECEnv:
@@ -205,7 +193,7 @@ def env(
     """
     if illegal not in ILLEGAL_MODES:
         raise ValueError(f"illegal must be one of {list(ILLEGAL_MODES)}, got {illegal!r}")
-    if illegal_reward is not None and not _is_number(illegal_reward):
+    if illegal_reward is not None and not is_number(illegal_reward):
         raise ValueError(f"illegal_reward must be None or a finite number, got {illegal_reward!r}")
     if illegal_reward is not None and illegal == "raise":
         raise ValueError("illegal_reward applies only with illegal='terminate'")
@@ -241,7 +229,7 @@ class raw_env(AECEnv):  # type: ignore[misc]  # PettingZoo's naming
         max_cycles: world steps before the episode is truncated.
         render_mode: ``None``, ``"human"``, ``"ansi"`` or ``"rgb_array"``.
         shared_observation_space: give both agents the same observation and action spaces.
-        **world_kwargs: passed to :func:`hula_envs.world.load_world`.
+        **world_kwargs: passed to :func:`hula_envs.world.make_world`.
     """
 
     metadata: ClassVar[dict[str, Any]] = {
@@ -262,11 +250,9 @@ class raw_env(AECEnv):  # type: ignore[misc]  # PettingZoo's naming
         **world_kwargs: Any,
     ) -> None:
         super().__init__()
-        if not _is_int(budget) or budget < 0:
-            raise ValueError(f"budget must be a non-negative integer, got {budget!r}")
-        if not _is_number(call_cost):
-            raise ValueError(f"call_cost must be a finite number, got {call_cost!r}")
-        if not _is_int(max_cycles) or max_cycles < 1:
+        checked_budget = check_budget(budget, allow_none=False)
+        checked_call_cost = check_call_cost(call_cost)
+        if not is_int(max_cycles) or max_cycles < 1:
             raise ValueError(f"max_cycles must be a positive integer, got {max_cycles!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
@@ -277,18 +263,10 @@ class raw_env(AECEnv):  # type: ignore[misc]  # PettingZoo's naming
             raise ValueError(
                 f"shared_observation_space must be a bool, got {shared_observation_space!r}"
             )
-        if isinstance(world, World) and world_kwargs:
-            raise ValueError(
-                f"world is a World instance, so world_kwargs {sorted(world_kwargs)} cannot apply; "
-                f"build the World with them instead"
-            )
-        try:
-            self.world: World = load_world(world, **world_kwargs)
-        except TypeError as exc:  # an unknown keyword of World
-            raise ValueError(f"invalid world arguments {sorted(world_kwargs)}: {exc}") from exc
+        self.world: World = make_world(world, **world_kwargs)
 
-        self.budget = int(budget)
-        self.call_cost = float(call_cost)
+        self.budget = checked_budget
+        self.call_cost = checked_call_cost
         self.max_cycles = int(max_cycles)
         self.render_mode = render_mode
         self.shared_observation_space = bool(shared_observation_space)
@@ -536,12 +514,7 @@ class raw_env(AECEnv):  # type: ignore[misc]  # PettingZoo's naming
                 "pass render_mode='human', 'ansi' or 'rgb_array' to the constructor."
             )
             return None
-        if self.render_mode == "human":
-            print(render_ansi(self.world, self._state), flush=True)
-            return None
-        if self.render_mode == "ansi":
-            return render_ansi(self.world, self._state)
-        return render_rgb(self.world, self._state)
+        return render_frame(self.world, self._state, self.render_mode)
 
     def close(self) -> None:
         pass
