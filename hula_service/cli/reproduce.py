@@ -105,7 +105,7 @@ def settings_from_args(args: argparse.Namespace) -> Any:
     dqn_episodes = args.dqn_episodes if args.dqn_episodes is not None else args.episodes
     if dqn_episodes is None and args.quick:
         dqn_episodes = plan.QUICK_DQN_EPISODES
-    return plan.Settings(
+    return plan.ReproductionSettings(
         quick=bool(args.quick),
         seeds=seeds,
         worlds=args.worlds or plan.WORLDS,

@@ -15,7 +15,7 @@ from typing import Any
 _EXPORTS = {
     "Reproduction": "hula_service.reproduce.core",
     "reproduce": "hula_service.reproduce.core",
-    "Settings": "hula_service.reproduce.plan",
+    "ReproductionSettings": "hula_service.reproduce.plan",
     "Task": "hula_service.reproduce.plan",
     "build_tasks": "hula_service.reproduce.plan",
 }

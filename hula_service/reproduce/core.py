@@ -14,7 +14,7 @@ from hula_service.evaluate.deployment import hula_rule, penalty_rule
 from hula_service.evaluate.montecarlo import rollout, start_cell
 from hula_service.policies.artifact import load_policy
 from hula_service.reproduce.aggregate import summarize
-from hula_service.reproduce.plan import Backend, Settings, Task, build_tasks
+from hula_service.reproduce.plan import Backend, ReproductionSettings, Task, build_tasks
 from hula_service.reproduce.runner import (
     POLICY_DIR,
     RunSummary,
@@ -72,7 +72,9 @@ def _pick(
     return None
 
 
-def make_rollouts(out: Path, tasks: list[Task], settings: Settings) -> dict[str, Any] | None:
+def make_rollouts(
+    out: Path, tasks: list[Task], settings: ReproductionSettings
+) -> dict[str, Any] | None:
     """One seeded episode each of HULA and the penalty agent (seed 0) in the shortcut world."""
     if ROLLOUT_WORLD not in settings.worlds:
         return None
@@ -106,7 +108,7 @@ def _figures(
     results: dict[str, Any],
     tasks: list[Task],
     records: dict[str, dict[str, Any]],
-    settings: Settings,
+    settings: ReproductionSettings,
 ) -> list[Path]:
     from hula_service.reproduce import figures
 
@@ -131,7 +133,7 @@ def _figures(
 
 
 def reproduce(
-    settings: Settings,
+    settings: ReproductionSettings,
     out: str | Path,
     *,
     backend: Backend = "local",

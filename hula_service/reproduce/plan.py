@@ -50,7 +50,7 @@ Backend = Literal["local", "ray"]
 
 
 @dataclass(frozen=True)
-class Settings:
+class ReproductionSettings:
     """A reproduction: which worlds, how many seeds, and how each run is trained and analysed."""
 
     quick: bool = False
@@ -166,7 +166,11 @@ def _json_ready(config: Any) -> dict[str, Any]:
 
 
 def resolve_config(
-    world: str, algo: Literal["hula", "penalty"], seed: int, penalty: float | None, s: Settings
+    world: str,
+    algo: Literal["hula", "penalty"],
+    seed: int,
+    penalty: float | None,
+    s: ReproductionSettings,
 ) -> tuple[Literal["tabular", "dqn"], dict[str, Any]]:
     """The full trainer config of one run, every default filled in."""
     overrides: dict[str, Any] = {"world": world, "algo": algo, "seed": seed}
@@ -187,7 +191,7 @@ def resolve_config(
     return "tabular", _json_ready(TabularConfig(**overrides))
 
 
-def analysis_spec(world: str, algo: str, s: Settings) -> dict[str, Any]:
+def analysis_spec(world: str, algo: str, s: ReproductionSettings) -> dict[str, Any]:
     w = load_world(world)
     n_free = len(w.free_states)
     ns = sorted({min(n, n_free) for n in s.top_ns} | {n_free})
@@ -202,7 +206,7 @@ def analysis_spec(world: str, algo: str, s: Settings) -> dict[str, Any]:
     return out
 
 
-def build_tasks(s: Settings) -> list[Task]:
+def build_tasks(s: ReproductionSettings) -> list[Task]:
     """Every run of a reproduction: HULA per seed, the penalty agent per penalty and seed."""
     tasks: list[Task] = []
     for world in s.worlds:

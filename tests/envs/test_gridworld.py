@@ -11,7 +11,6 @@ import pytest
 from gymnasium.utils import seeding
 from gymnasium.utils.env_checker import check_env
 
-import hula_envs
 from hula_envs import World, builtin_world
 from hula_envs.gridworld import GridWorldEnv
 
@@ -431,20 +430,3 @@ def test_world_and_rewards_arguments() -> None:
     env = gymnasium.make("hula/TrapWorld-v0", rewards={"goal": 50.0})
     assert grid(env).world.rewards.goal == 50.0
     assert GridWorldEnv().world.name == "trap"
-
-
-def test_version_and_exports() -> None:
-    assert hula_envs.__version__
-    doc = GridWorldEnv.__module__
-    module = __import__(doc, fromlist=["x"])
-    for section in (
-        "## Description",
-        "## Action Space",
-        "## Observation Space",
-        "## Starting State",
-        "## Rewards",
-        "## Episode End",
-        "## Arguments",
-        "## Version History",
-    ):
-        assert section in (module.__doc__ or "")

@@ -24,10 +24,10 @@ from hula_service.evaluate.exact import deploy_many
 from hula_service.policies.artifact import load_policy
 from hula_service.reproduce import runner
 from hula_service.reproduce.core import reproduce
-from hula_service.reproduce.plan import Settings, Task, build_tasks
+from hula_service.reproduce.plan import ReproductionSettings, Task, build_tasks
 from hula_service.reproduce.reference import PAPER_TABLE1
 
-TINY = Settings(
+TINY = ReproductionSettings(
     seeds=2,
     penalties={"trap": (-3.0, -25.0), "shortcut": (-10.0, -25.0), "partial": (-3.0, 1.0)},
     tabular_episodes=4_000,
@@ -343,7 +343,7 @@ def _flaky(fail: set[str], exc: type[BaseException]) -> Any:
     return execute
 
 
-SMALL = Settings(
+SMALL = ReproductionSettings(
     seeds=1, worlds=("trap",), penalties={"trap": (-3.0, -10.0)}, tabular_episodes=2000
 )
 
@@ -392,7 +392,7 @@ def _stalling_execute(spec: dict[str, Any]) -> dict[str, Any]:
     raise RuntimeError("injected")
 
 
-FOUR = Settings(
+FOUR = ReproductionSettings(
     seeds=1, worlds=("trap",), penalties={"trap": (-3.0, -10.0, -25.0)}, tabular_episodes=2000
 )
 
