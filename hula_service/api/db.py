@@ -32,7 +32,7 @@ import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Generic, Literal, TypeVar, cast
+from typing import Any, Concatenate, Generic, Literal, ParamSpec, TypeVar, cast
 
 from hula_service.api.errors import (
     Conflict,
@@ -55,8 +55,35 @@ from hula_service.api.storage import STORAGE_LOGGER, StorageHealth, storage_kind
 Status = Literal["active", "ended", "expired"]
 Decision = Literal["act", "ask"]
 T = TypeVar("T")
+P = ParamSpec("P")
 WriteOp = Callable[[sqlite3.Connection], T]
 """One change, run inside a transaction the caller owns."""
+
+
+def _in_own_transaction(
+    make: Callable[Concatenate[SessionStore, P], WriteOp[T]],
+) -> Callable[Concatenate[SessionStore, P], T]:
+    """The plain method of an operation: ``make``'s operation, run by :meth:`SessionStore.write`
+    in a transaction of its own (``store.record_step(...)`` is ``store.write(store.step_op(...))``).
+    """
+
+    def run(self: SessionStore, /, *args: P.args, **kwargs: P.kwargs) -> T:
+        return self.write(make(self, *args, **kwargs))
+
+    run.__doc__ = f":meth:`{make.__name__}` in a transaction of its own."
+    return run
+
+
+def _session_row(
+    c: sqlite3.Connection, session_id: str, sql: str, params: tuple[Any, ...] | None = None
+) -> Any:
+    """The row ``sql`` selects of session ``session_id`` (its one parameter, unless ``params``
+    are given); :class:`UnknownSession` where there is none."""
+    row = c.execute(sql, (session_id,) if params is None else params).fetchone()
+    if row is None:
+        raise UnknownSession(f"no session {session_id!r}")
+    return row
+
 
 SCHEMA_VERSION = 3
 """1: sessions and steps; 2: the sessions' owner (the key name) and the probe row; 3: the
@@ -606,8 +633,7 @@ class SessionStore:
         limits = self.limits
 
         def op(c: sqlite3.Connection) -> SessionRow:
-            if key is not None:
-                take_token(c, key, limits, now)
+            take_token(c, key, limits, now)
             check_open_sessions(c, owner, limits, now)
             c.execute(
                 "INSERT INTO sessions (id, policy, budget, budget_left, threshold, target_calls, "
@@ -631,38 +657,11 @@ class SessionStore:
 
         return op
 
-    def create_session(
-        self,
-        *,
-        policy: str,
-        budget: int,
-        threshold: float | None,
-        target_calls: float | None,
-        expected_calls: float | None,
-        now: float,
-        ttl: float,
-        owner: str | None = None,
-    ) -> SessionRow:
-        return self.write(
-            self.create_op(
-                policy=policy,
-                budget=budget,
-                threshold=threshold,
-                target_calls=target_calls,
-                expected_calls=expected_calls,
-                now=now,
-                ttl=ttl,
-                owner=owner,
-            )
-        )
+    create_session = _in_own_transaction(create_op)
 
     @staticmethod
     def _get(c: sqlite3.Connection, session_id: str, now: float) -> SessionRow:
-        row = c.execute(
-            f"SELECT {_SESSION_COLUMNS} FROM sessions WHERE id = ?", (session_id,)
-        ).fetchone()
-        if row is None:
-            raise UnknownSession(f"no session {session_id!r}")
+        row = _session_row(c, session_id, f"SELECT {_SESSION_COLUMNS} FROM sessions WHERE id = ?")
         return _session(row, now)
 
     def get_session(self, session_id: str, *, now: float) -> SessionRow:
@@ -678,11 +677,9 @@ class SessionStore:
             return found
 
         def fetch(c: sqlite3.Connection) -> SessionConfig:
-            row = c.execute(
-                "SELECT id, policy, threshold, owner FROM sessions WHERE id = ?", (session_id,)
-            ).fetchone()
-            if row is None:
-                raise UnknownSession(f"no session {session_id!r}")
+            row = _session_row(
+                c, session_id, "SELECT id, policy, threshold, owner FROM sessions WHERE id = ?"
+            )
             return SessionConfig(id=row[0], policy=row[1], threshold=row[2], owner=row[3])
 
         config = self.read(fetch)
@@ -701,11 +698,7 @@ class SessionStore:
 
     def _open(self, c: sqlite3.Connection, session_id: str, now: float) -> None:
         """Raise unless the session exists and can still take steps (inside a transaction)."""
-        row = c.execute(
-            "SELECT status, expires_at FROM sessions WHERE id = ?", (session_id,)
-        ).fetchone()
-        if row is None:
-            raise UnknownSession(f"no session {session_id!r}")
+        row = _session_row(c, session_id, "SELECT status, expires_at FROM sessions WHERE id = ?")
         self._check_open(session_id, row[0], row[1], now)
 
     # --- steps --------------------------------------------------------------------------------
@@ -732,18 +725,17 @@ class SessionStore:
         limits = self.limits
 
         def op(c: sqlite3.Connection) -> StepRow:
-            if key is not None:
-                take_token(c, key, limits, now)
-            row = c.execute(
+            take_token(c, key, limits, now)
+            row = _session_row(
+                c,
+                session_id,
                 "SELECT s.status, s.expires_at, s.budget_left, s.steps, st.observation, "
                 "st.decision, "
                 "st.action, st.variance, st.q_values, st.budget_left, st.exhausted "
                 "FROM sessions AS s LEFT JOIN steps AS st ON st.session_id = s.id AND st.idx = ? "
                 "WHERE s.id = ?",
                 (index, session_id),
-            ).fetchone()
-            if row is None:
-                raise UnknownSession(f"no session {session_id!r}")
+            )
             status, expires_at, budget_left, steps, old = (
                 row[0],
                 row[1],
@@ -813,33 +805,7 @@ class SessionStore:
 
         return op
 
-    def record_step(
-        self,
-        session_id: str,
-        index: int,
-        *,
-        observation: str,
-        wants_ask: bool,
-        action: int,
-        variance: float,
-        q_values: list[float],
-        now: float,
-        ttl: float,
-    ) -> StepRow:
-        """:meth:`step_op` in a transaction of its own."""
-        return self.write(
-            self.step_op(
-                session_id,
-                index,
-                observation=observation,
-                wants_ask=wants_ask,
-                action=action,
-                variance=variance,
-                q_values=q_values,
-                now=now,
-                ttl=ttl,
-            )
-        )
+    record_step = _in_own_transaction(step_op)
 
     def expert_op(
         self,
@@ -855,8 +821,7 @@ class SessionStore:
         limits = self.limits
 
         def op(c: sqlite3.Connection) -> ExpertRow:
-            if key is not None:
-                take_token(c, key, limits, now)
+            take_token(c, key, limits, now)
             self._open(c, session_id, now)
             row = c.execute(
                 "SELECT decision, expert_action, expert_at FROM steps "
@@ -887,10 +852,7 @@ class SessionStore:
 
         return op
 
-    def record_expert(
-        self, session_id: str, index: int, *, action: int, now: float, ttl: float
-    ) -> ExpertRow:
-        return self.write(self.expert_op(session_id, index, action=action, now=now, ttl=ttl))
+    record_expert = _in_own_transaction(expert_op)
 
     def end_op(
         self,
@@ -910,15 +872,13 @@ class SessionStore:
         limits = self.limits
 
         def op(c: sqlite3.Connection) -> tuple[SessionRow, bool]:
-            if key is not None:
-                take_token(c, key, limits, now)
-            row = c.execute(
+            take_token(c, key, limits, now)
+            row = _session_row(
+                c,
+                session_id,
                 "SELECT status, expires_at, outcome_return, outcome_success, outcome_steps "
                 "FROM sessions WHERE id = ?",
-                (session_id,),
-            ).fetchone()
-            if row is None:
-                raise UnknownSession(f"no session {session_id!r}")
+            )
             if row[0] == "ended":
                 if (float(row[2]), bool(row[3]), int(row[4])) != outcome:
                     raise SessionEnded(
@@ -938,11 +898,4 @@ class SessionStore:
 
         return op
 
-    def end_session(
-        self, session_id: str, *, episode_return: float, success: bool, steps: int, now: float
-    ) -> tuple[SessionRow, bool]:
-        return self.write(
-            self.end_op(
-                session_id, episode_return=episode_return, success=success, steps=steps, now=now
-            )
-        )
+    end_session = _in_own_transaction(end_op)

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hula_service.api.errors import InvalidInput
-from hula_service.policies.policy import Policy, asks
+from hula_service.policies.policy import ObservationError, Policy, asks, check_observations
 
 MOVE_NAMES = ("up", "down", "left", "right")
 
@@ -96,25 +96,12 @@ class Decider:
         )
 
     def as_batch(self, observations: Any, *, field: str, batch: bool) -> NDArray[np.float64]:
-        """The observations as a float64 batch of the policy's observation shape."""
-        shape = self.shape
-        want = f"[n, {', '.join(map(str, shape))}]" if batch else str(list(shape))
+        """The observations as a float64 batch of the policy's observation shape
+        (:func:`~hula_service.policies.policy.check_observations`, refusals naming ``field``)."""
         try:
-            arr = np.asarray(observations, dtype=np.float64)
-        except ValueError:
-            raise InvalidInput.at(
-                ["body", field], f"must be a regular array of shape {want}"
-            ) from None
-        if batch and arr.shape == (0,):
-            return np.zeros((0, *shape))
-        got = arr.shape[1:] if batch else arr.shape
-        if got != shape or (batch and arr.ndim != len(shape) + 1):
-            raise InvalidInput.at(
-                ["body", field],
-                f"must have shape {want} for the {self.policy.world.name!r} world, "
-                f"got {list(arr.shape)}",
-            )
-        return arr if batch else arr[None]
+            return check_observations(observations, self.policy.world, batch=batch)[0]
+        except ObservationError as exc:
+            raise InvalidInput.at(["body", field], exc.detail) from None
 
     def many(
         self, observations: Any, *, threshold: float | None, field: str, batch: bool = True
@@ -129,7 +116,7 @@ class Decider:
             none = empty.astype(np.int64)
             return arr, Verdicts(none, empty.astype(np.bool_), none, empty, empty)
         try:
-            greedy, moves, variance, q = self.policy.decide(arr)
+            greedy, moves, variance, q = self.policy.decide_checked(arr)
         except ValueError as exc:
             loc: list[str | int] = ["body", field]
             if batch:
@@ -145,7 +132,7 @@ class Decider:
         """Index of the first observation the policy refuses (error path only)."""
         for i in range(len(batch)):
             try:
-                self.policy.decide(batch[i : i + 1])
+                self.policy.decide_checked(batch[i : i + 1])
             except ValueError:
                 return i
         return 0

@@ -69,11 +69,13 @@ def _retry_after(missing: float, rate: float) -> int:
     return max(1, math.ceil(missing / rate))
 
 
-def take_token(c: sqlite3.Connection, key: str, limits: Limits, now: float) -> None:
+def take_token(c: sqlite3.Connection, key: str | None, limits: Limits, now: float) -> None:
     """Spend one of ``key``'s tokens inside the caller's transaction, or raise
-    :class:`RateLimited` (the transaction's savepoint then undoes nothing of the bucket)."""
+    :class:`RateLimited` (the transaction's savepoint then undoes nothing of the bucket).
+
+    ``key`` ``None``: no one pays (the store's own calls, outside a request)."""
     rate, burst = limits.rate_per_s, max(limits.burst, 1.0)
-    if rate <= 0:
+    if rate <= 0 or key is None:
         return
     row = c.execute("SELECT tokens, updated_at FROM rate_buckets WHERE key = ?", (key,)).fetchone()
     tokens = burst if row is None else min(burst, row[0] + max(0.0, now - row[1]) * rate)

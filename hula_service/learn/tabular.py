@@ -163,8 +163,8 @@ def train(config: TabularConfig, *, progress: bool = True) -> TabularPolicy:
     return TabularPolicy(
         world=world,
         q=q,
-        second=second,
-        variance_kind=config.variance,
+        m=second if config.variance == "moment" else None,
+        variance=second if config.variance == "direct" else None,
         algo=config.algo,
         settings=asdict(config),
         stats=stats,

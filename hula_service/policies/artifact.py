@@ -13,14 +13,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from hula_envs.world import World
 from hula_service.policies.mlp import DQNPolicy, check_architecture, tensor_shapes
 from hula_service.policies.policy import (
     FORMAT_VERSION,
     MAX_POLICY_JSON_BYTES,
     POLICY_FILE,
+    VARIANCE_TABLES,
     WEIGHTS_FILE,
     Algo,
     MissingFile,
@@ -37,7 +36,7 @@ from hula_service.policies.policy import (
 def _tabular_shapes(world: World, algo: str, variance: str) -> dict[str, tuple[int, ...]]:
     n_actions = Algo(algo).n_actions
     shape = (world.n_states, n_actions)
-    return {"q": shape, "m" if variance == "moment" else "variance": shape}
+    return {"q": shape, VARIANCE_TABLES[variance]: shape}
 
 
 @dataclass(frozen=True)
@@ -125,14 +124,10 @@ def _from_meta(meta: dict[str, Any]) -> tuple[dict[str, tuple[int, ...]], Builde
         if variance not in ("moment", "direct"):
             raise PolicyError(f"variance must be 'moment' or 'direct', got {variance!r}")
         shapes = _tabular_shapes(world, algo, variance)
-        second = "m" if variance == "moment" else "variance"
 
         def tabular(tensors: dict[str, Any]) -> Policy:
             return TabularPolicy(
-                q=tensors["q"].astype(np.float64),
-                second=tensors[second].astype(np.float64),
-                variance_kind=variance,
-                **common,
+                q=tensors["q"], m=tensors.get("m"), variance=tensors.get("variance"), **common
             )
 
         return shapes, tabular

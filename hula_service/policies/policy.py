@@ -82,6 +82,55 @@ def asks(algo: Algo | str, greedy: Any, variance: Any, threshold: float | None) 
     return variance >= threshold
 
 
+class ObservationError(ValueError):
+    """Observations that are not finite numbers of a world's observation shape.
+
+    The message is ``"observation " + detail``; :attr:`detail` alone reads after a field's name.
+    """
+
+    def __init__(self, detail: str) -> None:
+        super().__init__(f"observation {detail}")
+        self.detail = detail
+
+
+def check_observations(
+    obs: Any, world: World, *, batch: bool | None = None
+) -> tuple[NDArray[np.float64], bool]:
+    """Observations as a float64 batch ``(n, *shape)`` of ``world``, and whether one was given.
+
+    ``batch``: ``True`` takes only a batch (``[]`` is an empty one), ``False`` only a single
+    observation, ``None`` either. Raises :class:`ObservationError` (a ``ValueError``) naming the
+    expected shape, or for NaN and infinite values. The one check of observations: every
+    :class:`Policy` method and the service's decisions use it.
+    """
+    shape = world.observation_shape
+    try:
+        arr = np.asarray(obs, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ObservationError(f"must be a regular array of shape {_want(shape, batch)}") from None
+    single = arr.shape == shape and not batch
+    if single:
+        arr = arr[None]
+    elif batch and arr.shape == (0,):
+        return np.zeros((0, *shape)), False
+    if arr.shape[1:] != shape or (batch is False and not single):
+        raise ObservationError(
+            f"must have shape {_want(shape, batch)} for the {world.name!r} world, "
+            f"got {list(arr.shape)}"
+        )
+    if not np.isfinite(arr).all():
+        raise ObservationError("contains NaN or infinite values")
+    return arr, single
+
+
+def _want(shape: tuple[int, ...], batch: bool | None) -> str:
+    """The shape :func:`check_observations` expected, as its messages write it."""
+    one, many = str(list(shape)), f"[n, {', '.join(map(str, shape))}]"
+    if batch is None:
+        return f"{one} (or {many} for a batch)"
+    return many if batch else one
+
+
 class PolicyError(ValueError):
     """A policy artifact is missing, malformed or inconsistent."""
 
@@ -125,26 +174,11 @@ class Policy(ABC):
             "high": float(table.max()),
         }
 
-    # --- batch checking ---------------------------------------------------------------------
-
-    def _batch(self, obs: Any) -> tuple[NDArray[Any], bool]:
-        """Observations as a validated batch, and whether a single one was given."""
-        try:
-            arr = np.asarray(obs, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"observation must be an array of numbers: {exc}") from exc
-        shape = self.world.observation_shape
-        single = arr.shape == shape
-        if single:
-            arr = arr[None]
-        if arr.shape[1:] != shape:
-            raise ValueError(
-                f"observation must have shape {list(shape)} (or [n, {', '.join(map(str, shape))}]"
-                f" for a batch), got {list(arr.shape)}"
-            )
-        if not np.isfinite(arr).all():
-            raise ValueError("observation contains NaN or infinite values")
-        return arr, single
+    def observations(
+        self, obs: Any, *, batch: bool | None = None
+    ) -> tuple[NDArray[np.float64], bool]:
+        """:func:`check_observations` for this policy's world."""
+        return check_observations(obs, self.world, batch=batch)
 
     # --- the answers ------------------------------------------------------------------------
 
@@ -153,27 +187,30 @@ class Policy(ABC):
         """Q-values ``(n, actions)`` and variance ``(n, actions)`` of a validated batch."""
 
     def q_values(self, obs: Any) -> NDArray[np.float64]:
-        batch, single = self._batch(obs)
+        batch, single = self.observations(obs)
         q, _ = self._q_and_var(batch)
         return q[0] if single else q
 
     def act(self, obs: Any) -> Any:
         """The greedy action (for the penalty baseline 4 means: call the expert)."""
-        batch, single = self._batch(obs)
+        batch, single = self.observations(obs)
         q, _ = self._q_and_var(batch)
         a = np.argmax(q, axis=1)
         return int(a[0]) if single else a
 
     def variance(self, obs: Any) -> Any:
         """Estimated return variance at the greedy action, clipped at 0."""
-        batch, single = self._batch(obs)
+        batch, single = self.observations(obs)
         q, var = self._q_and_var(batch)
         v = np.maximum(var[np.arange(len(q)), np.argmax(q, axis=1)], 0.0)
         return float(v[0]) if single else v
 
     def decide(self, obs: Any) -> Decisions:
         """For a batch: greedy action, best move (0-3), variance and Q-values in one pass."""
-        batch, _ = self._batch(obs)
+        return self.decide_checked(self.observations(obs)[0])
+
+    def decide_checked(self, batch: NDArray[np.float64]) -> Decisions:
+        """:meth:`decide` for a batch that :meth:`observations` gave (not checked again)."""
         q, var = self._q_and_var(batch)
         greedy = np.argmax(q, axis=1)
         move = np.argmax(q[:, :N_MOVES], axis=1)
@@ -229,8 +266,16 @@ def _atomic_write(target: Path, write: Any) -> None:
         raise
 
 
+VARIANCE_TABLES = {"moment": "m", "direct": "variance"}
+"""A tabular policy's second table by its variance kind, named as in ``weights.safetensors``:
+M (the return's second moment, the variance being M - Q²) or the variance, learned directly."""
+
+
 class TabularPolicy(Policy):
-    """Q and M (or the variance, when learned directly) as ``(states, actions)`` tables."""
+    """Q and either M or the variance (learned directly) as ``(states, actions)`` tables.
+
+    Give exactly one of ``m`` and ``variance``; :attr:`variance_kind` says which was learned.
+    """
 
     kind = "tabular"
 
@@ -239,8 +284,8 @@ class TabularPolicy(Policy):
         *,
         world: World,
         q: NDArray[np.float64],
-        second: NDArray[np.float64],
-        variance_kind: str,
+        m: NDArray[np.float64] | None = None,
+        variance: NDArray[np.float64] | None = None,
         algo: str,
         settings: dict[str, Any],
         stats: dict[str, Any],
@@ -248,21 +293,25 @@ class TabularPolicy(Policy):
         super().__init__(world=world, algo=algo, settings=settings, stats=stats)
         if world.observation != "position":
             raise PolicyError("a tabular policy needs a fully observable world")
+        second = m if m is not None else variance
+        if second is None or (m is not None and variance is not None):
+            raise PolicyError("a tabular policy needs either an m or a variance table")
+        self.variance_kind = "moment" if m is not None else "direct"
         expected = (world.n_states, self.n_actions)
-        for name, table in (("q", q), ("second", second)):
+        for name, table in (("q", q), (VARIANCE_TABLES[self.variance_kind], second)):
             if table.shape != expected:
                 raise PolicyError(
                     f"{name} table has shape {list(table.shape)}, expected {list(expected)}"
                 )
             if not np.isfinite(table).all():
                 raise PolicyError(f"{name} table contains NaN or infinite values")
-        if variance_kind not in ("moment", "direct"):
-            raise PolicyError(f"variance must be 'moment' or 'direct', got {variance_kind!r}")
         self.q = np.asarray(q, dtype=np.float64)
-        self.second = np.asarray(second, dtype=np.float64)
-        self.variance_kind = variance_kind
-        var = self.second - self.q**2 if variance_kind == "moment" else self.second
-        self._var = var
+        self.m = None if m is None else np.asarray(m, dtype=np.float64)
+        """M, the second moment of the return, where it was learned (else ``None``)."""
+        self.variance_table = (
+            self.m - self.q**2 if self.m is not None else np.asarray(second, dtype=np.float64)
+        )
+        """The return's variance (M - Q², or as learned; not clipped at 0)."""
 
     def _states(self, batch: NDArray[Any]) -> NDArray[np.int64]:
         rows, cols = batch[:, 0], batch[:, 1]
@@ -283,11 +332,11 @@ class TabularPolicy(Policy):
 
     def _q_and_var(self, batch: NDArray[Any]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         s = self._states(batch)
-        return self.q[s], self._var[s]
+        return self.q[s], self.variance_table[s]
 
     def tensors(self) -> dict[str, NDArray[Any]]:
-        name = "m" if self.variance_kind == "moment" else "variance"
-        return {"q": self.q, name: self.second}
+        second = self.m if self.m is not None else self.variance_table
+        return {"q": self.q, VARIANCE_TABLES[self.variance_kind]: second}
 
     def metadata(self) -> dict[str, Any]:
         return {**super().metadata(), "variance": self.variance_kind}

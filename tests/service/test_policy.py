@@ -39,7 +39,7 @@ def test_single_and_batch_answers(small_trap_policy) -> None:
     assert p.act(batch).shape == (2,) and p.variance(batch).shape == (2,)
     s = 3 * 10 + 4
     a = int(np.argmax(p.q[s]))
-    assert p.variance(one) == pytest.approx(max(p.second[s, a] - p.q[s, a] ** 2, 0.0))
+    assert p.variance(one) == pytest.approx(max(p.m[s, a] - p.q[s, a] ** 2, 0.0))
 
 
 @pytest.mark.parametrize(
@@ -51,7 +51,7 @@ def test_single_and_batch_answers(small_trap_policy) -> None:
         ([-1, 0], "outside"),
         ([1.5, 2], "whole numbers"),
         ([float("nan"), 1], "NaN"),
-        ("abc", "numbers"),
+        ("abc", "regular array"),
     ],
 )
 def test_bad_observations_raise_clear_errors(small_trap_policy, obs, message) -> None:

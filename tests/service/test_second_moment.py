@@ -30,7 +30,7 @@ def test_q_and_m_converge_to_exact_moments(chain_policy) -> None:
     free = chain_policy.world.free_states
     assert (move[free] == 3).all(), "the greedy policy on a chain goes right"
     q = chain_policy.q[free, move[free]]
-    m = chain_policy.second[free, move[free]]
+    m = chain_policy.m[free, move[free]]
     np.testing.assert_allclose(q, truth.mean[free], rtol=0.03)
     np.testing.assert_allclose(m, truth.second[free], rtol=0.05)
     var = chain_policy.variance(chain_policy.world.observation_table[free])

@@ -27,7 +27,8 @@ def test_default_settings_agree_with_exact_variance(world) -> None:
 def test_seeded_runs_reproduce_bit_for_bit() -> None:
     cfg = TabularConfig(world="shortcut", episodes=3_000, num_envs=32, seed=11)
     a, b = train(cfg, progress=False), train(cfg, progress=False)
-    assert a.q.tobytes() == b.q.tobytes() and a.second.tobytes() == b.second.tobytes()
+    assert a.m is not None and b.m is not None
+    assert a.q.tobytes() == b.q.tobytes() and a.m.tobytes() == b.m.tobytes()
     c = train(TabularConfig(world="shortcut", episodes=3_000, num_envs=32, seed=12), progress=False)
     assert a.q.tobytes() != c.q.tobytes()
 

@@ -10,11 +10,13 @@ moment together; reads to a reader thread (:mod:`hula_service.api.writer`).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from datetime import UTC, datetime
 from functools import partial
-from typing import Annotated
+from typing import Annotated, Any, TypeVar
 
 from fastapi import APIRouter, Path, Request, Response
+from pydantic import BaseModel
 
 from hula_service.api.bodies import json_body, read_json
 from hula_service.api.db import SessionConfig, SessionRow
@@ -41,6 +43,7 @@ from hula_service.evaluate.calibration import for_target
 
 router = APIRouter(prefix="/sessions", tags=["sessions"])
 IdPath = Annotated[SessionId, Path(description="The session's id")]
+Handler = TypeVar("Handler", bound=Callable[..., Any])
 IndexPath = Annotated[StepIndex, Path(description="The step's index")]
 
 
@@ -81,9 +84,14 @@ async def _session(
     exist."""
     identity = caller(request, service, action)
     config = await service.storage.config(session_id)
-    if not identity.sees(config.owner):
-        raise UnknownSession(f"no session {session_id!r}")
+    _check_sees(identity, config.owner, session_id)
     return identity, config
+
+
+def _check_sees(identity: Identity, owner: str | None, session_id: str) -> None:
+    """Another key's session is "no session" (404), like an id that does not exist."""
+    if not identity.sees(owner):
+        raise UnknownSession(f"no session {session_id!r}")
 
 
 def _served(registry: Registry, name: str) -> ServedPolicy:
@@ -93,13 +101,27 @@ def _served(registry: Registry, name: str) -> ServedPolicy:
     return served
 
 
+def _session_change(
+    path: str, body: type[BaseModel], response: type[BaseModel], summary: str
+) -> Callable[[Handler], Handler]:
+    """The route of a change to a session: a JSON ``body`` in, and the problems any of them
+    can answer (its key, its role, the session unknown, conflicting, ended or expired, the body,
+    the rate, the storage)."""
+    return router.post(
+        path,
+        response_model=response,
+        responses=problem_responses(401, 403, 404, 409, 410, 413, 415, 422, 429, 503),
+        summary=summary,
+        openapi_extra=json_body(body),
+    )
+
+
 # Routes are matched in order: the busiest first.
-@router.post(
+@_session_change(
     "/{session_id}/steps",
-    response_model=StepResponse,
-    responses=problem_responses(401, 403, 404, 409, 410, 413, 415, 422, 429, 503),
-    summary="Decide one step: act, or ask the expert while budget is left",
-    openapi_extra=json_body(StepRequest),
+    StepRequest,
+    StepResponse,
+    "Decide one step: act, or ask the expert while budget is left",
 )
 async def post_step(session_id: IdPath, request: Request) -> Response:
     service = service_of(request)
@@ -200,17 +222,15 @@ async def get_session(session_id: IdPath, request: Request, service: ServiceDep)
     row = await service.storage.read(
         partial(service.store.get_session, session_id, now=time.time())
     )
-    if not identity.sees(row.owner):
-        raise UnknownSession(f"no session {session_id!r}")
+    _check_sees(identity, row.owner, session_id)
     return _out(row)
 
 
-@router.post(
+@_session_change(
     "/{session_id}/steps/{index}/expert",
-    response_model=ExpertRecord,
-    responses=problem_responses(401, 403, 404, 409, 410, 413, 415, 422, 429, 503),
-    summary="Record the action the expert gave for an asked step",
-    openapi_extra=json_body(ExpertReport),
+    ExpertReport,
+    ExpertRecord,
+    "Record the action the expert gave for an asked step",
 )
 async def report_expert(
     session_id: IdPath, index: IndexPath, request: Request, service: ServiceDep
@@ -239,12 +259,8 @@ async def report_expert(
     )
 
 
-@router.post(
-    "/{session_id}/end",
-    response_model=SessionOut,
-    responses=problem_responses(401, 403, 404, 409, 410, 413, 415, 422, 429, 503),
-    summary="End a session with the episode's outcome",
-    openapi_extra=json_body(SessionEnd),
+@_session_change(
+    "/{session_id}/end", SessionEnd, SessionOut, "End a session with the episode's outcome"
 )
 async def end_session(session_id: IdPath, request: Request, service: ServiceDep) -> SessionOut:
     identity, _ = await _session(request, service, session_id, "end")
