@@ -4,7 +4,9 @@
 
 Runs are matched by their key (world, agent, seed and a digest of their settings); the runs of
 the second file must all be in the first (a reproduction of some worlds only compares those
-runs, and those worlds' aggregates). Timings (fields ending in ``_s``) and package versions are
+runs, and those worlds' aggregates). The second may also be the ``--out`` folder of an
+interrupted reproduction: its finished runs (``runs/*/record.json``) are compared.
+Timings (fields ending in ``_s``) and package versions are
 skipped. Two numbers agree when they are equal, or differ only in their last digits (relative
 difference at most ``--rtol``, 1e-9 by default); each of those is listed. Exit status 0 when
 everything agrees, 1 when something differs or is missing, 2 for a file that cannot be read.
@@ -20,6 +22,9 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from hula_service.reproduce.core import round_floats
+from hula_service.reproduce.runner import clean_json
 
 SKIPPED = {"package_version"}
 """Fields that may differ between two reproductions of the same numbers."""
@@ -114,7 +119,10 @@ def compare(first: dict[str, Any], second: dict[str, Any], *, rtol: float = 1e-9
         a, b = first.get("worlds", {}).get(world), second.get("worlds", {}).get(world)
         _walk(a, b, f"worlds.{world}", rtol, out)
     known = _worlds(first) | worlds
-    _walk(_settings(first, worlds, known), _settings(second, worlds, known), "settings", rtol, out)
+    if second.get("settings", {}).get("worlds"):  # a results.json, not bare runs
+        _walk(
+            _settings(first, worlds, known), _settings(second, worlds, known), "settings", rtol, out
+        )
     if _worlds(first) == worlds:  # a whole reproduction: the rest too
         rest = {k: v for k, v in first.items() if k not in ("runs", "worlds", "settings")}
         _walk(rest, {k: v for k, v in second.items() if k in rest}, "", rtol, out)
@@ -122,12 +130,26 @@ def compare(first: dict[str, Any], second: dict[str, Any], *, rtol: float = 1e-9
 
 
 def _read(path: Path) -> dict[str, Any]:
+    if path.is_dir():  # the runs an interrupted reproduction finished: DIR/runs/*/record.json
+        records = sorted((path / "runs").glob("*/record.json"))
+        if not records:
+            raise ValueError(f"{path} holds no finished runs (runs/*/record.json)")
+        # as results.json holds them: NaN as null, SIG_DIGITS significant digits
+        runs = [round_floats(clean_json(_read_json(r))) for r in records]
+        return {"runs": runs, "settings": {"worlds": []}}
+    data = _read_json(path)
+    if "runs" not in data:
+        raise ValueError(f"{path} is not a results.json of hula reproduce")
+    return data
+
+
+def _read_json(path: Path) -> dict[str, Any]:
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise ValueError(f"cannot read {path}: {exc}") from None
-    if not isinstance(data, dict) or "runs" not in data:
-        raise ValueError(f"{path} is not a results.json of hula reproduce")
+    if not isinstance(data, dict):
+        raise ValueError(f"{path} does not hold a JSON object")
     return data
 
 
@@ -148,7 +170,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         prog="python -m hula_service.reproduce.compare", description=__doc__.splitlines()[0]
     )
     parser.add_argument("first", type=Path, help="results.json to compare against")
-    parser.add_argument("second", type=Path, help="results.json of the reproduction")
+    parser.add_argument(
+        "second", type=Path, help="results.json of the reproduction, or its --out folder"
+    )
     parser.add_argument("--rtol", type=float, default=1e-9, help="relative tolerance")
     args = parser.parse_args(argv)
     if not (args.rtol >= 0 and math.isfinite(args.rtol)):

@@ -60,3 +60,18 @@ def test_differences_and_missing_runs_are_found(
     assert "DIFFERS" in printed and "top5.overlap" in printed and "not in the first" in printed
     (tmp_path / "bad.json").write_text("{", encoding="utf-8")
     assert main([str(first_file), str(tmp_path / "bad.json")]) == 2
+
+
+def test_the_finished_runs_of_an_interrupted_reproduction(
+    results: dict[str, Any], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    for run in results["runs"][:2]:
+        record = copy.deepcopy(run)
+        record["hula"]["agreement"]["spearman"] += 1e-13  # results.json keeps 10 digits
+        (tmp_path / "runs" / run["key"]).mkdir(parents=True)
+        (tmp_path / "runs" / run["key"] / "record.json").write_text(json.dumps(record))
+    committed = tmp_path / "results.json"
+    committed.write_text(json.dumps(results), encoding="utf-8")
+    assert main([str(committed), str(tmp_path), "--rtol", "0"]) == 0
+    assert capsys.readouterr().out.startswith("2 runs,")
+    assert main([str(committed), str(tmp_path / "runs")]) == 2  # no runs/ in there
