@@ -17,4 +17,4 @@ run() {
   return "$status"
 }
 run -m "not slow" "$@"
-run -q tests/service/test_reproduce.py::test_ray_backend_gives_the_same_results
+run -q tests/reproduce/test_reproduce.py::test_ray_backend_gives_the_same_results

@@ -10,19 +10,6 @@ from fastapi.testclient import TestClient
 from hula_service.api.app import create_app
 from hula_service.api.registry import Registry, load_registry
 from hula_service.api.settings import Settings
-from hula_service.learn.tabular import TabularConfig, train
-from hula_service.policies.policy import TabularPolicy
-
-
-@pytest.fixture(scope="session")
-def trap_policy() -> TabularPolicy:
-    return train(TabularConfig(world="trap", seed=0), progress=False)
-
-
-@pytest.fixture(scope="session")
-def small_trap_policy() -> TabularPolicy:
-    """A quick, not fully converged policy: good enough for plumbing tests."""
-    return train(TabularConfig(world="trap", episodes=5_000, num_envs=64, seed=1), progress=False)
 
 
 @pytest.fixture(scope="module")

@@ -44,7 +44,7 @@ def test_the_app_answers_without_importing_torch() -> None:
 
 def test_import_linter_contracts_hold() -> None:
     pytest.importorskip("importlinter")
-    root = Path(__file__).resolve().parents[2]
+    root = Path(__file__).resolve().parents[1]
     done = subprocess.run(
         [sys.executable, "-c", "from importlinter.cli import lint_imports_command as c; c()"],
         cwd=root,
