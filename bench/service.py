@@ -34,7 +34,9 @@ from pathlib import Path
 
 import httpx
 
-from hula_service.api.testing import LiveServer
+# The repository root, for the test support module the benchmark shares with the tests.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from tests.support.live_server import LiveServer
 
 DONE = """
 done = function(summary, latency, requests)

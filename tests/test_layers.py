@@ -10,7 +10,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from hula_service.api.testing import LiveServer
+from tests.support.live_server import LiveServer
 
 SERVE_WITHOUT_TORCH = """
 import sys, tempfile

@@ -24,11 +24,13 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
+from gymnasium.wrappers.vector import RecordEpisodeStatistics
 from torch import nn
 
 from hula_service.learn.common import check_settings, training_env, training_world
 from hula_service.learn.network import Network, policy_from_network
 from hula_service.policies.mlp import DQNPolicy
+from hula_service.policies.policy import Algo
 from hula_service.progress import progress_bar
 
 
@@ -177,9 +179,11 @@ def lambda_targets(
 def train(config: DQNConfig, *, progress: bool = True) -> DQNPolicy:
     """Train DQN HULA (or the DQN penalty baseline) and return its policy."""
     world = training_world(config, observation="window", window=config.window)
-    n_actions = 5 if config.algo == "penalty" else 4
+    n_actions = Algo(config.algo).n_actions
     # Same-step autoreset: an ended episode's last observation comes in infos["final_obs"].
-    env = training_env(config, world, max_episode_steps=config.max_episode_steps)
+    base = training_env(config, world, max_episode_steps=config.max_episode_steps)
+    # Needs gymnasium 1.4, the first whose vector RecordEpisodeStatistics knows same-step autoreset.
+    env = RecordEpisodeStatistics(base, buffer_length=100)
     obs_size = int(np.prod(world.observation_shape))
     rng = np.random.default_rng(np.random.SeedSequence([config.seed, 2]))
     gen = torch.Generator().manual_seed(config.seed)
@@ -200,9 +204,7 @@ def train(config: DQNConfig, *, progress: bool = True) -> DQNPolicy:
     obs, _ = env.reset(seed=config.seed)
     episodes = steps = updates = 0
     loss_q = loss_m = float("nan")
-    recent: list[float] = []
     losses: list[float] = []
-    returns = np.zeros(config.num_envs)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # tiny networks: threads cost more than they give
     start = time.perf_counter()
@@ -222,7 +224,6 @@ def train(config: DQNConfig, *, progress: bool = True) -> DQNPolicy:
                 if "final_obs" in infos:  # the ended copies' last observations, before reset
                     final = nxt.copy()
                     final[ended] = np.stack(infos["final_obs"][ended])
-                returns += reward
                 for i in range(config.num_envs):
                     path = paths[i]
                     path[0].append(flat[i])
@@ -233,10 +234,8 @@ def train(config: DQNConfig, *, progress: bool = True) -> DQNPolicy:
                         stop = bool(terminated[i]) or not config.bootstrap_truncated
                         _store_episode(buffer, target, path, stop, g, lam)
                         paths[i] = [[], [], [], []]
-                        recent.append(float(returns[i]))
-                        returns[i] = 0.0
-                        episodes += 1
-                        bar.update(1 if bar.n < config.episodes else 0)
+                episodes = int(env.episode_count)
+                bar.update(min(episodes, config.episodes) - bar.n)
                 obs = nxt
                 steps += config.num_envs
                 warm = buffer.size >= min(config.learning_starts, config.buffer_size)
@@ -253,9 +252,9 @@ def train(config: DQNConfig, *, progress: bool = True) -> DQNPolicy:
                     updates += 1
                     if updates % config.target_sync == 0:
                         target.load_state_dict(net.state_dict())
-                if recent and bar.n % 50 == 0:
+                if env.return_queue and bar.n % 50 == 0:
                     bar.set_postfix(
-                        ret=f"{np.mean(recent[-100:]):.1f}", loss=f"{loss_q + loss_m:.4f}"
+                        ret=f"{np.mean(env.return_queue):.1f}", loss=f"{loss_q + loss_m:.4f}"
                     )
     finally:
         torch.set_num_threads(threads)
@@ -265,12 +264,14 @@ def train(config: DQNConfig, *, progress: bool = True) -> DQNPolicy:
         "episodes": episodes,
         "gradient_updates": updates,
         "wall_time_s": round(wall, 3),
-        "expert_calls": int(getattr(env, "total_calls", 0)),
+        "expert_calls": int(getattr(base, "total_calls", 0)),
         "final_loss_q": loss_q,
         "final_loss_m": loss_m,
         "loss_first_100": float(np.mean(losses[:100])) if losses else float("nan"),
         "loss_last_100": float(np.mean(losses[-100:])) if losses else float("nan"),
-        "mean_return_last_100": float(np.mean(recent[-100:])) if recent else float("nan"),
+        "mean_return_last_100": (
+            float(np.mean(env.return_queue)) if env.return_queue else float("nan")
+        ),
     }
     settings = asdict(config)
     settings["hidden"] = list(config.hidden)

@@ -11,7 +11,7 @@ from types import ModuleType
 
 import pytest
 
-from hula_service.api.testing import LiveServer
+from tests.support.live_server import LiveServer
 
 BENCH = Path(__file__).resolve().parents[2] / "bench" / "service.py"
 

@@ -18,7 +18,7 @@ from urllib.parse import urlsplit
 import httpx
 import pytest
 
-from hula_service.api.testing import LiveServer
+from tests.support.live_server import LiveServer
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]  # a server and a browser
 KEY = "docs-browser-test-key-0123"

@@ -29,7 +29,7 @@ from fastapi.testclient import TestClient
 from hula_service.api.app import create_app
 from hula_service.api.registry import load_registry
 from hula_service.api.settings import Settings
-from hula_service.api.testing import LiveServer
+from tests.support.live_server import LiveServer
 
 pytestmark = pytest.mark.timeout(180)
 KEY = "faults-test-key-0123456789"

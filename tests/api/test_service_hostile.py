@@ -25,8 +25,8 @@ from hula_service.api.problems import MAX_LISTED_ERRORS
 from hula_service.api.registry import Registry, load_registry
 from hula_service.api.routers.policies import THREADED_BATCH
 from hula_service.api.settings import Settings
-from hula_service.api.testing import LiveServer, free_port
 from hula_service.cli import main as serve_main
+from tests.support.live_server import LiveServer, free_port
 
 pytestmark = pytest.mark.timeout(120)
 Make = Callable[..., TestClient]

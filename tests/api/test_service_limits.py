@@ -19,8 +19,8 @@ from fastapi.testclient import TestClient
 from hula_service.api.db import SCHEMA_VERSION, SessionStore
 from hula_service.api.limits import MemoryBuckets
 from hula_service.api.retention import SECONDS_PER_DAY, purge
-from hula_service.api.testing import LiveServer
 from hula_service.cli import main as hula_main
+from tests.support.live_server import LiveServer
 
 PROBLEM = "application/problem+json"
 Make = Callable[..., TestClient]

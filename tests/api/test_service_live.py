@@ -23,7 +23,7 @@ from hula_client import (
     Unauthorized,
     ValidationFailed,
 )
-from hula_service.api.testing import LiveServer
+from tests.support.live_server import LiveServer
 
 pytestmark = pytest.mark.timeout(120)
 KEY = "live-test-key-0123456789"

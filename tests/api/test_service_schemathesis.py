@@ -34,7 +34,7 @@ with warnings.catch_warnings():
 
 from hula_service.api.app import create_app
 from hula_service.api.settings import Settings
-from hula_service.api.testing import LiveServer
+from tests.support.live_server import LiveServer
 
 KEY = "schemathesis-key"
 CHECKS = [

@@ -24,8 +24,8 @@ from hula_service.api.app import create_app
 from hula_service.api.auth import host_name
 from hula_service.api.registry import Registry
 from hula_service.api.settings import Settings
-from hula_service.api.testing import SERVE, LiveServer
 from hula_service.cli.serve import bind_address
+from tests.support.live_server import SERVE, LiveServer
 
 Make = Callable[..., TestClient]
 KEY = "small-key"

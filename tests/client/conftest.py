@@ -7,7 +7,7 @@ from typing import Any
 import pytest
 from hula_fakes import Handler, make_client
 
-from hula_service.api.testing import LiveServer
+from tests.support.live_server import LiveServer
 
 
 @pytest.fixture(scope="session")

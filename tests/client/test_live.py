@@ -7,7 +7,7 @@ import asyncio
 import pytest
 
 from hula_client import AsyncHulaClient, HulaClient, NotFound, ValidationFailed
-from hula_service.api.testing import LiveServer
+from tests.support.live_server import LiveServer
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]  # a real server
 

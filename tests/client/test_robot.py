@@ -12,7 +12,7 @@ import httpx
 import pytest
 
 from hula_client.robot import main
-from hula_service.api.testing import LiveServer, free_port
+from tests.support.live_server import LiveServer, free_port
 
 pytestmark = pytest.mark.slow  # a real server, and hula-robot in a subprocess
 
