@@ -31,7 +31,7 @@ def _layers(
     return [(tensors[f"{prefix}{i}.weight"], tensors[f"{prefix}{i}.bias"]) for i in idx]
 
 
-Layers = list[tuple[NDArray[np.float32], NDArray[np.float32]]]
+Layers = list[tuple[NDArray[Any], NDArray[Any]]]
 
 
 def _fuse(tensors: dict[str, NDArray[Any]], shared_trunk: bool) -> Layers:
@@ -60,7 +60,7 @@ def _fuse(tensors: dict[str, NDArray[Any]], shared_trunk: bool) -> Layers:
     return fused
 
 
-def _forward(layers: Layers, x: NDArray[np.float32]) -> NDArray[np.float32]:
+def _forward(layers: Layers, x: NDArray[Any]) -> NDArray[Any]:
     for i, (w, b) in enumerate(layers):
         x = x @ w + b
         if i < len(layers) - 1:
@@ -172,7 +172,12 @@ class DQNPolicy(Policy):
         self._tensors = {k: np.asarray(v, dtype=np.float32) for k, v in tensors.items()}
         self.scale = float(architecture["return_scale"])
         self._check_shapes()
-        self._fused = _fuse(self._tensors, bool(architecture["shared_trunk"]))
+        # float64: BLAS rounds float32 products differently by batch size (its kernels differ
+        # for the tail rows), so an observation would get other Q-values in another batch.
+        self._fused = [
+            (w.astype(np.float64), b.astype(np.float64))
+            for w, b in _fuse(self._tensors, bool(architecture["shared_trunk"]))
+        ]
 
     def _check_shapes(self) -> None:
         arch = self.architecture
@@ -208,7 +213,9 @@ class DQNPolicy(Policy):
             )
 
     def _q_and_m(self, batch: NDArray[Any]) -> tuple[NDArray[Any], NDArray[Any]]:
-        out = _forward(self._fused, batch.reshape(len(batch), -1).astype(np.float32))
+        # Rounded to the weights' float32: what is left of the float64 sums' order is gone.
+        out = _forward(self._fused, batch.reshape(len(batch), -1).astype(np.float64))
+        out = out.astype(np.float32)
         n = self.n_actions
         return out[:, :n], out[:, n:]
 
