@@ -61,6 +61,7 @@ from hula_client.errors import (
 from hula_client.models import (
     CalibrationPoint,
     DecisionResult,
+    ExpertAnswer,
     ExpertRecord,
     ObservationSpec,
     Outcome,
@@ -84,6 +85,7 @@ __all__ = [
     "Conflict",
     "DecisionResult",
     "DecodeError",
+    "ExpertAnswer",
     "ExpertRecord",
     "Forbidden",
     "Gone",

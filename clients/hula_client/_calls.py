@@ -28,6 +28,7 @@ from hula_client.errors import (
 from hula_client.models import (
     DecisionResult,
     Decisions,
+    ExpertAnswer,
     ExpertRecord,
     PolicyDetail,
     PolicyList,
@@ -65,12 +66,20 @@ class Call(Generic[T]):
     """Whether sending it twice does what sending it once does (so retries are safe)."""
     final: frozenset[int] = frozenset()
     """Error statuses that are this call's answer: read, never retried."""
+    holds_s: float = 0.0
+    """Seconds the service may hold the answer back (a long poll): added to the read timeout."""
 
     def then(self, after: Callable[[T], U]) -> Call[U]:
         """The same request, its answer passed through ``after``."""
         read = self.read
         return Call(
-            self.method, self.path, lambda r: after(read(r)), self.body, self.idempotent, self.final
+            self.method,
+            self.path,
+            lambda r: after(read(r)),
+            self.body,
+            self.idempotent,
+            self.final,
+            self.holds_s,
         )
 
 
@@ -229,15 +238,35 @@ def decide_batch(
     return call.then(lambda d: list(d.decisions))
 
 
+EXPERTS = ("robot", "service")
+MAX_WAIT_S = 30.0
+"""The longest wait the service grants one request for an expert's answer."""
+
+
 def create_session(
     policy: str,
     *,
     budget: int,
     threshold: float | None = None,
     target_calls: float | None = None,
+    expert: str = "robot",
+    expert_timeout_s: float | None = None,
 ) -> Call[SessionInfo]:
-    """Start a session with ``budget`` expert calls (HULA: give threshold or target_calls)."""
+    """Start a session with ``budget`` expert calls (HULA: give threshold or target_calls).
+
+    ``expert="service"``: each ask opens a help request that people with expert keys answer
+    (``wait_for_expert``), expiring unanswered after ``expert_timeout_s`` (the service's
+    default: 60 s).
+    """
     payload: dict[str, Any] = {"policy": text("policy", policy), "budget": whole("budget", budget)}
+    if expert not in EXPERTS:
+        raise InvalidArgument(f"expert is one of {', '.join(EXPERTS)}, got {expert!r}")
+    if expert != "robot":
+        payload["expert"] = expert
+    if expert_timeout_s is not None:
+        if expert != "service":
+            raise InvalidArgument("expert_timeout_s is for sessions with expert='service'")
+        payload["expert_timeout_s"] = number("expert_timeout_s", expert_timeout_s, low=1)
     if threshold is not None and target_calls is not None:
         raise InvalidArgument("give threshold or target_calls, not both")
     if threshold is not None:
@@ -264,6 +293,26 @@ def report_expert(session_id: str, *, index: int, action: int) -> Call[ExpertRec
     path = f"/v1/sessions/{segment('session_id', session_id)}/steps/{whole('index', index)}/expert"
     payload = {"action": whole("the expert's action", action, high=3)}
     return Call("POST", path, reader(ExpertRecord), payload)
+
+
+def wait_for_expert(session_id: str, *, index: int, timeout: float) -> Call[ExpertAnswer]:
+    """The human expert's answer to step ``index``'s help request, waiting up to ``timeout``
+    seconds (at most 30) for it. Not answered by then: ``pending``. Expired (the call was
+    refunded): state ``expired``, no action."""
+    wait = number("timeout", timeout, low=0)
+    if wait > MAX_WAIT_S:
+        raise InvalidArgument(f"timeout is at most {MAX_WAIT_S:g} s, got {timeout!r}")
+    sid, i = segment("session_id", session_id), whole("index", index)
+
+    def read(response: httpx.Response) -> ExpertAnswer:
+        if response.status_code == 410:  # expired: an answer, not an error
+            return ExpertAnswer(
+                session_id=session_id, index=i, state="expired", action=None, deadline=None
+            )
+        return parse(ExpertAnswer, json_of(response), response)
+
+    path = f"/v1/sessions/{sid}/steps/{i}/expert?wait={wait:g}"
+    return Call("GET", path, read, final=frozenset({410}), holds_s=wait)
 
 
 def end_session(

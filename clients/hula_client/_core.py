@@ -78,12 +78,16 @@ class Core:
 
     def request(self, call: Call[T]) -> httpx.Request:
         """The request that sends ``call``, with this client's headers and timeout."""
+        timeout = self.timeout.as_dict()
+        read = timeout.get("read")
+        if call.holds_s and read is not None:
+            timeout["read"] = read + call.holds_s
         return httpx.Request(
             call.method,
             self.base_url + call.path,
             json=call.body,
             headers=self.headers,
-            extensions={"timeout": self.timeout.as_dict()},
+            extensions={"timeout": timeout},
         )
 
     def exchange(self, call: Call[T]) -> Exchange[T]:

@@ -174,6 +174,7 @@ class SessionOperations:
 
     step = session_operation(SessionState.step)
     report_expert = session_operation(SessionState.report_expert)
+    wait_for_expert = session_operation(SessionState.wait_for_expert)
     end = session_operation(SessionState.end)
     refresh = session_operation(SessionState.refresh)
 

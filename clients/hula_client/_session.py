@@ -11,7 +11,7 @@ from __future__ import annotations
 from hula_client import _calls as calls
 from hula_client._calls import Call, ObservationLike
 from hula_client.errors import InvalidArgument
-from hula_client.models import ExpertRecord, SessionInfo, StepResult
+from hula_client.models import ExpertAnswer, ExpertRecord, SessionInfo, StepResult
 
 
 class SessionState:
@@ -44,6 +44,19 @@ class SessionState:
             raise InvalidArgument("no step of this session has asked for the expert yet")
         return calls.report_expert(self.info.id, index=i, action=action)
 
+    def wait_for_expert(
+        self, index: int | None = None, *, timeout: float = calls.MAX_WAIT_S
+    ) -> Call[ExpertAnswer]:
+        """The human expert's answer to the latest ``ask`` (or to step ``index``), waiting up
+        to ``timeout`` seconds (at most 30; call again while the answer is ``pending``). For a
+        session created with ``expert="service"``. ``expired``: the call was refunded, act on
+        your own."""
+        i = self.last_ask if index is None else index
+        if i is None:
+            raise InvalidArgument("no step of this session has asked for the expert yet")
+        call = calls.wait_for_expert(self.info.id, index=i, timeout=timeout)
+        return call.then(self._answered)
+
     def end(
         self, *, episode_return: float, success: bool, steps: int | None = None
     ) -> Call[SessionInfo]:
@@ -65,6 +78,11 @@ class SessionState:
             self.last_ask = index
         return result
 
+    def _answered(self, answer: ExpertAnswer) -> ExpertAnswer:
+        if answer.state == "expired":
+            self.budget_left += 1  # refunded: the service gave the call back
+        return answer
+
     def _described(self, info: SessionInfo) -> SessionInfo:
         self.info = info
         self.budget_left = info.budget_left
@@ -77,10 +95,21 @@ def create(
     budget: int,
     threshold: float | None = None,
     target_calls: float | None = None,
+    expert: str = "robot",
+    expert_timeout_s: float | None = None,
 ) -> Call[SessionState]:
-    """Start a session with ``budget`` expert calls (HULA: give threshold or target_calls)."""
+    """Start a session with ``budget`` expert calls (HULA: give threshold or target_calls).
+
+    ``expert="service"``: each ask opens a help request that people with expert keys answer
+    (:meth:`wait_for_expert`), expiring unanswered after ``expert_timeout_s``.
+    """
     call = calls.create_session(
-        policy, budget=budget, threshold=threshold, target_calls=target_calls
+        policy,
+        budget=budget,
+        threshold=threshold,
+        target_calls=target_calls,
+        expert=expert,
+        expert_timeout_s=expert_timeout_s,
     )
     return call.then(SessionState)
 

@@ -99,6 +99,8 @@ class StepResult(DecisionResult):
     """The policy wanted to ask but no budget was left."""
     replayed: bool
     """A retry of a step already decided: the stored answer, nothing spent."""
+    help_request: str | None = None
+    """The help request an ask opened (sessions whose expert is the service's)."""
 
 
 class Outcome(Model):
@@ -124,6 +126,31 @@ class SessionInfo(Model):
     updated_at: datetime = Field(repr=False)
     expires_at: datetime | None = Field(repr=False)
     outcome: Outcome | None
+    expert: str = "robot"
+    """``robot`` (the robot calls its own expert) or ``service`` (help requests)."""
+    expert_timeout_s: float | None = None
+    refunds: int = 0
+    """Calls given back: help requests that no expert answered in time."""
+
+
+class ExpertAnswer(Model):
+    """What became of a step's help request (sessions whose expert is the service's)."""
+
+    session_id: str
+    index: int
+    state: str
+    """``open`` or ``claimed`` (still waiting), ``answered``, or ``expired`` (no answer in
+    time: the call was refunded, act on your own)."""
+    action: int | None
+    """The expert's move, once answered."""
+    action_name: str | None = None
+    answered_by: str | None = None
+    deadline: datetime | None = Field(None, repr=False)
+
+    @property
+    def pending(self) -> bool:
+        """Still waiting for an expert: wait again."""
+        return self.state in ("open", "claimed")
 
 
 class ExpertRecord(Model):

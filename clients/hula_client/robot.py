@@ -1,9 +1,11 @@
 """``hula-robot``: run episodes of a local grid world, asking the service what to do each step.
 
 When the service says ``ask``, the expert moves instead: the world's built-in expert (its
-shortest safe move from the true state), or a person at the terminal with ``--human``. The
-expert's move is reported to the service and made without slip; each episode's session ends
-with its outcome. A summary (mean return, calls and success) is printed at the end.
+shortest safe move from the true state), a person at the terminal (``--expert human``), or
+people answering the service's help requests at its console (``--expert service``; a request
+nobody answers in ``--expert-timeout`` seconds is refunded and the robot makes its own move).
+The expert's move is reported to the service and made without slip; each episode's session
+ends with its outcome. A summary (mean return, calls and success) is printed at the end.
 
 A bad argument ends with one ``hula-robot: error: ...`` line on stderr and exit status 2, as in
 ``hula``; a run that fails on the way (no server, an error answer) exits with status 1.
@@ -19,12 +21,14 @@ import json
 import math
 import os
 import sys
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, NoReturn
 
-from hula_client.client import HulaClient
-from hula_client.errors import HulaError, NotFound
+from hula_client._calls import MAX_WAIT_S
+from hula_client.client import HulaClient, Session
+from hula_client.errors import HulaError, NotFound, RequestTimedOut
 
 PROG = "hula-robot"
 EXIT_FAILED, EXIT_USAGE = 1, 2
@@ -33,6 +37,9 @@ KEYS = {
     **{"0": 0, "1": 1, "2": 2, "3": 3},
 }
 MOVES_HELP = "w/a/s/d, up/down/left/right or 0-3"
+EXPERTS = ("builtin", "human", "service")
+GRACE_S = 30.0
+"""How long past a help request's deadline the robot waits for the service to say it expired."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -74,8 +81,11 @@ def _number(*, positive: bool = False) -> Callable[[str], float]:
 class Episode:
     episode_return: float
     calls: int
+    """Expert moves made."""
     success: bool
     steps: int
+    expired: int = 0
+    """Help requests no expert answered in time (the robot moved on its own)."""
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -100,7 +110,23 @@ def _parser() -> argparse.ArgumentParser:
         help="expected calls per episode (default: the budget)",
     )
     p.add_argument("--api-key", default=os.environ.get("HULA_API_KEY"), help="or HULA_API_KEY")
-    p.add_argument("--human", action="store_true", help="you are the expert, at the terminal")
+    p.add_argument(
+        "--expert",
+        choices=EXPERTS,
+        default="builtin",
+        help="who answers an ask: builtin (the world's shortest safe move), human (you, at "
+        "the terminal), or service (people at the service's console; needs an API key of "
+        "the robot role where the service has keys)",
+    )
+    p.add_argument("--human", action="store_true", help="the same as --expert human")
+    p.add_argument(
+        "--expert-timeout",
+        type=_number(positive=True),
+        default=60.0,
+        metavar="S",
+        help="with --expert service: seconds a help request waits for an answer (then the "
+        "call is refunded and the robot makes its own move)",
+    )
     p.add_argument("--seed", type=_whole(0), default=0)
     p.add_argument(
         "--timeout", type=_number(positive=True), default=10.0, help="seconds per request"
@@ -164,11 +190,13 @@ def run_episode(
     budget: int,
     threshold: float | None,
     target_calls: float | None,
-    expert: Callable[[int, int], int],
+    expert: Callable[[int, int], int] | None,
     seed: int | None,
     max_steps: int,
+    expert_timeout_s: float = 60.0,
 ) -> Episode:
-    """One episode in its own session; ``expert(state, robot_move)`` gives the expert's move.
+    """One episode in its own session; ``expert(state, robot_move)`` gives the expert's move,
+    or, with ``expert=None``, people answer through the service (help requests).
 
     ``env`` is a ``GridWorldEnv``. The robot's own move is an ordinary (slippery) step; the
     expert's move, the built-in one or a person's, never slips (``apply_move``). The episode is
@@ -178,15 +206,27 @@ def run_episode(
 
     world = env.unwrapped.world
     obs, info = env.reset(seed=seed)
+    via_service = expert is None
     session = client.create_session(
-        policy, budget=budget, threshold=threshold, target_calls=target_calls
+        policy,
+        budget=budget,
+        threshold=threshold,
+        target_calls=target_calls,
+        expert="service" if via_service else "robot",
+        expert_timeout_s=expert_timeout_s if via_service else None,
     )
-    total, calls, steps, success = 0.0, 0, 0, False
+    total, calls, steps, success, expired = 0.0, 0, 0, False, 0
     while True:
         result = session.step(obs)
+        move: int | None = None
         if result.ask:
-            move = expert(int(info["state"]), result.action)
-            session.report_expert(move)
+            if expert is None:
+                move = _wait_for_expert(session, expert_timeout_s)
+                expired += move is None
+            else:
+                move = expert(int(info["state"]), result.action)
+                session.report_expert(move)
+        if move is not None:
             calls += 1
             obs, reward, terminated, _, info = env.unwrapped.apply_move(move)
         else:
@@ -197,7 +237,19 @@ def run_episode(
             success = bool(terminated and world.grid.reshape(-1)[int(info["state"])] == GOAL)
             break
     session.end(episode_return=total, success=success, steps=steps)
-    return Episode(episode_return=total, calls=calls, success=success, steps=steps)
+    return Episode(episode_return=total, calls=calls, success=success, steps=steps, expired=expired)
+
+
+def _wait_for_expert(session: Session, timeout_s: float) -> int | None:
+    """The move a person gave at the console, or ``None`` if none came in time."""
+    give_up = time.monotonic() + timeout_s + GRACE_S  # the service expires it before this
+    while time.monotonic() < give_up:
+        answer = session.wait_for_expert(timeout=MAX_WAIT_S)
+        if not answer.pending:
+            return answer.action  # None: expired, the call refunded
+    raise RequestTimedOut(
+        f"the service kept step {session.last_ask}'s help request open past its deadline"
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -231,6 +283,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     def person(state: int, robot_move: int) -> int:
         return _ask_person(world, state, int(world.expert_action[state]))
 
+    mode = "human" if args.human else args.expert
+    experts = {"builtin": builtin_expert, "human": person, "service": None}
     episodes: list[Episode] = []
     try:
         with HulaClient(base_url=args.server, api_key=args.api_key, timeout=args.timeout) as client:
@@ -257,7 +311,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 desc=f"{policy} episodes",
                 unit="ep",
                 file=sys.stderr,
-                disable=args.quiet or args.human or not sys.stderr.isatty(),
+                disable=args.quiet or mode == "human" or not sys.stderr.isatty(),
             )
             for i in bar:
                 episodes.append(
@@ -268,9 +322,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                         budget=args.budget,
                         threshold=threshold,
                         target_calls=target,
-                        expert=person if args.human else builtin_expert,
+                        expert=experts[mode],
                         seed=args.seed if i == 0 else None,
                         max_steps=world.max_episode_steps,
+                        expert_timeout_s=args.expert_timeout,
                     )
                 )
                 n = len(episodes)
@@ -294,6 +349,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         "mean_calls": sum(e.calls for e in episodes) / n,
         "success_rate": sum(e.success for e in episodes) / n,
         "mean_steps": sum(e.steps for e in episodes) / n,
+        "expert": mode,
+        "expert_moves": sum(e.calls for e in episodes),
+        "expired_requests": sum(e.expired for e in episodes),
     }
     if args.json:
         print(json.dumps(summary))

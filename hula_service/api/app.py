@@ -31,12 +31,14 @@ from hula_service.api.db import SessionStore
 from hula_service.api.deadlines import DeadlineMiddleware
 from hula_service.api.deadlines import configure as configure_deadline
 from hula_service.api.deps import Service
+from hula_service.api.helpdesk import settling
 from hula_service.api.limits import DecideRateLimit, Limits
 from hula_service.api.metrics import Metrics
+from hula_service.api.notify import Changes
 from hula_service.api.problems import PROBLEM_JSON, install_problem_handlers, phrase
 from hula_service.api.registry import Registry, load_registry
 from hula_service.api.retention import purging
-from hula_service.api.routers import health, policies, sessions
+from hula_service.api.routers import console, experts, health, policies, sessions
 from hula_service.api.settings import Settings
 from hula_service.api.writer import Storage
 
@@ -96,7 +98,7 @@ def create_app(
     metrics = Metrics()
 
     @asynccontextmanager
-    async def lifespan(_: FastAPI) -> AsyncIterator[None]:
+    async def lifespan(running: FastAPI) -> AsyncIterator[None]:
         # The storage check, the WAL checkpoints and the writer run in threads of their own.
         await asyncio.to_thread(
             store.start_background,
@@ -104,8 +106,9 @@ def create_app(
             integrity_every_s=settings.db_integrity_check_s,
         )
         storage.start()
-        async with purging(
-            store, older_than_days=settings.retention_days, every_s=settings.purge_every_s
+        async with (
+            purging(store, older_than_days=settings.retention_days, every_s=settings.purge_every_s),
+            settling(running.state.service),
         ):
             yield
         await asyncio.to_thread(storage.close)
@@ -131,10 +134,18 @@ def create_app(
         metrics=metrics,
         storage=storage,
         keyring=keyring,
+        help_changes=Changes(),
     )
     install_problem_handlers(app)
 
-    for router, prefix in ((health.router, ""), (policies.router, "/v1"), (sessions.router, "/v1")):
+    routers = (
+        (health.router, ""),
+        (policies.router, "/v1"),
+        (sessions.router, "/v1"),
+        (experts.router, "/v1"),
+        (console.router, ""),
+    )
+    for router, prefix in routers:
         # operation ids are the handlers' names: create_session, post_step, decide, ...
         app.include_router(router, prefix=prefix, generate_unique_id_function=_operation_id)
 

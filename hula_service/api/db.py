@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Concatenate, Generic, Literal, ParamSpec, TypeVar, cast
 
+from hula_service.api import help_requests
 from hula_service.api.errors import (
     Conflict,
     SessionEnded,
@@ -85,9 +86,10 @@ def _session_row(
     return row
 
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 """1: sessions and steps; 2: the sessions' owner (the key name) and the probe row; 3: the
-keys' rate buckets, and an index of the open sessions by owner (for the per-key cap)."""
+keys' rate buckets, and an index of the open sessions by owner (for the per-key cap); 4: help
+requests (:mod:`hula_service.api.help_requests`) and who the sessions' expert is."""
 PAGE_SIZE = 1024
 WAL_SIZE_LIMIT = 32 * 1024 * 1024
 """The WAL file is cut back to this after a checkpoint."""
@@ -114,7 +116,10 @@ CREATE TABLE IF NOT EXISTS sessions (
     outcome_return REAL,
     outcome_success INTEGER,
     outcome_steps INTEGER,
-    owner TEXT
+    owner TEXT,
+    expert TEXT NOT NULL DEFAULT 'robot' CHECK (expert IN ('robot', 'service')),
+    expert_timeout_s REAL,
+    refunds INTEGER NOT NULL DEFAULT 0
 );
 CREATE TABLE IF NOT EXISTS steps (
     session_id TEXT NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
@@ -138,7 +143,7 @@ CREATE TABLE IF NOT EXISTS rate_buckets (
 ) WITHOUT ROWID;
 CREATE INDEX IF NOT EXISTS sessions_by_owner ON sessions (owner, status, expires_at);
 CREATE INDEX IF NOT EXISTS sessions_by_age ON sessions (updated_at);
-"""
+""" + ";\n".join((help_requests.TABLE, *help_requests.INDEXES))
 PROBE_TABLE = (
     "CREATE TABLE IF NOT EXISTS probe ("
     "id INTEGER PRIMARY KEY CHECK (id = 1), writes INTEGER NOT NULL, at REAL NOT NULL, pad BLOB)"
@@ -152,6 +157,14 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
         "updated_at REAL NOT NULL) WITHOUT ROWID",
         "CREATE INDEX IF NOT EXISTS sessions_by_owner ON sessions (owner, status, expires_at)",
         "CREATE INDEX IF NOT EXISTS sessions_by_age ON sessions (updated_at)",
+    ),
+    3: (
+        "ALTER TABLE sessions ADD COLUMN expert TEXT NOT NULL DEFAULT 'robot' "
+        "CHECK (expert IN ('robot', 'service'))",
+        "ALTER TABLE sessions ADD COLUMN expert_timeout_s REAL",
+        "ALTER TABLE sessions ADD COLUMN refunds INTEGER NOT NULL DEFAULT 0",
+        help_requests.TABLE,
+        *help_requests.INDEXES,
     ),
 }
 """From a version to the next: what to run. Sessions from before owners have none (NULL):
@@ -187,6 +200,10 @@ class SessionRow:
     expires_at: float
     outcome: tuple[float, bool, int] | None
     owner: str | None = None
+    expert: Literal["robot", "service"] = "robot"
+    expert_timeout_s: float | None = None
+    refunds: int = 0
+    """Calls given back because no expert answered in time."""
 
 
 @dataclass(frozen=True)
@@ -199,6 +216,8 @@ class StepRow:
     budget_left: int
     exhausted: bool
     replayed: bool
+    help_request: str | None = None
+    """The help request the step opened (a session whose expert is the service's)."""
 
 
 @dataclass(frozen=True)
@@ -225,7 +244,7 @@ class Outcome(Generic[T]):
 _SESSION_COLUMNS = (
     "id, policy, status, budget, budget_left, threshold, target_calls, expected_calls, steps, "
     "asks, expert_reports, created_at, updated_at, expires_at, outcome_return, outcome_success, "
-    "outcome_steps, owner"
+    "outcome_steps, owner, expert, expert_timeout_s, refunds"
 )
 
 
@@ -249,6 +268,9 @@ def _session(row: tuple[Any, ...], now: float) -> SessionRow:
         expires_at=float(row[13]),
         outcome=outcome,
         owner=row[17],
+        expert=row[18],
+        expert_timeout_s=row[19],
+        refunds=int(row[20]),
     )
 
 
@@ -627,6 +649,8 @@ class SessionStore:
         ttl: float,
         owner: str | None = None,
         key: str | None = None,
+        expert: Literal["robot", "service"] = "robot",
+        expert_timeout_s: float | None = None,
     ) -> WriteOp[SessionRow]:
         """A new session of ``owner``; ``key`` (the caller's name) pays a token of its rate."""
         sid = uuid.uuid4().hex
@@ -637,8 +661,8 @@ class SessionStore:
             check_open_sessions(c, owner, limits, now)
             c.execute(
                 "INSERT INTO sessions (id, policy, budget, budget_left, threshold, target_calls, "
-                "expected_calls, status, created_at, updated_at, expires_at, owner) "
-                "VALUES (?, ?, ?, ?, ?, ?, ?, 'active', ?, ?, ?, ?)",
+                "expected_calls, status, created_at, updated_at, expires_at, owner, expert, "
+                "expert_timeout_s) VALUES (?, ?, ?, ?, ?, ?, ?, 'active', ?, ?, ?, ?, ?, ?)",
                 (
                     sid,
                     policy,
@@ -651,6 +675,8 @@ class SessionStore:
                     now,
                     now + ttl,
                     owner,
+                    expert,
+                    expert_timeout_s,
                 ),
             )
             return self._get(c, sid, now)
@@ -729,20 +755,16 @@ class SessionStore:
             row = _session_row(
                 c,
                 session_id,
-                "SELECT s.status, s.expires_at, s.budget_left, s.steps, st.observation, "
-                "st.decision, "
-                "st.action, st.variance, st.q_values, st.budget_left, st.exhausted "
+                "SELECT s.status, s.expires_at, s.budget_left, s.steps, s.policy, s.expert, "
+                "s.expert_timeout_s, st.observation, st.decision, st.action, st.variance, "
+                "st.q_values, st.budget_left, st.exhausted, h.id "
                 "FROM sessions AS s LEFT JOIN steps AS st ON st.session_id = s.id AND st.idx = ? "
+                "LEFT JOIN help_requests AS h ON h.session_id = s.id AND h.idx = st.idx "
                 "WHERE s.id = ?",
                 (index, session_id),
             )
-            status, expires_at, budget_left, steps, old = (
-                row[0],
-                row[1],
-                int(row[2]),
-                int(row[3]),
-                row[4:],
-            )
+            status, expires_at, budget_left, steps = row[0], row[1], int(row[2]), int(row[3])
+            policy, expert, timeout_s, old = row[4], row[5], row[6], row[7:]
             if old[0] is not None:
                 if old[0] != observation:
                     raise StepConflict(
@@ -758,6 +780,7 @@ class SessionStore:
                     int(old[5]),
                     bool(old[6]),
                     replayed=True,
+                    help_request=old[7],
                 )
             self._check_open(session_id, status, expires_at, now)
             check_steps(session_id, steps, limits)
@@ -799,8 +822,31 @@ class SessionStore:
                     now,
                 ),
             )
+            request = None
+            if granted and expert == "service":
+                request = help_requests.open_request(
+                    c,
+                    session_id=session_id,
+                    index=index,
+                    policy=policy,
+                    observation=observation,
+                    action=action,
+                    q_values=q_values,
+                    variance=variance,
+                    budget_left=budget_left,
+                    now=now,
+                    timeout_s=float(timeout_s),
+                )
             return StepRow(
-                index, decision, action, variance, q_values, budget_left, exhausted, replayed=False
+                index,
+                decision,
+                action,
+                variance,
+                q_values,
+                budget_left,
+                exhausted,
+                replayed=False,
+                help_request=request,
             )
 
         return op
@@ -893,6 +939,7 @@ class SessionStore:
                     "outcome_success = ?, outcome_steps = ?, updated_at = ? WHERE id = ?",
                     (*outcome, now, session_id),
                 )
+                help_requests.cancel_for_session(c, session_id)
                 replayed = False
             return self._get(c, session_id, now), replayed
 

@@ -18,6 +18,7 @@ from hula_service.api.db import SessionStore
 from hula_service.api.errors import Forbidden, Unauthorized
 from hula_service.api.keys import LOCAL, Action, Identity, Keyring
 from hula_service.api.metrics import Metrics
+from hula_service.api.notify import Changes
 from hula_service.api.registry import Registry
 from hula_service.api.settings import Settings
 from hula_service.api.writer import Storage
@@ -33,6 +34,7 @@ class Service:
     metrics: Metrics
     storage: Storage
     keyring: Keyring
+    help_changes: Changes
 
 
 def service_of(request: Request) -> Service:
@@ -51,6 +53,7 @@ _VERBS: dict[Action, str] = {
     "step": "step sessions",
     "report": "report expert actions",
     "end": "end sessions",
+    "help": "answer help requests",
 }
 
 

@@ -68,6 +68,12 @@ class SessionExpired(ServiceError):
     status, code, title = 410, "session_expired", "Gone"
 
 
+class HelpExpired(SessionExpired):
+    """A help request no expert answered before its deadline."""
+
+    code = "help_request_expired"
+
+
 class UnsupportedMediaType(ServiceError):
     status, code, title = 415, "unsupported_media_type", "Unsupported Media Type"
 

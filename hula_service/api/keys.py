@@ -9,7 +9,8 @@ Roles:
 
 - ``robot``: creates sessions and uses its own (steps, expert reports, end); another key's
   sessions answer 404, as if they did not exist.
-- ``expert``: answers help requests: reads every session that has an owner and records expert
+- ``expert``: answers help requests (lists, claims and answers those of every session, from the
+  API or the console at /console), reads every session that has an owner and records expert
   actions for any of them; it may not create, step or end sessions (403).
 - ``admin``: everything, every session, including those of databases from before owners were
   kept (no owner).
@@ -35,12 +36,12 @@ from pydantic import SecretStr
 
 Role = Literal["robot", "expert", "admin"]
 ROLES: tuple[Role, ...] = get_args(Role)
-Action = Literal["create", "read", "step", "report", "end"]
-"""What a request does to a session."""
+Action = Literal["create", "read", "step", "report", "end", "help"]
+"""What a request does to a session (``help``: answer its help requests)."""
 ALLOWED: dict[Role, frozenset[Action]] = {
     "robot": frozenset({"create", "read", "step", "report", "end"}),
-    "expert": frozenset({"read", "report"}),
-    "admin": frozenset({"create", "read", "step", "report", "end"}),
+    "expert": frozenset({"read", "report", "help"}),
+    "admin": frozenset({"create", "read", "step", "report", "end", "help"}),
 }
 NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
 """A key's name: it appears in logs and metrics labels."""

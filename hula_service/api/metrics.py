@@ -12,6 +12,7 @@ from typing import Any
 from prometheus_client import (
     CollectorRegistry,
     Counter,
+    Gauge,
     Histogram,
     disable_created_metrics,
     generate_latest,
@@ -22,6 +23,8 @@ from prometheus_client.exposition import CONTENT_TYPE_LATEST
 MULTIPROC_ENV = "PROMETHEUS_MULTIPROC_DIR"
 # No *_created series: they double the output, and counters restart with the process anyway.
 disable_created_metrics()  # type: ignore[no-untyped-call]
+HELP_BUCKETS = (1.0, 2.5, 5.0, 10.0, 20.0, 30.0, 60.0, 120.0, 300.0, 600.0)
+"""Seconds: a person answers in seconds to minutes."""
 LATENCY_BUCKETS = (0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5)
 
 
@@ -74,6 +77,45 @@ class Metrics:
         )
         self.expert_reports = Counter(
             "hula_expert_reports", "Expert actions recorded", ["policy"], registry=r
+        )
+        self.help_opened = Counter(
+            "hula_help_requests_opened",
+            "Help requests opened for human experts",
+            ["policy"],
+            registry=r,
+        )
+        self.help_answered = Counter(
+            "hula_help_requests_answered",
+            "Help requests answered by an expert",
+            ["policy"],
+            registry=r,
+        )
+        self.help_expired = Counter(
+            "hula_help_requests_expired",
+            "Help requests no expert answered in time (the call was refunded)",
+            ["policy"],
+            registry=r,
+        )
+        self.help_claim_seconds = Histogram(
+            "hula_help_request_claim_seconds",
+            "Time from a help request's opening to its first claim",
+            ["policy"],
+            buckets=HELP_BUCKETS,
+            registry=r,
+        )
+        self.help_answer_seconds = Histogram(
+            "hula_help_request_answer_seconds",
+            "Time from a help request's opening to its answer",
+            ["policy"],
+            buckets=HELP_BUCKETS,
+            registry=r,
+        )
+        self.help_open = Gauge(
+            "hula_help_requests_open",
+            "Help requests waiting for an answer now (open or claimed)",
+            ["policy"],
+            registry=r,
+            multiprocess_mode="mostrecent",  # every worker reads the same count from the database
         )
 
     def observe_request(self, method: str, route: str, status: int, seconds: float) -> None:

@@ -115,6 +115,9 @@ else:
     Move = whole_number(0, 3)
     Budget = whole_number(0, 1_000_000_000)
 Decision = Literal["act", "ask"]
+ExpertMode = Literal["robot", "service"]
+HelpState = Literal["open", "claimed", "answered", "expired", "cancelled"]
+DEFAULT_EXPERT_TIMEOUT_S = 60.0
 
 
 @dataclass(frozen=True)
@@ -280,6 +283,16 @@ class SessionCreate(RequestBody):
     target_calls: Annotated[float, Field(ge=0, le=MAX_INT, allow_inf_nan=False)] | None = Field(
         None, description="Expected calls per episode; the service picks the threshold"
     )
+    expert: ExpertMode = Field(
+        "robot",
+        description="robot: the robot calls its own expert and reports the action; service: "
+        "each ask opens a help request that experts answer through the service",
+    )
+    expert_timeout_s: Annotated[StrictFloat, Field(ge=1, le=86_400, allow_inf_nan=False)] = Field(
+        DEFAULT_EXPERT_TIMEOUT_S,
+        description="With expert 'service': how long a help request waits for an answer "
+        "before it expires (the call is then refunded)",
+    )
 
     @model_validator(mode="after")
     def _not_both(self) -> SessionCreate:
@@ -316,6 +329,9 @@ class SessionOut(BaseModel):
     updated_at: datetime
     expires_at: datetime | None = Field(description="When an active session expires if idle")
     outcome: Outcome | None
+    expert: ExpertMode
+    expert_timeout_s: float | None = Field(description="With expert 'service'")
+    refunds: int = Field(description="Calls given back: help requests no expert answered in time")
 
 
 class StepRequest(RequestBody):
@@ -338,6 +354,11 @@ class StepResponse(BaseModel):
     budget_left: int
     budget_exhausted: bool = Field(description="The policy wanted to ask but no budget was left")
     replayed: bool = Field(description="A retry: the stored decision, nothing spent")
+    help_request: str | None = Field(
+        None,
+        description="With expert 'service', an ask opens this help request: wait for its answer "
+        "with GET .../steps/{index}/expert?wait=S",
+    )
 
 
 class ExpertReport(RequestBody):
@@ -351,6 +372,59 @@ class ExpertRecord(BaseModel):
     action_name: str
     recorded_at: datetime
     replayed: bool
+
+
+# --- help requests -----------------------------------------------------------------------------
+
+
+class HelpRequestOut(BaseModel):
+    """A step that asked, waiting for (or given) a human expert's answer."""
+
+    id: str
+    session_id: str
+    index: int
+    policy: str
+    observation: Any = Field(description="The observation the robot sent")
+    suggested_action: int = Field(description="The policy's own move")
+    suggested_action_name: str
+    q_values: list[float]
+    variance: float
+    budget_left: int = Field(description="The session's budget left after this call")
+    state: HelpState
+    created_at: datetime
+    deadline: datetime = Field(description="Expires unanswered at this time")
+    claimed_by: str | None
+    lease_expires_at: datetime | None
+    answer: int | None
+    answer_name: str | None
+    answered_by: str | None
+    answered_at: datetime | None
+
+
+class HelpRequestList(BaseModel):
+    requests: list[HelpRequestOut]
+
+
+class HelpClaim(RequestBody):
+    lease_s: Annotated[StrictFloat, Field(ge=1, le=3600, allow_inf_nan=False)] = Field(
+        30, description="How long the claim holds unless renewed or answered"
+    )
+
+
+class HelpAnswer(RequestBody):
+    action: Move
+
+
+class ExpertWait(BaseModel):
+    """What became of a step's help request."""
+
+    session_id: str
+    index: int
+    state: HelpState
+    action: int | None = Field(description="The expert's move, once answered")
+    action_name: str | None
+    answered_by: str | None
+    deadline: datetime
 
 
 # --- operations --------------------------------------------------------------------------------

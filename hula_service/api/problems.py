@@ -118,9 +118,25 @@ async def _http_error(request: Request, exc: Exception) -> JSONResponse:
         raise exc
     detail = exc.detail if isinstance(exc.detail, str) else phrase(exc.status_code)
     code = getattr(exc, "code", None) or _slug(exc.status_code)
+    headers = exc.headers
+    allowed = _allowed(request) if exc.status_code == 405 else None
+    if allowed:
+        headers = {**(headers or {}), "Allow": ", ".join(allowed)}
     return problem_response(
-        request, status=exc.status_code, code=code, detail=detail, headers=exc.headers
+        request, status=exc.status_code, code=code, detail=detail, headers=headers
     )
+
+
+def _allowed(request: Request) -> list[str]:
+    """Every method the API documents at this path. Starlette's 405 names only the first
+    route's methods, where one path has a route per method."""
+    methods: set[str] = set()
+    for template, operations in request.app.openapi().get("paths", {}).items():
+        if re.fullmatch(re.sub(r"\\{[^/]+?\\}", "[^/]+", re.escape(template)), request.url.path):
+            methods |= {m.upper() for m in operations}
+    if "GET" in methods:
+        methods.add("HEAD")  # as Starlette answers HEAD wherever GET is
+    return sorted(methods)
 
 
 def _location(loc: Sequence[Any]) -> str:

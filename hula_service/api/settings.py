@@ -118,6 +118,10 @@ class Settings(BaseSettings):
     it is deleted (0: kept forever)."""
     purge_every_s: Annotated[float, Field(gt=0, le=86_400, allow_inf_nan=False)] = 3600.0
     """Seconds between the background purges of sessions past `HULA_RETENTION_DAYS`."""
+    long_poll_max_s: Annotated[float, Field(ge=0, le=30, allow_inf_nan=False)] = 30.0
+    """Longest a long poll (`GET /v1/help-requests?wait=S`, a robot waiting for an expert's
+    answer) holds its answer back; a longer `wait` is cut to it. Keep it below the idle
+    timeout of any proxy in front."""
     timeout_keep_alive_s: Annotated[int, Field(ge=1, le=3600)] = 5
     """Seconds an idle keep-alive connection stays open after its last response."""
     timeout_request_s: Annotated[float, Field(ge=0, le=3600, allow_inf_nan=False)] = 15.0

@@ -10,6 +10,7 @@ from fastapi.testclient import TestClient
 from hula_service.api.app import create_app
 from hula_service.api.registry import Registry, load_registry
 from hula_service.api.settings import Settings
+from tests.support.browser import find_chromium
 
 
 @pytest.fixture(scope="module")
@@ -33,3 +34,9 @@ def make(tmp_path: Path, registry: Registry) -> Iterator[Callable[..., TestClien
     yield build
     for c in clients:
         c.__exit__(None, None, None)
+
+
+@pytest.fixture(scope="module")
+def chromium_path() -> str:
+    """Debian's chromium, for the browser tests (skipped without it, except under CI=true)."""
+    return find_chromium()

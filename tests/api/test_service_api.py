@@ -17,24 +17,14 @@ from pydantic import SecretStr
 from hula_service.api.app import create_app
 from hula_service.api.registry import Registry, load_registry
 from hula_service.api.settings import Settings
+from tests.support.http import PROBLEM, problem
 
-PROBLEM = "application/problem+json"
 Make = Callable[..., TestClient]
 
 
 @pytest.fixture
 def client(make: Make) -> TestClient:
     return make()
-
-
-def problem(response: Any, status: int, code: str | None = None) -> dict[str, Any]:
-    assert response.status_code == status, response.text
-    assert response.headers["content-type"].startswith(PROBLEM)
-    body: dict[str, Any] = response.json()
-    assert body["status"] == status and body["detail"] and body["title"]
-    if code is not None:
-        assert body["code"] == code, body
-    return body
 
 
 def new_session(client: TestClient, **body: Any) -> dict[str, Any]:

@@ -8,35 +8,19 @@ except under ``CI=true``, where that is a failure.
 
 from __future__ import annotations
 
-import os
-import shutil
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 from urllib.parse import urlsplit
 
 import httpx
 import pytest
 
+from tests.support.browser import open_page, unavailable
 from tests.support.live_server import LiveServer
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]  # a server and a browser
 KEY = "docs-browser-test-key-0123"
-LOCAL_HOSTS = {"127.0.0.1"}
-
-
-def _unavailable(why: str) -> NoReturn:
-    if os.environ.get("CI") == "true":
-        pytest.fail(f"{why}: CI must run the browser test of /docs")
-    pytest.skip(why)
-
-
-@pytest.fixture(scope="module")
-def chromium_path() -> str:
-    path = shutil.which("chromium")
-    if path is None:
-        _unavailable("no chromium on PATH (apt-get install -y chromium)")
-    return path
 
 
 @pytest.fixture(scope="module")
@@ -48,30 +32,17 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
 
 def test_swagger_ui_renders_offline(chromium_path: str, server: LiveServer) -> None:
     try:
-        from playwright.sync_api import Route, sync_playwright
+        from playwright.sync_api import sync_playwright
     except ImportError:
-        _unavailable("the playwright package is not installed (pip install -e '.[dev]')")
+        unavailable("the playwright package is not installed (pip install -e '.[dev]')")
     schema = httpx.get(server.url + "/openapi.json", timeout=10).json()
     operations = sum(len(item) for item in schema["paths"].values())
     refused: list[str] = []
     errors: list[str] = []
 
-    def only_local(route: Route) -> None:
-        if urlsplit(route.request.url).hostname in LOCAL_HOSTS:
-            route.continue_()
-        else:
-            refused.append(route.request.url)
-            route.abort()
-
     with sync_playwright() as pw:
-        browser = pw.chromium.launch(
-            executable_path=chromium_path, headless=True, args=["--no-sandbox"]
-        )
+        browser, _, page = open_page(pw, chromium_path, refused, errors)
         try:
-            context = browser.new_context()
-            context.route("**/*", only_local)
-            page = context.new_page()
-            page.on("pageerror", lambda exc: errors.append(str(exc)))
             responses: list[Any] = []
             page.on("response", responses.append)
             page.goto(server.url + "/docs", wait_until="load")

@@ -20,21 +20,13 @@ from hula_service.api.db import SCHEMA_VERSION, SessionStore
 from hula_service.api.limits import MemoryBuckets
 from hula_service.api.retention import SECONDS_PER_DAY, purge
 from hula_service.cli import main as hula_main
+from tests.support.http import PROBLEM, problem
 from tests.support.live_server import LiveServer
 
-PROBLEM = "application/problem+json"
 Make = Callable[..., TestClient]
 CREATE = {"policy": "trap", "budget": 2, "threshold": 0.0}
 END = {"episode_return": 1.0, "success": True, "steps": 1}
 DECIDE = {"observation": [0, 0]}
-
-
-def problem(response: Any, status: int, code: str) -> dict[str, Any]:
-    assert response.status_code == status, response.text
-    assert response.headers["content-type"].startswith(PROBLEM)
-    body: dict[str, Any] = response.json()
-    assert body["code"] == code, body
-    return body
 
 
 def create(client: TestClient, headers: dict[str, str] | None = None) -> str:
@@ -124,14 +116,17 @@ def test_a_version_2_database_gets_rate_buckets(tmp_path: Path) -> None:
     conn = sqlite3.connect(store.path)
     conn.executescript(
         "DROP TABLE rate_buckets; DROP INDEX sessions_by_owner; DROP INDEX sessions_by_age; "
-        "PRAGMA user_version = 2;"
+        # what version 4 added
+        "DROP TABLE help_requests; ALTER TABLE sessions DROP COLUMN expert; "
+        "ALTER TABLE sessions DROP COLUMN expert_timeout_s; "
+        "ALTER TABLE sessions DROP COLUMN refunds; PRAGMA user_version = 2;"
     )
     conn.close()
     store.initialize()
     conn = sqlite3.connect(store.path)
-    assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 3
+    assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 4
     tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master")}
-    assert {"rate_buckets", "sessions_by_owner", "sessions_by_age"} <= tables
+    assert {"rate_buckets", "sessions_by_owner", "sessions_by_age", "help_requests"} <= tables
     conn.close()
     store.close()
 

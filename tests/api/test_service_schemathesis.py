@@ -71,7 +71,13 @@ include-operation-id = ["decide", "post_step"]
 checks.positive_data_acceptance.expected-statuses = [
   "2xx", "3xx", "401", "403", "404", "409", "422", "429", "5xx",
 ]
+# The help requests' event stream never ends by design: no request of it can be checked whole.
+[[operations]]
+include-operation-id = ["help_request_events"]
+enabled = false
 """
+SHORT_POLLS = {"HULA_LONG_POLL_MAX_S": "0.2"}
+"""Long polls (wait=S) cut short, so that fuzzing them does not wait for each."""
 SCHEMATHESIS = [sys.executable, "-c", "from schemathesis.cli import schemathesis; schemathesis()"]
 
 
@@ -126,7 +132,7 @@ def no_failures(out: str) -> None:
 @pytest.mark.slow  # a real server, a few hundred requests
 @pytest.mark.timeout(300)
 def test_schemathesis_finds_nothing_without_keys(tmp_path: Path) -> None:
-    with LiveServer(data_dir=tmp_path / "data") as server:
+    with LiveServer(data_dir=tmp_path / "data", env=SHORT_POLLS) as server:
         out = run_schemathesis(server.url, tmp_path)
     no_failures(out)
     links = re.search(r"API Links: +(\d+) covered", out)
@@ -136,7 +142,7 @@ def test_schemathesis_finds_nothing_without_keys(tmp_path: Path) -> None:
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_schemathesis_finds_nothing_with_keys(tmp_path: Path) -> None:
-    env = {"HULA_API_KEYS": KEY}
+    env = {"HULA_API_KEYS": KEY, **SHORT_POLLS}
     with LiveServer(data_dir=tmp_path / "data", env=env) as server:
         out = run_schemathesis(server.url, tmp_path, "--header", f"Authorization: Bearer {KEY}")
     no_failures(out)

@@ -13,7 +13,6 @@ import subprocess
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import httpx
 import pytest
@@ -25,20 +24,12 @@ from hula_service.api.auth import host_name
 from hula_service.api.registry import Registry
 from hula_service.api.settings import Settings
 from hula_service.cli.serve import bind_address
+from tests.support.http import problem
 from tests.support.live_server import SERVE, LiveServer
 
 Make = Callable[..., TestClient]
 KEY = "small-key"
 BEARER = {"Authorization": f"Bearer {KEY}"}
-
-
-def problem(response: httpx.Response, status: int, code: str | None = None) -> dict[str, Any]:
-    assert response.status_code == status, response.text
-    assert response.headers["content-type"].startswith("application/problem+json")
-    body: dict[str, Any] = response.json()
-    if code is not None:
-        assert body["code"] == code
-    return body
 
 
 # --- the schema and the server agree ---------------------------------------------------------

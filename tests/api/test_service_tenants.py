@@ -21,8 +21,8 @@ from hula_service.api.keys import Keyring, KeysError, load_keys_file
 from hula_service.api.registry import Registry
 from hula_service.api.settings import Settings
 from hula_service.cli import main as service_main
+from tests.support.http import auth, problem
 
-PROBLEM = "application/problem+json"
 ROBOT_A, ROBOT_B, EXPERT, ADMIN = "robot-a-token", "robot-b-token", "expert-token", "admin-token"
 Make = Callable[..., TestClient]
 STEP = {"index": 0, "observation": [0, 0]}
@@ -52,18 +52,6 @@ def keys_file(tmp_path: Path) -> Path:
         )
     )
     return path
-
-
-def auth(token: str) -> dict[str, str]:
-    return {"Authorization": f"Bearer {token}"}
-
-
-def problem(response: Any, status: int, code: str) -> dict[str, Any]:
-    assert response.status_code == status, response.text
-    assert response.headers["content-type"].startswith(PROBLEM)
-    body: dict[str, Any] = response.json()
-    assert body["code"] == code, body
-    return body
 
 
 def create(client: TestClient, token: str | None, budget: int = 2) -> str:
@@ -206,7 +194,7 @@ def test_serve_refuses_a_bad_keys_file(
     assert "cannot read the keys file" in capsys.readouterr().err
 
 
-def test_keys_new_prints_a_key_and_its_entry(
+def test_keys_new_prints_a_key_and_itskey_entry(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], make: Make
 ) -> None:
     assert service_main(["keys", "new", "--name", "robot-7", "--role", "robot"]) == 0
@@ -297,9 +285,9 @@ def test_a_version_1_database_gets_owners(tmp_path: Path) -> None:
     store.initialize()
     store.initialize()  # again: nothing more to do
     conn = sqlite3.connect(path)
-    assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 3
+    assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 4
     columns = [row[1] for row in conn.execute("PRAGMA table_info(sessions)")]
-    assert columns[-1] == "owner"
+    assert "owner" in columns
     conn.close()
     row = store.get_session(OLD, now=time.time())
     assert row.owner is None and row.budget_left == 2

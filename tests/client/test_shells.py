@@ -248,3 +248,60 @@ def test_reprs(client_of: ClientOf) -> None:
         f"Session(id='{SID}', policy='trap', status='active', budget_left=1, budget=2, "
         "next_index=1, last_ask=0)"
     )
+
+
+WAITING = {
+    "session_id": SID,
+    "index": 0,
+    "state": "open",
+    "action": None,
+    "action_name": None,
+    "answered_by": None,
+    "deadline": "2026-01-01T00:01:00Z",
+}
+
+
+def test_waiting_for_a_human_expert(client_of: ClientOf) -> None:
+    seen: list[httpx.Request] = []
+    answers = iter(
+        [
+            httpx.Response(202, json={**WAITING, "state": "claimed"}),
+            httpx.Response(200, json={**WAITING, "state": "answered", "action": 2}),
+            problem(410, "help_request_expired", "refunded"),
+        ]
+    )
+    service = session_service({0: "ask", 1: "ask"})
+
+    def handler(request: httpx.Request) -> httpx.Response:
+        seen.append(request)
+        if request.method == "GET" and request.url.path.endswith("/expert"):
+            return next(answers)
+        return service(request)
+
+    client, _ = client_of(handler, timeout=5.0)
+    session = client.create_session("trap", budget=2, threshold=0.0, expert="service")
+    assert body_of(seen[0]) == {
+        "policy": "trap",
+        "budget": 2,
+        "threshold": 0.0,
+        "expert": "service",
+    }
+    session.step([0, 0])
+    first = session.wait_for_expert(timeout=20)
+    assert first.pending and first.action is None
+    second = session.wait_for_expert(timeout=20)
+    assert not second.pending and second.action == 2
+    wait = seen[2]
+    assert wait.url.path.endswith("/steps/0/expert") and wait.url.params["wait"] == "20"
+    assert wait.extensions["timeout"]["read"] == 25.0  # covers the time the service may hold it
+    session.step([0, 1])
+    left = session.budget_left
+    expired = session.wait_for_expert()
+    assert expired.state == "expired" and expired.action is None and not expired.pending
+    assert session.budget_left == left + 1  # refunded
+    with pytest.raises(InvalidArgument, match="at most 30"):
+        session.wait_for_expert(timeout=31)
+    with pytest.raises(InvalidArgument, match="expert_timeout_s is for sessions"):
+        client.create_session("trap", budget=1, threshold=0.0, expert_timeout_s=5)
+    with pytest.raises(InvalidArgument, match="expert is one of"):
+        client.create_session("trap", budget=1, threshold=0.0, expert="person")

@@ -15,18 +15,28 @@ from datetime import UTC, datetime
 from functools import partial
 from typing import Annotated, Any, TypeVar
 
-from fastapi import APIRouter, Path, Request, Response
+from fastapi import APIRouter, Path, Query, Request, Response
 from pydantic import BaseModel
 
+from hula_service.api import help_requests as hr
 from hula_service.api.bodies import json_body, read_json
 from hula_service.api.db import SessionConfig, SessionRow
 from hula_service.api.decisions import MOVE_NAMES
 from hula_service.api.deps import Service, ServiceDep, caller, service_of
-from hula_service.api.errors import Conflict, InvalidInput, UnknownSession
+from hula_service.api.errors import (
+    Conflict,
+    HelpExpired,
+    InvalidInput,
+    SessionEnded,
+    UnknownSession,
+    UnknownStep,
+)
+from hula_service.api.helpdesk import settle
 from hula_service.api.keys import Action, Identity
 from hula_service.api.models import (
     ExpertRecord,
     ExpertReport,
+    ExpertWait,
     Outcome,
     SessionCreate,
     SessionEnd,
@@ -36,6 +46,7 @@ from hula_service.api.models import (
     StepRequest,
     StepResponse,
 )
+from hula_service.api.notify import POLL_S
 from hula_service.api.problems import problem_responses
 from hula_service.api.registry import Registry, ServedPolicy
 from hula_service.api.responses import json_response
@@ -45,6 +56,8 @@ router = APIRouter(prefix="/sessions", tags=["sessions"])
 IdPath = Annotated[SessionId, Path(description="The session's id")]
 Handler = TypeVar("Handler", bound=Callable[..., Any])
 IndexPath = Annotated[StepIndex, Path(description="The step's index")]
+MAX_WAIT_S = 30.0
+"""The longest long poll for an expert's answer."""
 
 
 def _time(t: float) -> datetime:
@@ -73,6 +86,9 @@ def _out(row: SessionRow) -> SessionOut:
         updated_at=_time(row.updated_at),
         expires_at=_time(row.expires_at) if row.status != "ended" else None,
         outcome=outcome,
+        expert=row.expert,
+        expert_timeout_s=row.expert_timeout_s,
+        refunds=row.refunds,
     )
 
 
@@ -151,6 +167,9 @@ async def post_step(session_id: IdPath, request: Request) -> Response:
             metrics.asks.labels(served.name).inc()
         if step.exhausted:
             metrics.budget_exhausted.labels(served.name).inc()
+        if step.help_request is not None:
+            metrics.help_opened.labels(served.name).inc()
+            service.help_changes.changed()
     return json_response(
         {
             "session_id": session_id,
@@ -163,6 +182,7 @@ async def post_step(session_id: IdPath, request: Request) -> Response:
             "budget_left": step.budget_left,
             "budget_exhausted": step.exhausted,
             "replayed": step.replayed,
+            "help_request": step.help_request,
         }
     )
 
@@ -204,6 +224,8 @@ async def create_session(request: Request, response: Response, service: ServiceD
             ttl=service.settings.session_ttl_s,
             owner=identity.name,
             key=identity.name,
+            expert=body.expert,
+            expert_timeout_s=body.expert_timeout_s if body.expert == "service" else None,
         )
     )
     service.metrics.sessions_created.labels(served.name).inc()
@@ -277,4 +299,63 @@ async def end_session(session_id: IdPath, request: Request, service: ServiceDep)
     )
     if not replayed:
         service.metrics.sessions_ended.labels(row.policy).inc()
+        service.help_changes.changed()  # its pending help requests were cancelled
     return _out(row)
+
+
+@router.get(
+    "/{session_id}/steps/{index}/expert",
+    response_model=ExpertWait,
+    responses={
+        202: {"model": ExpertWait, "description": "Not answered yet (open or claimed)"},
+        **problem_responses(401, 403, 404, 409, 410, 422, 503),
+    },
+    summary="Wait for the human expert's answer to a step's help request (long poll)",
+)
+async def wait_for_expert(
+    session_id: IdPath,
+    index: IndexPath,
+    request: Request,
+    response: Response,
+    service: ServiceDep,
+    wait: Annotated[
+        float,
+        Query(ge=0, le=MAX_WAIT_S, description="Seconds to wait for the answer; 0: answer now"),
+    ] = 0.0,
+) -> ExpertWait:
+    """200 with the expert's move once answered, 202 while it waits, 410 once it expired (the
+    call is refunded: act on your own), 409 if the session ended first."""
+    await _session(request, service, session_id, "read")
+    give_up = time.monotonic() + min(wait, service.settings.long_poll_max_s)
+    while True:
+        row = await service.storage.read(
+            partial(
+                service.store.read,
+                partial(hr.for_step, session_id=session_id, index=index, now=time.time()),
+            )
+        )
+        if row is None:
+            raise UnknownStep(f"step {index} of session {session_id} has no help request")
+        if row.state == "expired":
+            await settle(service)  # the refund is stored before the robot hears of it
+            raise HelpExpired(
+                f"no expert answered step {index} by its deadline; the call was refunded: "
+                "act on your own"
+            )
+        if row.state == "cancelled":
+            raise SessionEnded(f"session {session_id} ended before step {index} was answered")
+        left = give_up - time.monotonic()
+        if row.state == "answered" or left <= 0:
+            break
+        await service.help_changes.wait(min(POLL_S, left))
+    if row.state != "answered":
+        response.status_code = 202
+    return ExpertWait(
+        session_id=session_id,
+        index=index,
+        state=row.state,
+        action=row.answer,
+        action_name=None if row.answer is None else MOVE_NAMES[row.answer],
+        answered_by=row.answered_by,
+        deadline=_time(row.deadline),
+    )

@@ -1,0 +1,374 @@
+"""Help requests: a session step that asked, waiting for a human expert's answer.
+
+A session created with ``expert: "service"`` opens a request in the same transaction as the
+step that spends its budget (:meth:`~hula_service.api.db.SessionStore.step_op`). From then on:
+
+- ``open``: waiting for an expert. ``claimed``: one expert holds it for a lease
+  (``lease_until``); when the lease runs out it is open again.
+- ``answered``: an expert gave an action; the step's ``expert_action`` is set in the same
+  transaction (as ``POST .../expert`` does).
+- ``expired``: no answer before ``deadline`` (the session's ``expert_timeout_s`` after the
+  step). The call is refunded: the session's ``budget_left`` goes back up by one, and the robot
+  falls back to its own action.
+- ``cancelled``: the session ended while the request was open or claimed.
+
+Time-driven changes (a lease or a deadline passing) are stored by :func:`settle_op`, which
+every worker runs about once a second (:mod:`hula_service.api.helpdesk`), and so does a robot
+that finds its request expired. Until then reads and changes already go by the state the clock
+gives (:func:`effective_state`): nobody sees a stale lease or answers an expired request.
+
+Each change stamps the request with the next ``seq`` (one number per transaction, increasing:
+writes are serialized by SQLite's write lock across workers), so that a watcher that has read
+up to ``seq`` N asks only for what came after (:func:`changes_since`).
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from hula_service.api.errors import Conflict, NotFound
+
+State = Literal["open", "claimed", "answered", "expired", "cancelled"]
+STATES: tuple[State, ...] = ("open", "claimed", "answered", "expired", "cancelled")
+PENDING: tuple[State, ...] = ("open", "claimed")
+
+TABLE = """
+CREATE TABLE IF NOT EXISTS help_requests (
+    id TEXT PRIMARY KEY,
+    session_id TEXT NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
+    idx INTEGER NOT NULL,
+    policy TEXT NOT NULL,
+    observation TEXT NOT NULL,
+    action INTEGER NOT NULL,
+    q_values TEXT NOT NULL,
+    variance REAL NOT NULL,
+    budget_left INTEGER NOT NULL,
+    state TEXT NOT NULL CHECK (state IN ('open', 'claimed', 'answered', 'expired', 'cancelled')),
+    created_at REAL NOT NULL,
+    deadline REAL NOT NULL,
+    claimed_by TEXT,
+    claimed_at REAL,
+    lease_until REAL,
+    answer INTEGER,
+    answered_by TEXT,
+    answered_at REAL,
+    seq INTEGER NOT NULL,
+    UNIQUE (session_id, idx)
+)"""
+INDEXES = (
+    "CREATE INDEX IF NOT EXISTS help_by_state ON help_requests (state, created_at)",
+    "CREATE INDEX IF NOT EXISTS help_by_seq ON help_requests (seq)",
+)
+DEFAULT_LEASE_S = 30.0
+
+_COLUMNS = (
+    "id, session_id, idx, policy, observation, action, q_values, variance, budget_left, state, "
+    "created_at, deadline, claimed_by, claimed_at, lease_until, answer, answered_by, answered_at, "
+    "seq"
+)
+
+
+class UnknownHelpRequest(NotFound):
+    code = "unknown_help_request"
+
+
+class HelpConflict(Conflict):
+    code = "help_request_conflict"
+
+
+@dataclass(frozen=True)
+class HelpRow:
+    """A help request as the clock shows it now."""
+
+    id: str
+    session_id: str
+    index: int
+    policy: str
+    observation: Any
+    action: int
+    q_values: list[float]
+    variance: float
+    budget_left: int
+    state: State
+    created_at: float
+    deadline: float
+    claimed_by: str | None
+    claimed_at: float | None
+    lease_until: float | None
+    answer: int | None
+    answered_by: str | None
+    answered_at: float | None
+    seq: int
+
+
+def effective_state(stored: str, deadline: float, lease_until: float | None, now: float) -> State:
+    """The state the clock gives a request stored as ``stored``."""
+    if stored in PENDING and deadline < now:
+        return "expired"
+    if stored == "claimed" and lease_until is not None and lease_until < now:
+        return "open"
+    return stored  # type: ignore[return-value]  # checked by the table's CHECK
+
+
+_STATE_NOW = (
+    "(CASE WHEN state IN ('open', 'claimed') AND deadline < ? THEN 'expired' "
+    "WHEN state = 'claimed' AND lease_until < ? THEN 'open' ELSE state END)"
+)
+"""SQL of :func:`effective_state` (its two parameters: now, now)."""
+
+
+def _row(raw: tuple[Any, ...], now: float) -> HelpRow:
+    state = effective_state(raw[9], raw[11], raw[14], now)
+    claimed = state == "claimed" or raw[9] not in PENDING
+    return HelpRow(
+        id=raw[0],
+        session_id=raw[1],
+        index=int(raw[2]),
+        policy=raw[3],
+        observation=json.loads(raw[4]),
+        action=int(raw[5]),
+        q_values=json.loads(raw[6]),
+        variance=float(raw[7]),
+        budget_left=int(raw[8]),
+        state=state,
+        created_at=float(raw[10]),
+        deadline=float(raw[11]),
+        claimed_by=raw[12] if claimed else None,
+        claimed_at=raw[13] if claimed else None,
+        lease_until=raw[14] if claimed else None,
+        answer=None if raw[15] is None else int(raw[15]),
+        answered_by=raw[16],
+        answered_at=raw[17],
+        seq=int(raw[18]),
+    )
+
+
+def _next_seq(c: sqlite3.Connection) -> int:
+    return int(c.execute("SELECT COALESCE(MAX(seq), 0) + 1 FROM help_requests").fetchone()[0])
+
+
+# --- writes (each runs inside the caller's transaction) ----------------------------------------
+
+
+def open_request(
+    c: sqlite3.Connection,
+    *,
+    session_id: str,
+    index: int,
+    policy: str,
+    observation: str,
+    action: int,
+    q_values: list[float],
+    variance: float,
+    budget_left: int,
+    now: float,
+    timeout_s: float,
+) -> str:
+    """Open the request of an asked step; gives its id."""
+    rid = uuid.uuid4().hex
+    c.execute(
+        f"INSERT INTO help_requests ({_COLUMNS}) "
+        "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, 'open', ?, ?, NULL, NULL, NULL, NULL, NULL, NULL, ?)",
+        (
+            rid,
+            session_id,
+            index,
+            policy,
+            observation,
+            action,
+            json.dumps(q_values),
+            variance,
+            budget_left,
+            now,
+            now + timeout_s,
+            _next_seq(c),
+        ),
+    )
+    return rid
+
+
+def cancel_for_session(c: sqlite3.Connection, session_id: str) -> int:
+    """Cancel the session's pending requests (it ended); gives how many."""
+    return c.execute(
+        "UPDATE help_requests SET state = 'cancelled', seq = ? "
+        "WHERE session_id = ? AND state IN ('open', 'claimed')",
+        (_next_seq(c), session_id),
+    ).rowcount
+
+
+@dataclass(frozen=True)
+class Settled:
+    """What :func:`settle_op` changed: the policies of the requests that expired, and how many
+    claims lapsed."""
+
+    expired: list[str]
+    released: int
+
+
+def settle_op(now: float) -> Callable[[sqlite3.Connection], Settled]:
+    """Expire the requests past their deadline (refunding each call) and reopen lapsed claims."""
+
+    def op(c: sqlite3.Connection) -> Settled:
+        return settle(c, now)
+
+    return op
+
+
+def settle(c: sqlite3.Connection, now: float) -> Settled:
+    seq = _next_seq(c)
+    expired = c.execute(
+        "UPDATE help_requests SET state = 'expired', seq = ? "
+        "WHERE state IN ('open', 'claimed') AND deadline < ? RETURNING session_id, policy",
+        (seq, now),
+    ).fetchall()
+    for session_id, _ in expired:  # the robot got no help: the call is not spent
+        c.execute(
+            "UPDATE sessions SET budget_left = budget_left + 1, refunds = refunds + 1 WHERE id = ?",
+            (session_id,),
+        )
+    released = c.execute(
+        "UPDATE help_requests SET state = 'open', claimed_by = NULL, claimed_at = NULL, "
+        "lease_until = NULL, seq = ? WHERE state = 'claimed' AND lease_until < ?",
+        (seq, now),
+    ).rowcount
+    return Settled(expired=[policy for _, policy in expired], released=released)
+
+
+def _get_for_update(c: sqlite3.Connection, request_id: str, now: float) -> HelpRow:
+    raw = c.execute(f"SELECT {_COLUMNS} FROM help_requests WHERE id = ?", (request_id,)).fetchone()
+    if raw is None:
+        raise UnknownHelpRequest(f"no help request {request_id!r}")
+    return _row(raw, now)
+
+
+def _check_pending(row: HelpRow, expert: str) -> None:
+    if row.state not in PENDING:
+        raise HelpConflict(f"help request {row.id} is {row.state}")
+    if row.state == "claimed" and row.claimed_by != expert:
+        raise HelpConflict(f"help request {row.id} is claimed by {row.claimed_by!r}")
+
+
+def claim(
+    c: sqlite3.Connection, request_id: str, *, expert: str, lease_s: float, now: float
+) -> HelpRow:
+    """Hold the request for ``lease_s`` (again, for its holder: the lease is renewed)."""
+    row = _get_for_update(c, request_id, now)
+    _check_pending(row, expert)
+    first = row.state == "open"
+    c.execute(
+        "UPDATE help_requests SET state = 'claimed', claimed_by = ?, "
+        "claimed_at = CASE WHEN ? THEN ? ELSE claimed_at END, lease_until = ?, seq = ? "
+        "WHERE id = ?",
+        (expert, first, now, min(now + lease_s, row.deadline), _next_seq(c), request_id),
+    )
+    return _get_for_update(c, request_id, now)
+
+
+def release(c: sqlite3.Connection, request_id: str, *, expert: str, now: float) -> HelpRow:
+    """Give a claimed request back to the others."""
+    row = _get_for_update(c, request_id, now)
+    if row.state != "claimed" or row.claimed_by != expert:
+        holder = "nobody" if row.state != "claimed" else repr(row.claimed_by)
+        raise HelpConflict(f"help request {row.id} is {row.state}, claimed by {holder}")
+    c.execute(
+        "UPDATE help_requests SET state = 'open', claimed_by = NULL, claimed_at = NULL, "
+        "lease_until = NULL, seq = ? WHERE id = ?",
+        (_next_seq(c), request_id),
+    )
+    return _get_for_update(c, request_id, now)
+
+
+def answer(
+    c: sqlite3.Connection,
+    request_id: str,
+    *,
+    expert: str,
+    action: int,
+    now: float,
+    ttl: float,
+) -> tuple[HelpRow, bool]:
+    """Record ``expert``'s action; gives the request and whether it was answered so before
+    (the same expert, the same action: a retry)."""
+    row = _get_for_update(c, request_id, now)
+    if row.state == "answered" and row.answered_by == expert and row.answer == action:
+        return row, True
+    _check_pending(row, expert)
+    c.execute(
+        "UPDATE help_requests SET state = 'answered', answer = ?, answered_by = ?, "
+        "answered_at = ?, claimed_by = COALESCE(claimed_by, ?), "
+        "claimed_at = COALESCE(claimed_at, ?), seq = ? WHERE id = ?",
+        (action, expert, now, expert, now, _next_seq(c), request_id),
+    )
+    c.execute(
+        "UPDATE steps SET expert_action = ?, expert_at = ? WHERE session_id = ? AND idx = ?",
+        (action, now, row.session_id, row.index),
+    )
+    c.execute(
+        "UPDATE sessions SET expert_reports = expert_reports + 1, updated_at = ?, "
+        "expires_at = MAX(expires_at, ?) WHERE id = ?",
+        (now, now + ttl, row.session_id),
+    )
+    return _get_for_update(c, request_id, now), False
+
+
+# --- reads -------------------------------------------------------------------------------------
+
+
+def get(c: sqlite3.Connection, request_id: str, now: float) -> HelpRow:
+    return _get_for_update(c, request_id, now)
+
+
+def for_step(c: sqlite3.Connection, session_id: str, index: int, now: float) -> HelpRow | None:
+    raw = c.execute(
+        f"SELECT {_COLUMNS} FROM help_requests WHERE session_id = ? AND idx = ?",
+        (session_id, index),
+    ).fetchone()
+    return None if raw is None else _row(raw, now)
+
+
+def listing(
+    c: sqlite3.Connection, states: tuple[State, ...], now: float, *, limit: int
+) -> list[HelpRow]:
+    """Requests in ``states`` as the clock shows them, the longest waiting first."""
+    # A stored state may lag the clock by up to a settle interval: select on the states a
+    # request may be stored as (the index), then on the state the clock gives.
+    stored = set(states)
+    if "expired" in stored:
+        stored |= set(PENDING)
+    if "open" in stored:
+        stored.add("claimed")
+    rows = c.execute(
+        f"SELECT {_COLUMNS} FROM help_requests "
+        f"WHERE state IN ({', '.join('?' for _ in stored)}) "
+        f"AND {_STATE_NOW} IN ({', '.join('?' for _ in states)}) ORDER BY created_at LIMIT ?",
+        (*sorted(stored), now, now, *states, limit),
+    ).fetchall()
+    return [_row(raw, now) for raw in rows]
+
+
+def changes_since(c: sqlite3.Connection, seq: int, now: float, *, limit: int) -> list[HelpRow]:
+    """Requests changed after ``seq``, in the order of their changes."""
+    rows = c.execute(
+        f"SELECT {_COLUMNS} FROM help_requests WHERE seq > ? ORDER BY seq LIMIT ?",
+        (seq, limit),
+    ).fetchall()
+    return [_row(raw, now) for raw in rows]
+
+
+def latest_seq(c: sqlite3.Connection) -> int:
+    return int(c.execute("SELECT COALESCE(MAX(seq), 0) FROM help_requests").fetchone()[0])
+
+
+def pending_by_policy(c: sqlite3.Connection, now: float) -> dict[str, int]:
+    """How many requests wait for an answer now, by policy."""
+    rows = c.execute(
+        "SELECT policy, COUNT(*) FROM help_requests "
+        "WHERE state IN ('open', 'claimed') AND deadline >= ? GROUP BY policy",
+        (now,),
+    ).fetchall()
+    return {str(p): int(n) for p, n in rows}

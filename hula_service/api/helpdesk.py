@@ -1,0 +1,106 @@
+"""The help requests' side of a worker: settling them on the clock, and what handlers share.
+
+Every worker settles (:func:`~hula_service.api.help_requests.settle_op`) about once a second,
+and only when a read finds something due, so an idle service writes nothing.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import sqlite3
+import time
+from collections.abc import AsyncIterator
+from datetime import UTC, datetime
+from functools import partial
+
+from hula_service.api import help_requests as hr
+from hula_service.api.decisions import MOVE_NAMES
+from hula_service.api.deps import Service
+from hula_service.api.errors import ServiceError
+from hula_service.api.models import HelpRequestOut
+
+SETTLE_EVERY_S = 1.0
+log = logging.getLogger("hula.service")
+
+
+def _time(t: float | None) -> datetime | None:
+    return None if t is None else datetime.fromtimestamp(t, UTC)
+
+
+def help_out(row: hr.HelpRow) -> HelpRequestOut:
+    return HelpRequestOut(
+        id=row.id,
+        session_id=row.session_id,
+        index=row.index,
+        policy=row.policy,
+        observation=row.observation,
+        suggested_action=row.action,
+        suggested_action_name=MOVE_NAMES[row.action],
+        q_values=row.q_values,
+        variance=row.variance,
+        budget_left=row.budget_left,
+        state=row.state,
+        created_at=datetime.fromtimestamp(row.created_at, UTC),
+        deadline=datetime.fromtimestamp(row.deadline, UTC),
+        claimed_by=row.claimed_by,
+        lease_expires_at=_time(row.lease_until),
+        answer=row.answer,
+        answer_name=None if row.answer is None else MOVE_NAMES[row.answer],
+        answered_by=row.answered_by,
+        answered_at=_time(row.answered_at),
+    )
+
+
+def _due(c: sqlite3.Connection, now: float) -> bool:
+    return (
+        c.execute(
+            "SELECT 1 FROM help_requests WHERE state IN ('open', 'claimed') "
+            "AND (deadline < ? OR lease_until < ?) LIMIT 1",
+            (now, now),
+        ).fetchone()
+        is not None
+    )
+
+
+async def settle(service: Service) -> hr.Settled:
+    """Expire and release what the clock says is due, and count it."""
+    settled: hr.Settled = await service.storage.write(hr.settle_op(time.time()))
+    for policy in settled.expired:
+        service.metrics.help_expired.labels(policy).inc()
+    if settled.expired or settled.released:
+        service.help_changes.changed()
+    return settled
+
+
+async def settle_once(service: Service) -> None:
+    store, now = service.store, time.time()
+    if await service.storage.read(partial(store.read, lambda c: _due(c, now))):
+        await settle(service)
+    pending = await service.storage.read(
+        partial(store.read, lambda c: hr.pending_by_policy(c, now))
+    )
+    for policy in {*pending, *service.registry}:
+        service.metrics.help_open.labels(policy).set(pending.get(policy, 0))
+
+
+@contextlib.asynccontextmanager
+async def settling(service: Service, every_s: float = SETTLE_EVERY_S) -> AsyncIterator[None]:
+    """Settle the help requests in the background while the app runs."""
+
+    async def loop() -> None:
+        while True:
+            await asyncio.sleep(every_s)
+            try:
+                await settle_once(service)
+            except ServiceError as exc:  # storage trouble: readiness says so
+                log.warning("help requests not settled: %s", exc)
+
+    task = asyncio.create_task(loop(), name="hula-help-settle")
+    try:
+        yield
+    finally:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task

@@ -1,0 +1,193 @@
+"""Help requests: the expert's side of sessions created with ``expert: "service"``.
+
+Only keys whose role may ``help`` (expert and admin) use these routes; a robot key gets 403.
+Claims are atomic (one transaction under SQLite's write lock, across workers): of two experts
+claiming one request, one gets 200 and the other 409.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import AsyncIterator, Callable
+from functools import partial
+from typing import Annotated, Any, Literal, TypeVar
+
+from fastapi import APIRouter, Depends, Path, Query, Request
+from fastapi.sse import EventSourceResponse, ServerSentEvent
+from pydantic import BaseModel
+
+from hula_service.api import help_requests as hr
+from hula_service.api.bodies import json_body, read_json
+from hula_service.api.deps import Service, ServiceDep, caller
+from hula_service.api.helpdesk import help_out
+from hula_service.api.keys import Identity
+from hula_service.api.models import HelpAnswer, HelpClaim, HelpRequestList, HelpRequestOut
+from hula_service.api.notify import POLL_S
+from hula_service.api.problems import problem_responses
+
+router = APIRouter(prefix="/help-requests", tags=["experts"])
+MAX_WAIT_S = 30.0
+"""The longest long poll: well inside the idle timeouts of the proxies in front."""
+MAX_LISTED = 500
+Handler = TypeVar("Handler", bound=Callable[..., Any])
+StateFilter = Literal["pending", "open", "claimed", "answered", "expired", "cancelled", "all"]
+RequestId = Annotated[str, Path(pattern=r"^[0-9a-f]{32}$", description="The request's id")]
+Wait = Annotated[
+    float,
+    Query(
+        ge=0, le=MAX_WAIT_S, description="Seconds to wait for a match (long poll); 0: answer now"
+    ),
+]
+
+
+async def expert(request: Request, service: ServiceDep) -> Identity:
+    """The caller, if their role may answer help requests (before any response starts)."""
+    return caller(request, service, "help")
+
+
+ExpertDep = Annotated[Identity, Depends(expert)]
+
+
+def _states(state: StateFilter) -> tuple[hr.State, ...]:
+    if state == "pending":
+        return hr.PENDING
+    if state == "all":
+        return hr.STATES
+    return (state,)
+
+
+@router.get(
+    "",
+    response_model=HelpRequestList,
+    responses=problem_responses(401, 403, 422, 503),
+    summary="Help requests, the longest waiting first",
+)
+async def list_help_requests(
+    _: ExpertDep,
+    service: ServiceDep,
+    state: Annotated[StateFilter, Query(description="pending: open or claimed")] = "pending",
+    wait: Wait = 0.0,
+    limit: Annotated[int, Query(ge=1, le=MAX_LISTED)] = 100,
+) -> HelpRequestList:
+    states, store = _states(state), service.store
+    give_up = time.monotonic() + min(wait, service.settings.long_poll_max_s)
+    while True:
+        now = time.time()
+        rows = await service.storage.read(
+            partial(store.read, partial(hr.listing, states=states, now=now, limit=limit))
+        )
+        left = give_up - time.monotonic()
+        if rows or left <= 0:
+            return HelpRequestList(requests=[help_out(r) for r in rows])
+        await service.help_changes.wait(min(POLL_S, left))
+
+
+@router.get(
+    "/events",
+    response_class=EventSourceResponse,
+    responses=problem_responses(401, 403, 503),
+    summary="Server-sent events: each pending request on connecting, then every change",
+)
+async def help_request_events(
+    _: ExpertDep, request: Request, service: ServiceDep
+) -> AsyncIterator[ServerSentEvent]:
+    store = service.store
+    seq = await service.storage.read(partial(store.read, hr.latest_seq))
+    now = time.time()
+    pending = await service.storage.read(
+        partial(store.read, lambda c: hr.listing(c, hr.PENDING, now, limit=MAX_LISTED))
+    )
+    for row in pending:
+        yield ServerSentEvent(data=help_out(row), event="request", id=str(row.seq))
+    while not await request.is_disconnected():
+        await service.help_changes.wait(POLL_S)
+        changes = partial(hr.changes_since, seq=seq, now=time.time(), limit=MAX_LISTED)
+        rows = await service.storage.read(partial(store.read, changes))
+        for row in rows:
+            seq = max(seq, row.seq)
+            yield ServerSentEvent(data=help_out(row), event="request", id=str(row.seq))
+
+
+@router.get(
+    "/{request_id}",
+    response_model=HelpRequestOut,
+    responses=problem_responses(401, 403, 404, 422, 503),
+    summary="One help request",
+)
+async def get_help_request(
+    request_id: RequestId, _: ExpertDep, service: ServiceDep
+) -> HelpRequestOut:
+    now = time.time()
+    row = await service.storage.read(
+        partial(service.store.read, lambda c: hr.get(c, request_id, now))
+    )
+    return help_out(row)
+
+
+def _change(
+    path: str, summary: str, body: type[BaseModel] | None = None
+) -> Callable[[Handler], Handler]:
+    """The route of a change to a request (with a JSON ``body``, if it takes one)."""
+    statuses = (401, 403, 404, 409, 422, 503) + ((413, 415) if body else ())
+    return router.post(
+        path,
+        response_model=HelpRequestOut,
+        responses=problem_responses(*sorted(statuses)),
+        summary=summary,
+        openapi_extra=json_body(body) if body else None,
+    )
+
+
+def _claimed(service: Service, row: hr.HelpRow, now: float) -> None:
+    """Count the time to the first claim, if this change made it."""
+    if row.claimed_at == now:
+        service.metrics.help_claim_seconds.labels(row.policy).observe(now - row.created_at)
+
+
+@_change(
+    "/{request_id}/claim",
+    "Hold a request for a lease while you answer it (renews your own claim)",
+    HelpClaim,
+)
+async def claim_help_request(
+    request_id: RequestId, who: ExpertDep, request: Request, service: ServiceDep
+) -> HelpRequestOut:
+    body = await read_json(request, HelpClaim)
+    now = time.time()
+    row = await service.storage.write(
+        lambda c: hr.claim(c, request_id, expert=who.name, lease_s=body.lease_s, now=now)
+    )
+    _claimed(service, row, now)
+    service.help_changes.changed()
+    return help_out(row)
+
+
+@_change(
+    "/{request_id}/answer", "Answer with a move; the robot waiting on its step gets it", HelpAnswer
+)
+async def answer_help_request(
+    request_id: RequestId, who: ExpertDep, request: Request, service: ServiceDep
+) -> HelpRequestOut:
+    body = await read_json(request, HelpAnswer)
+    now, ttl = time.time(), service.settings.session_ttl_s
+    row, replayed = await service.storage.write(
+        lambda c: hr.answer(c, request_id, expert=who.name, action=body.action, now=now, ttl=ttl)
+    )
+    if not replayed:
+        metrics = service.metrics
+        _claimed(service, row, now)  # answered without a claim first
+        metrics.help_answer_seconds.labels(row.policy).observe(now - row.created_at)
+        metrics.help_answered.labels(row.policy).inc()
+        metrics.expert_reports.labels(row.policy).inc()
+        service.help_changes.changed()
+    return help_out(row)
+
+
+@_change("/{request_id}/release", "Give your claim back: the request is open to the others again")
+async def release_help_request(
+    request_id: RequestId, who: ExpertDep, service: ServiceDep
+) -> HelpRequestOut:
+    now = time.time()
+    row = await service.storage.write(lambda c: hr.release(c, request_id, expert=who.name, now=now))
+    service.help_changes.changed()
+    return help_out(row)
