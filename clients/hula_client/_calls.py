@@ -30,6 +30,8 @@ from hula_client.models import (
     Decisions,
     ExpertAnswer,
     ExpertRecord,
+    HelpRequest,
+    HelpRequestList,
     PolicyDetail,
     PolicyList,
     PolicySummary,
@@ -313,6 +315,47 @@ def wait_for_expert(session_id: str, *, index: int, timeout: float) -> Call[Expe
 
     path = f"/v1/sessions/{sid}/steps/{i}/expert?wait={wait:g}"
     return Call("GET", path, read, final=frozenset({410}), holds_s=wait)
+
+
+HELP_STATES = ("pending", "open", "claimed", "answered", "expired", "cancelled", "all")
+
+
+def list_help_requests(
+    state: str = "pending", *, wait: float = 0.0, limit: int = 100
+) -> Call[list[HelpRequest]]:
+    """Help requests (expert keys), the longest waiting first; ``pending``: open or claimed.
+    With ``wait`` (at most 30 s), the service answers as soon as one matches."""
+    if state not in HELP_STATES:
+        raise InvalidArgument(f"state is one of {', '.join(HELP_STATES)}, got {state!r}")
+    seconds = number("wait", wait, low=0)
+    if seconds > MAX_WAIT_S:
+        raise InvalidArgument(f"wait is at most {MAX_WAIT_S:g} s, got {wait!r}")
+    n = whole("limit", limit, low=1, high=500)
+    path = f"/v1/help-requests?state={state}&wait={seconds:g}&limit={n}"
+    call = Call("GET", path, reader(HelpRequestList), holds_s=seconds)
+    return call.then(lambda d: list(d.requests))
+
+
+def _help_path(request_id: str, what: str) -> str:
+    return f"/v1/help-requests/{segment('request_id', request_id)}/{what}"
+
+
+def claim_help_request(request_id: str, *, lease_s: float = 30.0) -> Call[HelpRequest]:
+    """Hold a help request for ``lease_s`` seconds while you decide (Conflict: another expert
+    holds it, or it is no longer open)."""
+    body = {"lease_s": number("lease_s", lease_s, low=1)}
+    return Call("POST", _help_path(request_id, "claim"), reader(HelpRequest), body)
+
+
+def answer_help_request(request_id: str, action: int) -> Call[HelpRequest]:
+    """Answer a help request with a move (0..3); the robot waiting on its step gets it."""
+    body = {"action": whole("action", action, high=3)}
+    return Call("POST", _help_path(request_id, "answer"), reader(HelpRequest), body)
+
+
+def release_help_request(request_id: str) -> Call[HelpRequest]:
+    """Give your claim back: the request is open to the other experts again."""
+    return Call("POST", _help_path(request_id, "release"), reader(HelpRequest))
 
 
 def end_session(

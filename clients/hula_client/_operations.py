@@ -162,6 +162,10 @@ class ClientOperations:
     step = operation(calls.step)
     report_expert = operation(calls.report_expert)
     end_session = operation(calls.end_session)
+    list_help_requests = operation(calls.list_help_requests)
+    claim_help_request = operation(calls.claim_help_request)
+    answer_help_request = operation(calls.answer_help_request)
+    release_help_request = operation(calls.release_help_request)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(base_url={self._core.base_url!r})"

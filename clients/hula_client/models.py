@@ -153,6 +153,36 @@ class ExpertAnswer(Model):
         return self.state in ("open", "claimed")
 
 
+class HelpRequest(Model):
+    """A step that asked, waiting for (or given) a human expert's answer."""
+
+    id: str
+    session_id: str
+    index: int
+    policy: str
+    observation: Any
+    suggested_action: int
+    """The policy's own move."""
+    suggested_action_name: str
+    q_values: tuple[float, ...]
+    variance: float
+    budget_left: int
+    state: str
+    """``open``, ``claimed``, ``answered``, ``expired`` or ``cancelled``."""
+    created_at: datetime = Field(repr=False)
+    deadline: datetime = Field(repr=False)
+    claimed_by: str | None
+    lease_expires_at: datetime | None = Field(repr=False)
+    answer: int | None
+    answer_name: str | None = Field(repr=False)
+    answered_by: str | None
+    answered_at: datetime | None = Field(repr=False)
+
+
+class HelpRequestList(Model):
+    requests: tuple[HelpRequest, ...]
+
+
 class ExpertRecord(Model):
     session_id: str
     index: int

@@ -289,6 +289,12 @@ def test_bad_input_is_refused_clearly(client: TestClient) -> None:
         headers=auth(ROBOT),
     )
     problem(bad, 422, "validation_failed")
+    bad = client.post(
+        "/v1/sessions",
+        json={"policy": "trap", "budget": 1, "threshold": 0.0, "expert_timeout_s": 5},
+        headers=auth(ROBOT),
+    )
+    assert "expert is 'service'" in problem(bad, 422)["detail"]
 
 
 def test_a_long_poll_answers_when_a_request_opens(client: TestClient) -> None:

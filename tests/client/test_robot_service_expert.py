@@ -1,5 +1,6 @@
 """``hula-robot --expert service``: people answer the robot's help requests through the service
-(here a thread with an expert key, answering with the world's own expert move)."""
+(here a thread with an expert key and the client's expert calls, answering with the world's
+own expert move)."""
 
 from __future__ import annotations
 
@@ -9,9 +10,9 @@ import sys
 import threading
 from pathlib import Path
 
-import httpx
 import pytest
 
+from hula_client import HulaClient
 from hula_envs.world import make_world
 from tests.support.http import key_entry
 from tests.support.live_server import LiveServer
@@ -30,19 +31,17 @@ def test_the_robot_waits_for_the_people_and_makes_their_moves(tmp_path: Path) ->
     with LiveServer(data_dir=tmp_path / "data", env={"HULA_KEYS_FILE": str(keys)}) as server:
 
         def expert_desk() -> None:
-            auth = {"Authorization": f"Bearer {EXPERT}"}
-            with httpx.Client(base_url=server.url, headers=auth, timeout=10) as http:
+            with HulaClient(base_url=server.url, api_key=EXPERT) as desk:
                 while not stop.is_set():
-                    r = http.get("/v1/help-requests", params={"wait": 1})
-                    for req in r.json()["requests"]:
-                        row, col = (int(x) for x in req["observation"])
+                    for req in desk.list_help_requests(wait=1):
+                        mine = desk.claim_help_request(req.id, lease_s=10)
+                        assert mine.claimed_by == "desk" and mine.state == "claimed"
+                        row, col = (int(x) for x in req.observation)
                         move = int(world.expert_action[row * world.cols + col])
-                        move = move if move >= 0 else req["suggested_action"]
-                        done = http.post(
-                            f"/v1/help-requests/{req['id']}/answer", json={"action": move}
-                        )
-                        assert done.status_code == 200, done.text
-                        answered.append((req["id"], move))
+                        move = move if move >= 0 else req.suggested_action
+                        done = desk.answer_help_request(req.id, move)
+                        assert done.state == "answered" and done.answer == move
+                        answered.append((req.id, move))
 
         desk = threading.Thread(target=expert_desk, daemon=True)
         desk.start()
@@ -81,10 +80,7 @@ def test_the_robot_waits_for_the_people_and_makes_their_moves(tmp_path: Path) ->
         assert summary["episodes"] == 3 and summary["expert"] == "service"
         assert summary["expert_moves"] == len(answered) > 0
         assert summary["expired_requests"] == 0
-        listed = httpx.get(
-            server.url + "/v1/help-requests",
-            params={"state": "answered", "limit": 500},
-            headers={"Authorization": f"Bearer {EXPERT}"},
-        ).json()["requests"]
-        assert {r["id"] for r in listed} == {rid for rid, _ in answered}
-        assert all(r["answered_by"] == "desk" for r in listed)
+        with HulaClient(base_url=server.url, api_key=EXPERT) as desk:
+            listed = desk.list_help_requests("answered", limit=500)
+        assert {r.id for r in listed} == {rid for rid, _ in answered}
+        assert all(r.answered_by == "desk" for r in listed)

@@ -9,9 +9,10 @@ from typing import Any
 
 import httpx
 import pytest
-from hula_fakes import SESSION, SID, body_of, problem, session_service, step_answer
+from hula_fakes import NOW, SESSION, SID, body_of, problem, session_service, step_answer
 
 from hula_client import (
+    Conflict,
     InvalidArgument,
     NotFound,
     RateLimited,
@@ -305,3 +306,64 @@ def test_waiting_for_a_human_expert(client_of: ClientOf) -> None:
         client.create_session("trap", budget=1, threshold=0.0, expert_timeout_s=5)
     with pytest.raises(InvalidArgument, match="expert is one of"):
         client.create_session("trap", budget=1, threshold=0.0, expert="person")
+
+
+HELP = {
+    "id": "b" * 32,
+    "session_id": SID,
+    "index": 3,
+    "policy": "trap",
+    "observation": [2.0, 1.0],
+    "suggested_action": 1,
+    "suggested_action_name": "down",
+    "q_values": [1.0, 2.0, 3.0, 4.0],
+    "variance": 9.5,
+    "budget_left": 1,
+    "state": "open",
+    "created_at": NOW,
+    "deadline": NOW,
+    "claimed_by": None,
+    "lease_expires_at": None,
+    "answer": None,
+    "answer_name": None,
+    "answered_by": None,
+    "answered_at": None,
+}
+
+
+def test_the_expert_side(client_of: ClientOf) -> None:
+    seen: list[httpx.Request] = []
+
+    def handler(request: httpx.Request) -> httpx.Response:
+        seen.append(request)
+        path = request.url.path
+        if path == "/v1/help-requests":
+            return httpx.Response(200, json={"requests": [HELP]})
+        if path.endswith("/claim"):
+            return httpx.Response(200, json={**HELP, "state": "claimed", "claimed_by": "ada"})
+        if path.endswith("/answer"):
+            if body_of(request)["action"] == 0:
+                return problem(409, "help_request_conflict", "claimed by 'grace'")
+            return httpx.Response(200, json={**HELP, "state": "answered", "answer": 3})
+        return httpx.Response(200, json=HELP)
+
+    client, _ = client_of(handler, timeout=2.0)
+    [req] = client.list_help_requests(wait=10)
+    assert req.suggested_action_name == "down" and req.observation == [2.0, 1.0]
+    assert seen[0].url.params["state"] == "pending" and seen[0].url.params["wait"] == "10"
+    assert seen[0].extensions["timeout"]["read"] == 12.0
+    assert client.claim_help_request(req.id, lease_s=5).claimed_by == "ada"
+    assert body_of(seen[1]) == {"lease_s": 5.0}
+    assert client.answer_help_request(req.id, 3).answer == 3
+    with pytest.raises(Conflict, match="grace"):
+        client.answer_help_request(req.id, 0)
+    assert client.release_help_request(req.id).state == "open"
+    assert seen[-1].content == b""
+    for bad in (
+        lambda: client.list_help_requests("lost"),
+        lambda: client.answer_help_request(req.id, 4),
+    ):
+        with pytest.raises(InvalidArgument):
+            bad()
+    with pytest.raises(InvalidArgument, match="at most 30"):
+        client.list_help_requests(wait=60)
