@@ -1,12 +1,15 @@
 """HTTP throughput and latency of the service, measured by wrk against a real ``hula serve``.
 
     python bench/service.py [--seconds 3] [--rounds 5] [--connections 16] [--workers 1]
+                            [--stream-sessions 1,16,64]
 
 Starts its own server on 127.0.0.1 (fresh data directory), then runs wrk for each of: GET
 /healthz, one decide, a batch decide of 256 observations and session steps (a Lua script gives
 each request its own step index; the session has a huge budget and threshold 0, so every step
-takes the ask path and spends budget). Before each run it waits until the server has finished
-the previous one's requests.
+takes the ask path and spends budget), then the sessions' step streams (WebSockets) at 1, 16
+and 64 sessions at once (``--stream-sessions``), driven by ``bench/stream_load.py``, whose own
+CPU use is printed beside each figure (near 1.0, the load generator was the limit). Before
+each run it waits until the server has finished the previous one's requests.
 
 So that it gives the same answer twice: with two or more cores, the server (all its workers)
 and wrk are pinned to different cores (``--no-pin`` to leave them be); the endpoints take
@@ -20,6 +23,7 @@ markdown table for README.md. Needs wrk: ``apt-get install -y wrk``.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import shutil
@@ -88,6 +92,12 @@ LABELS = {
     "batch256": "`decide`, batch of 256",
     "steps": "session `steps` (each one spends budget)",
 }
+STREAM_LOAD = Path(__file__).with_name("stream_load.py")
+
+
+def stream_label(name: str) -> str:
+    n = int(name.removeprefix("stream"))
+    return f"step stream, {plural(n, 'session')} (each step durable)"
 
 
 @dataclass(frozen=True)
@@ -97,6 +107,9 @@ class Result:
     p50_ms: float
     p99_ms: float
     failures: int
+    load_cpu: float | None = None
+    """The load generator's CPU time over the run's duration (streams): near 1.0, it was the
+    bottleneck, not the server."""
 
 
 @dataclass(frozen=True)
@@ -220,6 +233,35 @@ def run_wrk(
     )
 
 
+def run_stream(
+    name: str, base: str, policy: str, *, sessions: int, seconds: float, cpus: set[int] | None
+) -> Result:
+    """``sessions`` WebSocket step streams at once for ``seconds`` (bench/stream_load.py)."""
+    settle(base)
+    cmd = [sys.executable, str(STREAM_LOAD), base, "--policy", policy]
+    cmd += ["--sessions", str(sessions), "--seconds", f"{seconds:g}"]
+    out = subprocess.run(
+        cmd,
+        capture_output=True,
+        text=True,
+        timeout=seconds + 60,
+        check=True,
+        preexec_fn=pinned(cpus),
+    )
+    lines = [ln for ln in out.stdout.splitlines() if ln.startswith("RESULT ")]
+    if not lines:
+        raise RuntimeError(f"no result for {name}:\n{out.stdout}\n{out.stderr}")
+    r = json.loads(lines[-1].removeprefix("RESULT "))
+    return Result(
+        name=name,
+        rps=r["steps"] / r["duration_s"],
+        p50_ms=r["p50_ms"],
+        p99_ms=r["p99_ms"],
+        failures=r["errors"],
+        load_cpu=r["cpu_s"] / r["duration_s"],
+    )
+
+
 def _parsed(text: str, kind: Callable[[str], float]) -> float:
     try:
         value = kind(text)
@@ -260,9 +302,14 @@ def markdown(
         elif name == "batch256":
             decisions = Spread.of([r.rps * 256 / 1000 for r in runs])
             rps += f"; {decisions.show()}k decisions/s"
+        elif name.startswith("stream") and "steps" in rounds:
+            ratio = Spread.of([r.rps / h.rps for r, h in zip(runs, rounds["steps"], strict=True)])
+            load = Spread.of([r.load_cpu or 0.0 for r in runs])
+            rps += f"; {ratio.show('.2f')} of HTTP steps; load generator CPU {load.show('.2f')}"
         p50 = Spread.of([r.p50_ms for r in runs]).show(".1f")
         p99 = Spread.of([r.p99_ms for r in runs]).show(".1f")
-        lines.append(f"| {LABELS.get(name, name)} | {rps} | {p50} | {p99} |")
+        label = stream_label(name) if name.startswith("stream") else LABELS.get(name, name)
+        lines.append(f"| {label} | {rps} | {p50} | {p99} |")
     return lines
 
 
@@ -279,6 +326,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--workers", type=positive_int, default=1, help="uvicorn workers")
     parser.add_argument("--policy", default="trap")
     parser.add_argument(
+        "--stream-sessions",
+        default="1,16,64",
+        help="concurrent sessions of the step-stream runs, comma-separated ('' for none)",
+    )
+    parser.add_argument(
         "--no-pin", action="store_true", help="do not pin the server and wrk to separate cores"
     )
     parser.add_argument(
@@ -288,6 +340,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         "to leave the disk out of the figures)",
     )
     args = parser.parse_args(argv)
+    try:
+        stream_sessions = [int(n) for n in args.stream_sessions.split(",") if n.strip()]
+    except ValueError:
+        parser.error(f"--stream-sessions: whole numbers, comma-separated: {args.stream_sessions!r}")
+    if any(n < 1 for n in stream_sessions):
+        parser.error("--stream-sessions: each at least 1")
     if shutil.which("wrk") is None:
         print("bench/service.py needs wrk: apt-get install -y wrk", file=sys.stderr)
         return 2
@@ -364,14 +422,20 @@ def main(argv: Sequence[str] | None = None) -> int:
                 "tmp": tmp,
                 "cpus": wrk_cpus,
             }
-            for name, path, script in plans:
-                run_wrk(name, base, path, script, seconds=1, **kw)  # warm up
-            rounds: dict[str, list[Result]] = {name: [] for name, _, _ in plans}
+            measures: dict[str, Callable[[float], Result]] = {
+                name: functools.partial(run_wrk, name, base, path, script, **kw)
+                for name, path, script in plans
+            }
+            for n in stream_sessions:
+                measures[f"stream{n}"] = functools.partial(
+                    run_stream, f"stream{n}", base, args.policy, sessions=n, cpus=wrk_cpus
+                )
+            for measure in measures.values():
+                measure(1.0)  # warm up
+            rounds: dict[str, list[Result]] = {name: [] for name in measures}
             for _ in range(args.rounds):  # interleaved, so a busy moment hits every endpoint
-                for name, path, script in plans:
-                    rounds[name].append(
-                        run_wrk(name, base, path, script, seconds=args.seconds, **kw)
-                    )
+                for name, measure in measures.items():
+                    rounds[name].append(measure(args.seconds))
             final = httpx.get(f"{base}/v1/sessions/{session['id']}", timeout=10).json()
     after = load_average()
     print(f"load average (1/5/15 min) after:  {after}")
@@ -393,6 +457,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             p50_ms=statistics.median(r.p50_ms for r in runs),
             p99_ms=statistics.median(r.p99_ms for r in runs),
             failures=sum(r.failures for r in runs),
+            load_cpu=statistics.median(r.load_cpu or 0.0 for r in runs),
         )
         for name, runs in rounds.items()
     }
@@ -415,6 +480,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     passed = p99 <= TARGETS["steps_p99_ms"]
     ok &= passed
     print(f"{'PASS' if passed else 'FAIL'}  steps p99 <= 15 ms: {p99:.2f} ms")
+    for name, r in results.items():
+        if name.startswith("stream"):
+            n = int(name.removeprefix("stream"))
+            print(
+                f"INFO  stream, {plural(n, 'session')}: {r.rps / results['steps'].rps:.2f}x the "
+                f"HTTP steps/s, p99 {r.p99_ms:.2f} ms, load generator CPU {r.load_cpu or 0:.2f}"
+            )
     print(
         f"session after the run: {final['steps']} steps, {final['asks']} asks, "
         f"budget left {final['budget_left']}"

@@ -308,8 +308,16 @@ def wait_for_expert(session_id: str, *, index: int, timeout: float) -> Call[Expe
 
     def read(response: httpx.Response) -> ExpertAnswer:
         if response.status_code == 410:  # expired: an answer, not an error
+            left = None
+            with contextlib.suppress(ValueError, AttributeError):
+                left = response.json().get("budget_left")
             return ExpertAnswer(
-                session_id=session_id, index=i, state="expired", action=None, deadline=None
+                session_id=session_id,
+                index=i,
+                state="expired",
+                action=None,
+                deadline=None,
+                budget_left=left if isinstance(left, int) else None,
             )
         return parse(ExpertAnswer, json_of(response), response)
 

@@ -79,8 +79,8 @@ class SessionState:
         return result
 
     def _answered(self, answer: ExpertAnswer) -> ExpertAnswer:
-        if answer.state == "expired":
-            self.budget_left += 1  # refunded: the service gave the call back
+        if answer.budget_left is not None:  # expired: the call was refunded
+            self.budget_left = answer.budget_left
         return answer
 
     def _described(self, info: SessionInfo) -> SessionInfo:

@@ -9,12 +9,16 @@ from types import TracebackType
 from typing import Self, TypeVar, Unpack
 
 import httpx
+from websockets.asyncio.client import ClientConnection, connect
+from websockets.exceptions import ConnectionClosed, InvalidStatus
 
-from hula_client._calls import Call
+from hula_client._calls import Call, ObservationLike
 from hula_client._core import Answer, ClientOptions, Core
 from hula_client._operations import AsyncShell, ClientOperations, SessionOperations
 from hula_client._session import SessionState
-from hula_client.models import SessionInfo
+from hula_client._stream import StreamCore
+from hula_client.errors import APIError
+from hula_client.models import SessionInfo, StepResult
 
 T = TypeVar("T")
 
@@ -75,3 +79,62 @@ class AsyncSession(SessionOperations, AsyncShell):
 
     async def _run(self, call: Call[T]) -> T:
         return await self.client._run(call)
+
+    def stream(self) -> AsyncStepStream:
+        """The session's steps over one WebSocket: ``async with session.stream() as stream:
+        await stream.step(observation)``."""
+        return AsyncStepStream(self)
+
+
+class AsyncStepStream:
+    """:class:`~hula_client.client.StepStream` for the asyncio client."""
+
+    def __init__(self, session: AsyncSession) -> None:
+        self.session = session
+        self._stream = StreamCore(session.client._core, session._state)
+        self._pause = session.client._pause
+        self._ws: ClientConnection | None = None
+
+    async def step(self, observation: ObservationLike, *, index: int | None = None) -> StepResult:
+        """Decide the next step (or step ``index``), as :meth:`AsyncSession.step` does."""
+        attempt = self._stream.attempt(observation, index)
+        while True:
+            try:
+                ws = self._ws or await self._open()
+                await ws.send(attempt.message)
+                reply = await asyncio.wait_for(ws.recv(), self._stream.read_timeout_s)
+                return attempt.result(reply)
+            except APIError as exc:  # an error answer: the stream may still be open
+                if (wait := attempt.wait_after(exc)) is None:
+                    raise
+                await self._pause(wait)
+            except (ConnectionClosed, OSError, TimeoutError) as exc:
+                await self.aclose()
+                if (wait := attempt.wait_after(exc)) is None:
+                    raise attempt.failure(exc) from exc
+                await self._pause(wait)
+
+    async def _open(self) -> ClientConnection:
+        try:
+            self._ws = await connect(
+                self._stream.url,
+                additional_headers=self._stream.headers,
+                open_timeout=self._stream.open_timeout_s,
+            )
+        except InvalidStatus as exc:
+            r = exc.response
+            raise self._stream.refused(r.status_code, list(r.headers.raw_items()), r.body) from None
+        return self._ws
+
+    async def aclose(self) -> None:
+        if self._ws is not None:
+            ws, self._ws = self._ws, None
+            await ws.close()
+
+    async def __aenter__(self) -> Self:
+        return self
+
+    async def __aexit__(
+        self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        await self.aclose()

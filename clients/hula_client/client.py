@@ -3,18 +3,23 @@ what :mod:`hula_client._core` builds over an ``httpx.Client``, and hands back th
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable
 from types import TracebackType
 from typing import Self, TypeVar, Unpack
 
 import httpx
+from websockets.exceptions import ConnectionClosed, InvalidStatus
+from websockets.sync.client import ClientConnection, connect
 
-from hula_client._calls import Call
+from hula_client._calls import Call, ObservationLike
 from hula_client._core import Answer, ClientOptions, Core
 from hula_client._operations import ClientOperations, SessionOperations, SyncShell
 from hula_client._session import SessionState
-from hula_client.models import SessionInfo
+from hula_client._stream import StreamCore
+from hula_client.errors import APIError
+from hula_client.models import SessionInfo, StepResult
 
 T = TypeVar("T")
 
@@ -74,3 +79,63 @@ class Session(SessionOperations, SyncShell):
 
     def _run(self, call: Call[T]) -> T:
         return self.client._run(call)
+
+    def stream(self) -> StepStream:
+        """The session's steps over one WebSocket: ``with session.stream() as stream:
+        stream.step(observation)``, answered as :meth:`step` is, without a request each."""
+        return StepStream(self)
+
+
+class StepStream:
+    """A session's step stream; a dropped connection is opened again and the step resent."""
+
+    def __init__(self, session: Session) -> None:
+        self.session = session
+        self._stream = StreamCore(session.client._core, session._state)
+        self._sleep = session.client._sleep
+        self._ws: ClientConnection | None = None
+        self._open_ws = contextlib.ExitStack()  # websockets' connect() is a context manager
+
+    def step(self, observation: ObservationLike, *, index: int | None = None) -> StepResult:
+        """Decide the next step (or step ``index``), as :meth:`Session.step` does."""
+        attempt = self._stream.attempt(observation, index)
+        while True:
+            try:
+                ws = self._ws or self._open()
+                ws.send(attempt.message)
+                return attempt.result(ws.recv(timeout=self._stream.read_timeout_s))
+            except APIError as exc:  # an error answer: the stream may still be open
+                if (wait := attempt.wait_after(exc)) is None:
+                    raise
+                self._sleep(wait)
+            except (ConnectionClosed, OSError, TimeoutError) as exc:
+                self.close()
+                if (wait := attempt.wait_after(exc)) is None:
+                    raise attempt.failure(exc) from exc
+                self._sleep(wait)
+
+    def _open(self) -> ClientConnection:
+        try:
+            self._ws = self._open_ws.enter_context(
+                connect(
+                    self._stream.url,
+                    additional_headers=self._stream.headers,
+                    open_timeout=self._stream.open_timeout_s,
+                )
+            )
+        except InvalidStatus as exc:
+            r = exc.response
+            raise self._stream.refused(r.status_code, list(r.headers.raw_items()), r.body) from None
+        return self._ws
+
+    def close(self) -> None:
+        self._ws = None
+        self._open_ws.close()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()

@@ -146,6 +146,8 @@ class ExpertAnswer(Model):
     action_name: str | None = None
     answered_by: str | None = None
     deadline: datetime | None = Field(None, repr=False)
+    budget_left: int | None = None
+    """Expired: the session's budget left, the refunded call included."""
 
     @property
     def pending(self) -> bool:

@@ -17,6 +17,7 @@ the program runs; the client modules themselves import nothing from it.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -38,6 +39,8 @@ KEYS = {
 }
 MOVES_HELP = "w/a/s/d, up/down/left/right or 0-3"
 EXPERTS = ("builtin", "human", "service")
+MIN_POLL_S = 1.0
+"""The robot asks for an expert's answer at most this often."""
 GRACE_S = 30.0
 """How long past a help request's deadline the robot waits for the service to say it expired."""
 
@@ -62,7 +65,7 @@ def _whole(low: int) -> Callable[[str], int]:
     return parse
 
 
-def _number(*, positive: bool = False) -> Callable[[str], float]:
+def _number(*, positive: bool = False, low: float | None = None) -> Callable[[str], float]:
     def parse(text: str) -> float:
         try:
             value = float(text)
@@ -72,6 +75,8 @@ def _number(*, positive: bool = False) -> Callable[[str], float]:
             raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
         if positive and value <= 0:
             raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+        if low is not None and value < low:
+            raise argparse.ArgumentTypeError(f"must be >= {low:g}, got {text}")
         return value
 
     return parse
@@ -121,11 +126,16 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--human", action="store_true", help="the same as --expert human")
     p.add_argument(
         "--expert-timeout",
-        type=_number(positive=True),
+        type=_number(low=1.0),
         default=60.0,
         metavar="S",
         help="with --expert service: seconds a help request waits for an answer (then the "
         "call is refunded and the robot makes its own move)",
+    )
+    p.add_argument(
+        "--stream",
+        action="store_true",
+        help="send the steps over one WebSocket per episode instead of a request each",
     )
     p.add_argument("--seed", type=_whole(0), default=0)
     p.add_argument(
@@ -194,13 +204,15 @@ def run_episode(
     seed: int | None,
     max_steps: int,
     expert_timeout_s: float = 60.0,
+    stream: bool = False,
 ) -> Episode:
     """One episode in its own session; ``expert(state, robot_move)`` gives the expert's move,
     or, with ``expert=None``, people answer through the service (help requests).
 
     ``env`` is a ``GridWorldEnv``. The robot's own move is an ordinary (slippery) step; the
     expert's move, the built-in one or a person's, never slips (``apply_move``). The episode is
-    cut off after ``max_steps`` steps of either kind.
+    cut off after ``max_steps`` steps of either kind. With ``stream``, the steps go over the
+    session's WebSocket.
     """
     from hula_envs.cells import GOAL
 
@@ -216,26 +228,28 @@ def run_episode(
         expert_timeout_s=expert_timeout_s if via_service else None,
     )
     total, calls, steps, success, expired = 0.0, 0, 0, False, 0
-    while True:
-        result = session.step(obs)
-        move: int | None = None
-        if result.ask:
-            if expert is None:
-                move = _wait_for_expert(session, expert_timeout_s)
-                expired += move is None
+    with contextlib.ExitStack() as open_stream:
+        step = open_stream.enter_context(session.stream()).step if stream else session.step
+        while True:
+            result = step(obs)
+            move: int | None = None
+            if result.ask:
+                if expert is None:
+                    move = _wait_for_expert(session, expert_timeout_s)
+                    expired += move is None
+                else:
+                    move = expert(int(info["state"]), result.action)
+                    session.report_expert(move)
+            if move is not None:
+                calls += 1
+                obs, reward, terminated, _, info = env.unwrapped.apply_move(move)
             else:
-                move = expert(int(info["state"]), result.action)
-                session.report_expert(move)
-        if move is not None:
-            calls += 1
-            obs, reward, terminated, _, info = env.unwrapped.apply_move(move)
-        else:
-            obs, reward, terminated, _, info = env.step(result.action)
-        total += float(reward)
-        steps += 1
-        if terminated or steps >= max_steps:
-            success = bool(terminated and world.grid.reshape(-1)[int(info["state"])] == GOAL)
-            break
+                obs, reward, terminated, _, info = env.step(result.action)
+            total += float(reward)
+            steps += 1
+            if terminated or steps >= max_steps:
+                success = bool(terminated and world.grid.reshape(-1)[int(info["state"])] == GOAL)
+                break
     session.end(episode_return=total, success=success, steps=steps)
     return Episode(episode_return=total, calls=calls, success=success, steps=steps, expired=expired)
 
@@ -244,9 +258,13 @@ def _wait_for_expert(session: Session, timeout_s: float) -> int | None:
     """The move a person gave at the console, or ``None`` if none came in time."""
     give_up = time.monotonic() + timeout_s + GRACE_S  # the service expires it before this
     while time.monotonic() < give_up:
+        asked = time.monotonic()
         answer = session.wait_for_expert(timeout=MAX_WAIT_S)
         if not answer.pending:
             return answer.action  # None: expired, the call refunded
+        # A service that holds long polls for less (HULA_LONG_POLL_MAX_S) is not asked again
+        # and again at once.
+        time.sleep(max(0.0, MIN_POLL_S - (time.monotonic() - asked)))
     raise RequestTimedOut(
         f"the service kept step {session.last_ask}'s help request open past its deadline"
     )
@@ -326,6 +344,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         seed=args.seed if i == 0 else None,
                         max_steps=world.max_episode_steps,
                         expert_timeout_s=args.expert_timeout,
+                        stream=args.stream,
                     )
                 )
                 n = len(episodes)

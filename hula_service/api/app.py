@@ -38,7 +38,7 @@ from hula_service.api.notify import Changes
 from hula_service.api.problems import PROBLEM_JSON, install_problem_handlers, phrase
 from hula_service.api.registry import Registry, load_registry
 from hula_service.api.retention import purging
-from hula_service.api.routers import console, experts, health, policies, sessions
+from hula_service.api.routers import console, experts, health, policies, sessions, stream
 from hula_service.api.settings import Settings
 from hula_service.api.writer import Storage
 
@@ -142,6 +142,7 @@ def create_app(
         (health.router, ""),
         (policies.router, "/v1"),
         (sessions.router, "/v1"),
+        (stream.router, "/v1"),
         (experts.router, "/v1"),
         (console.router, ""),
     )

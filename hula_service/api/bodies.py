@@ -23,6 +23,7 @@ from fastapi import Request
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ValidationError
 from pydantic.json_schema import models_json_schema
+from starlette.requests import HTTPConnection
 
 from hula_service.api.errors import UnsupportedMediaType
 from hula_service.api.models import STATIC_LIMITS, BodyLimits, RequestBody
@@ -60,9 +61,9 @@ def is_json(content_type: str | None) -> bool:
     )
 
 
-def served_limits(request: Request) -> BodyLimits:
+def served_limits(conn: HTTPConnection) -> BodyLimits:
     """The limits of any body this service takes: the served policies' largest observation."""
-    service = getattr(request.app.state, "service", None)
+    service = getattr(conn.app.state, "service", None)
     if service is None:
         return STATIC_LIMITS
     return BodyLimits(
@@ -102,8 +103,14 @@ async def read_json(request: Request, model: type[M], limits: BodyLimits | None 
     if not is_json(request.headers.get("content-type")):
         raise UnsupportedMediaType("send the body as JSON, with 'Content-Type: application/json'")
     raw = await request.body()
+    return parse_json(raw, model, served_limits(request) if limits is None else limits)
+
+
+def parse_json(raw: bytes, model: type[M], limits: BodyLimits) -> M:
+    """``raw`` validated as ``model`` (a body, or a stream's message), sized first; raises
+    :class:`RequestValidationError` with the fields' locations under ``body``."""
     if issubclass(model, RequestBody):
-        check_size(raw, model, served_limits(request) if limits is None else limits)
+        check_size(raw, model, limits)
     try:
         return model.model_validate_json(raw)
     except ValidationError as exc:

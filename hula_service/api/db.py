@@ -870,12 +870,18 @@ class SessionStore:
             take_token(c, key, limits, now)
             self._open(c, session_id, now)
             row = c.execute(
-                "SELECT decision, expert_action, expert_at FROM steps "
-                "WHERE session_id = ? AND idx = ?",
+                "SELECT st.decision, st.expert_action, st.expert_at, s.expert FROM steps AS st "
+                "JOIN sessions AS s ON s.id = st.session_id "
+                "WHERE st.session_id = ? AND st.idx = ?",
                 (session_id, index),
             ).fetchone()
             if row is None:
                 raise UnknownStep(f"session {session_id} has no step {index}")
+            if row[3] == "service":
+                raise Conflict(
+                    f"session {session_id}'s expert is the service's: its asks are answered "
+                    "as help requests (POST /v1/help-requests/{id}/answer)"
+                )
             if row[0] != "ask":
                 raise Conflict(f"step {index} did not ask for the expert")
             if row[1] is not None:
@@ -939,7 +945,7 @@ class SessionStore:
                     "outcome_success = ?, outcome_steps = ?, updated_at = ? WHERE id = ?",
                     (*outcome, now, session_id),
                 )
-                help_requests.cancel_for_session(c, session_id)
+                help_requests.cancel_for_session(c, session_id, now)
                 replayed = False
             return self._get(c, session_id, now), replayed
 

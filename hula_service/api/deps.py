@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import Annotated, cast
 
 from fastapi import Depends, Request
+from starlette.requests import HTTPConnection
 
 from hula_service.api.auth import identity_of, log_forbidden
 from hula_service.api.db import SessionStore
@@ -37,8 +38,9 @@ class Service:
     help_changes: Changes
 
 
-def service_of(request: Request) -> Service:
-    return cast(Service, request.app.state.service)
+def service_of(conn: HTTPConnection) -> Service:
+    """The service of a request's (or a WebSocket's) app."""
+    return cast(Service, conn.app.state.service)
 
 
 async def get_service(request: Request) -> Service:

@@ -19,11 +19,14 @@ class ServiceError(Exception):
         *,
         errors: Sequence[dict[str, Any]] | None = None,
         headers: dict[str, str] | None = None,
+        extra: dict[str, Any] | None = None,
     ) -> None:
         super().__init__(detail)
         self.detail = detail
         self.errors = list(errors) if errors is not None else None
         self.headers = headers
+        self.extra = extra
+        """More members of the problem details (RFC 9457 extension members)."""
 
 
 class Unauthorized(ServiceError):
@@ -86,6 +89,12 @@ class InvalidInput(ServiceError):
         """``msg`` about the request field at ``loc``, e.g. ``["body", "observation"]``."""
         where = ".".join(map(str, loc))
         return cls(f"{where}: {msg}", errors=[{"loc": list(loc), "msg": msg, "type": kind}])
+
+
+class ValidationFailed(ServiceError):
+    """A request (or a stream's message) that does not fit its schema."""
+
+    status, code, title = 422, "validation_failed", "Unprocessable Content"
 
 
 class Unavailable(ServiceError):

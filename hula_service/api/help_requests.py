@@ -12,14 +12,14 @@ step that spends its budget (:meth:`~hula_service.api.db.SessionStore.step_op`).
   falls back to its own action.
 - ``cancelled``: the session ended while the request was open or claimed.
 
-Time-driven changes (a lease or a deadline passing) are stored by :func:`settle_op`, which
+Time-driven changes (a lease or a deadline passing) are stored by :func:`settle`, which
 every worker runs about once a second (:mod:`hula_service.api.helpdesk`), and so does a robot
 that finds its request expired. Until then reads and changes already go by the state the clock
 gives (:func:`effective_state`): nobody sees a stale lease or answers an expired request.
 
-Each change stamps the request with the next ``seq`` (one number per transaction, increasing:
-writes are serialized by SQLite's write lock across workers), so that a watcher that has read
-up to ``seq`` N asks only for what came after (:func:`changes_since`).
+Each change stamps the requests it changes with the next ``seq`` (from a counter row, under
+SQLite's write lock: increasing across workers, never reused), so that a watcher that has read
+up to ``(seq, id)`` asks only for what came after (:func:`changes_since`).
 """
 
 from __future__ import annotations
@@ -27,7 +27,6 @@ from __future__ import annotations
 import json
 import sqlite3
 import uuid
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -60,9 +59,17 @@ CREATE TABLE IF NOT EXISTS help_requests (
     seq INTEGER NOT NULL,
     UNIQUE (session_id, idx)
 )"""
+SEQ_TABLE = (
+    "CREATE TABLE IF NOT EXISTS help_seq (id INTEGER PRIMARY KEY CHECK (id = 1), "
+    "value INTEGER NOT NULL)"
+)
+"""The latest change's number: a row of its own, so that deleting requests (retention) never
+makes a number come round again."""
 INDEXES = (
     "CREATE INDEX IF NOT EXISTS help_by_state ON help_requests (state, created_at)",
-    "CREATE INDEX IF NOT EXISTS help_by_seq ON help_requests (seq)",
+    "CREATE INDEX IF NOT EXISTS help_by_seq ON help_requests (seq, id)",
+    SEQ_TABLE,
+    "INSERT OR IGNORE INTO help_seq (id, value) VALUES (1, 0)",
 )
 DEFAULT_LEASE_S = 30.0
 
@@ -149,7 +156,11 @@ def _row(raw: tuple[Any, ...], now: float) -> HelpRow:
 
 
 def _next_seq(c: sqlite3.Connection) -> int:
-    return int(c.execute("SELECT COALESCE(MAX(seq), 0) + 1 FROM help_requests").fetchone()[0])
+    return int(
+        c.execute("UPDATE help_seq SET value = value + 1 WHERE id = 1 RETURNING value").fetchone()[
+            0
+        ]
+    )
 
 
 # --- writes (each runs inside the caller's transaction) ----------------------------------------
@@ -189,34 +200,32 @@ def open_request(
             _next_seq(c),
         ),
     )
+    # The session does not expire while a person may still answer.
+    c.execute(
+        "UPDATE sessions SET expires_at = MAX(expires_at, ?) WHERE id = ?",
+        (now + timeout_s, session_id),
+    )
     return rid
 
 
-def cancel_for_session(c: sqlite3.Connection, session_id: str) -> int:
+def cancel_for_session(c: sqlite3.Connection, session_id: str, now: float) -> int:
     """Cancel the session's pending requests (it ended); gives how many."""
+    # One the clock has expired stays for settle(): it expired (and is refunded), whatever
+    # came after.
     return c.execute(
         "UPDATE help_requests SET state = 'cancelled', seq = ? "
-        "WHERE session_id = ? AND state IN ('open', 'claimed')",
-        (_next_seq(c), session_id),
+        "WHERE session_id = ? AND state IN ('open', 'claimed') AND deadline >= ?",
+        (_next_seq(c), session_id, now),
     ).rowcount
 
 
 @dataclass(frozen=True)
 class Settled:
-    """What :func:`settle_op` changed: the policies of the requests that expired, and how many
+    """What :func:`settle` changed: the policies of the requests that expired, and how many
     claims lapsed."""
 
     expired: list[str]
     released: int
-
-
-def settle_op(now: float) -> Callable[[sqlite3.Connection], Settled]:
-    """Expire the requests past their deadline (refunding each call) and reopen lapsed claims."""
-
-    def op(c: sqlite3.Connection) -> Settled:
-        return settle(c, now)
-
-    return op
 
 
 def settle(c: sqlite3.Connection, now: float) -> Settled:
@@ -255,8 +264,9 @@ def _check_pending(row: HelpRow, expert: str) -> None:
 
 def claim(
     c: sqlite3.Connection, request_id: str, *, expert: str, lease_s: float, now: float
-) -> HelpRow:
-    """Hold the request for ``lease_s`` (again, for its holder: the lease is renewed)."""
+) -> tuple[HelpRow, bool]:
+    """Hold the request for ``lease_s`` (again, for its holder: the lease is renewed); gives
+    the request and whether this claim took it up (it was open)."""
     row = _get_for_update(c, request_id, now)
     _check_pending(row, expert)
     first = row.state == "open"
@@ -266,15 +276,17 @@ def claim(
         "WHERE id = ?",
         (expert, first, now, min(now + lease_s, row.deadline), _next_seq(c), request_id),
     )
-    return _get_for_update(c, request_id, now)
+    return _get_for_update(c, request_id, now), first
 
 
 def release(c: sqlite3.Connection, request_id: str, *, expert: str, now: float) -> HelpRow:
     """Give a claimed request back to the others."""
     row = _get_for_update(c, request_id, now)
+    if row.state == "open":
+        return row  # nobody holds it (a retry, or a lapsed lease): nothing to give back
     if row.state != "claimed" or row.claimed_by != expert:
-        holder = "nobody" if row.state != "claimed" else repr(row.claimed_by)
-        raise HelpConflict(f"help request {row.id} is {row.state}, claimed by {holder}")
+        holder = "" if row.state != "claimed" else f", claimed by {row.claimed_by!r}"
+        raise HelpConflict(f"help request {row.id} is {row.state}{holder}")
     c.execute(
         "UPDATE help_requests SET state = 'open', claimed_by = NULL, claimed_at = NULL, "
         "lease_until = NULL, seq = ? WHERE id = ?",
@@ -298,6 +310,12 @@ def answer(
     if row.state == "answered" and row.answered_by == expert and row.answer == action:
         return row, True
     _check_pending(row, expert)
+    status, expires_at = c.execute(
+        "SELECT status, expires_at FROM sessions WHERE id = ?", (row.session_id,)
+    ).fetchone()
+    if status != "active" or expires_at < now:
+        ended = "ended" if status != "active" else "expired"
+        raise HelpConflict(f"help request {row.id}'s session has {ended}")
     c.execute(
         "UPDATE help_requests SET state = 'answered', answer = ?, answered_by = ?, "
         "answered_at = ?, claimed_by = COALESCE(claimed_by, ?), "
@@ -321,6 +339,17 @@ def answer(
 
 def get(c: sqlite3.Connection, request_id: str, now: float) -> HelpRow:
     return _get_for_update(c, request_id, now)
+
+
+def settle_step(
+    c: sqlite3.Connection, session_id: str, index: int, now: float
+) -> tuple[Settled, HelpRow | None, int]:
+    """Settle what is due, then the step's request as it now stands and its session's budget
+    left (a robot that found its request expired: whatever was committed before wins)."""
+    settled = settle(c, now)
+    row = for_step(c, session_id, index, now)
+    budget = c.execute("SELECT budget_left FROM sessions WHERE id = ?", (session_id,)).fetchone()
+    return settled, row, int(budget[0]) if budget else 0
 
 
 def for_step(c: sqlite3.Connection, session_id: str, index: int, now: float) -> HelpRow | None:
@@ -351,17 +380,26 @@ def listing(
     return [_row(raw, now) for raw in rows]
 
 
-def changes_since(c: sqlite3.Connection, seq: int, now: float, *, limit: int) -> list[HelpRow]:
-    """Requests changed after ``seq``, in the order of their changes."""
+Cursor = tuple[int, str]
+"""Where a watcher has read up to: a change's ``seq`` and, among the requests one change
+stamped alike, the request's id."""
+
+
+def changes_since(c: sqlite3.Connection, after: Cursor, now: float, *, limit: int) -> list[HelpRow]:
+    """Requests changed after ``after``, in the order of their changes."""
+    seq, rid = after
     rows = c.execute(
-        f"SELECT {_COLUMNS} FROM help_requests WHERE seq > ? ORDER BY seq LIMIT ?",
-        (seq, limit),
+        f"SELECT {_COLUMNS} FROM help_requests WHERE seq > ? OR (seq = ? AND id > ?) "
+        "ORDER BY seq, id LIMIT ?",
+        (seq, seq, rid, limit),
     ).fetchall()
     return [_row(raw, now) for raw in rows]
 
 
-def latest_seq(c: sqlite3.Connection) -> int:
-    return int(c.execute("SELECT COALESCE(MAX(seq), 0) FROM help_requests").fetchone()[0])
+def latest(c: sqlite3.Connection) -> Cursor:
+    """The cursor of the latest change: a watcher starting now asks for what comes after."""
+    value = c.execute("SELECT value FROM help_seq WHERE id = 1").fetchone()
+    return (int(value[0]) if value else 0, "~")  # '~' sorts after every hex id
 
 
 def pending_by_policy(c: sqlite3.Connection, now: float) -> dict[str, int]:

@@ -1,6 +1,6 @@
 """The help requests' side of a worker: settling them on the clock, and what handlers share.
 
-Every worker settles (:func:`~hula_service.api.help_requests.settle_op`) about once a second,
+Every worker settles (:func:`~hula_service.api.help_requests.settle`) about once a second,
 and only when a read finds something due, so an idle service writes nothing.
 """
 
@@ -66,7 +66,12 @@ def _due(c: sqlite3.Connection, now: float) -> bool:
 
 async def settle(service: Service) -> hr.Settled:
     """Expire and release what the clock says is due, and count it."""
-    settled: hr.Settled = await service.storage.write(hr.settle_op(time.time()))
+    settled: hr.Settled = await service.storage.write(lambda c: hr.settle(c, time.time()))
+    return counted(service, settled)
+
+
+def counted(service: Service, settled: hr.Settled) -> hr.Settled:
+    """Count what a settle changed, and wake whoever waits for a change."""
     for policy in settled.expired:
         service.metrics.help_expired.labels(policy).inc()
     if settled.expired or settled.released:
@@ -96,6 +101,8 @@ async def settling(service: Service, every_s: float = SETTLE_EVERY_S) -> AsyncIt
                 await settle_once(service)
             except ServiceError as exc:  # storage trouble: readiness says so
                 log.warning("help requests not settled: %s", exc)
+            except Exception:  # a bug must not end settling in this worker for good
+                log.exception("help requests not settled")
 
     task = asyncio.create_task(loop(), name="hula-help-settle")
     try:

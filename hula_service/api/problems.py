@@ -17,7 +17,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.requests import ClientDisconnect
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from hula_service.api.errors import ServiceError, Unavailable
+from hula_service.api.errors import ServiceError, Unavailable, ValidationFailed
 from hula_service.api.storage import RETRY_AFTER_S, storage_kind
 
 PROBLEM_JSON = "application/problem+json"
@@ -58,19 +58,48 @@ def problem_response(
     title: str | None = None,
     errors: Sequence[dict[str, Any]] | None = None,
     headers: Mapping[str, str] | None = None,
+    extra: Mapping[str, Any] | None = None,
 ) -> JSONResponse:
+    body = problem_body(
+        status=status, code=code, detail=detail, title=title, errors=errors, extra=extra
+    )
+    if request is not None:
+        body["instance"] = request.url.path
+        rid = request.scope.get("state", {}).get("request_id")
+        if rid:
+            body["request_id"] = rid
+    return JSONResponse(body, status_code=status, headers=headers, media_type=PROBLEM_JSON)
+
+
+def problem_of(exc: ServiceError) -> dict[str, Any]:
+    """The problem details of ``exc``, as a message (a WebSocket's) carries them."""
+    return problem_body(
+        status=exc.status,
+        code=exc.code,
+        detail=exc.detail,
+        title=exc.title,
+        errors=exc.errors,
+        extra=exc.extra,
+    )
+
+
+def problem_body(
+    *,
+    status: int,
+    code: str,
+    detail: str,
+    title: str | None = None,
+    errors: Sequence[dict[str, Any]] | None = None,
+    extra: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
     body: dict[str, Any] = {
+        **(extra or {}),
         "type": "about:blank",
         "title": title or phrase(status),
         "status": status,
         "detail": detail,
         "code": code,
     }
-    if request is not None:
-        body["instance"] = request.url.path
-        rid = request.scope.get("state", {}).get("request_id")
-        if rid:
-            body["request_id"] = rid
     if errors is not None:
         body["errors"] = [
             {
@@ -80,7 +109,7 @@ def problem_response(
             }
             for e in errors
         ]
-    return JSONResponse(body, status_code=status, headers=headers, media_type=PROBLEM_JSON)
+    return body
 
 
 _PHRASES = {413: "Content Too Large", 422: "Unprocessable Content"}  # RFC 9110 names
@@ -110,6 +139,7 @@ async def _service_error(request: Request, exc: Exception) -> JSONResponse:
         title=exc.title,
         errors=exc.errors,
         headers=exc.headers,
+        extra=exc.extra,
     )
 
 
@@ -131,8 +161,11 @@ def _allowed(request: Request) -> list[str]:
     """Every method the API documents at this path. Starlette's 405 names only the first
     route's methods, where one path has a route per method."""
     methods: set[str] = set()
+    path, root = request.url.path, request.scope.get("root_path", "")
+    if root and path.startswith(root):  # the schema's paths leave the mount point out
+        path = path[len(root) :]
     for template, operations in request.app.openapi().get("paths", {}).items():
-        if re.fullmatch(re.sub(r"\\{[^/]+?\\}", "[^/]+", re.escape(template)), request.url.path):
+        if re.fullmatch(re.sub(r"\\{[^/]+?\\}", "[^/]+", re.escape(template)), path):
             methods |= {m.upper() for m in operations}
     if "GET" in methods:
         methods.add("HEAD")  # as Starlette answers HEAD wherever GET is
@@ -156,9 +189,9 @@ def _readable(error: dict[str, Any]) -> dict[str, Any]:
     return {"loc": loc, "msg": msg, "type": kind}
 
 
-async def _validation_error(request: Request, exc: Exception) -> JSONResponse:
-    if not isinstance(exc, RequestValidationError):  # pragma: no cover
-        raise exc
+def validation_failed(exc: RequestValidationError) -> ServiceError:
+    """A request's validation errors as one 422 ``validation_failed`` problem: the first
+    error in the detail, and at most :data:`MAX_LISTED_ERRORS` listed."""
     found = exc.errors()
     errors = [_readable(e) for e in found[:MAX_LISTED_ERRORS]]
     first = errors[0] if errors else {"loc": [], "msg": "invalid request"}
@@ -167,13 +200,13 @@ async def _validation_error(request: Request, exc: Exception) -> JSONResponse:
         more = f" (and {len(found) - 1} more; {len(found) - MAX_LISTED_ERRORS} not listed)"
     elif len(found) > 1:
         more = f" (and {len(found) - 1} more)"
-    return problem_response(
-        request,
-        status=422,
-        code="validation_failed",
-        detail=f"{_location(first['loc'])}: {first['msg']}{more}",
-        errors=errors,
-    )
+    return ValidationFailed(f"{_location(first['loc'])}: {first['msg']}{more}", errors=errors)
+
+
+async def _validation_error(request: Request, exc: Exception) -> JSONResponse:
+    if not isinstance(exc, RequestValidationError):  # pragma: no cover
+        raise exc
+    return await _service_error(request, validation_failed(exc))
 
 
 async def _storage_error(request: Request, exc: Exception) -> JSONResponse:

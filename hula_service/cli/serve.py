@@ -155,6 +155,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
             proxy_headers=False,  # app_from_env applies them, inside the deadline middleware
             timeout_keep_alive=settings.timeout_keep_alive_s,
             limit_concurrency=settings.limit_concurrency or None,
+            # Step streams (api/routers/stream.py): websockets' protocol, a message no larger
+            # than a request's body.
+            ws="websockets",
+            ws_max_size=settings.max_body_bytes,
         )
     finally:
         if metrics_dir is not None:

@@ -8,6 +8,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +16,7 @@ import httpx
 import pytest
 from fastapi.testclient import TestClient
 
+from hula_service.api import help_requests as hr
 from hula_service.api.app import create_app
 from hula_service.api.db import SCHEMA_VERSION, SessionStore
 from hula_service.api.registry import Registry
@@ -185,7 +187,7 @@ def test_expiry_refunds_the_call_and_refuses_late_answers(client: TestClient) ->
         410,
         "help_request_expired",
     )
-    assert "refunded" in body["detail"]
+    assert "refunded" in body["detail"] and body["budget_left"] == 1
     out = client.get(f"/v1/sessions/{sid}", headers=auth(ROBOT)).json()
     assert out["budget_left"] == 1 and out["refunds"] == 1
     # Settled once: waiting again refunds nothing more.
@@ -433,3 +435,84 @@ def test_the_event_stream_delivers_a_new_request_within_a_second(live: LiveServe
     assert events[1][1:] == (second, "open")
     assert events[1][0] - opened[second] < 1.0
     assert events[2][1:] == (first, "answered")
+
+
+def test_a_service_session_takes_no_robot_report(client: TestClient) -> None:
+    sid = session(client)
+    ask(client, sid)
+    refused = client.post(
+        f"/v1/sessions/{sid}/steps/0/expert", json={"action": 1}, headers=auth(ROBOT)
+    )
+    assert "help requests" in problem(refused, 409, "conflict")["detail"]
+
+
+def test_releasing_an_open_request_is_a_no_op(client: TestClient) -> None:
+    rid = ask(client, session(client))
+    for _ in range(2):  # a retried release: the request is open either way
+        r = client.post(f"/v1/help-requests/{rid}/release", headers=auth(EXPERT))
+        assert r.status_code == 200 and r.json()["state"] == "open"
+
+
+def test_ending_after_the_deadline_leaves_the_request_expired(client: TestClient) -> None:
+    sid = session(client, budget=1, timeout_s=1)
+    rid = ask(client, sid)
+    time.sleep(1.2)
+    end = {"episode_return": 1.0, "success": False, "steps": 1}
+    assert client.post(f"/v1/sessions/{sid}/end", json=end, headers=auth(ROBOT)).status_code == 200
+    assert client.get(f"/v1/help-requests/{rid}", headers=auth(EXPERT)).json()["state"] == "expired"
+
+
+def test_a_request_keeps_its_session_alive(make: Make, keys_file: Path) -> None:
+    client = make(keys_file=keys_file, session_ttl_s=1)
+    sid = session(client, timeout_s=30)
+    rid = ask(client, sid)
+    time.sleep(1.3)  # past the session's idle time, inside the request's
+    answered = client.post(
+        f"/v1/help-requests/{rid}/answer", json={"action": 1}, headers=auth(EXPERT)
+    )
+    assert answered.status_code == 200, answered.text
+    assert client.get(f"/v1/sessions/{sid}", headers=auth(ROBOT)).json()["status"] == "active"
+
+
+def test_changes_are_read_in_pages_without_losing_any(tmp_path: Path) -> None:
+    """Requests changed together share a seq: a page that ends inside them loses none."""
+    store = SessionStore(tmp_path / "s.sqlite3")
+    store.initialize()
+    now = time.time()
+    sid = store.create_session(
+        policy="trap",
+        budget=9,
+        threshold=0.0,
+        target_calls=None,
+        expected_calls=None,
+        now=now,
+        ttl=60,
+        owner="r",
+        expert="service",
+        expert_timeout_s=1,
+    ).id
+    for i in range(5):
+        store.record_step(
+            sid,
+            i,
+            observation="[2.0, 1.0]",
+            wants_ask=True,
+            action=0,
+            variance=1.0,
+            q_values=[0.0] * 4,
+            now=now,
+            ttl=60,
+        )
+    cursor = store.read(hr.latest)
+    store.write(lambda c: hr.settle(c, now + 5))  # all five expire in one change
+    seen: list[str] = []
+    while page := store.read(partial(hr.changes_since, after=cursor, now=now + 5, limit=2)):
+        seen += [r.id for r in page]
+        cursor = (page[-1].seq, page[-1].id)
+    assert len(seen) == len(set(seen)) == 5
+    # Deleting requests (retention) never makes a change number come round again.
+    top = store.read(hr.latest)[0]
+    store.write(lambda c: c.execute("DELETE FROM sessions"))
+    store.write(lambda c: hr.cancel_for_session(c, sid, now))  # a change: the next number
+    assert store.read(hr.latest)[0] == top + 1
+    store.close()

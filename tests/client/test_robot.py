@@ -154,3 +154,15 @@ def test_console_script(live_server: LiveServer) -> None:
     )
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["episodes"] == 1
+
+
+def test_streamed_steps_give_the_same_episodes(
+    live_server: LiveServer, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["--server", live_server.url, "--world", "trap", "--episodes", "3", "--budget", "2"]
+    argv += ["--seed", "5", "--json", "--quiet"]
+    code, out, err = run(argv, capsys)
+    assert code == 0, err
+    code, streamed, err = run([*argv, "--stream"], capsys)
+    assert code == 0, err
+    assert json.loads(streamed) == json.loads(out)

@@ -268,7 +268,18 @@ def test_waiting_for_a_human_expert(client_of: ClientOf) -> None:
         [
             httpx.Response(202, json={**WAITING, "state": "claimed"}),
             httpx.Response(200, json={**WAITING, "state": "answered", "action": 2}),
-            problem(410, "help_request_expired", "refunded"),
+            httpx.Response(
+                410,
+                json={
+                    "type": "about:blank",
+                    "title": "Gone",
+                    "status": 410,
+                    "detail": "refunded",
+                    "code": "help_request_expired",
+                    "budget_left": 7,
+                },
+                headers={"content-type": "application/problem+json"},
+            ),
         ]
     )
     service = session_service({0: "ask", 1: "ask"})
@@ -296,10 +307,9 @@ def test_waiting_for_a_human_expert(client_of: ClientOf) -> None:
     assert wait.url.path.endswith("/steps/0/expert") and wait.url.params["wait"] == "20"
     assert wait.extensions["timeout"]["read"] == 25.0  # covers the time the service may hold it
     session.step([0, 1])
-    left = session.budget_left
     expired = session.wait_for_expert()
     assert expired.state == "expired" and expired.action is None and not expired.pending
-    assert session.budget_left == left + 1  # refunded
+    assert expired.budget_left == session.budget_left == 7  # refunded, as the service says
     with pytest.raises(InvalidArgument, match="at most 30"):
         session.wait_for_expert(timeout=31)
     with pytest.raises(InvalidArgument, match="expert_timeout_s is for sessions"):

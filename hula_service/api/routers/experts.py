@@ -92,7 +92,7 @@ async def help_request_events(
     _: ExpertDep, request: Request, service: ServiceDep
 ) -> AsyncIterator[ServerSentEvent]:
     store = service.store
-    seq = await service.storage.read(partial(store.read, hr.latest_seq))
+    cursor = await service.storage.read(partial(store.read, hr.latest))
     now = time.time()
     pending = await service.storage.read(
         partial(store.read, lambda c: hr.listing(c, hr.PENDING, now, limit=MAX_LISTED))
@@ -101,11 +101,14 @@ async def help_request_events(
         yield ServerSentEvent(data=help_out(row), event="request", id=str(row.seq))
     while not await request.is_disconnected():
         await service.help_changes.wait(POLL_S)
-        changes = partial(hr.changes_since, seq=seq, now=time.time(), limit=MAX_LISTED)
-        rows = await service.storage.read(partial(store.read, changes))
-        for row in rows:
-            seq = max(seq, row.seq)
-            yield ServerSentEvent(data=help_out(row), event="request", id=str(row.seq))
+        while True:  # every change since the last look, a page at a time
+            changes = partial(hr.changes_since, after=cursor, now=time.time(), limit=MAX_LISTED)
+            rows = await service.storage.read(partial(store.read, changes))
+            for row in rows:
+                cursor = (row.seq, row.id)
+                yield ServerSentEvent(data=help_out(row), event="request", id=str(row.seq))
+            if len(rows) < MAX_LISTED:
+                break
 
 
 @router.get(
@@ -138,10 +141,11 @@ def _change(
     )
 
 
-def _claimed(service: Service, row: hr.HelpRow, now: float) -> None:
-    """Count the time to the first claim, if this change made it."""
-    if row.claimed_at == now:
-        service.metrics.help_claim_seconds.labels(row.policy).observe(now - row.created_at)
+def _claimed(service: Service, row: hr.HelpRow) -> None:
+    """Count the time from opening to this claim (an expert taking the request up)."""
+    if row.claimed_at is not None:
+        seconds = row.claimed_at - row.created_at
+        service.metrics.help_claim_seconds.labels(row.policy).observe(seconds)
 
 
 @_change(
@@ -153,11 +157,11 @@ async def claim_help_request(
     request_id: RequestId, who: ExpertDep, request: Request, service: ServiceDep
 ) -> HelpRequestOut:
     body = await read_json(request, HelpClaim)
-    now = time.time()
-    row = await service.storage.write(
-        lambda c: hr.claim(c, request_id, expert=who.name, lease_s=body.lease_s, now=now)
+    row, took = await service.storage.write(  # the clock read in the transaction, not before
+        lambda c: hr.claim(c, request_id, expert=who.name, lease_s=body.lease_s, now=time.time())
     )
-    _claimed(service, row, now)
+    if took:
+        _claimed(service, row)
     service.help_changes.changed()
     return help_out(row)
 
@@ -169,14 +173,17 @@ async def answer_help_request(
     request_id: RequestId, who: ExpertDep, request: Request, service: ServiceDep
 ) -> HelpRequestOut:
     body = await read_json(request, HelpAnswer)
-    now, ttl = time.time(), service.settings.session_ttl_s
-    row, replayed = await service.storage.write(
-        lambda c: hr.answer(c, request_id, expert=who.name, action=body.action, now=now, ttl=ttl)
+    ttl = service.settings.session_ttl_s
+    row, replayed = await service.storage.write(  # the clock read in the transaction
+        lambda c: hr.answer(
+            c, request_id, expert=who.name, action=body.action, now=time.time(), ttl=ttl
+        )
     )
-    if not replayed:
+    if not replayed and row.answered_at is not None:
         metrics = service.metrics
-        _claimed(service, row, now)  # answered without a claim first
-        metrics.help_answer_seconds.labels(row.policy).observe(now - row.created_at)
+        if row.claimed_at == row.answered_at:  # answered without a claim first
+            _claimed(service, row)
+        metrics.help_answer_seconds.labels(row.policy).observe(row.answered_at - row.created_at)
         metrics.help_answered.labels(row.policy).inc()
         metrics.expert_reports.labels(row.policy).inc()
         service.help_changes.changed()
@@ -187,7 +194,8 @@ async def answer_help_request(
 async def release_help_request(
     request_id: RequestId, who: ExpertDep, service: ServiceDep
 ) -> HelpRequestOut:
-    now = time.time()
-    row = await service.storage.write(lambda c: hr.release(c, request_id, expert=who.name, now=now))
+    row = await service.storage.write(
+        lambda c: hr.release(c, request_id, expert=who.name, now=time.time())
+    )
     service.help_changes.changed()
     return help_out(row)

@@ -31,7 +31,7 @@ from hula_service.api.errors import (
     UnknownSession,
     UnknownStep,
 )
-from hula_service.api.helpdesk import settle
+from hula_service.api.helpdesk import counted
 from hula_service.api.keys import Action, Identity
 from hula_service.api.models import (
     ExpertRecord,
@@ -143,12 +143,19 @@ async def post_step(session_id: IdPath, request: Request) -> Response:
     service = service_of(request)
     identity, config = await _session(request, service, session_id, "step")
     body = await read_json(request, StepRequest)
+    return json_response(await take_step(service, identity, config, body))
+
+
+async def take_step(
+    service: Service, identity: Identity, config: SessionConfig, body: StepRequest
+) -> dict[str, Any]:
+    """Decide and store one step of ``config``'s session (HTTP or stream): the answer."""
     served = _served(service.registry, config.policy)
     decider = served.decider
     one = decider.one(body.observation)
     step = await service.storage.write(
         service.store.step_op(
-            session_id,
+            config.id,
             body.index,
             observation=one.observation,
             wants_ask=decider.wants_ask(one, config.threshold),
@@ -170,21 +177,19 @@ async def post_step(session_id: IdPath, request: Request) -> Response:
         if step.help_request is not None:
             metrics.help_opened.labels(served.name).inc()
             service.help_changes.changed()
-    return json_response(
-        {
-            "session_id": session_id,
-            "index": step.index,
-            "decision": step.decision,
-            "action": step.action,
-            "action_name": MOVE_NAMES[step.action],
-            "variance": step.variance,
-            "q_values": step.q_values,
-            "budget_left": step.budget_left,
-            "budget_exhausted": step.exhausted,
-            "replayed": step.replayed,
-            "help_request": step.help_request,
-        }
-    )
+    return {
+        "session_id": config.id,
+        "index": step.index,
+        "decision": step.decision,
+        "action": step.action,
+        "action_name": MOVE_NAMES[step.action],
+        "variance": step.variance,
+        "q_values": step.q_values,
+        "budget_left": step.budget_left,
+        "budget_exhausted": step.exhausted,
+        "replayed": step.replayed,
+        "help_request": step.help_request,
+    }
 
 
 @router.post(
@@ -340,12 +345,18 @@ async def wait_for_expert(
         )
         if row is None:
             raise UnknownStep(f"step {index} of session {session_id} has no help request")
-        if row.state == "expired":
-            await settle(service)  # the refund is stored before the robot hears of it
-            raise HelpExpired(
-                f"no expert answered step {index} by its deadline; the call was refunded: "
-                "act on your own"
+        if row.state == "expired":  # settled first: what committed before wins
+            settled, row, budget_left = await service.storage.write(
+                lambda c: hr.settle_step(c, session_id, index, time.time())
             )
+            counted(service, settled)
+            if row is not None and row.state == "expired":
+                raise HelpExpired(
+                    f"no expert answered step {index} by its deadline; the call was refunded: "
+                    "act on your own",
+                    extra={"budget_left": budget_left},
+                )
+            continue
         if row.state == "cancelled":
             raise SessionEnded(f"session {session_id} ended before step {index} was answered")
         left = give_up - time.monotonic()
