@@ -422,7 +422,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 "tmp": tmp,
                 "cpus": wrk_cpus,
             }
-            measures: dict[str, Callable[[float], Result]] = {
+            measures: dict[str, Callable[..., Result]] = {
                 name: functools.partial(run_wrk, name, base, path, script, **kw)
                 for name, path, script in plans
             }
@@ -431,11 +431,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                     run_stream, f"stream{n}", base, args.policy, sessions=n, cpus=wrk_cpus
                 )
             for measure in measures.values():
-                measure(1.0)  # warm up
+                measure(seconds=1.0)  # warm up
             rounds: dict[str, list[Result]] = {name: [] for name in measures}
             for _ in range(args.rounds):  # interleaved, so a busy moment hits every endpoint
                 for name, measure in measures.items():
-                    rounds[name].append(measure(args.seconds))
+                    rounds[name].append(measure(seconds=args.seconds))
             final = httpx.get(f"{base}/v1/sessions/{session['id']}", timeout=10).json()
     after = load_average()
     print(f"load average (1/5/15 min) after:  {after}")
