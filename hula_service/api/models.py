@@ -270,10 +270,21 @@ class SessionCreate(RequestBody):
 
     model_config = ConfigDict(
         json_schema_extra={
-            "not": {
-                "required": ["threshold", "target_calls"],
-                "properties": {"threshold": {"type": "number"}, "target_calls": {"type": "number"}},
-            }
+            "allOf": [
+                {  # not both
+                    "not": {
+                        "required": ["threshold", "target_calls"],
+                        "properties": {
+                            "threshold": {"type": "number"},
+                            "target_calls": {"type": "number"},
+                        },
+                    }
+                },
+                {  # a timeout only for the service's expert
+                    "if": {"required": ["expert"], "properties": {"expert": {"const": "service"}}},
+                    "else": {"not": {"required": ["expert_timeout_s"]}},
+                },
+            ]
         }
     )
 
@@ -298,6 +309,8 @@ class SessionCreate(RequestBody):
     def _not_both(self) -> SessionCreate:
         if self.threshold is not None and self.target_calls is not None:
             raise ValueError("give 'threshold' or 'target_calls', not both")
+        if self.expert != "service" and "expert_timeout_s" in self.model_fields_set:
+            raise ValueError("'expert_timeout_s' is only for sessions whose expert is 'service'")
         return self
 
 

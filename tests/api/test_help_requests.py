@@ -296,7 +296,7 @@ def test_bad_input_is_refused_clearly(client: TestClient) -> None:
         json={"policy": "trap", "budget": 1, "threshold": 0.0, "expert_timeout_s": 5},
         headers=auth(ROBOT),
     )
-    assert "expert is 'service'" in problem(bad, 422)["detail"]
+    assert "expert is 'service'" in problem(bad, 422, "validation_failed")["detail"]
 
 
 def test_a_long_poll_answers_when_a_request_opens(client: TestClient) -> None:

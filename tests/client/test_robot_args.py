@@ -21,6 +21,8 @@ from hula_envs.world import load_world
         (["--timeout", "0"], "argument --timeout: must be > 0, got 0"),
         (["--threshold", "1", "--target-calls", "2"], "not allowed with argument"),
         (["--no-such-option"], "unrecognized arguments: --no-such-option"),
+        (["--expert-timeout", "0.5"], "argument --expert-timeout: must be >= 1, got 0.5"),
+        (["--expert", "oracle"], "argument --expert: invalid choice: 'oracle'"),
     ],
 )
 def test_argument_errors_read_like_hulas(

@@ -204,10 +204,6 @@ async def create_session(request: Request, response: Response, service: ServiceD
     identity = caller(request, service, "create")
     body = await read_json(request, SessionCreate)
     served = service.registry.get_policy(body.policy)
-    if body.expert != "service" and "expert_timeout_s" in body.model_fields_set:
-        raise InvalidInput.at(
-            ["body", "expert_timeout_s"], "only for sessions whose expert is 'service'"
-        )
     threshold, expected = body.threshold, None
     if served.policy.algo == "penalty":
         if body.threshold is not None or body.target_calls is not None:
