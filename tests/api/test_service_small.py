@@ -62,7 +62,10 @@ def test_schema_states_the_rules_the_server_checks(make: Make) -> None:
     create = bodies["SessionCreate"]
     names = ["partial", "shortcut", "trap"]
     assert create["properties"]["policy"]["enum"] == names
-    assert create["not"]["required"] == ["threshold", "target_calls"]
+    not_both, timeout = create["allOf"]
+    assert not_both["not"]["required"] == ["threshold", "target_calls"]
+    assert timeout["if"]["properties"]["expert"] == {"const": "service"}
+    assert timeout["else"] == {"not": {"required": ["expert_timeout_s"]}}
     needs = create["anyOf"][0]["anyOf"]
     assert [b["required"] for b in needs] == [["threshold"], ["target_calls"]]
     for name in ("SessionCreate", "StepRequest", "ExpertReport", "SessionEnd", "DecideRequest"):
