@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import os
+import random
 import re
 import time
 from typing import Any
@@ -26,11 +27,33 @@ _GOOD_ID = re.compile(rb"^[A-Za-z0-9._-]{1,128}$")
 log = logging.getLogger(ACCESS_LOGGER)
 
 
+class _Ids:
+    """Request ids: 128 random bits each, from a generator seeded from the OS once per process.
+
+    Not ``os.urandom`` per request: its system call lets go of the GIL, and the event loop
+    then waits for the writer thread to hand it back (up to the 5 ms switch interval), a
+    stall on every request. An id need only be unique, not unguessable.
+    """
+
+    def __init__(self) -> None:
+        self.reseed()
+        os.register_at_fork(after_in_child=self.reseed)  # a forked worker: ids of its own
+
+    def reseed(self) -> None:
+        self._rng = random.Random(os.urandom(32))
+
+    def new(self) -> str:
+        return f"{self._rng.getrandbits(128):032x}"
+
+
+_ids = _Ids()
+
+
 def _request_id(scope: Scope) -> str:
     for name, value in scope["headers"]:
         if name == REQUEST_ID_HEADER and _GOOD_ID.match(value):
             return str(value.decode("ascii"))
-    return os.urandom(16).hex()
+    return _ids.new()
 
 
 class AccessMiddleware:
