@@ -35,6 +35,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import httpx
 
@@ -185,6 +186,20 @@ def settle(url: str, *, quiet_ms: float = 5.0, limit_s: float = 10.0) -> None:
             time.sleep(0.05)
 
 
+def result_line(
+    cmd: list[str], name: str, *, timeout_s: float, cpus: set[int] | None
+) -> dict[str, Any]:
+    """Run a load generator pinned to ``cpus``; the JSON of its last ``RESULT {...}`` line."""
+    out = subprocess.run(
+        cmd, capture_output=True, text=True, timeout=timeout_s, check=True, preexec_fn=pinned(cpus)
+    )
+    lines = [ln for ln in out.stdout.splitlines() if ln.startswith("RESULT ")]
+    if not lines:
+        raise RuntimeError(f"{cmd[0]} gave no result for {name}:\n{out.stdout}\n{out.stderr}")
+    found: dict[str, Any] = json.loads(lines[-1].removeprefix("RESULT "))
+    return found
+
+
 def run_wrk(
     name: str,
     base: str,
@@ -212,18 +227,7 @@ def run_wrk(
         str(lua),
         url,
     ]
-    out = subprocess.run(
-        cmd,
-        capture_output=True,
-        text=True,
-        timeout=seconds + 30,
-        check=True,
-        preexec_fn=pinned(cpus),
-    )
-    lines = [ln for ln in out.stdout.splitlines() if ln.startswith("RESULT ")]
-    if not lines:
-        raise RuntimeError(f"wrk gave no result for {name}:\n{out.stdout}\n{out.stderr}")
-    r = json.loads(lines[-1].removeprefix("RESULT "))
+    r = result_line(cmd, name, timeout_s=seconds + 30, cpus=cpus)
     return Result(
         name=name,
         rps=r["requests"] / (r["duration_us"] / 1e6),
@@ -240,18 +244,7 @@ def run_stream(
     settle(base)
     cmd = [sys.executable, str(STREAM_LOAD), base, "--policy", policy]
     cmd += ["--sessions", str(sessions), "--seconds", f"{seconds:g}"]
-    out = subprocess.run(
-        cmd,
-        capture_output=True,
-        text=True,
-        timeout=seconds + 60,
-        check=True,
-        preexec_fn=pinned(cpus),
-    )
-    lines = [ln for ln in out.stdout.splitlines() if ln.startswith("RESULT ")]
-    if not lines:
-        raise RuntimeError(f"no result for {name}:\n{out.stdout}\n{out.stderr}")
-    r = json.loads(lines[-1].removeprefix("RESULT "))
+    r = result_line(cmd, name, timeout_s=seconds + 60, cpus=cpus)
     return Result(
         name=name,
         rps=r["steps"] / r["duration_s"],
