@@ -1,14 +1,17 @@
 """HTTP throughput and latency of the service, measured by wrk against a real ``hula serve``.
 
     python bench/service.py [--seconds 3] [--rounds 5] [--connections 16] [--workers 1]
-                            [--stream-sessions 1,16,64]
+                            [--stream-sessions 1,16,64] [--database postgresql://...]
 
 Starts its own server on 127.0.0.1 (fresh data directory), then runs wrk for each of: GET
 /healthz, one decide, a batch decide of 256 observations and session steps (a Lua script gives
 each request its own step index; the session has a huge budget and threshold 0, so every step
 takes the ask path and spends budget), then the sessions' step streams (WebSockets) at 1, 16
 and 64 sessions at once (``--stream-sessions``), driven by ``bench/stream_load.py``, whose own
-CPU use is printed beside each figure (near 1.0, the load generator was the limit). Before
+CPU use is printed beside each figure (near 1.0, the load generator was the limit). With
+``--database URL`` the session steps are measured again, in the same rounds, against servers
+whose sessions are in that PostgreSQL database (it creates its tables and sessions there: give
+it a database of its own), with 1 and with 2 service processes. Before
 each run it waits until the server has finished the previous one's requests.
 
 So that it gives the same answer twice: with two or more cores, the server (all its workers)
@@ -23,6 +26,7 @@ markdown table for README.md. Needs wrk: ``apt-get install -y wrk``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import json
 import os
@@ -77,12 +81,55 @@ function request()
 end
 """
 
-TARGETS = {
-    "decide_ratio": 0.70,
-    "steps_ratio": 0.50,
-    "steps_p99_ms": 15.0,
-    "batch_decisions_per_s": 100_000.0,
-}
+
+@dataclass(frozen=True)
+class Target:
+    """One figure the service must reach, judged at its median over the rounds."""
+
+    label: str
+    figure: Callable[[dict[str, list[Result]]], list[float]]
+    """The figure of each round (a ratio is taken within each round)."""
+    bound: float
+    at_least: bool = True
+
+    def judge(self, rounds: dict[str, list[Result]]) -> tuple[bool, float] | None:
+        """(passed, median), or ``None`` where a needed endpoint was not measured."""
+        try:
+            values = self.figure(rounds)
+        except KeyError:
+            return None
+        median = statistics.median(values)
+        return (median >= self.bound if self.at_least else median <= self.bound), median
+
+
+def _ratio(name: str, base: str) -> Callable[[dict[str, list[Result]]], list[float]]:
+    return lambda rounds: [r.rps / b.rps for r, b in zip(rounds[name], rounds[base], strict=True)]
+
+
+def _figure(
+    name: str, get: Callable[[Result], float]
+) -> Callable[[dict[str, list[Result]]], list[float]]:
+    return lambda rounds: [get(r) for r in rounds[name]]
+
+
+TARGETS = (
+    Target("decide >= 0.8 of healthz req/s", _ratio("decide", "healthz"), 0.8),
+    Target("steps >= 0.7 of healthz req/s", _ratio("steps", "healthz"), 0.7),
+    Target("steps p99 <= 15 ms", _figure("steps", lambda r: r.p99_ms), 15.0, at_least=False),
+    Target(
+        "batch decide >= 150k decisions/s",
+        _figure("batch256", lambda r: r.rps * 256),
+        150_000.0,
+    ),
+    Target("stream, 64 sessions >= 3x the HTTP steps/s", _ratio("stream64", "steps"), 3.0),
+    Target(
+        "stream, 16 sessions: p99 <= 5 ms",
+        _figure("stream16", lambda r: r.p99_ms),
+        5.0,
+        at_least=False,
+    ),
+)
+"""Issue 17's bar: each holds at the median of its figure over the rounds."""
 
 
 NOISY = 0.10
@@ -94,6 +141,11 @@ LABELS = {
     "steps": "session `steps` (each one spends budget)",
 }
 STREAM_LOAD = Path(__file__).with_name("stream_load.py")
+
+
+def database_label(name: str) -> str:
+    n = int(name.removeprefix("steps@pg"))
+    return f"session `steps`, PostgreSQL, {plural(n, 'service process', 'service processes')}"
 
 
 def stream_label(name: str) -> str:
@@ -159,8 +211,8 @@ def load_average() -> str:
     return "/".join(f"{x:.2f}" for x in os.getloadavg())
 
 
-def plural(n: int, word: str) -> str:
-    return f"{n} {word}{'' if n == 1 else 's'}"
+def plural(n: int, word: str, words: str | None = None) -> str:
+    return f"{n} {word if n == 1 else words or word + 's'}"
 
 
 FIGURES: dict[str, tuple[str, Callable[[Result], float]]] = {
@@ -295,13 +347,22 @@ def markdown(
         elif name == "batch256":
             decisions = Spread.of([r.rps * 256 / 1000 for r in runs])
             rps += f"; {decisions.show()}k decisions/s"
+        elif name.startswith("steps@") and "steps" in rounds:
+            ratio = Spread.of([r.rps / h.rps for r, h in zip(runs, rounds["steps"], strict=True)])
+            rps += f"; {ratio.show('.2f')} of the SQLite steps"
         elif name.startswith("stream") and "steps" in rounds:
             ratio = Spread.of([r.rps / h.rps for r, h in zip(runs, rounds["steps"], strict=True)])
             load = Spread.of([r.load_cpu or 0.0 for r in runs])
             rps += f"; {ratio.show('.2f')} of HTTP steps; load generator CPU {load.show('.2f')}"
         p50 = Spread.of([r.p50_ms for r in runs]).show(".1f")
         p99 = Spread.of([r.p99_ms for r in runs]).show(".1f")
-        label = stream_label(name) if name.startswith("stream") else LABELS.get(name, name)
+        label = (
+            stream_label(name)
+            if name.startswith("stream")
+            else database_label(name)
+            if name.startswith("steps@")
+            else LABELS.get(name, name)
+        )
         lines.append(f"| {label} | {rps} | {p50} | {p99} |")
     return lines
 
@@ -325,6 +386,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument(
         "--no-pin", action="store_true", help="do not pin the server and wrk to separate cores"
+    )
+    parser.add_argument(
+        "--database",
+        metavar="URL",
+        help="also measure the steps with sessions in this PostgreSQL database "
+        "(postgresql://...), with 1 and with 2 service processes, in the same rounds",
     )
     parser.add_argument(
         "--data-dir",
@@ -362,9 +429,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         tmp = Path(tmp_name)
         # No rate limit: the benchmark is one key sending as fast as it can.
         no_limit = {"HULA_RATE_LIMIT_PER_S": "0", "HULA_MAX_STEPS_PER_SESSION": "0"}
-        with LiveServer(
-            data_dir=Path(data), workers=args.workers, cpus=server_cpus, env=no_limit
-        ) as server:
+        with contextlib.ExitStack() as servers:
+            server = servers.enter_context(
+                LiveServer(
+                    data_dir=Path(data), workers=args.workers, cpus=server_cpus, env=no_limit
+                )
+            )
             base = server.url
             reply = httpx.get(f"{base}/v1/policies/{args.policy}", timeout=10)
             if reply.status_code != 200:
@@ -423,6 +493,27 @@ def main(argv: Sequence[str] | None = None) -> int:
                 measures[f"stream{n}"] = functools.partial(
                     run_stream, f"stream{n}", base, args.policy, sessions=n, cpus=wrk_cpus
                 )
+            others: list[tuple[str, str]] = []  # (name, url) of the PostgreSQL servers
+            if args.database:
+                for processes in (1, 2):
+                    name = f"steps@pg{processes}"
+                    pg = servers.enter_context(
+                        LiveServer(
+                            data_dir=Path(data) / name,
+                            workers=processes,
+                            cpus=server_cpus,
+                            env={**no_limit, "HULA_DATABASE_URL": args.database},
+                        )
+                    )
+                    sid = httpx.post(
+                        f"{pg.url}/v1/sessions",
+                        json={"policy": args.policy, "budget": 1_000_000_000, "threshold": 0.0},
+                        timeout=10,
+                    ).json()["id"]
+                    path = f"/v1/sessions/{sid}/steps"
+                    script = STEPS.format(cells=cells, nthreads=args.threads, path=path)
+                    measures[name] = functools.partial(run_wrk, name, pg.url, path, script, **kw)
+                    others.append((name, f"{pg.url}/v1/sessions/{sid}"))
             for measure in measures.values():
                 measure(seconds=1.0)  # warm up
             rounds: dict[str, list[Result]] = {name: [] for name in measures}
@@ -430,6 +521,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 for name, measure in measures.items():
                     rounds[name].append(measure(seconds=args.seconds))
             final = httpx.get(f"{base}/v1/sessions/{session['id']}", timeout=10).json()
+            finals = {name: httpx.get(url, timeout=10).json() for name, url in others}
     after = load_average()
     print(f"load average (1/5/15 min) after:  {after}")
     print(f"median (min-max) over {args.rounds} rounds (* spread above {NOISY:.0%}):")
@@ -454,36 +546,32 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         for name, runs in rounds.items()
     }
-    health = results["healthz"].rps
-    checks = [
-        ("decide >= 70% of healthz req/s", results["decide"].rps / health, TARGETS["decide_ratio"]),
-        ("steps >= 50% of healthz req/s", results["steps"].rps / health, TARGETS["steps_ratio"]),
-        (
-            "batch decisions/s >= 100k",
-            results["batch256"].rps * 256,
-            TARGETS["batch_decisions_per_s"],
-        ),
-    ]
     ok = True
-    for label, value, target in checks:
-        passed = value >= target
+    for target in TARGETS:
+        judged = target.judge(rounds)
+        if judged is None:
+            print(f"SKIP  {target.label}: not measured in this run")
+            continue
+        passed, median = judged
         ok &= passed
-        print(f"{'PASS' if passed else 'FAIL'}  {label}: {value:,.2f}")
-    p99 = results["steps"].p99_ms
-    passed = p99 <= TARGETS["steps_p99_ms"]
-    ok &= passed
-    print(f"{'PASS' if passed else 'FAIL'}  steps p99 <= 15 ms: {p99:.2f} ms")
+        print(f"{'PASS' if passed else 'FAIL'}  {target.label}: {median:,.2f}")
     for name, r in results.items():
         if name.startswith("stream"):
             n = int(name.removeprefix("stream"))
             print(
                 f"INFO  stream, {plural(n, 'session')}: {r.rps / results['steps'].rps:.2f}x the "
                 f"HTTP steps/s, p99 {r.p99_ms:.2f} ms, load generator CPU {r.load_cpu or 0:.2f}"
+                + (
+                    " (at 0.8 or more: the load generator may be the limit)"
+                    if (r.load_cpu or 0) >= 0.8
+                    else ""
+                )
             )
-    print(
-        f"session after the run: {final['steps']} steps, {final['asks']} asks, "
-        f"budget left {final['budget_left']}"
-    )
+    for name, row in {"SQLite": final, **finals}.items():
+        print(
+            f"session after the run ({name}): {row['steps']} steps, {row['asks']} asks, "
+            f"budget left {row['budget_left']}"
+        )
     failures = sum(r.failures for r in results.values())
     if failures:
         print(f"FAIL  {failures} requests failed or were not 2xx")

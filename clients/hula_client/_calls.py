@@ -43,6 +43,8 @@ from hula_client.models import (
 T = TypeVar("T")
 U = TypeVar("U")
 M = TypeVar("M", bound=BaseModel)
+MAX_MOVE = 1023
+"""The highest move the service takes (each policy checks its own range)."""
 
 
 class SupportsToList(Protocol):
@@ -291,9 +293,10 @@ def step(session_id: str, *, index: int, observation: ObservationLike) -> Call[S
 
 
 def report_expert(session_id: str, *, index: int, action: int) -> Call[ExpertRecord]:
-    """Record the expert's move (0..3) for step ``index``, one that asked."""
+    """Record the expert's move for step ``index``, one that asked (a move of the session's
+    policy: the service refuses one out of its range, e.g. 0..3 in the grid worlds)."""
     path = f"/v1/sessions/{segment('session_id', session_id)}/steps/{whole('index', index)}/expert"
-    payload = {"action": whole("the expert's action", action, high=3)}
+    payload = {"action": whole("the expert's action", action, high=MAX_MOVE)}
     return Call("POST", path, reader(ExpertRecord), payload)
 
 
@@ -356,8 +359,8 @@ def claim_help_request(request_id: str, *, lease_s: float = 30.0) -> Call[HelpRe
 
 
 def answer_help_request(request_id: str, action: int) -> Call[HelpRequest]:
-    """Answer a help request with a move (0..3); the robot waiting on its step gets it."""
-    body = {"action": whole("action", action, high=3)}
+    """Answer a help request with a move of its policy; the robot waiting on its step gets it."""
+    body = {"action": whole("action", action, high=MAX_MOVE)}
     return Call("POST", _help_path(request_id, "answer"), reader(HelpRequest), body)
 
 

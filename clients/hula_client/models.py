@@ -20,11 +20,15 @@ class Model(BaseModel):
 
 class ObservationSpec(Model):
     kind: str
-    """``position`` (``[row, col]``) or ``window`` (a grid around the robot)."""
+    """``position`` (``[row, col]``) or ``window`` (a grid around the robot), or an
+    environment's Gymnasium space: ``Box``, ``Discrete``, ``MultiDiscrete`` or ``Dict``."""
     shape: tuple[int, ...]
     dtype: str
-    low: float
-    high: float
+    low: float | str | list[float | str] | None = None
+    """One number when uniform, else one per entry (``"inf"``/``"-inf"``); none for ``Dict``."""
+    high: float | str | list[float | str] | None = None
+    space: dict[str, Any] | None = None
+    """An environment's whole space as data."""
 
 
 class PolicySummary(Model):
@@ -59,7 +63,10 @@ class CalibrationPoint(Model):
 
 
 class PolicyDetail(PolicySummary):
-    world_info: WorldInfo
+    world_info: WorldInfo | None = None
+    """A grid world's policy: its world (``None`` for an environment's)."""
+    env: dict[str, Any] | None = None
+    """An environment's policy: its env spec (id, kwargs, wrappers, actions, slip)."""
     training: dict[str, Any] = Field(default_factory=dict, repr=False)
     settings: dict[str, Any] = Field(default_factory=dict, repr=False)
     calibration: tuple[CalibrationPoint, ...] = Field(default=(), repr=False)

@@ -1,4 +1,5 @@
-"""``hula-robot``: run episodes of a local grid world, asking the service what to do each step.
+"""``hula-robot``: run episodes of a local grid world or Gymnasium environment, asking the
+service what to do each step.
 
 When the service says ``ask``, the expert moves instead: the world's built-in expert (its
 shortest safe move from the true state), a person at the terminal (``--expert human``), or
@@ -12,6 +13,15 @@ A bad argument ends with one ``hula-robot: error: ...`` line on stderr and exit 
 
 The environments come from the ``hula`` distribution's ``hula_envs`` package, imported when
 the program runs; the client modules themselves import nothing from it.
+
+With ``--env ID`` (or ``--entry-point MODULE:CALLABLE``, or ``--env-spec FILE``) the robot runs
+a Gymnasium environment instead, built as ``hula train --env`` builds it (the same options:
+``--env-kwargs``, ``--wrapper``, ``--actions``, ``--slip``, ``--slip-actions``,
+``--max-episode-steps``); the served policy must have been trained on exactly that environment.
+The expert is ``hula_envs.experts.default_expert`` (MiniGrid's planner for MiniGrid), or
+``--expert MODULE:CALLABLE``; its move is made through the slip wrapper's ``step_without_slip``.
+An episode is a success where it terminates with a positive reward. Building the environment
+imports the modules named: name only code you trust.
 """
 
 from __future__ import annotations
@@ -82,6 +92,38 @@ def _number(*, positive: bool = False, low: float | None = None) -> Callable[[st
     return parse
 
 
+def _expert(text: str) -> str:
+    if text in EXPERTS or ":" in text:
+        return text
+    raise argparse.ArgumentTypeError(
+        f"invalid choice: {text!r} (choose from {', '.join(EXPERTS)}, or MODULE:CALLABLE with "
+        "--env)"
+    )
+
+
+def _indices(text: str) -> list[int]:
+    try:
+        values = [int(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected indices like 0,1,2, got {text!r}") from None
+    return values
+
+
+def _json_object(text: str) -> dict[str, Any]:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise argparse.ArgumentTypeError(f"expected a JSON object: {exc}") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r}")
+    return value
+
+
+def _wrapper(text: str) -> dict[str, Any]:
+    target, sep, kwargs = text.partition("=")
+    return {"target": target, "kwargs": _json_object(kwargs) if sep else {}}
+
+
 @dataclass(frozen=True)
 class Episode:
     episode_return: float
@@ -117,11 +159,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--api-key", default=os.environ.get("HULA_API_KEY"), help="or HULA_API_KEY")
     p.add_argument(
         "--expert",
-        choices=EXPERTS,
+        type=_expert,
         default="builtin",
         help="who answers an ask: builtin (the world's shortest safe move), human (you, at "
         "the terminal), or service (people at the service's console; needs an API key of "
-        "the robot role where the service has keys)",
+        "the robot role where the service has keys); with --env also MODULE:CALLABLE",
     )
     p.add_argument("--human", action="store_true", help="the same as --expert human")
     p.add_argument(
@@ -137,6 +179,17 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="send the steps over one WebSocket per episode instead of a request each",
     )
+    env = p.add_argument_group("a Gymnasium environment instead of --world")
+    where = env.add_mutually_exclusive_group()
+    where.add_argument("--env", metavar="ID", help="a Gymnasium id, as given to hula train")
+    where.add_argument("--entry-point", metavar="MODULE:CALLABLE")
+    where.add_argument("--env-spec", metavar="FILE", help="an env spec as JSON (policy's 'env')")
+    env.add_argument("--env-kwargs", type=_json_object, metavar="JSON")
+    env.add_argument("--wrapper", type=_wrapper, action="append", metavar="MODULE:CLASS[=JSON]")
+    env.add_argument("--actions", type=_indices, metavar="A,B,..")
+    env.add_argument("--slip", type=_number(low=0.0), metavar="P")
+    env.add_argument("--slip-actions", type=_indices, metavar="A,B,..")
+    env.add_argument("--max-episode-steps", type=_whole(1), metavar="N")
     p.add_argument("--seed", type=_whole(0), default=0)
     p.add_argument(
         "--timeout", type=_number(positive=True), default=10.0, help="seconds per request"
@@ -190,6 +243,16 @@ def _no_such_policy(client: HulaClient, server: str, policy: str, *, map_file: b
             "--policy NAME (e.g. the directory name of the policy trained on that map)"
         )
     return message
+
+
+def _fetch_policy(client: HulaClient, server: str, policy: str, *, map_file: bool) -> Any:
+    """The served policy's details, or the exit status once it has said why there are none."""
+    try:
+        return client.get_policy(name=policy)
+    except NotFound:
+        message = _no_such_policy(client, server, policy, map_file=map_file)
+        print(f"{PROG}: error: {message}", file=sys.stderr)
+        return EXIT_USAGE if map_file else EXIT_FAILED
 
 
 def run_episode(
@@ -270,8 +333,223 @@ def _wait_for_expert(session: Session, timeout_s: float) -> int | None:
     )
 
 
+# --- a Gymnasium environment (--env) ---------------------------------------------------------
+
+
+def env_spec(args: argparse.Namespace) -> dict[str, Any] | None:
+    """The env spec the options give, as ``policy.json``'s ``env`` holds it; ``None``: a world."""
+    if args.env_spec is not None:
+        try:
+            with open(args.env_spec, encoding="utf-8") as f:
+                spec = json.loads(f.read(1 << 20))
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ValueError(f"--env-spec {args.env_spec}: {exc}") from None
+        if not isinstance(spec, dict):
+            raise ValueError(f"--env-spec {args.env_spec} must hold a JSON object")
+        return spec
+    if args.env is None and args.entry_point is None:
+        return None
+    return {
+        "id": args.env,
+        "entry_point": args.entry_point,
+        "kwargs": args.env_kwargs or {},
+        "wrappers": args.wrapper or [],
+        "max_episode_steps": args.max_episode_steps,
+        "actions": args.actions,
+        "slip": float(args.slip or 0.0),
+        "slip_actions": args.slip_actions,
+    }
+
+
+def _named(target: str) -> Any:
+    import importlib
+
+    module, _, attr = target.partition(":")
+    found: Any = importlib.import_module(module)
+    for name in attr.split("."):
+        found = getattr(found, name)
+    return found
+
+
+def build_env(spec: dict[str, Any]) -> Any:
+    """The environment of an env spec (imports the modules it names: trusts it)."""
+    import importlib
+
+    import gymnasium
+
+    from hula_envs.wrappers import ActionSubset, SlipWrapper
+
+    wrappers = spec.get("wrappers") or []
+    for w in wrappers:  # a wrapper's package may register the id (minigrid does)
+        importlib.import_module(w["target"].partition(":")[0])
+    make: dict[str, Any] = dict(spec.get("kwargs") or {})
+    if spec.get("max_episode_steps") is not None:
+        make["max_episode_steps"] = spec["max_episode_steps"]
+    if spec.get("id") is not None:
+        env = gymnasium.make(spec["id"], **make)
+    else:
+        entry = _named(spec["entry_point"])
+        registered = gymnasium.envs.registration.EnvSpec(id="hula-robot/env-v0", entry_point=entry)
+        env = gymnasium.make(registered, **make)
+    for w in wrappers:
+        env = _named(w["target"])(env, **(w.get("kwargs") or {}))
+    if spec.get("actions") is not None:
+        env = ActionSubset(env, spec["actions"])
+    if spec.get("slip") or spec.get("slip_actions") is not None:
+        env = SlipWrapper(env, float(spec.get("slip") or 0.0), spec.get("slip_actions"))
+    return env
+
+
+def run_env_episode(
+    env: Any,
+    client: HulaClient,
+    *,
+    policy: str,
+    budget: int,
+    threshold: float | None,
+    expert: Callable[[Any], int] | None,
+    seed: int | None,
+    expert_timeout_s: float = 60.0,
+    stream: bool = False,
+) -> Episode:
+    """One episode of a Gymnasium environment in its own session; ``expert(env)`` gives the
+    expert's move (``-1``: none, the robot moves), or, with ``expert=None``, people answer
+    through the service. The expert's move does not slip."""
+    from hula_envs.wrappers import unslipped_step
+
+    obs, _ = env.reset(seed=seed)
+    without_slip = unslipped_step(env)
+    via_service = expert is None
+    session = client.create_session(
+        policy,
+        budget=budget,
+        threshold=threshold,
+        expert="service" if via_service else "robot",
+        expert_timeout_s=expert_timeout_s if via_service else None,
+    )
+    total, calls, steps, expired = 0.0, 0, 0, 0
+    with contextlib.ExitStack() as open_stream:
+        step = open_stream.enter_context(session.stream()).step if stream else session.step
+        while True:
+            result = step(obs)
+            move: int | None = None
+            if result.ask and expert is None:
+                move = _wait_for_expert(session, expert_timeout_s)
+                expired += move is None
+            elif result.ask and expert is not None:
+                move = int(expert(env))
+                if move < 0:  # no move (no safe path): the robot's own
+                    move = None
+                else:
+                    session.report_expert(move)
+            if move is not None:
+                calls += 1
+                obs, reward, terminated, truncated, _ = without_slip(move)
+            else:
+                obs, reward, terminated, truncated, _ = env.step(result.action)
+            total += float(reward)
+            steps += 1
+            if terminated or truncated:
+                break
+    success = bool(terminated and float(reward) > 0)
+    session.end(episode_return=total, success=success, steps=steps)
+    return Episode(episode_return=total, calls=calls, success=success, steps=steps, expired=expired)
+
+
+def _main_env(args: argparse.Namespace, spec: dict[str, Any]) -> int:
+    from tqdm import tqdm
+
+    from hula_envs.experts import default_expert, load_expert
+
+    policy = args.policy
+    if policy is None:
+        print(f"{PROG}: error: --env needs --policy NAME (the served policy)", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        env = build_env(spec)
+    except Exception as exc:  # whatever the named code raises
+        print(f"{PROG}: error: cannot build the environment: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    mode = "human" if args.human else args.expert
+    expert: Callable[[Any], int] | None
+    if mode == "service":
+        expert = None
+    elif mode == "human":
+        print(f"{PROG}: error: --expert human needs --world", file=sys.stderr)
+        return EXIT_USAGE
+    else:
+        try:
+            expert = default_expert(env) if mode == "builtin" else load_expert(mode)
+        except (ValueError, ImportError, AttributeError) as exc:
+            print(f"{PROG}: error: --expert {mode}: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+    episodes: list[Episode] = []
+    try:
+        with HulaClient(base_url=args.server, api_key=args.api_key, timeout=args.timeout) as client:
+            info = _fetch_policy(client, args.server, policy, map_file=False)
+            if isinstance(info, int):
+                return info
+            if info.env != spec:
+                print(
+                    f"{PROG}: error: policy {policy!r} was trained on {json.dumps(info.env)}, "
+                    f"not on {json.dumps(spec)}",
+                    file=sys.stderr,
+                )
+                return EXIT_USAGE
+            threshold = None if info.algorithm == "penalty" else args.threshold
+            if threshold is None and info.algorithm != "penalty":
+                print(
+                    f"{PROG}: error: policy {policy!r} has no calibration: give --threshold",
+                    file=sys.stderr,
+                )
+                return EXIT_USAGE
+            bar = tqdm(
+                range(args.episodes),
+                desc=f"{policy} episodes",
+                unit="ep",
+                file=sys.stderr,
+                disable=args.quiet or not sys.stderr.isatty(),
+            )
+            for i in bar:
+                episodes.append(
+                    run_env_episode(
+                        env,
+                        client,
+                        policy=policy,
+                        budget=args.budget,
+                        threshold=threshold,
+                        expert=expert,
+                        seed=args.seed + i,
+                        expert_timeout_s=args.expert_timeout,
+                        stream=args.stream,
+                    )
+                )
+    except HulaError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    finally:
+        env.close()
+    return _summary(
+        args,
+        episodes,
+        policy=policy,
+        where=str(spec.get("id") or spec.get("entry_point")),
+        mode=mode,
+    )
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    try:
+        spec = env_spec(args)
+    except ValueError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    if spec is not None:
+        return _main_env(args, spec)
+    if ":" in args.expert:
+        print(f"{PROG}: error: --expert MODULE:CALLABLE needs --env", file=sys.stderr)
+        return EXIT_USAGE
     try:
         from tqdm import tqdm
 
@@ -306,12 +584,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     episodes: list[Episode] = []
     try:
         with HulaClient(base_url=args.server, api_key=args.api_key, timeout=args.timeout) as client:
-            try:
-                info = client.get_policy(name=policy)
-            except NotFound:
-                message = _no_such_policy(client, args.server, policy, map_file=guessed_for_map)
-                print(f"{PROG}: error: {message}", file=sys.stderr)
-                return EXIT_USAGE if guessed_for_map else EXIT_FAILED
+            info = _fetch_policy(client, args.server, policy, map_file=guessed_for_map)
+            if isinstance(info, int):
+                return info
+            if info.world_info is None:
+                print(
+                    f"{PROG}: error: policy {policy!r} is for the {info.world} environment, "
+                    "not a world: run it with --env",
+                    file=sys.stderr,
+                )
+                return EXIT_USAGE
             if (info.world_info.rows, info.world_info.cols) != (world.rows, world.cols):
                 print(
                     f"{PROG}: error: policy {policy!r} is for the {info.world} world "
@@ -358,10 +640,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (EOFError, KeyboardInterrupt) as exc:
         print(f"{PROG}: stopped: {exc or 'interrupted'}", file=sys.stderr)
         return EXIT_FAILED
+    return _summary(args, episodes, policy=policy, where=args.world, mode=mode)
+
+
+def _summary(
+    args: argparse.Namespace, episodes: list[Episode], *, policy: str, where: str, mode: str
+) -> int:
+    """Print the run's summary (JSON with ``--json``)."""
     n = len(episodes)
     summary = {
         "policy": policy,
-        "world": args.world,
+        "world": where,
         "episodes": n,
         "budget": args.budget,
         "mean_return": sum(e.episode_return for e in episodes) / n,
@@ -375,7 +664,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.json:
         print(json.dumps(summary))
     else:
-        print(f"{n} episodes of {args.world} with policy {policy}, budget {args.budget}:")
+        print(f"{n} episodes of {where} with policy {policy}, budget {args.budget}:")
         print(f"  mean return        {summary['mean_return']:.2f}")
         print(f"  calls per episode  {summary['mean_calls']:.2f}")
         print(f"  success rate       {summary['success_rate']:.2f}")

@@ -27,7 +27,7 @@ from hula_service.api.auth import (
 )
 from hula_service.api.bodies import body_schemas
 from hula_service.api.bodylimit import BodyLimitMiddleware
-from hula_service.api.db import SessionStore
+from hula_service.api.db import open_store
 from hula_service.api.deadlines import DeadlineMiddleware
 from hula_service.api.deadlines import configure as configure_deadline
 from hula_service.api.deps import Service
@@ -41,6 +41,7 @@ from hula_service.api.retention import purging
 from hula_service.api.routers import console, experts, health, policies, sessions, stream
 from hula_service.api.settings import Settings
 from hula_service.api.writer import Storage
+from hula_service.policies.policy import Policy
 
 DESCRIPTION = """\
 Decisions of trained HULA policies for robots that may ask a human expert for help.
@@ -81,10 +82,8 @@ def create_app(
     settings = settings if settings is not None else Settings()
     registry = registry if registry is not None else load_registry(settings.policies_dir)
     keyring = settings.keyring()
-    store = SessionStore(
-        settings.database_path,
-        busy_timeout_ms=settings.db_busy_timeout_ms,
-        min_free_bytes=settings.db_min_free_bytes,
+    store = open_store(
+        settings,
         limits=Limits(
             max_open_sessions_per_key=settings.max_open_sessions_per_key,
             max_steps_per_session=settings.max_steps_per_session,
@@ -138,13 +137,16 @@ def create_app(
     )
     install_problem_handlers(app)
 
+    # Matched in this order, and each router passed over costs a request tens of microseconds
+    # (FastAPI matches an included router's routes one by one): the robots' steps and decisions
+    # first, the rest after them, the probes that a load balancer sends every few seconds last.
     routers = (
-        (health.router, ""),
-        (policies.router, "/v1"),
         (sessions.router, "/v1"),
+        (policies.router, "/v1"),
         (stream.router, "/v1"),
         (experts.router, "/v1"),
         (console.router, ""),
+        (health.router, ""),
     )
     for router, prefix in routers:
         # operation ids are the handlers' names: create_session, post_step, decide, ...
@@ -244,6 +246,11 @@ def _observation_schemas(registry: Registry, max_batch: int) -> tuple[list[Any],
     (in the path, or its session's), which a schema cannot tie to the body."""
     one: list[Any] = []
     for served in registry.values():
+        if not isinstance(served.policy, Policy):  # an environment's: its stored space
+            env_schema = served.decider.schema()
+            if env_schema not in one:
+                one.append(env_schema)
+            continue
         world, kind = served.policy.world, served.policy.kind
         shape = list(world.observation_shape)
         schema: dict[str, Any]
@@ -277,7 +284,10 @@ def _examples(registry: Registry) -> dict[str, list[dict[str, Any]]]:
     served = next(
         (s for s in registry.values() if s.policy.algo != "penalty"), next(iter(registry.values()))
     )
-    observation = np.asarray(served.policy.world.observation_table[0], dtype=float).tolist()
+    if isinstance(served.policy, Policy):
+        observation = np.asarray(served.policy.world.observation_table[0], dtype=float).tolist()
+    else:
+        observation = served.decider.example()
     create: dict[str, Any] = {"policy": served.name, "budget": 10}
     if served.policy.algo != "penalty":
         create["target_calls"] = 1.0
@@ -359,6 +369,10 @@ def _tidy_openapi(app: FastAPI, *, keys: bool, loopback_hosts: bool) -> None:
             decide = bodies["DecideRequest"]["properties"]
             decide["observation"]["anyOf"] = [*one, null]
             decide["observations"]["anyOf"] = [*batch, null]
+            most = max(served.policy.n_moves for served in registry.values())
+            for name in ("ExpertReport", "HelpAnswer"):  # each policy then checks its own
+                if name in bodies:
+                    bodies[name]["properties"]["action"]["maximum"] = most - 1
         if "SessionCreate" in bodies:
             create = bodies["SessionCreate"]
             if names:

@@ -17,6 +17,11 @@ is still the one opened, that the disk has room and that a write succeeds (a pro
 checkpoints the WAL (copying it into the database, with an fsync), so no request waits for the
 disk; the request connections checkpoint only if that falls behind. Storage errors answer 503
 (:mod:`hula_service.api.storage`).
+
+The operations are written once, against :class:`hula_service.api.sql.Connection`, in SQL
+that SQLite and PostgreSQL both accept: :class:`hula_service.api.pg.PgSessionStore` runs the
+same ones on PostgreSQL (``HULA_DATABASE_URL``, :func:`open_store`), where several hosts share
+the sessions.
 """
 
 from __future__ import annotations
@@ -25,11 +30,12 @@ import contextlib
 import json
 import logging
 import os
+import random
 import sqlite3
 import threading
 import time
 import uuid
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Concatenate, Generic, Literal, ParamSpec, TypeVar, cast
@@ -51,13 +57,15 @@ from hula_service.api.limits import (
     check_steps,
     take_token,
 )
-from hula_service.api.storage import STORAGE_LOGGER, StorageHealth, storage_kind
+from hula_service.api.settings import Settings
+from hula_service.api.sql import Connection
+from hula_service.api.storage import STORAGE_LOGGER, Kind, StorageHealth, storage_kind
 
 Status = Literal["active", "ended", "expired"]
 Decision = Literal["act", "ask"]
 T = TypeVar("T")
 P = ParamSpec("P")
-WriteOp = Callable[[sqlite3.Connection], T]
+WriteOp = Callable[[Connection], T]
 """One change, run inside a transaction the caller owns."""
 
 
@@ -76,7 +84,7 @@ def _in_own_transaction(
 
 
 def _session_row(
-    c: sqlite3.Connection, session_id: str, sql: str, params: tuple[Any, ...] | None = None
+    c: Connection, session_id: str, sql: str, params: tuple[Any, ...] | None = None
 ) -> Any:
     """The row ``sql`` selects of session ``session_id`` (its one parameter, unless ``params``
     are given); :class:`UnknownSession` where there is none."""
@@ -95,6 +103,10 @@ WAL_SIZE_LIMIT = 32 * 1024 * 1024
 """The WAL file is cut back to this after a checkpoint."""
 CHECK_EVERY_S = 1.0
 INTEGRITY_EVERY_S = 60.0
+GROUP_TRIES = 5
+"""Runs of a group that loses deadlocks to other hosts' before it answers 503."""
+OP_TRIES = 3
+"""Runs of an operation whose insert met another host's same step."""
 FALLBACK_CHECKPOINT_PAGES = 20_000
 """WAL pages after which a request's own commit checkpoints (the background thread is behind)."""
 SCHEMA = """
@@ -170,6 +182,28 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
 """From a version to the next: what to run. Sessions from before owners have none (NULL):
 only an admin key, or a service without keys, sees them."""
 log = logging.getLogger(STORAGE_LOGGER)
+
+
+class SchemaError(Exception):
+    """The database's schema is one this service cannot use (newer than it knows)."""
+
+
+def check_schema_version(where: str, version: int, migrations: dict[int, Any]) -> None:
+    """Raise :class:`SchemaError` unless a database at ``version`` (0: new) can be brought to
+    :data:`SCHEMA_VERSION` by ``migrations``."""
+    if version > SCHEMA_VERSION:
+        raise SchemaError(
+            f"{where}: schema version {version} is newer than this service's "
+            f"({SCHEMA_VERSION}): another host ran a newer release's `hula db upgrade`; "
+            "upgrade this service to that release (a schema is never downgraded)"
+        )
+    if version not in (0, SCHEMA_VERSION) and any(
+        v not in migrations for v in range(version, SCHEMA_VERSION)
+    ):
+        raise SchemaError(
+            f"{where}: schema version {version} is not supported (this service upgrades "
+            f"versions {min(migrations, default=SCHEMA_VERSION)} to {SCHEMA_VERSION})"
+        )
 
 
 @dataclass(frozen=True)
@@ -297,12 +331,22 @@ class SessionStore:
         limits: Limits = OFF,
     ) -> None:
         self.path = Path(path)
+        self.where = str(self.path)
+        """The database, for messages."""
+        self._setup(
+            StorageHealth(
+                self.path, busy_timeout_ms=busy_timeout_ms, min_free_bytes=min_free_bytes
+            ),
+            limits=limits,
+            config_cache=config_cache,
+        )
+
+    def _setup(self, health: StorageHealth, *, limits: Limits, config_cache: int) -> None:
+        """What every backend's store keeps (``health`` knows the busy timeout)."""
         self.limits = limits
         """What the write transactions enforce: open sessions, steps, each key's rate."""
-        self.busy_timeout_ms = busy_timeout_ms
-        self.health = StorageHealth(
-            self.path, busy_timeout_ms=busy_timeout_ms, min_free_bytes=min_free_bytes
-        )
+        self.busy_timeout_ms = health.busy_timeout_ms
+        self.health = health
         self._local = threading.local()
         self._all: list[sqlite3.Connection] = []
         self._lock = threading.Lock()
@@ -314,18 +358,21 @@ class SessionStore:
 
     # --- connections --------------------------------------------------------------------------
 
-    def _connect(self, *, create: bool = False) -> sqlite3.Connection:
+    def _connect(
+        self, *, create: bool = False, busy_timeout_ms: int | None = None
+    ) -> sqlite3.Connection:
         # mode=rw: a connection never makes a new, empty database where the file has gone.
         uri = self.path.absolute().as_uri() + ("?mode=rwc" if create else "?mode=rw")
+        busy_ms = self.busy_timeout_ms if busy_timeout_ms is None else busy_timeout_ms
         conn = sqlite3.connect(
             uri,
             uri=True,
-            timeout=self.busy_timeout_ms / 1000,
+            timeout=busy_ms / 1000,
             isolation_level=None,
             check_same_thread=False,
         )
         try:
-            conn.execute(f"PRAGMA busy_timeout = {int(self.busy_timeout_ms)}")
+            conn.execute(f"PRAGMA busy_timeout = {int(busy_ms)}")
             conn.execute("PRAGMA synchronous = NORMAL")
             conn.execute("PRAGMA foreign_keys = ON")
             conn.execute(f"PRAGMA wal_autocheckpoint = {FALLBACK_CHECKPOINT_PAGES}")
@@ -335,17 +382,19 @@ class SessionStore:
             raise
         return conn
 
-    def _conn(self) -> sqlite3.Connection:
-        conn: sqlite3.Connection | None = getattr(self._local, "conn", None)
+    def _conn(self, *, wait: bool = True) -> sqlite3.Connection:
+        """This thread's connection; ``wait=False``: its other one, whose busy timeout is 0."""
+        name = "conn" if wait else "conn_nowait"
+        conn: sqlite3.Connection | None = getattr(self._local, name, None)
         if conn is None:
-            conn = self._connect()
+            conn = self._connect(busy_timeout_ms=None if wait else 0)
             self.health.remember_file()
-            self._local.conn = conn
+            setattr(self._local, name, conn)
             with self._lock:
                 self._all.append(conn)
         return conn
 
-    def _failure(self, exc: sqlite3.Error) -> BaseException:
+    def _failure(self, exc: Exception) -> BaseException:
         """What a caller gets for ``exc``: 503 for storage trouble, else ``exc`` itself (500)."""
         answer = self.health.error(exc)
         if answer is None:
@@ -377,13 +426,15 @@ class SessionStore:
         finally:
             conn.close()
 
+    def schema_version(self) -> int:
+        """The database's schema version (0: none yet)."""
+        if not self.path.exists():
+            return 0
+        return int(self.read(lambda c: c.execute("PRAGMA user_version").fetchone()[0]))
+
     def _migrate(self, c: sqlite3.Connection) -> None:
         version = int(c.execute("PRAGMA user_version").fetchone()[0])
-        if version not in (0, SCHEMA_VERSION) and version not in MIGRATIONS:
-            raise sqlite3.OperationalError(
-                f"{self.path}: schema version {version} is not supported (this service "
-                f"reads versions 1 to {SCHEMA_VERSION})"
-            )
+        check_schema_version(str(self.path), version, MIGRATIONS)
         if version == 0:
             for statement in SCHEMA.split(";"):
                 if statement.strip():
@@ -394,7 +445,10 @@ class SessionStore:
                     c.execute(statement)
                 version += 1
         c.execute(PROBE_TABLE)
-        c.execute("INSERT OR IGNORE INTO probe (id, writes, at) VALUES (1, 0, ?)", (time.time(),))
+        c.execute(
+            "INSERT INTO probe (id, writes, at) VALUES (1, 0, ?) ON CONFLICT DO NOTHING",
+            (time.time(),),
+        )
         c.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
 
     # --- writes -------------------------------------------------------------------------------
@@ -405,9 +459,53 @@ class SessionStore:
         An operation that raises is undone alone and gets its error; the others commit. A
         storage error fails them all (nothing of them is stored); so does finding, before or
         after the commit, that the file is no longer the database's: nothing is acknowledged
-        that would not be found again.
+        that would not be found again. A group that lost a deadlock to another host's is run
+        again whole (:meth:`_retry_group`; never with SQLite, whose write lock admits one).
         """
         n = len(ops)
+        refused = self._refused(n)
+        if refused is not None:
+            return refused
+        attempt = 0
+        while True:
+            attempt += 1
+            try:
+                with self._connection() as conn:
+                    return self._group(conn, ops)
+            except self.db_errors as exc:
+                if attempt < GROUP_TRIES and self._retry_group(exc):
+                    time.sleep(random.uniform(0, 0.01 * attempt))  # out of step with the other
+                    continue
+                return _copies(self._failure(exc), n)
+            except Unavailable as exc:
+                return _copies(exc, n)
+
+    writes_at_once = True
+    """Whether :meth:`try_group` can commit without waiting (SQLite: when the write lock is free;
+    a store over the network never can)."""
+
+    def try_group(self, ops: Sequence[WriteOp[Any]]) -> list[Outcome[Any]] | None:
+        """:meth:`run_group`, on the event loop: ``None`` where it would have to wait for the
+        write lock (held by another process or thread), which it does not take; the caller then
+        runs the group on a thread that may wait."""
+        if not self.writes_at_once:
+            return None
+        refused = self._refused(len(ops))
+        if refused is not None:
+            return refused
+        try:
+            return self._group(self._conn(wait=False), ops)
+        except sqlite3.OperationalError as exc:
+            if exc.sqlite_errorcode & 0xFF in (sqlite3.SQLITE_BUSY, sqlite3.SQLITE_LOCKED):
+                return None  # rolled back: nothing of it is stored
+            return _copies(self._failure(exc), len(ops))
+        except self.db_errors as exc:
+            return _copies(self._failure(exc), len(ops))
+        except Unavailable as exc:
+            return _copies(exc, len(ops))
+
+    def _refused(self, n: int) -> list[Outcome[Any]] | None:
+        """``n`` copies of the refusal of a write the storage cannot take now, else ``None``."""
         refusal = self.health.write_refusal()
         if refusal is not None:
             return _copies(refusal, n)
@@ -415,62 +513,88 @@ class SessionStore:
             self.health.verify_file()
         except Unavailable as exc:
             return _copies(exc, n)
+        return None
+
+    def _group(self, conn: Connection, ops: Sequence[WriteOp[Any]]) -> list[Outcome[Any]]:
+        """:meth:`run_group` on ``conn``: raises a storage error (the group is rolled back)."""
+        conn.execute(self.BEGIN)
         try:
-            conn = self._conn()
-            conn.execute("BEGIN IMMEDIATE")
-        except sqlite3.Error as exc:
-            return _copies(self._failure(exc), n)
-        outcomes: list[Outcome[Any]] = []
-        try:
-            for op in ops:
-                conn.execute("SAVEPOINT item")
-                try:
-                    value = op(conn)
-                except sqlite3.Error as exc:
-                    if storage_kind(exc) is not None:
-                        raise  # the storage failed: the whole group fails
-                    conn.execute("ROLLBACK TO item")
-                    conn.execute("RELEASE item")
-                    outcomes.append(Outcome(error=exc))
-                    continue
-                except Exception as exc:
-                    conn.execute("ROLLBACK TO item")
-                    conn.execute("RELEASE item")
-                    outcomes.append(Outcome(error=exc))
-                    continue
-                conn.execute("RELEASE item")
-                outcomes.append(Outcome(value=value))
+            outcomes = [self._one(conn, op) for op in ops]
             self.health.verify_file()
             conn.execute("COMMIT")
             self.health.verify_file()
-        except (sqlite3.Error, Unavailable) as exc:
-            with contextlib.suppress(sqlite3.Error):
-                if conn.in_transaction:
-                    conn.execute("ROLLBACK")
-            return _copies(exc if isinstance(exc, Unavailable) else self._failure(exc), n)
         except BaseException:
-            with contextlib.suppress(sqlite3.Error):
+            with contextlib.suppress(*self.db_errors):
                 if conn.in_transaction:
                     conn.execute("ROLLBACK")
             raise
         self.health.ok()
         return outcomes
 
+    def _one(self, conn: Connection, op: WriteOp[Any]) -> Outcome[Any]:
+        """``op`` in a savepoint: its value, or its error with what it did undone."""
+        attempt = 0
+        while True:
+            attempt += 1
+            conn.execute("SAVEPOINT item")
+            try:
+                value = op(conn)
+            except self.db_errors as exc:
+                if self._retry_group(exc) or self.storage_kind(exc) is not None:
+                    raise  # the storage failed (or the group lost a deadlock): the whole group
+                conn.execute("ROLLBACK TO item")
+                conn.execute("RELEASE item")
+                if attempt < OP_TRIES and self._retry_op(exc):
+                    continue
+                return Outcome(error=exc)
+            except Exception as exc:
+                conn.execute("ROLLBACK TO item")
+                conn.execute("RELEASE item")
+                return Outcome(error=exc)
+            conn.execute("RELEASE item")
+            return Outcome(value=value)
+
     def write(self, op: WriteOp[T]) -> T:
         """Run one operation in a transaction of its own on this thread's connection."""
         outcome: Outcome[T] = self.run_group([op])[0]
         return outcome.get()
 
-    def read(self, fn: Callable[[sqlite3.Connection], T]) -> T:
+    def read(self, fn: Callable[[Connection], T]) -> T:
         """Run a read on this thread's connection; storage errors answer 503."""
         refusal = self.health.read_refusal()
         if refusal is not None:
             raise refusal
         self.health.verify_file()
         try:
-            return fn(self._conn())
-        except sqlite3.Error as exc:
+            with self._connection() as conn:
+                return fn(conn)
+        except self.db_errors as exc:
             raise self._failure(exc) from exc
+
+    # --- what a backend changes ---------------------------------------------------------------
+
+    BEGIN = "BEGIN IMMEDIATE"
+    """Starts a write transaction (SQLite: take the write lock now, not at the first write)."""
+    db_errors: tuple[type[Exception], ...] = (sqlite3.Error,)
+    """The backend's errors (the storage's or a statement's)."""
+
+    @contextlib.contextmanager
+    def _connection(self) -> Iterator[Connection]:
+        yield self._conn()
+
+    def storage_kind(self, exc: Exception) -> Kind | None:
+        """What storage trouble ``exc`` (one of :attr:`db_errors`) is; ``None``: the
+        statement's own error."""
+        return storage_kind(exc) if isinstance(exc, sqlite3.Error) else None
+
+    def _retry_group(self, exc: Exception) -> bool:
+        """Whether the group should run again from its start (lost a deadlock)."""
+        return False
+
+    def _retry_op(self, exc: Exception) -> bool:
+        """Whether an operation that failed so should run again (another host stored the same
+        step meanwhile: the retry finds it)."""
+        return False
 
     # --- the background check -----------------------------------------------------------------
 
@@ -512,6 +636,12 @@ class SessionStore:
         first.wait(
             first_timeout_s if first_timeout_s is not None else self.busy_timeout_ms / 1000 + 2
         )
+
+    def _stop_background(self) -> None:
+        self._stop.set()
+        if self._monitor is not None:
+            self._monitor.join(timeout=self.busy_timeout_ms / 1000 + 5)
+            self._monitor = None
 
     @property
     def checking(self) -> bool:
@@ -623,10 +753,7 @@ class SessionStore:
         return self.check() is None
 
     def close(self) -> None:
-        self._stop.set()
-        if self._monitor is not None:
-            self._monitor.join(timeout=self.busy_timeout_ms / 1000 + 5)
-            self._monitor = None
+        self._stop_background()
         with self._lock:
             conns, self._all = self._all, []
         for conn in conns:
@@ -656,7 +783,7 @@ class SessionStore:
         sid = uuid.uuid4().hex
         limits = self.limits
 
-        def op(c: sqlite3.Connection) -> SessionRow:
+        def op(c: Connection) -> SessionRow:
             take_token(c, key, limits, now)
             check_open_sessions(c, owner, limits, now)
             c.execute(
@@ -686,7 +813,7 @@ class SessionStore:
     create_session = _in_own_transaction(create_op)
 
     @staticmethod
-    def _get(c: sqlite3.Connection, session_id: str, now: float) -> SessionRow:
+    def _get(c: Connection, session_id: str, now: float) -> SessionRow:
         row = _session_row(c, session_id, f"SELECT {_SESSION_COLUMNS} FROM sessions WHERE id = ?")
         return _session(row, now)
 
@@ -702,7 +829,7 @@ class SessionStore:
         if found is not None:
             return found
 
-        def fetch(c: sqlite3.Connection) -> SessionConfig:
+        def fetch(c: Connection) -> SessionConfig:
             row = _session_row(
                 c, session_id, "SELECT id, policy, threshold, owner FROM sessions WHERE id = ?"
             )
@@ -722,7 +849,7 @@ class SessionStore:
         if expires_at < now:
             raise SessionExpired(f"session {session_id} expired after being idle")
 
-    def _open(self, c: sqlite3.Connection, session_id: str, now: float) -> None:
+    def _open(self, c: Connection, session_id: str, now: float) -> None:
         """Raise unless the session exists and can still take steps (inside a transaction)."""
         row = _session_row(c, session_id, "SELECT status, expires_at FROM sessions WHERE id = ?")
         self._check_open(session_id, row[0], row[1], now)
@@ -750,7 +877,7 @@ class SessionStore:
         """
         limits = self.limits
 
-        def op(c: sqlite3.Connection) -> StepRow:
+        def op(c: Connection) -> StepRow:
             take_token(c, key, limits, now)
             row = _session_row(
                 c,
@@ -784,25 +911,23 @@ class SessionStore:
                 )
             self._check_open(session_id, status, expires_at, now)
             check_steps(session_id, steps, limits)
-            granted = False
+            spent = None
             if wants_ask:  # the WHERE clause alone decides: the budget never goes below 0
-                granted = (
-                    c.execute(
-                        "UPDATE sessions SET budget_left = budget_left - 1, asks = asks + 1, "
-                        "steps = steps + 1, updated_at = ?, expires_at = ? "
-                        "WHERE id = ? AND budget_left > 0",
-                        (now, now + ttl, session_id),
-                    ).rowcount
-                    == 1
-                )
-            if granted:
-                budget_left -= 1
-            else:
-                c.execute(
-                    "UPDATE sessions SET steps = steps + 1, updated_at = ?, expires_at = ? "
-                    "WHERE id = ?",
+                spent = c.execute(
+                    "UPDATE sessions SET budget_left = budget_left - 1, asks = asks + 1, "
+                    "steps = steps + 1, updated_at = ?, expires_at = ? "
+                    "WHERE id = ? AND budget_left > 0 RETURNING budget_left",
                     (now, now + ttl, session_id),
-                )
+                ).fetchone()
+            granted = spent is not None
+            if spent is None:
+                spent = c.execute(
+                    "UPDATE sessions SET steps = steps + 1, updated_at = ?, expires_at = ? "
+                    "WHERE id = ? RETURNING budget_left",
+                    (now, now + ttl, session_id),
+                ).fetchone()
+            # As the update left it: another host's step may have spent since the read above.
+            budget_left = int(spent[0])
             decision: Decision = "ask" if granted else "act"
             exhausted = wants_ask and not granted
             c.execute(
@@ -866,7 +991,7 @@ class SessionStore:
         """Keep the expert's action for an asked step; the same report again is a no-op."""
         limits = self.limits
 
-        def op(c: sqlite3.Connection) -> ExpertRow:
+        def op(c: Connection) -> ExpertRow:
             take_token(c, key, limits, now)
             self._open(c, session_id, now)
             row = c.execute(
@@ -923,7 +1048,7 @@ class SessionStore:
         outcome = (float(episode_return), bool(success), int(steps))
         limits = self.limits
 
-        def op(c: sqlite3.Connection) -> tuple[SessionRow, bool]:
+        def op(c: Connection) -> tuple[SessionRow, bool]:
             take_token(c, key, limits, now)
             row = _session_row(
                 c,
@@ -943,7 +1068,7 @@ class SessionStore:
                 c.execute(
                     "UPDATE sessions SET status = 'ended', outcome_return = ?, "
                     "outcome_success = ?, outcome_steps = ?, updated_at = ? WHERE id = ?",
-                    (*outcome, now, session_id),
+                    (outcome[0], int(outcome[1]), outcome[2], now, session_id),
                 )
                 help_requests.cancel_for_session(c, session_id, now)
                 replayed = False
@@ -952,3 +1077,24 @@ class SessionStore:
         return op
 
     end_session = _in_own_transaction(end_op)
+
+
+def open_store(
+    settings: Settings, *, limits: Limits = OFF, check_free_space: bool = True
+) -> SessionStore:
+    """The store the settings choose: PostgreSQL at ``HULA_DATABASE_URL``, else SQLite in
+    ``HULA_DATA_DIR`` (not opened yet: :meth:`SessionStore.initialize` does)."""
+    if settings.database_url is not None:
+        from hula_service.api.pg import PgSessionStore  # psycopg only where it is used
+
+        return PgSessionStore(
+            settings.database_url.get_secret_value(),
+            busy_timeout_ms=settings.db_busy_timeout_ms,
+            limits=limits,
+        )
+    return SessionStore(
+        settings.database_path,
+        busy_timeout_ms=settings.db_busy_timeout_ms,
+        min_free_bytes=settings.db_min_free_bytes if check_free_space else 0,
+        limits=limits,
+    )

@@ -3,14 +3,17 @@
 HULA asks where the variance is at or above the threshold; a penalty policy asks where its
 greedy action is the call action. Either way the move given is the best of the four moves.
 
-A :class:`Decider` answers every observation of its world once, when it is built: a single
-observation that is one of them is then a dictionary lookup. The answers are the policy's own
+A :class:`Decider` of a grid world's policy answers every observation of its world once, when it
+is built: a single observation that is one of them is then a dictionary lookup. A policy of any
+other environment checks each observation against its stored space (shape, whole numbers, bounds)
+and answers it in numpy. The answers are the policy's own
 (a policy is a fixed function of the observation); anything else goes through the policy.
 """
 
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -18,9 +21,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hula_service.api.errors import InvalidInput
-from hula_service.policies.policy import ObservationError, Policy, asks, check_observations
+from hula_service.policies.envpolicy import EnvDQNPolicy
+from hula_service.policies.policy import ObservationError, Policy, PolicyBase, asks
 
 MOVE_NAMES = ("up", "down", "left", "right")
+"""The grid worlds' moves by index (a policy's own names: :attr:`Decider.action_names`)."""
 
 
 @dataclass(frozen=True)
@@ -58,14 +63,24 @@ def _key(observation: Any) -> Any:
 class Decider:
     """A policy's decisions, with its world's observations answered in advance."""
 
-    def __init__(self, policy: Policy) -> None:
+    def __init__(self, policy: PolicyBase) -> None:
         self.policy = policy
         self.algo = policy.algo
+        self._answers: dict[Any, Answer] = {}
+        if isinstance(policy, EnvDQNPolicy):
+            self.shape: tuple[int, ...] = policy.space.shape
+            self.numbers = policy.space.numbers
+            """The most numbers one observation holds."""
+            self.action_names: tuple[str, ...] = tuple(policy.action_names)
+            return
+        if not isinstance(policy, Policy):
+            raise TypeError(f"cannot serve a {type(policy).__name__}")
+        self.action_names = MOVE_NAMES
         self.shape = policy.world.observation_shape
+        self.numbers = math.prod(self.shape)
         table = np.asarray(policy.world.observation_table, dtype=np.float64)
         greedy, moves, variance, q = policy.decide(table)
         rows = table.tolist()
-        self._answers: dict[Any, Answer] = {}
         for i, row in enumerate(rows):
             self._answers[_key(row)] = Answer(
                 greedy=int(greedy[i]),
@@ -75,8 +90,26 @@ class Decider:
                 observation=json.dumps(row),
             )
 
+    def schema(self) -> dict[str, Any]:
+        """JSON Schema of one observation of an environment's policy (shape and bounds)."""
+        if not isinstance(self.policy, EnvDQNPolicy):
+            raise TypeError("a world's observations have their schema in api.app")
+        return _schema(self.policy.space.to_json())
+
+    def example(self) -> Any:
+        """An observation of an environment's policy: its lowest values."""
+        if not isinstance(self.policy, EnvDQNPolicy):
+            raise TypeError("a world's example is its first observation")
+        return _example(self.policy.space.to_json())
+
+    def action_name(self, action: int) -> str:
+        """The name of a move (its index where the policy names none)."""
+        names = self.action_names
+        return names[action] if 0 <= action < len(names) else str(action)
+
     def wants_ask(self, answer: Answer, threshold: float | None) -> bool:
-        return bool(asks(self.algo, answer.greedy, answer.variance, threshold))
+        call = self.policy.call_action
+        return bool(asks(self.algo, answer.greedy, answer.variance, threshold, call_action=call))
 
     def one(self, observation: Any, *, field: str = "observation") -> Answer:
         """Answer one observation; a refused one raises :class:`InvalidInput` naming ``field``."""
@@ -87,19 +120,21 @@ class Decider:
         if hit is not None:
             return hit
         arr, v = self.many(observation, threshold=None, field=field, batch=False)
+        # An environment's observation is stored as sent (checked), not flattened (one-hot).
+        stored = arr[0] if isinstance(self.policy, Policy) else np.asarray(observation, float)
         return Answer(
             greedy=int(v.greedy[0]),
             move=int(v.moves[0]),
             variance=float(v.variance[0]),
             q_values=v.q_values[0].tolist(),
-            observation=json.dumps(arr[0].tolist()),
+            observation=json.dumps(stored.tolist()),
         )
 
     def as_batch(self, observations: Any, *, field: str, batch: bool) -> NDArray[np.float64]:
         """The observations as a float64 batch of the policy's observation shape
         (:func:`~hula_service.policies.policy.check_observations`, refusals naming ``field``)."""
         try:
-            return check_observations(observations, self.policy.world, batch=batch)[0]
+            return self.policy.observations(observations, batch=batch)[0]
         except ObservationError as exc:
             raise InvalidInput.at(["body", field], exc.detail) from None
 
@@ -122,7 +157,7 @@ class Decider:
             if batch:
                 loc.append(self._first_refused(arr))
             raise InvalidInput.at(loc, str(exc)) from exc
-        wants = asks(self.algo, greedy, variance, threshold)
+        wants = asks(self.algo, greedy, variance, threshold, call_action=self.policy.call_action)
         verdicts = Verdicts(
             greedy=greedy, wants_ask=wants, moves=moves, variance=variance, q_values=q
         )
@@ -136,3 +171,33 @@ class Decider:
             except ValueError:
                 return i
         return 0
+
+
+def _number(bound: Any) -> float | None:
+    return None if isinstance(bound, str) else float(bound)
+
+
+def _schema(space: dict[str, Any]) -> dict[str, Any]:
+    """JSON Schema of a stored space (``ObservationSpace.to_json``'s object)."""
+    if space["type"] == "Dict":
+        members = {k: _schema(v) for k, v in space["spaces"]}
+        return {"type": "object", "properties": members, "required": list(members)}
+    whole = space["type"] != "Box" or not space["dtype"].startswith("float")
+    item: dict[str, Any] = {"type": "integer" if whole else "number"}
+    for key, name in (("low", "minimum"), ("high", "maximum")):
+        bound = space.get(key)
+        if not isinstance(bound, list) and _number(bound) is not None:
+            item[name] = bound
+    for side in reversed(space["shape"]):
+        item = {"type": "array", "items": item, "minItems": side, "maxItems": side}
+    return item
+
+
+def _example(space: dict[str, Any]) -> Any:
+    if space["type"] == "Dict":
+        return {k: _example(v) for k, v in space["spaces"]}
+    low = np.broadcast_to(
+        np.asarray(space.get("low", 0), dtype=object), tuple(space["shape"])
+    ).astype(object)
+    value = np.vectorize(lambda b: 0.0 if isinstance(b, str) else float(b), otypes=[float])(low)
+    return value.tolist()

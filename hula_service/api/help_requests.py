@@ -25,12 +25,12 @@ up to ``(seq, id)`` asks only for what came after (:func:`changes_since`).
 from __future__ import annotations
 
 import json
-import sqlite3
 import uuid
 from dataclasses import dataclass
 from typing import Any, Literal
 
 from hula_service.api.errors import Conflict, NotFound
+from hula_service.api.sql import Connection
 
 State = Literal["open", "claimed", "answered", "expired", "cancelled"]
 STATES: tuple[State, ...] = ("open", "claimed", "answered", "expired", "cancelled")
@@ -69,7 +69,7 @@ INDEXES = (
     "CREATE INDEX IF NOT EXISTS help_by_state ON help_requests (state, created_at)",
     "CREATE INDEX IF NOT EXISTS help_by_seq ON help_requests (seq, id)",
     SEQ_TABLE,
-    "INSERT OR IGNORE INTO help_seq (id, value) VALUES (1, 0)",
+    "INSERT INTO help_seq (id, value) VALUES (1, 0) ON CONFLICT DO NOTHING",
 )
 DEFAULT_LEASE_S = 30.0
 
@@ -127,6 +127,9 @@ _STATE_NOW = (
     "WHEN state = 'claimed' AND lease_until < ? THEN 'open' ELSE state END)"
 )
 """SQL of :func:`effective_state` (its two parameters: now, now)."""
+_LATER = "(CASE WHEN expires_at > ? THEN expires_at ELSE ? END)"
+"""The later of ``expires_at`` and a time (given twice): SQLite's MAX(a, b) is PostgreSQL's
+GREATEST."""
 
 
 def _row(raw: tuple[Any, ...], now: float) -> HelpRow:
@@ -155,7 +158,7 @@ def _row(raw: tuple[Any, ...], now: float) -> HelpRow:
     )
 
 
-def _next_seq(c: sqlite3.Connection) -> int:
+def _next_seq(c: Connection) -> int:
     return int(
         c.execute("UPDATE help_seq SET value = value + 1 WHERE id = 1 RETURNING value").fetchone()[
             0
@@ -167,7 +170,7 @@ def _next_seq(c: sqlite3.Connection) -> int:
 
 
 def open_request(
-    c: sqlite3.Connection,
+    c: Connection,
     *,
     session_id: str,
     index: int,
@@ -202,13 +205,13 @@ def open_request(
     )
     # The session does not expire while a person may still answer.
     c.execute(
-        "UPDATE sessions SET expires_at = MAX(expires_at, ?) WHERE id = ?",
-        (now + timeout_s, session_id),
+        f"UPDATE sessions SET expires_at = {_LATER} WHERE id = ?",
+        (now + timeout_s, now + timeout_s, session_id),
     )
     return rid
 
 
-def cancel_for_session(c: sqlite3.Connection, session_id: str, now: float) -> int:
+def cancel_for_session(c: Connection, session_id: str, now: float) -> int:
     """Cancel the session's pending requests (it ended); gives how many."""
     # One the clock has expired stays for settle(): it expired (and is refunded), whatever
     # came after.
@@ -228,7 +231,7 @@ class Settled:
     released: int
 
 
-def settle(c: sqlite3.Connection, now: float) -> Settled:
+def settle(c: Connection, now: float) -> Settled:
     seq = _next_seq(c)
     expired = c.execute(
         "UPDATE help_requests SET state = 'expired', seq = ? "
@@ -248,7 +251,11 @@ def settle(c: sqlite3.Connection, now: float) -> Settled:
     return Settled(expired=[policy for _, policy in expired], released=released)
 
 
-def _get_for_update(c: sqlite3.Connection, request_id: str, now: float) -> HelpRow:
+def _get_for_update(c: Connection, request_id: str, now: float) -> HelpRow:
+    # Lock the row first (an UPDATE that changes nothing): in PostgreSQL a second host's
+    # transaction waits here until the first commits, then reads what it wrote (READ
+    # COMMITTED reads anew each statement); SQLite's write lock already admits one writer.
+    c.execute("UPDATE help_requests SET seq = seq WHERE id = ?", (request_id,))
     raw = c.execute(f"SELECT {_COLUMNS} FROM help_requests WHERE id = ?", (request_id,)).fetchone()
     if raw is None:
         raise UnknownHelpRequest(f"no help request {request_id!r}")
@@ -263,7 +270,7 @@ def _check_pending(row: HelpRow, expert: str) -> None:
 
 
 def claim(
-    c: sqlite3.Connection, request_id: str, *, expert: str, lease_s: float, now: float
+    c: Connection, request_id: str, *, expert: str, lease_s: float, now: float
 ) -> tuple[HelpRow, bool]:
     """Hold the request for ``lease_s`` (again, for its holder: the lease is renewed); gives
     the request and whether this claim took it up (it was open)."""
@@ -279,7 +286,7 @@ def claim(
     return _get_for_update(c, request_id, now), first
 
 
-def release(c: sqlite3.Connection, request_id: str, *, expert: str, now: float) -> HelpRow:
+def release(c: Connection, request_id: str, *, expert: str, now: float) -> HelpRow:
     """Give a claimed request back to the others."""
     row = _get_for_update(c, request_id, now)
     if row.state == "open":
@@ -296,7 +303,7 @@ def release(c: sqlite3.Connection, request_id: str, *, expert: str, now: float) 
 
 
 def answer(
-    c: sqlite3.Connection,
+    c: Connection,
     request_id: str,
     *,
     expert: str,
@@ -328,8 +335,8 @@ def answer(
     )
     c.execute(
         "UPDATE sessions SET expert_reports = expert_reports + 1, updated_at = ?, "
-        "expires_at = MAX(expires_at, ?) WHERE id = ?",
-        (now, now + ttl, row.session_id),
+        f"expires_at = {_LATER} WHERE id = ?",
+        (now, now + ttl, now + ttl, row.session_id),
     )
     return _get_for_update(c, request_id, now), False
 
@@ -337,12 +344,12 @@ def answer(
 # --- reads -------------------------------------------------------------------------------------
 
 
-def get(c: sqlite3.Connection, request_id: str, now: float) -> HelpRow:
+def get(c: Connection, request_id: str, now: float) -> HelpRow:
     return _get_for_update(c, request_id, now)
 
 
 def settle_step(
-    c: sqlite3.Connection, session_id: str, index: int, now: float
+    c: Connection, session_id: str, index: int, now: float
 ) -> tuple[Settled, HelpRow | None, int]:
     """Settle what is due, then the step's request as it now stands and its session's budget
     left (a robot that found its request expired: whatever was committed before wins)."""
@@ -352,7 +359,7 @@ def settle_step(
     return settled, row, int(budget[0]) if budget else 0
 
 
-def for_step(c: sqlite3.Connection, session_id: str, index: int, now: float) -> HelpRow | None:
+def for_step(c: Connection, session_id: str, index: int, now: float) -> HelpRow | None:
     raw = c.execute(
         f"SELECT {_COLUMNS} FROM help_requests WHERE session_id = ? AND idx = ?",
         (session_id, index),
@@ -360,9 +367,7 @@ def for_step(c: sqlite3.Connection, session_id: str, index: int, now: float) -> 
     return None if raw is None else _row(raw, now)
 
 
-def listing(
-    c: sqlite3.Connection, states: tuple[State, ...], now: float, *, limit: int
-) -> list[HelpRow]:
+def listing(c: Connection, states: tuple[State, ...], now: float, *, limit: int) -> list[HelpRow]:
     """Requests in ``states`` as the clock shows them, the longest waiting first."""
     # A stored state may lag the clock by up to a settle interval: select on the states a
     # request may be stored as (the index), then on the state the clock gives.
@@ -385,7 +390,7 @@ Cursor = tuple[int, str]
 stamped alike, the request's id."""
 
 
-def changes_since(c: sqlite3.Connection, after: Cursor, now: float, *, limit: int) -> list[HelpRow]:
+def changes_since(c: Connection, after: Cursor, now: float, *, limit: int) -> list[HelpRow]:
     """Requests changed after ``after``, in the order of their changes."""
     seq, rid = after
     rows = c.execute(
@@ -396,13 +401,13 @@ def changes_since(c: sqlite3.Connection, after: Cursor, now: float, *, limit: in
     return [_row(raw, now) for raw in rows]
 
 
-def latest(c: sqlite3.Connection) -> Cursor:
+def latest(c: Connection) -> Cursor:
     """The cursor of the latest change: a watcher starting now asks for what comes after."""
     value = c.execute("SELECT value FROM help_seq WHERE id = 1").fetchone()
     return (int(value[0]) if value else 0, "~")  # '~' sorts after every hex id
 
 
-def pending_by_policy(c: sqlite3.Connection, now: float) -> dict[str, int]:
+def pending_by_policy(c: Connection, now: float) -> dict[str, int]:
     """How many requests wait for an answer now, by policy."""
     rows = c.execute(
         "SELECT policy, COUNT(*) FROM help_requests "

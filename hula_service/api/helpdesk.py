@@ -9,17 +9,17 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import sqlite3
 import time
 from collections.abc import AsyncIterator
 from datetime import UTC, datetime
 from functools import partial
 
 from hula_service.api import help_requests as hr
-from hula_service.api.decisions import MOVE_NAMES
 from hula_service.api.deps import Service
 from hula_service.api.errors import ServiceError
 from hula_service.api.models import HelpRequestOut
+from hula_service.api.registry import Registry
+from hula_service.api.sql import Connection
 
 SETTLE_EVERY_S = 1.0
 log = logging.getLogger("hula.service")
@@ -29,7 +29,8 @@ def _time(t: float | None) -> datetime | None:
     return None if t is None else datetime.fromtimestamp(t, UTC)
 
 
-def help_out(row: hr.HelpRow) -> HelpRequestOut:
+def help_out(row: hr.HelpRow, registry: Registry) -> HelpRequestOut:
+    """``row`` as answered, its actions named as its policy names them."""
     return HelpRequestOut(
         id=row.id,
         session_id=row.session_id,
@@ -37,7 +38,7 @@ def help_out(row: hr.HelpRow) -> HelpRequestOut:
         policy=row.policy,
         observation=row.observation,
         suggested_action=row.action,
-        suggested_action_name=MOVE_NAMES[row.action],
+        suggested_action_name=registry.action_name(row.policy, row.action),
         q_values=row.q_values,
         variance=row.variance,
         budget_left=row.budget_left,
@@ -47,13 +48,13 @@ def help_out(row: hr.HelpRow) -> HelpRequestOut:
         claimed_by=row.claimed_by,
         lease_expires_at=_time(row.lease_until),
         answer=row.answer,
-        answer_name=None if row.answer is None else MOVE_NAMES[row.answer],
+        answer_name=None if row.answer is None else registry.action_name(row.policy, row.answer),
         answered_by=row.answered_by,
         answered_at=_time(row.answered_at),
     )
 
 
-def _due(c: sqlite3.Connection, now: float) -> bool:
+def _due(c: Connection, now: float) -> bool:
     return (
         c.execute(
             "SELECT 1 FROM help_requests WHERE state IN ('open', 'claimed') "

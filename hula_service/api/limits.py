@@ -14,7 +14,6 @@ the key's rate.
 from __future__ import annotations
 
 import math
-import sqlite3
 import threading
 import time
 from dataclasses import dataclass
@@ -26,6 +25,7 @@ from hula_service.api.auth import identity_of
 from hula_service.api.errors import ServiceError
 from hula_service.api.keys import LOCAL
 from hula_service.api.problems import problem_response
+from hula_service.api.sql import Connection
 
 
 class RateLimited(ServiceError):
@@ -69,40 +69,54 @@ def _retry_after(missing: float, rate: float) -> int:
     return max(1, math.ceil(missing / rate))
 
 
-def take_token(c: sqlite3.Connection, key: str | None, limits: Limits, now: float) -> None:
+def take_token(c: Connection, key: str | None, limits: Limits, now: float) -> None:
     """Spend one of ``key``'s tokens inside the caller's transaction, or raise
-    :class:`RateLimited` (the transaction's savepoint then undoes nothing of the bucket).
+    :class:`RateLimited` (the operation's savepoint then undoes the spend).
 
     ``key`` ``None``: no one pays (the store's own calls, outside a request)."""
     rate, burst = limits.rate_per_s, max(limits.burst, 1.0)
     if rate <= 0 or key is None:
         return
-    row = c.execute("SELECT tokens, updated_at FROM rate_buckets WHERE key = ?", (key,)).fetchone()
-    tokens = burst if row is None else min(burst, row[0] + max(0.0, now - row[1]) * rate)
-    if tokens < 1.0:
+    # One statement, refill and spend: it holds the bucket's row, so that two hosts' requests
+    # (PostgreSQL at READ COMMITTED) cannot both spend the same token.
+    left = float(
+        c.execute(
+            f"INSERT INTO rate_buckets (key, tokens, updated_at) VALUES (?, ?, ?) "
+            f"ON CONFLICT (key) DO UPDATE SET tokens = {_REFILLED} - 1, "
+            "updated_at = CASE WHEN excluded.updated_at > rate_buckets.updated_at "
+            "THEN excluded.updated_at ELSE rate_buckets.updated_at END RETURNING tokens",
+            (key, burst - 1.0, now, rate, burst, burst, rate),
+        ).fetchone()[0]
+    )
+    if left < 0.0:  # the caller's savepoint undoes the spend
         raise RateLimited(
             f"key {key!r} sent more than {rate:g} requests a second (bursts of {burst:g}); "
             "slow down",
-            retry_after_s=_retry_after(1.0 - tokens, rate),
+            retry_after_s=_retry_after(-left, rate),
         )
-    c.execute(
-        "INSERT INTO rate_buckets (key, tokens, updated_at) VALUES (?, ?, ?) "
-        "ON CONFLICT (key) DO UPDATE SET tokens = excluded.tokens, "
-        "updated_at = excluded.updated_at",
-        (key, tokens - 1.0, now),
-    )
 
 
-def check_open_sessions(
-    c: sqlite3.Connection, owner: str | None, limits: Limits, now: float
-) -> None:
+_ELAPSED = (
+    "(CASE WHEN excluded.updated_at > rate_buckets.updated_at "
+    "THEN excluded.updated_at - rate_buckets.updated_at ELSE 0 END)"
+)
+_REFILLED = (
+    f"(CASE WHEN rate_buckets.tokens + {_ELAPSED} * ? > ? THEN ? "
+    f"ELSE rate_buckets.tokens + {_ELAPSED} * ? END)"
+)
+"""The bucket's tokens now (parameters: rate, burst, burst, rate): SQLite's MIN is PostgreSQL's
+LEAST."""
+
+
+def check_open_sessions(c: Connection, owner: str | None, limits: Limits, now: float) -> None:
     """Raise :class:`TooManySessions` if ``owner`` already has its most open sessions."""
     cap = limits.max_open_sessions_per_key
     if cap <= 0:
         return
     row = c.execute(
         "SELECT count(*), min(expires_at) FROM (SELECT expires_at FROM sessions "
-        "WHERE owner IS ? AND status = 'active' AND expires_at >= ? LIMIT ?)",
+        "WHERE owner IS NOT DISTINCT FROM ? AND status = 'active' AND expires_at >= ? "
+        "LIMIT ?) AS open_sessions",
         (owner, now, cap),
     ).fetchone()
     if int(row[0]) >= cap:

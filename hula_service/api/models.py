@@ -24,6 +24,8 @@ from hula_service.policies.policy import MAX_WINDOW
 Number = Annotated[StrictFloat, Field(allow_inf_nan=False)]
 """A finite JSON number (integers are accepted; strings and booleans are not)."""
 MAX_INT = 2**31 - 1
+MAX_MOVES = 1024
+"""The most actions a served policy's expert may choose from."""
 """The largest whole number a request may hold (budgets, indexes, steps)."""
 
 
@@ -42,6 +44,8 @@ def whole_number(ge: int, le: int) -> Any:
 
 MAX_SIDE = MAX_WINDOW
 """The longest list in an observation: a window's side (a position has 2 numbers)."""
+MAX_OBSERVATION_DIMS = 3
+"""The most dimensions of one observation (an image's height, width and channels)."""
 MAX_BATCH_LIMIT = 65_536
 """The most observations in one decide request whatever ``HULA_MAX_BATCH`` says."""
 FIELD_SLACK = 16
@@ -78,7 +82,9 @@ def _nested(depths: tuple[int, ...], *, batch: bool = False) -> Any:
             schema = {"type": "array", "items": schema, "maxItems": cap}
         members.append(Annotated[t, Tag(f"{d}-d")])
         schemas.append(schema)
-    want = " or ".join(f"{d}" for d in depths)
+    want = (
+        " or ".join(f"{d}" for d in depths) if len(depths) < 3 else f"{depths[0]} to {depths[-1]}"
+    )
     union: Any = Union[tuple(members)]  # noqa: UP007  (built from a tuple of types)
 
     def tag(value: Any) -> str | None:
@@ -99,9 +105,10 @@ if TYPE_CHECKING:  # built at run time; to mypy, lists
     Observation = list[Any]
     ObservationBatch = list[Any]
 else:
-    Observation = _nested((1, 2))
-    """One observation: ``[row, col]`` for position worlds, a ``window`` x ``window`` grid."""
-    ObservationBatch = _nested((2, 3), batch=True)
+    Observation = _nested(tuple(range(MAX_OBSERVATION_DIMS + 1)))
+    """One observation: ``[row, col]`` for position worlds, a ``window`` x ``window`` grid, or
+    an environment's (a number for Discrete, up to 3-d arrays for Box and MultiDiscrete)."""
+    ObservationBatch = _nested(tuple(range(1, MAX_OBSERVATION_DIMS + 2)), batch=True)
     """A list of observations."""
 Threshold = Annotated[StrictFloat, Field(allow_inf_nan=False)]
 PolicyName = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]
@@ -112,7 +119,7 @@ if TYPE_CHECKING:
     Budget = int
 else:
     StepIndex = whole_number(0, MAX_INT)
-    Move = whole_number(0, 3)
+    Move = whole_number(0, MAX_MOVES - 1)  # each policy checks its own (Registry.check_move)
     Budget = whole_number(0, 1_000_000_000)
 Decision = Literal["act", "ask"]
 ExpertMode = Literal["robot", "service"]
@@ -162,12 +169,21 @@ class RequestBody(BaseModel):
 # --- policies ----------------------------------------------------------------------------------
 
 
+Bound = float | str | list[float | str]
+"""A space's bound: one number when uniform, else one per entry (``"inf"``/``"-inf"``)."""
+
+
 class ObservationSpec(BaseModel):
-    kind: Literal["position", "window"]
-    shape: list[int]
+    kind: Literal["position", "window", "Box", "Discrete", "MultiDiscrete", "Dict"] = Field(
+        description="A grid world's position or window, or an environment's Gymnasium space"
+    )
+    shape: list[int] = Field(description="One observation's shape ([] for Discrete and Dict)")
     dtype: str
-    low: float
-    high: float
+    low: Bound | None = None
+    high: Bound | None = None
+    space: dict[str, Any] | None = Field(
+        None, description="An environment's whole space as data (Dict: its members)"
+    )
 
 
 class WorldInfo(BaseModel):
@@ -204,7 +220,10 @@ class PolicyList(BaseModel):
 
 
 class PolicyDetail(PolicySummary):
-    world_info: WorldInfo
+    world_info: WorldInfo | None = Field(description="A grid world's policy: its world")
+    env: dict[str, Any] | None = Field(
+        None, description="An environment's policy: its env spec (id, kwargs, wrappers, slip)"
+    )
     training: dict[str, Any]
     settings: dict[str, Any]
     calibration: list[CalibrationPoint] = Field(

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import math
 import os
 import re
 from collections.abc import Iterator, Mapping
@@ -12,10 +11,18 @@ from importlib import resources
 from pathlib import Path
 
 from hula_service.api.decisions import Decider
-from hula_service.api.errors import UnknownPolicy
+from hula_service.api.errors import InvalidInput, UnknownPolicy
+from hula_service.api.models import MAX_OBSERVATION_DIMS, MAX_SIDE
 from hula_service.evaluate import calibration
 from hula_service.policies.artifact import load_artifact
-from hula_service.policies.policy import POLICY_FILE, Policy, PolicyError, UnreadableFile
+from hula_service.policies.envpolicy import EnvDQNPolicy
+from hula_service.policies.policy import (
+    POLICY_FILE,
+    Policy,
+    PolicyBase,
+    PolicyError,
+    UnreadableFile,
+)
 
 NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 log = logging.getLogger("hula.service.registry")
@@ -24,7 +31,7 @@ log = logging.getLogger("hula.service.registry")
 @dataclass(frozen=True)
 class ServedPolicy:
     name: str
-    policy: Policy
+    policy: PolicyBase
     digest: str
     horizon: int
     calibration: tuple[calibration.Point, ...]
@@ -36,8 +43,8 @@ class Registry(Mapping[str, ServedPolicy]):
 
     def __init__(self, policies: Mapping[str, ServedPolicy]) -> None:
         self._policies = dict(sorted(policies.items()))
-        shapes = [s.decider.shape for s in self._policies.values()]
-        self.observation_numbers = max((math.prod(s) for s in shapes), default=0)
+        numbers = [s.decider.numbers for s in self._policies.values()]
+        self.observation_numbers = max(numbers, default=0)
         """The most numbers in one observation of any served policy."""
 
     def __getitem__(self, name: str) -> ServedPolicy:
@@ -56,6 +63,22 @@ class Registry(Mapping[str, ServedPolicy]):
             raise UnknownPolicy(f"no policy named {name!r} (served: {known})")
         return served
 
+    def check_move(self, policy: str, action: int) -> None:
+        """422 unless ``action`` is one of the moves of ``policy`` (an expert's answer)."""
+        served = self._policies.get(policy)
+        if served is None:
+            return  # no longer served: any move stands as the expert gave it
+        n = served.policy.n_moves
+        if not 0 <= action < n:
+            names = ", ".join(f"{i} {served.decider.action_name(i)}" for i in range(n))
+            msg = f"policy {policy!r} has {n} moves ({names}), got {action}"
+            raise InvalidInput.at(["body", "action"], msg, "less_than_equal")
+
+    def action_name(self, policy: str, action: int) -> str:
+        """The name policy ``policy`` gives its ``action`` (the index where none is known)."""
+        served = self._policies.get(policy)
+        return str(action) if served is None else served.decider.action_name(action)
+
 
 def bundled_dir() -> Path:
     return Path(str(resources.files("hula_service") / "bundled"))
@@ -67,6 +90,18 @@ def serve_policy(name: str, path: Path) -> ServedPolicy:
         raise PolicyError(f"{path}: {name!r} is not a valid policy name (letters, digits, _ . -)")
     artifact = load_artifact(path)
     policy = artifact.policy
+    if isinstance(policy, EnvDQNPolicy):
+        _check_servable(path, policy)
+    if not isinstance(policy, Policy):  # no exact calibration without a world's table
+        limit = policy.env_spec.max_episode_steps if isinstance(policy, EnvDQNPolicy) else None
+        return ServedPolicy(
+            name=name,
+            policy=policy,
+            digest=artifact.digest,
+            horizon=limit or 0,
+            calibration=(),
+            decider=Decider(policy),
+        )
     table = calibration.read_cache(
         path, artifact.digest, algorithm=policy.algo
     ) or calibration.calibrate(policy)
@@ -78,6 +113,18 @@ def serve_policy(name: str, path: Path) -> ServedPolicy:
         calibration=table.points,
         decider=Decider(policy),
     )
+
+
+def _check_servable(path: Path, policy: EnvDQNPolicy) -> None:
+    """Refuse, at start, an environment's observations that no request could carry."""
+    space = policy.space
+    if space.type == "Dict":
+        raise PolicyError(f"{path}: Dict observations are not served yet (only in Python)")
+    if len(space.shape) > MAX_OBSERVATION_DIMS or any(n > MAX_SIDE for n in space.shape):
+        raise PolicyError(
+            f"{path}: observations of shape {list(space.shape)} cannot be served: at most "
+            f"{MAX_OBSERVATION_DIMS} dimensions of at most {MAX_SIDE} each"
+        )
 
 
 def load_registry(root: Path | None = None) -> Registry:

@@ -13,7 +13,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import sqlite3
 import threading
 import time
 from collections.abc import AsyncIterator
@@ -22,6 +21,7 @@ from functools import partial
 
 from hula_service.api.db import SessionStore
 from hula_service.api.errors import Unavailable
+from hula_service.api.sql import Connection
 
 SECONDS_PER_DAY = 86_400.0
 SESSIONS_PER_BATCH = 200
@@ -32,7 +32,7 @@ log = logging.getLogger("hula.service")
 
 
 def _candidates(store: SessionStore, cutoff: float, now: float) -> list[str]:
-    def fetch(c: sqlite3.Connection) -> list[str]:
+    def fetch(c: Connection) -> list[str]:
         rows = c.execute(
             "SELECT id FROM sessions WHERE updated_at < ? AND (status = 'ended' OR expires_at < ?) "
             "LIMIT ?",
@@ -44,7 +44,7 @@ def _candidates(store: SessionStore, cutoff: float, now: float) -> list[str]:
 
 
 def _delete_steps(store: SessionStore, session_id: str) -> int:
-    def op(c: sqlite3.Connection) -> int:
+    def op(c: Connection) -> int:
         return c.execute(
             "DELETE FROM steps WHERE session_id = ? AND idx IN "
             "(SELECT idx FROM steps WHERE session_id = ? LIMIT ?)",
@@ -55,7 +55,7 @@ def _delete_steps(store: SessionStore, session_id: str) -> int:
 
 
 def _delete_sessions(store: SessionStore, ids: list[str], cutoff: float, now: float) -> int:
-    def op(c: sqlite3.Connection) -> int:
+    def op(c: Connection) -> int:
         deleted = 0
         for sid in ids:  # checked again: a session could not have come back, but be sure
             deleted += c.execute(
@@ -103,12 +103,13 @@ async def purge_forever(
 ) -> None:
     """Purge now and every ``every_s`` seconds in ``thread``, until cancelled."""
     loop = asyncio.get_running_loop()
+    reported: tuple[type[Exception], ...] = (Unavailable, *store.db_errors)
     while True:
         try:
             deleted = await loop.run_in_executor(
                 thread, partial(purge, store, older_than_days=older_than_days, stop=stop)
             )
-        except (Unavailable, sqlite3.Error) as exc:  # the storage check reports these
+        except reported as exc:  # the storage check reports these
             log.warning("session purge failed: %s", exc)
         else:
             if deleted:

@@ -60,6 +60,10 @@ class Settings(BaseSettings):
     policies (trap, shortcut, partial)."""
     data_dir: Path = Field(default_factory=default_data_dir)
     """Where the session database (`sessions.sqlite3`) lives."""
+    database_url: SecretStr | None = None
+    """A PostgreSQL database for the sessions (`postgresql://user:password@host:5432/db`;
+    libpq's URL), which several service hosts may share; unset: SQLite in `HULA_DATA_DIR`. See
+    Several hosts with PostgreSQL."""
     api_keys: Annotated[tuple[SecretStr, ...], NoDecode] = ()
     """Comma-separated keys accepted on /v1, sent as `Authorization: Bearer KEY` or
     `X-API-Key: KEY`, each a `robot` key named `key-1`, `key-2`, ... in order; with no keys
@@ -152,6 +156,19 @@ class Settings(BaseSettings):
     @property
     def database_path(self) -> Path:
         return self.data_dir / DATABASE_FILE
+
+    @field_validator("database_url")
+    @classmethod
+    def _postgresql_url(cls, value: SecretStr | None) -> SecretStr | None:
+        if value is None or not value.get_secret_value():
+            return None
+        scheme = value.get_secret_value().split(":", 1)[0].lower()
+        if scheme not in ("postgresql", "postgres"):
+            raise ValueError(
+                f"a database URL starts with postgresql:// (got {scheme}://...); unset it to "
+                "keep the sessions in SQLite"
+            )
+        return value
 
     def exposure_error(self) -> str | None:
         """Why serving with these settings is refused, or ``None``."""

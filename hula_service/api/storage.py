@@ -7,6 +7,8 @@ Every storage error answers 503 with ``Retry-After``, never 500:
   refused below that, so that readiness fails before the disk does); it recovers once space is
   freed.
 - ``io``: the file could not be read or written.
+- ``unreachable``: the PostgreSQL server (``HULA_DATABASE_URL``) refused, dropped or did not
+  give a connection in time; it passes once a write succeeds again (the pool reconnects).
 - ``corrupt``: the file is malformed (SQLite says so, or the periodic integrity check does).
 - ``lost``: the file at the database's path was deleted or replaced while the service had it
   open: what it writes would go to a file nobody will find again.
@@ -22,6 +24,7 @@ import os
 import sqlite3
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Literal
 
@@ -30,8 +33,15 @@ from hula_service.api.errors import Unavailable
 STORAGE_LOGGER = "hula.storage"
 log = logging.getLogger(STORAGE_LOGGER)
 
-Kind = Literal["busy", "full", "io", "corrupt", "lost"]
-RETRY_AFTER_S: dict[Kind, int] = {"busy": 1, "full": 5, "io": 5, "corrupt": 60, "lost": 60}
+Kind = Literal["busy", "full", "io", "unreachable", "corrupt", "lost"]
+RETRY_AFTER_S: dict[Kind, int] = {
+    "busy": 1,
+    "full": 5,
+    "io": 5,
+    "unreachable": 2,
+    "corrupt": 60,
+    "lost": 60,
+}
 FINAL: frozenset[Kind] = frozenset({"corrupt", "lost"})
 PROBE_STUCK_S = 1.0
 """A write probe waiting longer than this (for the lock, or a slow disk) makes readiness fail."""
@@ -40,8 +50,11 @@ STALE_CHECKS = 3
 not ready."""
 
 
-def storage_kind(exc: sqlite3.Error) -> Kind | None:
-    """What kind of storage trouble ``exc`` is; ``None`` for errors of the statement itself."""
+def storage_kind(exc: Exception) -> Kind | None:
+    """What kind of storage trouble ``exc`` (a SQLite error) is; ``None`` for errors of the
+    statement itself."""
+    if not isinstance(exc, sqlite3.Error):
+        return None
     if isinstance(exc, sqlite3.IntegrityError | sqlite3.ProgrammingError | sqlite3.InterfaceError):
         return None
     code = getattr(exc, "sqlite_errorcode", None)
@@ -70,9 +83,18 @@ def _file_id(path: Path) -> tuple[int, int]:
 class StorageHealth:
     """The database file's identity, the free space, and the latest trouble; thread-safe."""
 
-    def __init__(self, path: Path, *, busy_timeout_ms: int, min_free_bytes: int = 0) -> None:
+    def __init__(
+        self,
+        path: Path | None,
+        *,
+        busy_timeout_ms: int,
+        min_free_bytes: int = 0,
+        classify: Callable[[Exception], Kind | None] = storage_kind,
+    ) -> None:
+        # path None: a database server's (PostgreSQL), no file of ours to watch.
         self.path = path
-        self.wal_path = path.with_name(path.name + "-wal")
+        self.wal_path = None if path is None else path.with_name(path.name + "-wal")
+        self.classify = classify
         self.busy_timeout_ms = busy_timeout_ms
         self.min_free_bytes = min_free_bytes
         self._lock = threading.Lock()
@@ -89,13 +111,13 @@ class StorageHealth:
 
     def remember_file(self) -> None:
         """Take the file now at the path as the database's (on opening it)."""
-        if self._file is None:
+        if self._file is None and self.path is not None:
             self._file = _file_id(self.path)
 
     def remember_wal(self) -> None:
         """Take the WAL file now beside it as the database's; call only while a connection is
         open, so that SQLite cannot have deleted it on its own."""
-        if self._wal is None:
+        if self._wal is None and self.wal_path is not None:
             try:
                 self._wal = _file_id(self.wal_path)
             except FileNotFoundError:
@@ -113,7 +135,7 @@ class StorageHealth:
             ("database", self.path, self._file),
             ("WAL", self.wal_path, self._wal),
         ):
-            if known is None:
+            if known is None or path is None:
                 continue
             try:
                 now = _file_id(path)
@@ -165,6 +187,8 @@ class StorageHealth:
     # --- space --------------------------------------------------------------------------------
 
     def free_bytes(self) -> int | None:
+        if self.path is None:
+            return None
         try:
             st = os.statvfs(self.path.parent)
         except OSError:
@@ -185,9 +209,9 @@ class StorageHealth:
 
     # --- errors -------------------------------------------------------------------------------
 
-    def error(self, exc: sqlite3.Error) -> Unavailable | None:
+    def error(self, exc: Exception) -> Unavailable | None:
         """The answer to a storage error (and remember it); ``None`` if it is not one."""
-        kind = storage_kind(exc)
+        kind = self.classify(exc)
         if kind is None:
             return None
         if kind in FINAL:
@@ -199,6 +223,8 @@ class StorageHealth:
                 f"the session database is locked by another writer past the "
                 f"{self.busy_timeout_ms} ms timeout ({exc}); try again"
             )
+        elif kind == "unreachable":
+            detail = f"the session database server cannot be reached ({exc}); try again"
         elif kind == "full":
             detail = f"the disk of the session database is full ({exc}); try again later"
         else:

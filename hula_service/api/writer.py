@@ -1,14 +1,21 @@
-"""The session database off the event loop: one writer thread per worker, and reader threads.
+"""The session database from the event loop: group commits, a writer thread, reader threads.
 
 SQLite calls can wait: for another process's write lock (up to the busy timeout), for a slow
 or failing disk. On the event loop such a wait froze the whole worker, ``/healthz`` included.
-Here the handlers await the store instead:
+But a second thread that writes costs every request too: each time the event loop lets go of
+the GIL (a socket send, a log line), the writer thread takes it, and on a busy core the loop
+then waits to be scheduled again (profiled: 0.3 ms a log line, a third of a step). So:
 
-- :class:`Writer`: one thread owns this worker's write connection. It takes every write
-  waiting at that moment and commits them in one transaction (group commit; each write in a
-  savepoint of its own, so that a refused step does not undo the others), then answers each
-  request, through ``loop.call_soon_threadsafe``, only once that transaction has committed:
-  durability is as before, and under load one commit serves many steps.
+- :class:`Writer`: the steps that arrive during a turn of the event loop (and the next) are
+  committed together in one transaction at the end of the next turn (group commit; each
+  write in a savepoint of its own, so that a refused step does not undo the others), on the
+  event loop itself, when
+  the store can do so without waiting (:meth:`SessionStore.try_group`: SQLite's
+  write lock free at once, on a connection whose busy timeout is 0). Where it cannot
+  (the lock is held by another worker process or by the background check; PostgreSQL, whose
+  every statement is a network round trip), the group goes to this worker's writer thread,
+  which waits for the lock as before. Either way each request is answered only once its
+  transaction has committed.
 - :class:`Storage`: the handlers' face of the store: ``await storage.write(op)`` for a change,
   ``await storage.read(fn)`` for a read (run by a small pool of reader threads), and
   :meth:`Storage.config`, which answers from the cache without a thread hop.
@@ -61,8 +68,12 @@ class Writer:
         self._cond = threading.Condition()
         self._thread: threading.Thread | None = None
         self._closing = False
+        self._turn: dict[asyncio.AbstractEventLoop, list[_Job]] = {}
+        """Writes arrived during the current turn of each event loop, committed at its end."""
         self.groups = 0
         """Transactions committed (or tried): fewer than the writes under load."""
+        self.handed_off = 0
+        """Groups the event loop could not commit at once and gave to the writer thread."""
 
     def start(self, *, reopen: bool = False) -> None:
         """Start the thread (``reopen``: also after :meth:`close`, as an app's next lifespan)."""
@@ -81,15 +92,48 @@ class Writer:
         """Commit ``op`` (with whatever else is waiting) and give its result or raise its error."""
         loop = asyncio.get_running_loop()
         future: asyncio.Future[T] = loop.create_future()
+        if self._closing:
+            raise Unavailable("the service is shutting down; try again", retry_after_s=1)
+        turn = self._turn.setdefault(loop, [])
+        turn.append(_Job(op, loop, future))
+        if len(turn) == 1:  # the first write of this turn: commit them all once it ends
+            loop.call_soon(self._next_turn, loop)
+        return await future
+
+    def _next_turn(self, loop: asyncio.AbstractEventLoop) -> None:
+        # One turn more: the sockets polled at its start add the steps that arrived meanwhile.
+        # Under load that makes a commit serve several (16 streams: 4300 steps/s against 3700
+        # committing after the first turn); idle, a turn costs microseconds.
+        loop.call_soon(self._commit_turn, loop)
+
+    def _commit_turn(self, loop: asyncio.AbstractEventLoop) -> None:
+        jobs = self._turn.pop(loop, [])
+        for start in range(0, len(jobs), self.max_group):
+            group = jobs[start : start + self.max_group]
+            try:
+                outcomes = self.store.try_group([job.op for job in group])
+            except BaseException as exc:  # a bug in the store: answer 500
+                outcomes = [Outcome(error=exc) for _ in group]
+            if outcomes is None:  # it would have to wait: the thread waits instead
+                self.handed_off += 1
+                self._hand_off(group)
+                continue
+            self.groups += 1
+            for job, outcome in zip(group, outcomes, strict=True):
+                _settle(job.future, outcome)
+
+    def _hand_off(self, jobs: list[_Job]) -> None:
         with self._cond:
             if self._closing:
-                raise Unavailable("the service is shutting down; try again", retry_after_s=1)
-            self._jobs.append(_Job(op, loop, future))
+                error = Unavailable("the service is shutting down; try again", retry_after_s=1)
+                for job in jobs:
+                    _settle(job.future, Outcome(error=error))
+                return
+            self._jobs.extend(jobs)
             self._cond.notify()
             started = self._thread is not None
         if not started:
             self.start()
-        return await future
 
     def _run(self) -> None:
         while True:
@@ -111,6 +155,10 @@ class Writer:
 
     def close(self, timeout_s: float = 10.0) -> None:
         """Refuse new writes, commit those waiting, and stop the thread."""
+        waiting = [job for jobs in self._turn.values() for job in jobs]
+        self._turn.clear()
+        if waiting:  # a turn that has not ended yet: the thread commits it before it stops
+            self._hand_off(waiting)
         with self._cond:
             self._closing = True
             self._cond.notify_all()

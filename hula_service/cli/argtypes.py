@@ -44,6 +44,13 @@ def finite_float(text: str) -> float:
     return value
 
 
+def positive_float(text: str) -> float:
+    value = finite_float(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
 class OneLineParser(argparse.ArgumentParser):
     """Reports a bad argument in one line (argparse would also print the usage), exit status 2."""
 

@@ -18,9 +18,12 @@ from hula_service.cli.argtypes import (
     OneLineParser,
     finite_float,
     non_negative_int,
+    positive_float,
     positive_int,
     run,
 )
+from hula_service.cli.envargs import add_env_arguments
+from hula_service.cli.envevaluate import add_env_evaluate_arguments, add_env_show_arguments
 
 
 class CLIError(ValueError):
@@ -80,6 +83,17 @@ def _check_out(out: str, *, force: bool) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    if args.world is None:
+        return _train_env(args)
+    given = [*args.env_options_given]
+    only_env = (
+        ("--num-envs", args.num_envs),
+        ("--return-scale", args.return_scale),
+        ("--expert", args.expert),
+    )
+    given += [flag for flag, value in only_env if value is not None]
+    if given:
+        raise CLIError(f"{given[0]} applies to --env, not --world")
     window = load_world(args.world).observation == "window"  # seen through a window: DQN
     _check_out(args.out, force=args.force)
     if window and args.variance is not None:
@@ -87,7 +101,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.call_cost is not None and args.algo != "penalty":
         raise CLIError("--call-cost applies to --algo penalty only")
     overrides: dict[str, Any] = {"world": args.world, "algo": args.algo, "seed": args.seed}
-    for name in ("episodes", "call_cost", "variance"):
+    for name in ("episodes", "call_cost", "variance", "slip"):
         if getattr(args, name) is not None:
             overrides[name] = getattr(args, name)
     policy: Any
@@ -106,11 +120,36 @@ def cmd_train(args: argparse.Namespace) -> int:
     return _saved(policy, args.out)
 
 
+def _train_env(args: argparse.Namespace) -> int:
+    """``hula train --env``: DQN HULA on a Gymnasium environment (imports what it names)."""
+    from hula_service.cli.envargs import env_spec
+
+    if args.variance is not None:
+        raise CLIError("--variance applies to tabular worlds; DQN learns the second moment")
+    if args.algo != "penalty" and (args.call_cost is not None or args.expert is not None):
+        raise CLIError("--call-cost and --expert apply to --algo penalty only")
+    spec = env_spec(args)
+    _check_out(args.out, force=args.force)
+    try:  # one copy first: a bad id, module or kwarg is one line, not a traceback
+        probe = spec.make_env()
+    except Exception as exc:  # whatever the named code raises
+        raise CLIError(f"cannot build the environment {spec.name!r}: {exc}") from None
+    probe.close()
+    from hula_service.learn.dqn import DQNConfig, train_env
+
+    overrides: dict[str, Any] = {"env": spec, "seed": args.seed, "algo": args.algo}
+    for name in ("episodes", "num_envs", "return_scale", "call_cost", "expert"):
+        if getattr(args, name) is not None:
+            overrides[name] = getattr(args, name)
+    policy = train_env(DQNConfig(**overrides), progress=not args.quiet)
+    return _saved(policy, args.out)
+
+
 def _saved(policy: Any, path: str) -> int:
     out = policy.save(path)
     s = policy.stats
     print(
-        f"trained {policy.algo} on {policy.world.name}: {s['episodes']} episodes, "
+        f"trained {policy.algo} on {policy.name}: {s['episodes']} episodes, "
         f"{s['env_steps']} steps in {s['wall_time_s']:.1f} s, "
         f"{s['expert_calls']} expert calls in training -> {out}"
     )
@@ -118,9 +157,16 @@ def _saved(policy: Any, path: str) -> int:
 
 
 def _load(path: str) -> Any:
+    """A grid world's policy (exact tables), or an environment policy (Monte Carlo)."""
     from hula_service.policies.artifact import load_policy
 
     return load_policy(path)
+
+
+def _is_env(policy: Any) -> bool:
+    from hula_service.policies.envpolicy import EnvDQNPolicy
+
+    return isinstance(policy, EnvDQNPolicy)
 
 
 def _fmt(entry: Any) -> str:
@@ -134,6 +180,10 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from hula_service.evaluate.deployment import policy_rule
 
     policy = _load(args.policy)
+    if _is_env(policy):
+        from hula_service.cli.envevaluate import evaluate_env
+
+        return evaluate_env(args, policy)
     rule = policy_rule(policy, threshold=args.threshold, top_states=args.top_states)
     horizon = args.horizon or policy.world.max_episode_steps
     result: dict[str, Any] = {
@@ -181,6 +231,10 @@ def cmd_show(args: argparse.Namespace) -> int:
     from hula_service.evaluate.analysis import true_variance, variance_map
 
     policy = _load(args.policy)
+    if _is_env(policy):
+        from hula_service.cli.envevaluate import show_env
+
+        return show_env(args, policy)
     _, _, est = policy.per_state()
     true = true_variance(policy)
     left = variance_map(policy.world, est).splitlines()
@@ -241,12 +295,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_worlds)
 
     p = sub.add_parser("train", help="train a policy and write its artifact directory")
-    p.add_argument("--world", required=True, help="trap, shortcut, partial, or a map file")
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--world", help="trap, shortcut, partial, or a map file")
+    add_env_arguments(p, what)
     p.add_argument("--algo", choices=["hula", "penalty"], default="hula")
     p.add_argument("--variance", choices=["moment", "direct"], help="how HULA learns the variance")
     p.add_argument("--call-cost", type=finite_float, help="penalty per expert call in training")
     p.add_argument("--episodes", type=positive_int, help="training episodes")
     p.add_argument("--seed", type=non_negative_int, default=0)
+    p.add_argument("--num-envs", type=positive_int, help="--env: copies stepped at once")
+    p.add_argument(
+        "--expert",
+        metavar="MODULE:CALLABLE",
+        help="--env with --algo penalty: the expert called in training (default: the shipped "
+        "one for the env, MiniGrid's planner for MiniGrid); imported",
+    )
+    p.add_argument(
+        "--return-scale",
+        type=positive_float,
+        help="--env: Q is learned in units of this return (about its largest; default 1)",
+    )
     p.add_argument("--out", required=True, help="artifact directory to write")
     p.add_argument("--force", action="store_true", help="overwrite a policy already in --out")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -286,10 +354,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--horizon", type=positive_int, help="steps per episode (default: the world's)")
     p.add_argument("--seed", type=non_negative_int, default=0, help="Monte Carlo seed")
     p.add_argument("--json", action="store_true", help="print JSON")
+    add_env_evaluate_arguments(p)
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("show", help="draw the learned variance map next to the exact one")
     p.add_argument("policy", help="artifact directory")
+    add_env_show_arguments(p)
     p.set_defaults(func=cmd_show)
 
     p = sub.add_parser("demo", help="one episode of the robot/expert environment, drawn as text")
@@ -298,6 +368,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=non_negative_int, default=0)
     p.set_defaults(func=cmd_demo)
 
+    from hula_service.cli.database import add_db_parser
     from hula_service.cli.reproduce import add_parser as add_reproduce_parser
     from hula_service.cli.serve import add_keys_parser, add_serve_parser, add_sessions_parser
 
@@ -305,6 +376,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_serve_parser(sub)
     add_keys_parser(sub)
     add_sessions_parser(sub)
+    add_db_parser(sub)
     return parser
 
 

@@ -10,15 +10,17 @@ environment variables; the workers read their settings from those variables.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import shutil
-import sqlite3
 import tempfile
+from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any
 
 from hula_service.cli.argtypes import whole
 
 if TYPE_CHECKING:
+    from hula_service.api.db import SessionStore
     from hula_service.api.settings import Settings
 
 APP_FACTORY = "hula_service.api.app:app_from_env"
@@ -51,19 +53,21 @@ def add_serve_parser(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
-def _settings(args: argparse.Namespace) -> Settings:
+def load_settings(args: argparse.Namespace) -> Settings:
+    """The settings, with those of ``args`` (any of serve's options it has) over HULA_*."""
     from pydantic import ValidationError
 
     from hula_service.api.settings import Settings
 
-    given = {
-        "host": args.host,
-        "port": args.port,
-        "policies_dir": args.policies,
-        "workers": args.workers,
-        "data_dir": args.data_dir,
-        "log_level": args.log_level,
+    options = {
+        "host": "host",
+        "port": "port",
+        "policies_dir": "policies",
+        "workers": "workers",
+        "data_dir": "data_dir",
+        "log_level": "log_level",
     }
+    given = {name: getattr(args, option, None) for name, option in options.items()}
     try:
         return Settings(**{k: v for k, v in given.items() if v is not None})
     except ValidationError as exc:
@@ -91,7 +95,6 @@ def check(settings: Settings) -> None:
     refusal = settings.exposure_error()
     if refusal is not None:
         raise ServeError(refusal)
-    from hula_service.api.db import SessionStore
     from hula_service.api.keys import KeysError
     from hula_service.api.registry import load_registry
     from hula_service.policies.policy import PolicyError
@@ -105,15 +108,8 @@ def check(settings: Settings) -> None:
         load_registry(settings.policies_dir)
     except PolicyError as exc:
         raise ServeError(f"cannot serve the policies: {exc}") from None
-    store = SessionStore(settings.database_path, busy_timeout_ms=settings.db_busy_timeout_ms)
-    try:
-        store.initialize()
-    except (OSError, sqlite3.Error) as exc:
-        raise ServeError(
-            f"cannot open the session database {settings.database_path}: {exc}"
-        ) from None
-    finally:
-        store.close()
+    with open_database(settings, "open"):
+        pass
 
 
 def bind_address(host: str) -> str:
@@ -130,7 +126,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from hula_service.api.logs import logging_config
     from hula_service.api.metrics import MULTIPROC_ENV
 
-    settings = _settings(args)
+    settings = load_settings(args)
     check(settings)
     _export(settings)
     metrics_dir = None
@@ -264,35 +260,43 @@ def _days(text: str) -> float:
 def cmd_sessions_purge(args: argparse.Namespace) -> int:
     import sys
 
-    from pydantic import ValidationError
-
-    from hula_service.api.db import SessionStore
-    from hula_service.api.errors import Unavailable
     from hula_service.api.retention import purge
-    from hula_service.api.settings import Settings
 
-    try:
-        settings = Settings(**({"data_dir": args.data_dir} if args.data_dir else {}))
-    except ValidationError as exc:
-        first = exc.errors()[0]
-        name = ".".join(map(str, first["loc"]))
-        raise ServeError(f"setting {name} (HULA_{name.upper()}): {first['msg']}") from None
+    settings = load_settings(args)
     days = settings.retention_days if args.older_than_days is None else args.older_than_days
-    path = settings.database_path
-    if not path.exists():
-        raise ServeError(f"no session database at {path}")
-    store = SessionStore(path, busy_timeout_ms=settings.db_busy_timeout_ms)
-    try:
-        store.initialize()
+    if settings.database_url is None and not settings.database_path.exists():
+        raise ServeError(f"no session database at {settings.database_path}")
+    with open_database(settings, "purge") as store:
         deleted = purge(store, older_than_days=days)
-    except (OSError, sqlite3.Error) as exc:
-        raise ServeError(f"cannot purge the session database {path}: {exc}") from None
-    except Unavailable as exc:
-        raise ServeError(f"cannot purge the session database {path}: {exc.detail}") from None
-    finally:
-        store.close()
     sys.stdout.write(
         f"deleted {deleted} ended or expired sessions last changed over {days:g} days ago "
-        f"from {path}\n"
+        f"from {store.where}\n"
     )
     return 0
+
+
+@contextlib.contextmanager
+def open_database(
+    settings: Settings, doing: str, *, upgrade: bool = True
+) -> Iterator[SessionStore]:
+    """The settings' session store, its schema upgraded (unless not ``upgrade``); its errors
+    as :class:`ServeError` ("cannot ``doing`` the session database ...")."""
+    from hula_service.api.db import SchemaError, open_store
+    from hula_service.api.errors import Unavailable
+
+    store = open_store(settings, check_free_space=False)
+    failed: tuple[type[Exception], ...] = (OSError, *store.db_errors)
+    try:
+        if upgrade:
+            store.initialize()
+        yield store
+    except SchemaError as exc:
+        raise ServeError(str(exc)) from None
+    except failed as exc:
+        raise ServeError(f"cannot {doing} the session database {store.where}: {exc}") from None
+    except Unavailable as exc:
+        raise ServeError(
+            f"cannot {doing} the session database {store.where}: {exc.detail}"
+        ) from None
+    finally:
+        store.close()

@@ -17,13 +17,36 @@ def top_n(values: NDArray[np.float64], candidates: NDArray[np.int64], n: int) ->
     return cand[order[:n]]
 
 
+def _close(a: NDArray[np.float64], b: float) -> NDArray[np.bool_]:
+    return np.isclose(a, b, rtol=1e-9, atol=1e-12)
+
+
 def tied_at_cut(values: NDArray[np.float64], candidates: NDArray[np.int64], n: int) -> int:
     """How many candidates share the value of the ``n``-th highest (1 means no tie)."""
     vals = np.sort(values[candidates])[::-1]
     if n > len(vals):
         return 0
     cut = vals[n - 1]
-    return int(np.isclose(vals, cut, rtol=1e-9, atol=1e-12).sum())
+    return int(_close(vals, cut).sum())
+
+
+def at_or_above_cut(
+    estimated: NDArray[np.float64],
+    true: NDArray[np.float64],
+    candidates: NDArray[np.int64],
+    n: int,
+) -> float:
+    """Tie-aware top-``n`` agreement: the share of ``estimated``'s top ``n`` whose true value is
+    at least the true ``n``-th largest.
+
+    Where the true values tie at the cut (aliased cells sharing a window share a value), the
+    row-major top-``n`` of :func:`top_n` picks some of the tied cells arbitrarily; here any of
+    them counts.
+    """
+    vals = np.sort(true[candidates])[::-1]
+    cut = vals[n - 1]
+    picked = true[top_n(estimated, candidates, n)]
+    return float(((picked >= cut) | _close(picked, cut)).sum() / n)
 
 
 @dataclass(frozen=True)
@@ -32,6 +55,9 @@ class TopNAgreement:
 
     n: int
     overlap: float
+    """Shared share of the row-major top ``n`` of both maps (:func:`top_n`)."""
+    overlap_tie_aware: float
+    """:func:`at_or_above_cut`: ties of the true map at the cut count either way."""
     tied_estimated: int
     tied_true: int
 
@@ -54,6 +80,7 @@ def top_n_agreement(
     return TopNAgreement(
         n=n,
         overlap=len(a & b) / n,
+        overlap_tie_aware=at_or_above_cut(estimated, true, candidates, n),
         tied_estimated=tied_at_cut(estimated, candidates, n),
         tied_true=tied_at_cut(true, candidates, n),
     )

@@ -1,4 +1,6 @@
-"""DQN HULA and the DQN penalty baseline, for worlds seen through a window. Read top to bottom.
+"""DQN HULA and the DQN penalty baseline, for worlds seen through a window and for any Gymnasium
+environment with ``Discrete`` actions (``DQNConfig.env``: an
+:class:`~hula_service.policies.envspec.EnvSpec`, observations flattened). Read top to bottom.
 
 Two networks (or one trunk with two heads) estimate Q and the second moment M of the return, in
 units of a fixed ``return_scale`` so that M (of the order of the squared return, tens of
@@ -24,11 +26,16 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
+from gymnasium import spaces
 from gymnasium.wrappers.vector import RecordEpisodeStatistics
 from torch import nn
 
+from hula_envs.world import World
 from hula_service.learn.common import check_settings, training_env, training_world
-from hula_service.learn.network import Network, policy_from_network
+from hula_service.learn.expert_call import ExpertCall, expert_for
+from hula_service.learn.network import Network, env_policy_from_network, policy_from_network
+from hula_service.policies.envpolicy import EnvDQNPolicy
+from hula_service.policies.envspec import EnvSpec
 from hula_service.policies.mlp import DQNPolicy
 from hula_service.policies.policy import Algo
 from hula_service.progress import progress_bar
@@ -40,6 +47,10 @@ class DQNConfig:
 
     world: str = "partial"
     """A built-in world name, a map file's path, or map text; seen through a window."""
+    env: EnvSpec | None = None
+    """A Gymnasium environment to train on instead of ``world`` (:func:`train_env`); its
+    observations are flattened, and its own episode limit applies
+    (``EnvSpec.max_episode_steps``). Building it imports the modules it names."""
     window: int = 5
     """Side of the square window the agent sees."""
     slip: float | None = None
@@ -71,7 +82,8 @@ class DQNConfig:
     num_envs: int = 8
     """Copies of the world stepped at once."""
     max_episode_steps: int = 25
-    """Episode limit in training; the default matches the authors' evaluation limit."""
+    """Episode limit of ``world`` in training; the default matches the authors' evaluation
+    limit."""
     bootstrap_truncated: bool = False
     """Bootstrap at the episode limit. Off, targets are the truncated returns-to-go that the
     ground truth pools (a bootstrap there would read the aliased, pooled values)."""
@@ -81,10 +93,15 @@ class DQNConfig:
     """Floor of eps = max(eps_start * exp(-k * episode), eps_end)."""
     eps_decay_fraction: float = 0.6
     """Share of ``episodes`` after which epsilon reaches ``eps_end``."""
-    return_scale: float = 100.0
-    """Q is learned in units of this return and M in its square."""
+    return_scale: float | None = None
+    """Q is learned in units of this return and M in its square; about the largest return.
+    ``None``: 100 for a world (its returns reach about 100), 1 for an environment (as
+    MiniGrid's and most sparse-reward tasks' do; 100 there left Q and M too small to learn)."""
     call_cost: float = 1.0
     """Penalty baseline only: subtracted from the reward of each expert call at training."""
+    expert: str | None = None
+    """Penalty baseline on ``env`` only: the expert, ``module:callable`` (imported); ``None``:
+    ``hula_envs.experts.default_expert`` (MiniGrid's planner for MiniGrid)."""
     seed: int = 0
     """Seeds the world, the exploration, the initial weights and the minibatches."""
 
@@ -105,10 +122,25 @@ class DQNConfig:
             raise ValueError(f"lam must be in [0, 1], got {self.lam!r}")
         if not self.hidden or any(not isinstance(h, int) or h < 1 for h in self.hidden):
             raise ValueError(f"hidden must be positive layer widths, got {self.hidden!r}")
-        if self.lr <= 0 or self.return_scale <= 0:
+        if self.return_scale is None:  # frozen: the resolved default is stored, as given
+            object.__setattr__(self, "return_scale", 100.0 if self.env is None else 1.0)
+        if self.lr <= 0 or self.scale <= 0:
             raise ValueError("lr and return_scale must be positive")
         if not 0.0 < self.eps_decay_fraction <= 1.0:
             raise ValueError("eps_decay_fraction must be in (0, 1]")
+        if self.env is not None and not isinstance(self.env, EnvSpec):
+            raise ValueError(f"env must be an EnvSpec, got {type(self.env).__name__}")
+        if self.expert is not None and (self.env is None or self.algo != "penalty"):
+            raise ValueError("expert applies to the penalty baseline on an env")
+        if self.env is not None and self.slip is not None:
+            raise ValueError("set the slip of an env in its EnvSpec (EnvSpec.slip)")
+
+    @property
+    def scale(self) -> float:
+        """:attr:`return_scale`, resolved."""
+        if self.return_scale is None:
+            raise ValueError("return_scale is resolved in __post_init__")
+        return self.return_scale
 
     def epsilon(self, episode: int) -> float:
         decay = max(1.0, self.eps_decay_fraction * self.episodes)
@@ -177,14 +209,60 @@ def lambda_targets(
 
 
 def train(config: DQNConfig, *, progress: bool = True) -> DQNPolicy:
-    """Train DQN HULA (or the DQN penalty baseline) and return its policy."""
-    world = training_world(config, observation="window", window=config.window)
-    n_actions = Algo(config.algo).n_actions
+    """Train DQN HULA (or the DQN penalty baseline) on ``config.world`` and return its policy."""
+    if config.env is not None:
+        raise ValueError("config.env is set: train_env(config) trains on an environment")
+    net, world, settings, stats = _fit(config, progress=progress)
+    if world is None:
+        raise ValueError("no world was built")
+    return policy_from_network(
+        net,
+        world=world,
+        algo=config.algo,
+        settings=settings,
+        stats=stats,
+        return_scale=config.scale,
+    )
+
+
+def train_env(config: DQNConfig, *, progress: bool = True) -> EnvDQNPolicy:
+    """Train DQN HULA (or the DQN penalty baseline, with ``config.expert``) on ``config.env`` and
+    return its policy (builds the environment: imports the modules its spec names)."""
+    if config.env is None:
+        raise ValueError("config.env is not set: train(config) trains on config.world")
+    net, _, settings, stats = _fit(config, progress=progress)
+    settings["env"] = config.env.to_json()
+    return env_policy_from_network(
+        net,
+        config.env,
+        algo=config.algo,
+        settings=settings,
+        stats=stats,
+        return_scale=config.scale,
+    )
+
+
+def _fit(
+    config: DQNConfig, *, progress: bool
+) -> tuple[Network, World | None, dict[str, Any], dict[str, Any]]:
+    """The training loop: the trained network, its world (``None`` for an env), the settings
+    and the training statistics."""
+    world: World | None = None
     # Same-step autoreset: an ended episode's last observation comes in infos["final_obs"].
-    base = training_env(config, world, max_episode_steps=config.max_episode_steps)
+    if config.env is None:
+        world = training_world(config, observation="window", window=config.window)
+        n_actions, name = Algo(config.algo).n_actions, world.name
+        base = training_env(config, world, max_episode_steps=config.max_episode_steps)
+    else:
+        wrap = None
+        if config.algo == "penalty":
+            make_expert, cost = expert_for(config.expert), config.call_cost
+            wrap = lambda e: ExpertCall(e, make_expert(e), cost)  # noqa: E731
+        base = config.env.make_vec(config.num_envs, flatten=True, wrap=wrap)
+        n_actions, name = _discrete_actions(base), config.env.name
     # Needs gymnasium 1.4, the first whose vector RecordEpisodeStatistics knows same-step autoreset.
     env = RecordEpisodeStatistics(base, buffer_length=100)
-    obs_size = int(np.prod(world.observation_shape))
+    obs_size = math.prod(base.single_observation_space.shape or (1,))
     rng = np.random.default_rng(np.random.SeedSequence([config.seed, 2]))
     gen = torch.Generator().manual_seed(config.seed)
     net = Network(
@@ -196,7 +274,7 @@ def train(config: DQNConfig, *, progress: bool = True) -> DQNPolicy:
     target.load_state_dict(net.state_dict())
     optim = torch.optim.Adam(net.parameters(), lr=config.lr, foreach=True)
     buffer = ReplayBuffer(config.buffer_size, obs_size)
-    scale = config.return_scale
+    scale = config.scale
     g, lam = config.gamma, config.lam
 
     # Per-copy episode in progress: observations, actions, scaled rewards, next observations.
@@ -210,7 +288,7 @@ def train(config: DQNConfig, *, progress: bool = True) -> DQNPolicy:
     start = time.perf_counter()
     try:
         with progress_bar(
-            total=config.episodes, desc=f"dqn {config.algo} {world.name}", enabled=progress
+            total=config.episodes, desc=f"dqn {config.algo} {name}", enabled=progress
         ) as bar:
             while episodes < config.episodes:
                 flat = torch.from_numpy(obs.reshape(config.num_envs, -1).astype(np.float32))
@@ -264,7 +342,7 @@ def train(config: DQNConfig, *, progress: bool = True) -> DQNPolicy:
         "episodes": episodes,
         "gradient_updates": updates,
         "wall_time_s": round(wall, 3),
-        "expert_calls": int(getattr(base, "total_calls", 0)),
+        "expert_calls": _expert_calls(config, base),
         "final_loss_q": loss_q,
         "final_loss_m": loss_m,
         "loss_first_100": float(np.mean(losses[:100])) if losses else float("nan"),
@@ -273,11 +351,30 @@ def train(config: DQNConfig, *, progress: bool = True) -> DQNPolicy:
             float(np.mean(env.return_queue)) if env.return_queue else float("nan")
         ),
     }
+    env.close()
     settings = asdict(config)
     settings["hidden"] = list(config.hidden)
-    return policy_from_network(
-        net, world=world, algo=config.algo, settings=settings, stats=stats, return_scale=scale
-    )
+    if config.env is None:  # a world's settings as they were before environments
+        del settings["env"], settings["expert"]
+    return net, world, settings, stats
+
+
+def _expert_calls(config: DQNConfig, env: Any) -> int:
+    """Expert calls made in training: the vector env's count, or its copies' (an env's)."""
+    if config.env is not None and config.algo == "penalty":
+        return int(sum(env.get_attr("calls")))
+    return int(getattr(env, "total_calls", 0))
+
+
+def _discrete_actions(env: Any) -> int:
+    """The number of actions of a vector env's copies; ``ValueError`` unless ``Discrete``."""
+    space = env.single_action_space
+    if not isinstance(space, spaces.Discrete) or int(space.start) != 0:
+        raise ValueError(
+            f"DQN HULA needs a Discrete action space starting at 0, got {space} "
+            "(an ActionSubset, EnvSpec.actions, maps any Discrete space to one)"
+        )
+    return int(space.n)
 
 
 def _store_episode(

@@ -10,8 +10,11 @@ import torch
 from torch import nn
 
 from hula_envs.world import World
+from hula_service.policies.envpolicy import CALL_NAME, EnvDQNPolicy
+from hula_service.policies.envspec import EnvSpec, action_names
 from hula_service.policies.mlp import DQNPolicy
 from hula_service.policies.policy import Algo
+from hula_service.policies.spaces import ObservationSpace
 
 
 def _mlp(sizes: list[int]) -> nn.Sequential:
@@ -59,11 +62,25 @@ class Network(nn.Module):
         return self.q_net(x), self.m_net(x)
 
     def q(self, x: torch.Tensor) -> torch.Tensor:
-        if self.shared_trunk:
-            out: torch.Tensor = self.q_head(self.trunk(x))
-            return out
-        out = self.q_net(x)
+        out: torch.Tensor = self.q_head(self.trunk(x)) if self.shared_trunk else self.q_net(x)
         return out
+
+
+def _architecture(
+    net: Network, obs_size: int, settings: dict[str, Any], n_actions: int, return_scale: float
+) -> dict[str, Any]:
+    return {
+        "obs_size": int(obs_size),
+        "hidden": [int(h) for h in settings["hidden"]],
+        "n_actions": int(n_actions),
+        "shared_trunk": bool(net.shared_trunk),
+        "activation": "relu",
+        "return_scale": float(return_scale),
+    }
+
+
+def _numpy(net: Network) -> dict[str, Any]:
+    return {k: v.detach().cpu().numpy() for k, v in net.state_dict().items()}
 
 
 def policy_from_network(
@@ -76,20 +93,44 @@ def policy_from_network(
     return_scale: float,
 ) -> DQNPolicy:
     """The serving policy of a trained network: its weights as numpy arrays."""
-    tensors = {k: v.detach().cpu().numpy() for k, v in net.state_dict().items()}
-    architecture = {
-        "obs_size": int(np.prod(world.observation_shape)),
-        "hidden": [int(h) for h in settings["hidden"]],
-        "n_actions": Algo(algo).n_actions,
-        "shared_trunk": bool(net.shared_trunk),
-        "activation": "relu",
-        "return_scale": float(return_scale),
-    }
+    obs_size = int(np.prod(world.observation_shape))
+    architecture = _architecture(net, obs_size, settings, Algo(algo).n_actions, return_scale)
     return DQNPolicy(
         world=world,
         algo=algo,
         settings=settings,
         stats=stats,
-        tensors=tensors,
+        tensors=_numpy(net),
+        architecture=architecture,
+    )
+
+
+def env_policy_from_network(
+    net: Network,
+    spec: EnvSpec,
+    *,
+    algo: str,
+    settings: dict[str, Any],
+    stats: dict[str, Any],
+    return_scale: float,
+) -> EnvDQNPolicy:
+    """The serving policy of a network trained on ``spec``'s environment, with its observation
+    space and action names read from one copy of it (and ``call`` last for the penalty
+    baseline)."""
+    env = spec.make_env()
+    try:
+        space = ObservationSpace.from_gym(env.observation_space)
+        names = action_names(env, spec) + ([CALL_NAME] if algo == "penalty" else [])
+    finally:
+        env.close()
+    architecture = _architecture(net, space.flat_size, settings, len(names), return_scale)
+    return EnvDQNPolicy(
+        env=spec,
+        space=space,
+        actions=names,
+        algo=algo,
+        settings=settings,
+        stats=stats,
+        tensors=_numpy(net),
         architecture=architecture,
     )

@@ -14,7 +14,9 @@ from pathlib import Path
 from typing import Any
 
 from hula_envs.world import World
-from hula_service.policies.mlp import DQNPolicy, check_architecture, tensor_shapes
+from hula_service.policies.envpolicy import CALL_NAME, KIND, EnvDQNPolicy, check_action_names
+from hula_service.policies.envspec import EnvSpec, EnvSpecError
+from hula_service.policies.mlp import DQNPolicy, check_architecture, check_network, tensor_shapes
 from hula_service.policies.policy import (
     FORMAT_VERSION,
     MAX_POLICY_JSON_BYTES,
@@ -24,6 +26,7 @@ from hula_service.policies.policy import (
     Algo,
     MissingFile,
     Policy,
+    PolicyBase,
     PolicyError,
     TabularPolicy,
     check_world_size,
@@ -31,6 +34,7 @@ from hula_service.policies.policy import (
     read_regular_file,
     read_weights,
 )
+from hula_service.policies.spaces import ObservationSpace
 
 
 def _tabular_shapes(world: World, algo: str, variance: str) -> dict[str, tuple[int, ...]]:
@@ -43,11 +47,11 @@ def _tabular_shapes(world: World, algo: str, variance: str) -> dict[str, tuple[i
 class Artifact:
     """A loaded policy and the SHA-256 of its ``policy.json`` and weights, as read."""
 
-    policy: Policy
+    policy: PolicyBase
     digest: str
 
 
-Builder = Callable[[dict[str, Any]], Policy]
+Builder = Callable[[dict[str, Any]], PolicyBase]
 
 
 def load_artifact(path: str | Path) -> Artifact:
@@ -88,6 +92,8 @@ def _from_meta(meta: dict[str, Any]) -> tuple[dict[str, tuple[int, ...]], Builde
         raise PolicyError(
             f"format_version {version!r} is not supported (expected {FORMAT_VERSION})"
         )
+    if meta.get("kind") == KIND:
+        return _env_policy(meta)
     for key in ("kind", "algorithm", "world", "settings", "training"):
         if key not in meta:
             raise PolicyError(f"missing field {key!r}")
@@ -140,6 +146,63 @@ def _from_meta(meta: dict[str, Any]) -> tuple[dict[str, tuple[int, ...]], Builde
     return shapes, dqn
 
 
-def load_policy(path: str | Path) -> Policy:
-    """Load and validate a policy directory; raises :class:`PolicyError` with the reason."""
+def _env_policy(meta: dict[str, Any]) -> tuple[dict[str, tuple[int, ...]], Builder]:
+    """An environment policy's weights and builder: nothing it names is imported."""
+    for key in ("algorithm", "env", "observation", "actions", "network", "settings", "training"):
+        if key not in meta:
+            raise PolicyError(f"missing field {key!r}")
+    for key in ("settings", "training"):
+        if not isinstance(meta[key], dict):
+            raise PolicyError(f"{key!r} must be a JSON object")
+    if meta["algorithm"] not in ("hula", "penalty"):
+        raise PolicyError(f"unknown algorithm {meta['algorithm']!r}")
+    try:
+        env = EnvSpec.from_json(meta["env"])
+    except EnvSpecError as exc:
+        raise PolicyError(f"invalid env spec: {exc}") from None
+    space = ObservationSpace.from_json(meta["observation"], "observation")
+    actions = check_action_names(
+        meta["actions"], len(meta["actions"]) if isinstance(meta["actions"], list) else -1
+    )
+    if meta["algorithm"] == "penalty" and actions[-1:] != [CALL_NAME]:
+        raise PolicyError(f"a penalty policy's last action is {CALL_NAME!r}, got {actions}")
+    arch = check_network(
+        meta["network"],
+        obs_size=space.flat_size,
+        n_actions=len(actions),
+        inputs=f"the flattened observation ({space.flat_size} numbers)",
+        actions=f"(the {len(actions)} actions)",
+    )
+
+    def build(tensors: dict[str, Any]) -> PolicyBase:
+        return EnvDQNPolicy(
+            env=env,
+            space=space,
+            actions=actions,
+            algo=meta["algorithm"],
+            settings=meta["settings"],
+            stats=meta["training"],
+            tensors=tensors,
+            architecture=arch,
+        )
+
+    return tensor_shapes(arch), build
+
+
+def load_policy(path: str | Path) -> PolicyBase:
+    """Load and validate a policy directory; raises :class:`PolicyError` with the reason.
+
+    A grid world's policy is a :class:`Policy`, an environment's an :class:`EnvDQNPolicy`;
+    loading imports nothing the artifact names.
+    """
     return load_artifact(path).policy
+
+
+def load_world_policy(path: str | Path) -> Policy:
+    """:func:`load_policy` for a grid world's policy; :class:`PolicyError` for another."""
+    policy = load_policy(path)
+    if not isinstance(policy, Policy):
+        raise PolicyError(
+            f"{path} holds a policy of the {policy.name!r} environment, not of a world"
+        )
+    return policy

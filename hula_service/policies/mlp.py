@@ -85,6 +85,24 @@ def check_architecture(arch: Any, *, world: World, algo: str) -> dict[str, Any]:
 
     Nothing is allocated: the sizes are checked as numbers before any weight is read.
     """
+    if world.observation != "window":
+        raise PolicyError("a DQN policy needs a world with window observations")
+    obs_size = math.prod(world.observation_shape)
+    return check_network(
+        arch,
+        obs_size=obs_size,
+        n_actions=Algo(algo).n_actions,
+        inputs=f"the world's {world.window}x{world.window} window ({obs_size})",
+        actions=f"for {algo}",
+    )
+
+
+def check_network(
+    arch: Any, *, obs_size: int, n_actions: int, inputs: str, actions: str
+) -> dict[str, Any]:
+    """``policy.json``'s ``network``: its fields, its sizes against the observation's
+    ``obs_size`` and ``n_actions`` (``inputs`` and ``actions`` say whose, for messages), and the
+    size caps. Nothing is allocated."""
     if not isinstance(arch, dict):
         raise PolicyError("a DQN policy needs a 'network' object")
     for key, kind in _REQUIRED.items():
@@ -101,19 +119,12 @@ def check_architecture(arch: Any, *, world: World, algo: str) -> dict[str, Any]:
         raise PolicyError(f"unsupported activation {arch.get('activation')!r}")
     if not (math.isfinite(arch["return_scale"]) and arch["return_scale"] > 0):
         raise PolicyError("network.return_scale must be a positive number")
-    if world.observation != "window":
-        raise PolicyError("a DQN policy needs a world with window observations")
-    n_actions = Algo(algo).n_actions
     if arch["n_actions"] != n_actions:
         raise PolicyError(
-            f"network.n_actions must be {n_actions} for {algo}, got {arch['n_actions']}"
+            f"network.n_actions must be {n_actions} {actions}, got {arch['n_actions']}"
         )
-    obs_size = math.prod(world.observation_shape)
     if arch["obs_size"] != obs_size:
-        raise PolicyError(
-            f"network.obs_size {arch['obs_size']} does not match the world's "
-            f"{world.window}x{world.window} window ({obs_size})"
-        )
+        raise PolicyError(f"network.obs_size {arch['obs_size']} does not match {inputs}")
     parameters = sum(math.prod(s) for s in tensor_shapes(arch).values())
     if parameters > MAX_PARAMETERS:
         raise PolicyError(
@@ -150,6 +161,34 @@ def tensor_shapes(arch: dict[str, Any]) -> dict[str, tuple[int, ...]]:
     return {**mlp("q_net.", [*sizes, n]), **mlp("m_net.", [*sizes, n])}
 
 
+class FusedNetwork:
+    """The Q and M networks of a weights dict as one numpy stack (:func:`_fuse`)."""
+
+    def __init__(self, tensors: dict[str, NDArray[Any]], architecture: dict[str, Any]) -> None:
+        self.n_actions = int(architecture["n_actions"])
+        self.scale = float(architecture["return_scale"])
+        # float64: BLAS rounds float32 products differently by batch size (its kernels differ
+        # for the tail rows), so an observation would get other Q-values in another batch.
+        self._fused = [
+            (w.astype(np.float64), b.astype(np.float64))
+            for w, b in _fuse(tensors, bool(architecture["shared_trunk"]))
+        ]
+
+    def q_and_m(self, batch: NDArray[Any]) -> tuple[NDArray[Any], NDArray[Any]]:
+        """Q and M in scaled units, rounded to the weights' float32."""
+        # Rounded to float32: what is left of the float64 sums' order is gone.
+        out = _forward(self._fused, batch.reshape(len(batch), -1).astype(np.float64))
+        out = out.astype(np.float32)
+        n = self.n_actions
+        return out[:, :n], out[:, n:]
+
+    def q_and_var(self, batch: NDArray[Any]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Q ``(n, actions)`` and variance ``M - Q^2``, in units of the return."""
+        q, m = self.q_and_m(batch)
+        q64, m64 = q.astype(np.float64), m.astype(np.float64)
+        return q64 * self.scale, (m64 - q64**2) * self.scale**2
+
+
 class DQNPolicy(Policy):
     """A DQN HULA or penalty policy over window observations."""
 
@@ -172,12 +211,7 @@ class DQNPolicy(Policy):
         self._tensors = {k: np.asarray(v, dtype=np.float32) for k, v in tensors.items()}
         self.scale = float(architecture["return_scale"])
         self._check_shapes()
-        # float64: BLAS rounds float32 products differently by batch size (its kernels differ
-        # for the tail rows), so an observation would get other Q-values in another batch.
-        self._fused = [
-            (w.astype(np.float64), b.astype(np.float64))
-            for w, b in _fuse(self._tensors, bool(architecture["shared_trunk"]))
-        ]
+        self._net = FusedNetwork(self._tensors, architecture)
 
     def _check_shapes(self) -> None:
         arch = self.architecture
@@ -212,18 +246,9 @@ class DQNPolicy(Policy):
                 f"window observations hold cell codes {WINDOW_VALUES.tolist()}, got {bad:g}"
             )
 
-    def _q_and_m(self, batch: NDArray[Any]) -> tuple[NDArray[Any], NDArray[Any]]:
-        # Rounded to the weights' float32: what is left of the float64 sums' order is gone.
-        out = _forward(self._fused, batch.reshape(len(batch), -1).astype(np.float64))
-        out = out.astype(np.float32)
-        n = self.n_actions
-        return out[:, :n], out[:, n:]
-
     def _q_and_var(self, batch: NDArray[Any]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         self._check_values(batch)
-        q, m = self._q_and_m(batch)
-        q64, m64 = q.astype(np.float64), m.astype(np.float64)
-        return q64 * self.scale, (m64 - q64**2) * self.scale**2
+        return self._net.q_and_var(batch)
 
     def tensors(self) -> dict[str, NDArray[Any]]:
         return dict(self._tensors)

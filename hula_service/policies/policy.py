@@ -68,15 +68,23 @@ class StateDecisions(NamedTuple):
     variance: NDArray[np.float64]
 
 
-def asks(algo: Algo | str, greedy: Any, variance: Any, threshold: float | None) -> Any:
+def asks(
+    algo: Algo | str,
+    greedy: Any,
+    variance: Any,
+    threshold: float | None,
+    *,
+    call_action: int = CALL_ACTION,
+) -> Any:
     """Where a policy asks the expert: a penalty policy where its greedy action is the call
-    action; HULA where the variance is at or above ``threshold`` (never without one).
+    action (``call_action``: the grid worlds' 4 unless given); HULA where the variance is at or
+    above ``threshold`` (never without one).
 
     The one calling rule: evaluation, reproduction, the service and the robot all use it.
     Takes numbers or arrays (and answers in kind).
     """
     if algo == Algo.PENALTY:
-        return greedy == CALL_ACTION
+        return greedy == call_action
     if threshold is None:
         return np.zeros(np.shape(variance), dtype=np.bool_) if np.ndim(variance) else False
     return variance >= threshold
@@ -135,23 +143,19 @@ class PolicyError(ValueError):
     """A policy artifact is missing, malformed or inconsistent."""
 
 
-class Policy(ABC):
+class PolicyBase(ABC):
     """A trained agent: Q-values, return variance at the greedy action, and greedy actions.
 
     Every method takes one observation or a batch (a leading batch axis) and answers in kind.
+    :class:`Policy` is one of a grid world; ``EnvDQNPolicy`` (``policies/envpolicy.py``) one of
+    any Gymnasium environment.
     """
 
     kind: str
 
     def __init__(
-        self,
-        *,
-        world: World,
-        algo: Algo | str,
-        settings: dict[str, Any],
-        stats: dict[str, Any],
+        self, *, algo: Algo | str, settings: dict[str, Any], stats: dict[str, Any]
     ) -> None:
-        self.world = world
         self.algo = Algo(algo)
         self.settings = settings
         self.stats = stats
@@ -161,24 +165,34 @@ class Policy(ABC):
         return self.algo.n_actions
 
     @property
+    def n_moves(self) -> int:
+        """Actions that are moves (the penalty baseline's call action is not)."""
+        return N_MOVES
+
+    @property
     def action_names(self) -> list[str]:
         return self.algo.action_names
 
-    def observation_spec(self) -> dict[str, Any]:
-        table = self.world.observation_table
-        return {
-            "kind": self.world.observation,
-            "shape": list(self.world.observation_shape),
-            "dtype": str(table.dtype),
-            "low": float(table.min()),
-            "high": float(table.max()),
-        }
+    @property
+    def call_action(self) -> int:
+        """The penalty baseline's action that calls the expert."""
+        return CALL_ACTION
 
+    @property
+    def name(self) -> str:
+        """What the policy was trained on: a world's or an environment's name."""
+        return ""
+
+    @abstractmethod
+    def observation_spec(self) -> dict[str, Any]:
+        """The observations it takes, as data."""
+
+    @abstractmethod
     def observations(
         self, obs: Any, *, batch: bool | None = None
     ) -> tuple[NDArray[np.float64], bool]:
-        """:func:`check_observations` for this policy's world."""
-        return check_observations(obs, self.world, batch=batch)
+        """Checked observations as the float64 batch the networks read, and whether one was
+        given; :class:`ObservationError` naming the expected shape otherwise."""
 
     # --- the answers ------------------------------------------------------------------------
 
@@ -206,21 +220,16 @@ class Policy(ABC):
         return float(v[0]) if single else v
 
     def decide(self, obs: Any) -> Decisions:
-        """For a batch: greedy action, best move (0-3), variance and Q-values in one pass."""
+        """For a batch: greedy action, best move, variance and Q-values in one pass."""
         return self.decide_checked(self.observations(obs)[0])
 
     def decide_checked(self, batch: NDArray[np.float64]) -> Decisions:
         """:meth:`decide` for a batch that :meth:`observations` gave (not checked again)."""
         q, var = self._q_and_var(batch)
         greedy = np.argmax(q, axis=1)
-        move = np.argmax(q[:, :N_MOVES], axis=1)
+        move = np.argmax(q[:, : self.n_moves], axis=1)
         v = np.maximum(var[np.arange(len(q)), greedy], 0.0)
         return Decisions(greedy, move, v, q)
-
-    def per_state(self) -> StateDecisions:
-        """Greedy action, best move and variance for every state, through its observation."""
-        greedy, move, var, _ = self.decide(self.world.observation_table)
-        return StateDecisions(greedy, move, var)
 
     # --- artifacts --------------------------------------------------------------------------
 
@@ -235,7 +244,6 @@ class Policy(ABC):
             "format_version": FORMAT_VERSION,
             "kind": self.kind,
             "algorithm": self.algo,
-            "world": self.world.spec(),
             "observation": self.observation_spec(),
             "actions": self.action_names,
             "settings": self.settings,
@@ -253,6 +261,49 @@ class Policy(ABC):
         text = json.dumps(self.metadata(), indent=2, sort_keys=True) + "\n"
         _atomic_write(out / POLICY_FILE, lambda p: Path(p).write_text(text, encoding="utf-8"))
         return out
+
+
+class Policy(PolicyBase):
+    """A policy of a grid :class:`World`, whose observations are the world's."""
+
+    def __init__(
+        self,
+        *,
+        world: World,
+        algo: Algo | str,
+        settings: dict[str, Any],
+        stats: dict[str, Any],
+    ) -> None:
+        super().__init__(algo=algo, settings=settings, stats=stats)
+        self.world = world
+
+    @property
+    def name(self) -> str:
+        return self.world.name
+
+    def observation_spec(self) -> dict[str, Any]:
+        table = self.world.observation_table
+        return {
+            "kind": self.world.observation,
+            "shape": list(self.world.observation_shape),
+            "dtype": str(table.dtype),
+            "low": float(table.min()),
+            "high": float(table.max()),
+        }
+
+    def observations(
+        self, obs: Any, *, batch: bool | None = None
+    ) -> tuple[NDArray[np.float64], bool]:
+        """:func:`check_observations` for this policy's world."""
+        return check_observations(obs, self.world, batch=batch)
+
+    def per_state(self) -> StateDecisions:
+        """Greedy action, best move and variance for every state, through its observation."""
+        greedy, move, var, _ = self.decide(self.world.observation_table)
+        return StateDecisions(greedy, move, var)
+
+    def metadata(self) -> dict[str, Any]:
+        return {**super().metadata(), "world": self.world.spec()}
 
 
 def _atomic_write(target: Path, write: Any) -> None:

@@ -117,6 +117,14 @@ def _table1(hula: list[dict[str, Any]], world: str) -> dict[str, Any]:
             if not prefix:
                 entry["paper"] = paper.get(n)
                 entry["ties_at_cut"] = [r["hula"][source][n]["tied_true"] for r in hula]
+                tie_aware = [
+                    r["hula"][source][n]["overlap_tie_aware"]
+                    for r in hula
+                    if "overlap_tie_aware" in r["hula"][source].get(n, {})
+                ]
+                if tie_aware:  # results of an older run lack it
+                    size = int(n.removeprefix("top"))
+                    out[n + "_tie_aware"] = {**share_interval(tie_aware, size), "values": tie_aware}
             out[prefix + n] = entry
         sp = [r["hula"][source]["spearman"] for r in hula]
         out[prefix + "spearman"] = {**interval(sp, bounds=(-1.0, 1.0)), "values": sp}

@@ -12,7 +12,7 @@ from typing import Any
 from hula_service import __version__
 from hula_service.evaluate.deployment import hula_rule, penalty_rule
 from hula_service.evaluate.montecarlo import rollout, start_cell
-from hula_service.policies.artifact import load_policy
+from hula_service.policies.artifact import load_world_policy
 from hula_service.reproduce.aggregate import summarize
 from hula_service.reproduce.plan import Backend, ReproductionSettings, Task, build_tasks
 from hula_service.reproduce.runner import (
@@ -84,8 +84,8 @@ def make_rollouts(
     pen_task = _pick(tasks, ROLLOUT_WORLD, "penalty", 0, float(cost))
     if hula_task is None or pen_task is None:
         return None
-    hula = load_policy(run_dir(out, hula_task) / POLICY_DIR)
-    pen = load_policy(run_dir(out, pen_task) / POLICY_DIR)
+    hula = load_world_policy(run_dir(out, hula_task) / POLICY_DIR)
+    pen = load_world_policy(run_dir(out, pen_task) / POLICY_DIR)
     world = hula.world
     horizon = int(hula_task.analysis["horizon"])
     start = start_cell(world, seed=0)

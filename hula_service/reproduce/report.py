@@ -59,12 +59,16 @@ def _table1(worlds: dict[str, Any]) -> list[str]:
         ("top-5, paper", "top5:paper"),
         ("top-10, ours", "top10"),
         ("top-10, paper", "top10:paper"),
+        ("top-5, tie-aware", "top5_tie_aware"),
+        ("top-10, tie-aware", "top10_tie_aware"),
         ("Spearman, ours", "spearman"),
         ("top-5, Q-gap heuristic", "qgap_top5"),
         ("top-10, Q-gap heuristic", "qgap_top10"),
         ("Spearman, Q-gap heuristic", "qgap_spearman"),
     ]
     for label, key in rows:
+        if key.endswith("_tie_aware") and not any(key in worlds[w]["table1"] for w in names):
+            continue  # results of an older run
         cells = []
         for w in names:
             t = worlds[w]["table1"]
@@ -83,6 +87,17 @@ def _table1(worlds: dict[str, Any]) -> list[str]:
         per_seed.append(f"{WORLD_TITLES.get(w, w)}: {vals}")
     lines.append("")
     lines.append("Per seed (top-5/top-10): " + "; ".join(per_seed) + ".")
+    tie_aware = [
+        f"{WORLD_TITLES.get(w, w)}: "
+        + ", ".join(f"{x:.1f}" for x in worlds[w]["table1"]["top5_tie_aware"]["values"])
+        for w in names
+        if "top5_tie_aware" in worlds[w]["table1"]
+    ]
+    if tie_aware:
+        lines.append(
+            "Per seed, tie-aware top-5 (a learned top-5 cell counts when its true variance is at "
+            "least the true 5th largest): " + "; ".join(tie_aware) + "."
+        )
     return lines
 
 

@@ -8,6 +8,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from hula_service.api.app import create_app
+from hula_service.api.db import SessionStore
 from hula_service.api.registry import Registry, load_registry
 from hula_service.api.settings import Settings
 from tests.support.browser import find_chromium
@@ -20,11 +21,16 @@ def registry() -> Registry:
 
 
 @pytest.fixture
-def make(tmp_path: Path, registry: Registry) -> Iterator[Callable[..., TestClient]]:
-    """Builds in-process clients of apps with the given settings; closes them afterwards."""
+def make(
+    tmp_path: Path, registry: Registry, database_url: str | None
+) -> Iterator[Callable[..., TestClient]]:
+    """Builds in-process clients of apps with the given settings, on the test's session store
+    backend; closes them afterwards."""
     clients: list[TestClient] = []
 
     def build(**settings: Any) -> TestClient:
+        if database_url is not None:
+            settings.setdefault("database_url", database_url)
         app = create_app(Settings(data_dir=tmp_path / "data", **settings), registry=registry)
         client = TestClient(app)
         client.__enter__()
@@ -40,3 +46,27 @@ def make(tmp_path: Path, registry: Registry) -> Iterator[Callable[..., TestClien
 def chromium_path() -> str:
     """Debian's chromium, for the browser tests (skipped without it, except under CI=true)."""
     return find_chromium()
+
+
+@pytest.fixture
+def new_store(tmp_path: Path, database_url: str | None) -> Iterator[Callable[..., SessionStore]]:
+    """Builds initialized session stores of the test's backend (SQLite in ``tmp_path``, or the
+    test's PostgreSQL schema); closes them afterwards."""
+    stores: list[SessionStore] = []
+
+    def build(**kwargs: Any) -> SessionStore:
+        path = kwargs.pop("path", tmp_path / "s.sqlite3")
+        if database_url is None:
+            store = SessionStore(path, **kwargs)
+        else:
+            from hula_service.api.pg import PgSessionStore
+
+            kwargs.pop("min_free_bytes", None)
+            store = PgSessionStore(database_url, **kwargs)
+        store.initialize()
+        stores.append(store)
+        return store
+
+    yield build
+    for store in stores:
+        store.close()

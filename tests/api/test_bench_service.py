@@ -72,3 +72,19 @@ def test_live_server_runs_on_the_given_cores(tmp_path: Path) -> None:
         LiveServer(data_dir=tmp_path, cpus=set())
     with pytest.raises(ValueError, match="cpus must be some of the cores"):
         LiveServer(data_dir=tmp_path, cpus={10_000})
+
+
+def test_targets_are_judged_at_the_median_of_each_rounds_ratio(bench: ModuleType) -> None:
+    r = bench.Result
+    rounds = {
+        "healthz": [r("healthz", 1000.0, 4.0, 6.0, 0), r("healthz", 500.0, 4.0, 6.0, 0)],
+        "decide": [r("decide", 850.0, 5.0, 7.0, 0), r("decide", 390.0, 5.0, 7.0, 0)],
+        "steps": [r("steps", 600.0, 7.0, 14.0, 0), r("steps", 400.0, 7.0, 17.0, 0)],
+    }
+    by_label = {t.label: t for t in bench.TARGETS}
+    passed, median = by_label["decide >= 0.8 of healthz req/s"].judge(rounds)
+    assert passed and median == pytest.approx((0.85 + 0.78) / 2)  # per round, not of medians
+    passed, median = by_label["steps p99 <= 15 ms"].judge(rounds)
+    assert not passed and median == pytest.approx(15.5)
+    # A figure of an endpoint that was not measured is skipped, not failed.
+    assert by_label["stream, 64 sessions >= 3x the HTTP steps/s"].judge(rounds) is None

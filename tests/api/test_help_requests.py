@@ -26,7 +26,7 @@ from tests.support.live_server import LiveServer
 
 Make = Callable[..., TestClient]
 ROBOT, OTHER_ROBOT, EXPERT, SECOND_EXPERT = "robot-token", "robot-2-token", "expert-token", "e2-tok"
-pytestmark = pytest.mark.timeout(120)
+pytestmark = [pytest.mark.timeout(120), pytest.mark.both_backends]
 
 
 @pytest.fixture
@@ -264,9 +264,10 @@ def test_bad_input_is_refused_clearly(client: TestClient) -> None:
     body = problem(
         client.post(f"/v1/help-requests/{rid}/answer", json={"action": 4}, headers=auth(EXPERT)),
         422,
-        "validation_failed",
+        "invalid_input",
     )
     assert body["errors"][0]["loc"] == ["body", "action"]
+    assert "4 moves (0 up, 1 down, 2 left, 3 right), got 4" in body["detail"]
     problem(
         client.post(f"/v1/help-requests/{'0' * 32}/claim", json={}, headers=auth(EXPERT)),
         404,
@@ -315,9 +316,10 @@ def test_a_long_poll_answers_when_a_request_opens(client: TestClient) -> None:
 
 
 def test_open_requests_survive_a_restart(
-    tmp_path: Path, registry: Registry, keys_file: Path
+    tmp_path: Path, registry: Registry, keys_file: Path, database_url: str | None
 ) -> None:
-    settings = Settings(data_dir=tmp_path / "data", keys_file=keys_file)
+    url = {} if database_url is None else {"database_url": database_url}
+    settings = Settings(data_dir=tmp_path / "data", keys_file=keys_file, **url)
     with TestClient(create_app(settings, registry=registry)) as first:
         rid = ask(first, session(first))
     with TestClient(create_app(settings, registry=registry)) as second:
@@ -372,8 +374,10 @@ def test_a_version_3_database_gets_help_requests(tmp_path: Path) -> None:
 
 
 @pytest.fixture
-def live(tmp_path: Path, keys_file: Path) -> Iterator[LiveServer]:
+def live(tmp_path: Path, keys_file: Path, database_url: str | None) -> Iterator[LiveServer]:
     env = {"HULA_KEYS_FILE": str(keys_file)}
+    if database_url is not None:
+        env["HULA_DATABASE_URL"] = database_url
     with LiveServer(data_dir=tmp_path / "live", env=env, workers=2) as server:
         yield server
 
@@ -474,10 +478,11 @@ def test_a_request_keeps_its_session_alive(make: Make, keys_file: Path) -> None:
     assert client.get(f"/v1/sessions/{sid}", headers=auth(ROBOT)).json()["status"] == "active"
 
 
-def test_changes_are_read_in_pages_without_losing_any(tmp_path: Path) -> None:
+def test_changes_are_read_in_pages_without_losing_any(
+    new_store: Callable[..., SessionStore],
+) -> None:
     """Requests changed together share a seq: a page that ends inside them loses none."""
-    store = SessionStore(tmp_path / "s.sqlite3")
-    store.initialize()
+    store = new_store()
     now = time.time()
     sid = store.create_session(
         policy="trap",

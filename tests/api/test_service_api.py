@@ -19,6 +19,8 @@ from hula_service.api.registry import Registry, load_registry
 from hula_service.api.settings import Settings
 from tests.support.http import PROBLEM, problem
 
+pytestmark = pytest.mark.both_backends
+
 Make = Callable[..., TestClient]
 
 
@@ -48,6 +50,7 @@ def test_health_ready_and_metrics(client: TestClient) -> None:
     assert "hula_http_request_duration_seconds_bucket" in text
 
 
+@pytest.mark.sqlite_only
 def test_readyz_reports_a_lost_database(make: Make) -> None:
     # No background purge: closing the store under a running purge's connection would crash.
     client = make(retention_days=0)
@@ -136,8 +139,8 @@ def test_decide_one_and_batch(client: TestClient) -> None:
         ({"observation": [[1, 2]]}, ["body", "observation"], "shape [2]"),
         ({"observation": ["a", 0]}, ["body", "observation", 0], "valid number"),
         ({"observation": [True, 0]}, ["body", "observation", 0], "valid number"),
-        ({"observation": [[[1]]]}, ["body", "observation"], "nested 1 or 2 deep"),
-        ({"observation": 3}, ["body", "observation"], "nested 1 or 2 deep"),
+        ({"observation": [[[1]]]}, ["body", "observation"], "must have shape [2]"),
+        ({"observation": 3}, ["body", "observation"], "must have shape [2]"),
         ({"observations": [[0, 0], [0, 99]]}, ["body", "observations", 1], "outside"),
         ({"observations": [[0, 0], [1, "x"]]}, ["body", "observations", 1, 1], "valid number"),
         ({"observations": [[0, 0], [1]]}, ["body", "observations"], "shape [n, 2]"),
@@ -396,6 +399,7 @@ def test_idle_sessions_expire(make: Make) -> None:
     problem(r, 410, "session_expired")
 
 
+@pytest.mark.sqlite_only
 def test_a_busy_database_is_503_with_retry_after(make: Make) -> None:
     import sqlite3
 

@@ -8,11 +8,12 @@ import os
 import sqlite3
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 
-from hula_service.api.db import SCHEMA_VERSION, SessionStore
+from hula_service.api.db import SCHEMA_VERSION, SchemaError, SessionStore
 from hula_service.api.errors import (
     Conflict,
     SessionEnded,
@@ -22,9 +23,13 @@ from hula_service.api.errors import (
     UnknownSession,
     UnknownStep,
 )
+from hula_service.api.sql import Connection
 from hula_service.api.writer import Storage
 
+pytestmark = pytest.mark.both_backends
+
 TTL = 3600.0
+NewStore = Callable[..., SessionStore]
 
 
 def store_at(path: Path) -> SessionStore:
@@ -68,12 +73,12 @@ def test_wal_mode_and_schema(tmp_path: Path) -> None:
     conn.execute("PRAGMA user_version = 99")
     conn.close()
     store.close()
-    with pytest.raises(sqlite3.OperationalError, match="schema version 99"):
+    with pytest.raises(SchemaError, match="schema version 99 is newer"):
         store_at(tmp_path)
 
 
-def test_asks_stop_at_the_budget_and_retries_spend_nothing(tmp_path: Path) -> None:
-    store = store_at(tmp_path)
+def test_asks_stop_at_the_budget_and_retries_spend_nothing(new_store: NewStore) -> None:
+    store = new_store()
     sid = session(store, 2)
     got = [step(store, sid, i) for i in range(4)]
     assert [s.decision for s in got] == ["ask", "ask", "act", "act"]
@@ -86,8 +91,8 @@ def test_asks_stop_at_the_budget_and_retries_spend_nothing(tmp_path: Path) -> No
     assert (row.budget_left, row.steps, row.asks) == (0, 4, 2)
 
 
-def test_threads_never_overspend(tmp_path: Path) -> None:
-    store = store_at(tmp_path)
+def test_threads_never_overspend(new_store: NewStore) -> None:
+    store = new_store()
     sid = session(store, 5)
     results = []
     lock = threading.Lock()
@@ -128,19 +133,19 @@ def test_processes_never_overspend(tmp_path: Path) -> None:
     assert decisions.count("ask") == 7 and len(decisions) == 40
 
 
-def test_sessions_survive_reopening(tmp_path: Path) -> None:
-    store = store_at(tmp_path)
+def test_sessions_survive_reopening(new_store: NewStore) -> None:
+    store = new_store()
     sid = session(store, 3)
     step(store, sid, 0)
     store.close()
-    reopened = store_at(tmp_path)
+    reopened = new_store()
     assert reopened.get_session(sid, now=time.time()).budget_left == 2
     assert step(reopened, sid, 0).replayed
     assert step(reopened, sid, 1).budget_left == 1
 
 
-def test_expert_reports_and_ending(tmp_path: Path) -> None:
-    store = store_at(tmp_path)
+def test_expert_reports_and_ending(new_store: NewStore) -> None:
+    store = new_store()
     sid = session(store, 1)
     step(store, sid, 0)
     step(store, sid, 1)  # no budget left: act
@@ -163,8 +168,8 @@ def test_expert_reports_and_ending(tmp_path: Path) -> None:
         store.get_session("f" * 32, now=time.time())
 
 
-def test_expiry_is_judged_in_the_transaction(tmp_path: Path) -> None:
-    store = store_at(tmp_path)
+def test_expiry_is_judged_in_the_transaction(new_store: NewStore) -> None:
+    store = new_store()
     row = store.create_session(
         policy="trap",
         budget=1,
@@ -182,8 +187,8 @@ def test_expiry_is_judged_in_the_transaction(tmp_path: Path) -> None:
 # --- group commit, the writer thread, storage faults (issue 11) ---------------------------------
 
 
-def test_a_group_commits_together_and_undoes_only_what_failed(tmp_path: Path) -> None:
-    store = store_at(tmp_path)
+def test_a_group_commits_together_and_undoes_only_what_failed(new_store: NewStore) -> None:
+    store = new_store()
     sid, ended = session(store, 1), session(store, 1)
     store.end_session(ended, episode_return=0.0, success=False, steps=0, now=time.time())
     step(store, sid, 0)
@@ -220,7 +225,7 @@ def test_a_storage_error_fails_the_whole_group(tmp_path: Path) -> None:
     store = store_at(tmp_path)
     sid = session(store, 3)
 
-    def full(c: sqlite3.Connection) -> None:
+    def full(c: Connection) -> None:
         raise sqlite3.OperationalError("database or disk is full")
 
     good = store.step_op(
@@ -244,8 +249,8 @@ def test_a_storage_error_fails_the_whole_group(tmp_path: Path) -> None:
     assert store.health.not_ready(background=False) is None
 
 
-def test_the_writer_groups_concurrent_steps_and_never_overspends(tmp_path: Path) -> None:
-    store = store_at(tmp_path)
+def test_the_writer_groups_concurrent_steps_and_never_overspends(new_store: NewStore) -> None:
+    store = new_store()
     sid = session(store, 5)
     storage = Storage(store)
 

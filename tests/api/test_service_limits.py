@@ -19,9 +19,12 @@ from fastapi.testclient import TestClient
 from hula_service.api.db import SCHEMA_VERSION, SessionStore
 from hula_service.api.limits import MemoryBuckets
 from hula_service.api.retention import SECONDS_PER_DAY, purge
+from hula_service.api.sql import Connection
 from hula_service.cli import main as hula_main
 from tests.support.http import PROBLEM, problem
 from tests.support.live_server import LiveServer
+
+pytestmark = pytest.mark.both_backends
 
 Make = Callable[..., TestClient]
 CREATE = {"policy": "trap", "budget": 2, "threshold": 0.0}
@@ -134,10 +137,8 @@ def test_a_version_2_database_gets_rate_buckets(tmp_path: Path) -> None:
 # --- c. retention ------------------------------------------------------------------------------
 
 
-def _seed(path: Path, now: float) -> dict[str, str]:
+def _seed(store: SessionStore, now: float) -> dict[str, str]:
     """Sessions of every kind, 40 days old but for ``recent``; the ended one has 12k steps."""
-    store = SessionStore(path)
-    store.initialize()
     old = now - 40 * SECONDS_PER_DAY
     made = {}
     for name, ttl in (("ended", 60.0), ("expired", 60.0), ("open", 100 * SECONDS_PER_DAY)):
@@ -159,44 +160,44 @@ def _seed(path: Path, now: float) -> dict[str, str]:
         now=now - SECONDS_PER_DAY,
         ttl=60.0,
     ).id
-    conn = sqlite3.connect(path)
-    conn.executemany(
-        "INSERT INTO steps (session_id, idx, observation, decision, action, variance, q_values, "
-        "budget_left, exhausted, created_at) VALUES (?, ?, '[0, 0]', 'act', 0, 0, '[]', 0, 0, ?)",
-        [(made["ended"], i, old) for i in range(12_000)],
+    store.write(
+        lambda c: c.execute(
+            "WITH RECURSIVE n(i) AS (SELECT 0 UNION ALL SELECT i + 1 FROM n WHERE i < 11999) "
+            "INSERT INTO steps (session_id, idx, observation, decision, action, variance, "
+            "q_values, budget_left, exhausted, created_at) "
+            "SELECT ?, i, '[0, 0]', 'act', 0, 0, '[]', 0, 0, ? FROM n",
+            (made["ended"], old),
+        )
     )
-    conn.commit()
-    conn.close()
     store.end_session(made["ended"], episode_return=0.0, success=False, steps=1, now=old)
-    store.close()
     return made
 
 
-def _left(path: Path) -> tuple[set[str], int]:
-    conn = sqlite3.connect(path)
-    try:
-        ids = {r[0] for r in conn.execute("SELECT id FROM sessions")}
-        steps = conn.execute("SELECT count(*) FROM steps").fetchone()[0]
-    finally:
-        conn.close()
-    return ids, int(steps)
+def _left(store: SessionStore) -> tuple[set[str], int]:
+    def fetch(c: Connection) -> tuple[set[str], int]:
+        ids = {r[0] for r in c.execute("SELECT id FROM sessions").fetchall()}
+        return ids, int(c.execute("SELECT count(*) FROM steps").fetchone()[0])
+
+    return store.read(fetch)
 
 
-def test_purge_deletes_old_ended_and_expired_sessions_only(tmp_path: Path) -> None:
-    path, now = tmp_path / "s.sqlite3", time.time()
-    made = _seed(path, now)
-    store = SessionStore(path)
-    store.initialize()
+def test_purge_deletes_old_ended_and_expired_sessions_only(
+    new_store: Callable[..., SessionStore],
+) -> None:
+    now = time.time()
+    store = new_store()
+    made = _seed(store, now)
     assert purge(store, older_than_days=30, now=now) == 2
     assert purge(store, older_than_days=30, now=now) == 0  # idempotent
-    assert _left(path) == ({made["open"], made["recent"]}, 0)
+    assert _left(store) == ({made["open"], made["recent"]}, 0)
     assert purge(store, older_than_days=0, now=now) == 1  # the recent, expired one
-    store.close()
 
 
 def test_sessions_purge_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     data = tmp_path / "data"
-    made = _seed(data / "sessions.sqlite3", time.time())
+    store = SessionStore(data / "sessions.sqlite3")
+    store.initialize()
+    made = _seed(store, time.time())
     cmd = [sys.executable, "-m", "hula_service", "sessions", "purge", "--data-dir"]
     done = subprocess.run(
         [*cmd, str(data), "--older-than-days", "30"],
@@ -207,7 +208,8 @@ def test_sessions_purge_command(tmp_path: Path, capsys: pytest.CaptureFixture[st
     )
     assert done.returncode == 0, done.stderr
     assert done.stdout.startswith("deleted 2 ended or expired sessions")
-    assert _left(data / "sessions.sqlite3")[0] == {made["open"], made["recent"]}
+    assert _left(store)[0] == {made["open"], made["recent"]}
+    store.close()
     # the same through `hula`
     assert hula_main(["sessions", "purge", "--data-dir", str(data)]) == 0
     assert capsys.readouterr().out.startswith("deleted 0 ended or expired sessions")
@@ -215,13 +217,15 @@ def test_sessions_purge_command(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert "no session database" in capsys.readouterr().err
 
 
-def test_the_service_purges_in_the_background(make: Make, tmp_path: Path) -> None:
-    path = tmp_path / "data" / "sessions.sqlite3"
-    made = _seed(path, time.time())
+def test_the_service_purges_in_the_background(
+    make: Make, new_store: Callable[..., SessionStore], tmp_path: Path
+) -> None:
+    store = new_store(path=tmp_path / "data" / "sessions.sqlite3")
+    made = _seed(store, time.time())
     make(retention_days=30, purge_every_s=0.2)
     deadline = time.monotonic() + 10
-    while _left(path)[0] != {made["open"], made["recent"]}:
-        assert time.monotonic() < deadline, _left(path)
+    while _left(store)[0] != {made["open"], made["recent"]}:
+        assert time.monotonic() < deadline, _left(store)
         time.sleep(0.05)
 
 
@@ -230,9 +234,11 @@ def test_the_service_purges_in_the_background(make: Make, tmp_path: Path) -> Non
 
 @pytest.mark.slow
 @pytest.mark.timeout(120)
-def test_rates_hold_across_two_workers(tmp_path: Path) -> None:
+def test_rates_hold_across_two_workers(tmp_path: Path, database_url: str | None) -> None:
     rate, burst, window = 4.0, 4.0, 2.5
     env = {"HULA_RATE_LIMIT_PER_S": str(rate), "HULA_RATE_LIMIT_BURST": str(burst)}
+    if database_url is not None:  # two workers' pools: as two hosts
+        env["HULA_DATABASE_URL"] = database_url
     with LiveServer(data_dir=tmp_path / "data", workers=2, env=env) as server:
         for path, body in (("/v1/sessions", CREATE), ("/v1/policies/trap/decide", DECIDE)):
             admitted, refused = 0, 0

@@ -71,6 +71,13 @@ include-operation-id = ["decide", "post_step"]
 checks.positive_data_acceptance.expected-statuses = [
   "2xx", "3xx", "401", "403", "404", "409", "422", "429", "5xx",
 ]
+# Likewise the expert's move: the schema allows the most moves of any served policy, and each
+# policy refuses one beyond its own.
+[[operations]]
+include-operation-id = ["report_expert", "answer_help_request"]
+checks.positive_data_acceptance.expected-statuses = [
+  "2xx", "3xx", "401", "403", "404", "409", "422", "429", "5xx",
+]
 # The help requests' event stream never ends by design: no request of it can be checked whole.
 [[operations]]
 include-operation-id = ["help_request_events"]

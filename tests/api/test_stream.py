@@ -14,6 +14,8 @@ from starlette.websockets import WebSocketDisconnect
 
 from tests.support.http import auth, key_entry
 
+pytestmark = pytest.mark.both_backends
+
 Make = Callable[..., TestClient]
 ROBOT, OTHER, EXPERT = "robot-stream-key", "other-robot-key", "expert-stream-key"
 

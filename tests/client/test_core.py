@@ -62,7 +62,7 @@ def test_requests_are_built_whole() -> None:
         (lambda: calls.decide("trap", [float("nan"), 1]), InvalidArgument, "finite"),
         (lambda: calls.decide("trap", [1, 1], threshold="high"), InvalidArgumentType, "threshold"),
         (lambda: calls.step(SID, index=-1, observation=[0, 0]), InvalidArgument, "index"),
-        (lambda: calls.report_expert(SID, index=0, action=4), InvalidArgument, r"0\.\.3"),
+        (lambda: calls.report_expert(SID, index=0, action=1024), InvalidArgument, r"0\.\.1023"),
         (
             lambda: calls.end_session(SID, episode_return=1, success=1, steps=1),
             InvalidArgumentType,

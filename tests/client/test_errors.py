@@ -119,7 +119,7 @@ def test_every_local_check_raises_a_hula_error(client_of: ClientOf) -> None:
         lambda: client.decide("trap", ["a", 1]),
         lambda: client.decide_batch("trap", [[float("nan"), 1]]),
         lambda: client.step(SID, index=-1, observation=[0, 0]),
-        lambda: client.report_expert(SID, index=0, action=4),
+        lambda: client.report_expert(SID, index=0, action=-1),
         lambda: client.end_session(SID, episode_return="high", success=True, steps=1),
         lambda: client.get_session(""),
         lambda: client.resume_session(SID, next_index=-1),

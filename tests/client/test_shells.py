@@ -371,7 +371,7 @@ def test_the_expert_side(client_of: ClientOf) -> None:
     assert seen[-1].content == b""
     for bad in (
         lambda: client.list_help_requests("lost"),
-        lambda: client.answer_help_request(req.id, 4),
+        lambda: client.answer_help_request(req.id, 1024),
     ):
         with pytest.raises(InvalidArgument):
             bad()

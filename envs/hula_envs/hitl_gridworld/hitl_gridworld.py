@@ -142,7 +142,7 @@ expects every agent to act in each cycle.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar
 
 import gymnasium
 import numpy as np
@@ -150,11 +150,18 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from numpy.typing import NDArray
 from pettingzoo import AECEnv, ParallelEnv
-from pettingzoo.utils import wrappers
 from pettingzoo.utils.conversions import turn_based_aec_to_parallel
 
 from hula_envs.cells import ACTION_NAMES, CALL_ACTION, OUTSIDE_CODE, WINDOW_CODES
-from hula_envs.checks import check_budget, check_call_cost, is_int, is_number
+from hula_envs.checks import check_budget, check_call_cost, is_int
+from hula_envs.hitl_common import (
+    EXPERT,
+    ROBOT,
+    HitlBase,
+    IllegalMode,
+    check_illegal,
+    wrap,
+)
 from hula_envs.rendering import render_frame
 from hula_envs.spaces import observation_space
 from hula_envs.world import N_MOVES, World, make_world
@@ -169,14 +176,7 @@ __all__ = [
     "raw_env",
 ]
 
-ROBOT = "robot"
-EXPERT = "expert"
 ROBOT_ACTION_NAMES = (*ACTION_NAMES, "ask")
-
-Action = int | np.integer[Any]
-Observation = dict[str, NDArray[Any]]
-IllegalMode = Literal["terminate", "raise"]
-ILLEGAL_MODES = ("terminate", "raise")
 
 
 def env(
@@ -191,22 +191,12 @@ def env(
     :class:`raw_env` in ``OrderEnforcingWrapper`` only, so that every illegal action raises
     ``ValueError``. The other arguments are those of :class:`raw_env`.
     """
-    if illegal not in ILLEGAL_MODES:
-        raise ValueError(f"illegal must be one of {list(ILLEGAL_MODES)}, got {illegal!r}")
-    if illegal_reward is not None and not is_number(illegal_reward):
-        raise ValueError(f"illegal_reward must be None or a finite number, got {illegal_reward!r}")
-    if illegal_reward is not None and illegal == "raise":
-        raise ValueError("illegal_reward applies only with illegal='terminate'")
+    check_illegal(illegal, illegal_reward)
     base = raw_env(**kwargs)
-    environment: AECEnv = base
-    if illegal == "terminate":
-        if illegal_reward is None:
-            r = base.world.rewards
-            illegal_reward = min(r.step, r.boundary, r.obstacle, r.trap)
-        environment = wrappers.TerminateIllegalWrapper(environment, float(illegal_reward))
-        environment = wrappers.AssertOutOfBoundsWrapper(environment)
-    environment = wrappers.OrderEnforcingWrapper(environment)
-    return environment
+    if illegal_reward is None:
+        r = base.world.rewards
+        illegal_reward = min(r.step, r.boundary, r.obstacle, r.trap)
+    return wrap(base, illegal, illegal_reward)
 
 
 def parallel_env(**kwargs: Any) -> ParallelEnv:
@@ -217,7 +207,7 @@ def parallel_env(**kwargs: Any) -> ParallelEnv:
     return turn_based_aec_to_parallel(env(**kwargs))
 
 
-class raw_env(AECEnv):  # type: ignore[misc]  # PettingZoo's naming
+class raw_env(HitlBase):  # PettingZoo's naming
     """The robot/expert AEC environment; see the module's documentation.
 
     Every illegal action raises ``ValueError`` and changes nothing.
@@ -269,21 +259,13 @@ class raw_env(AECEnv):  # type: ignore[misc]  # PettingZoo's naming
         self.call_cost = checked_call_cost
         self.max_cycles = int(max_cycles)
         self.render_mode = render_mode
-        self.shared_observation_space = bool(shared_observation_space)
 
         w = self.world
-        shared = self.shared_observation_space
-        n_expert = N_MOVES + 1 if shared else N_MOVES
-        self.possible_agents: list[str] = [ROBOT, EXPERT]
-        self.action_spaces: dict[str, spaces.Space[Any]] = {
-            ROBOT: spaces.Discrete(N_MOVES + 1),
-            EXPERT: spaces.Discrete(n_expert),
-        }
+        shared = bool(shared_observation_space)
         # Observations of each state, by row: the robot's view and the expert's true cell.
         self._cells: NDArray[np.int64] = np.stack(
             np.divmod(np.arange(w.n_states, dtype=np.int64), w.cols), axis=1
         )
-        budget_space = spaces.Box(0, self.budget, shape=(1,), dtype=np.int64)
         cell_space = spaces.MultiDiscrete([w.rows, w.cols], dtype=np.int64)
         robot_view = observation_space(w)
         self._expert_views: NDArray[Any] = self._cells
@@ -298,136 +280,42 @@ class raw_env(AECEnv):  # type: ignore[misc]  # PettingZoo's naming
             padded = np.zeros((w.n_states, *w.observation_shape), dtype=np.float32)
             padded[:, 0, :2] = self._cells
             self._expert_views = padded
-        robot_space = spaces.Dict(
-            {
-                "observation": robot_view,
-                "budget_left": budget_space,
-                "action_mask": spaces.Box(0, 1, shape=(N_MOVES + 1,), dtype=np.int8),
-            }
-        )
-        expert_space = (
-            robot_space
-            if shared
-            else spaces.Dict(
-                {
-                    "observation": cell_space,
-                    "budget_left": budget_space,
-                    "action_mask": spaces.Box(0, 1, shape=(N_MOVES,), dtype=np.int8),
-                }
-            )
-        )
-        self.observation_spaces: dict[str, spaces.Space[Any]] = {
-            ROBOT: robot_space,
-            EXPERT: expert_space,
-        }
+        self._setup(N_MOVES, ACTION_NAMES, robot_view, cell_space, shared)
 
         # Plain Python tables: indexing them is much cheaper than indexing numpy arrays.
         self._next: list[list[int]] = w.move_next.tolist()
         self._reward: list[list[float]] = w.move_reward.tolist()
         self._terminated: list[list[bool]] = w.move_terminated.tolist()
         self._suggested: list[int] = w.expert_action.tolist()
-        self._robot_mask_ask = np.ones(N_MOVES + 1, dtype=np.int8)
-        self._robot_mask_no_ask = self._robot_mask_ask.copy()
-        self._robot_mask_no_ask[CALL_ACTION] = 0
-        self._robot_mask_none = np.zeros(N_MOVES + 1, dtype=np.int8)
-        self._expert_mask_all = np.ones(n_expert, dtype=np.int8)
-        if shared:
-            self._expert_mask_all[CALL_ACTION] = 0
-        self._expert_mask_none = np.zeros(n_expert, dtype=np.int8)
 
         self.np_random, self.np_random_seed = seeding.np_random()
-        self._start_episode(int(w.start_states[0]))
+        self._state = int(w.start_states[0])
+        self._start_episode()
 
-    # --- episode state ---------------------------------------------------------------------------
+    # --- the world -------------------------------------------------------------------------------
 
-    def _start_episode(self, state: int) -> None:
-        self.agents: list[str] = self.possible_agents[:]
-        self._state = state
-        self._budget_left = self.budget
-        self._calls = 0
-        self._steps = 0
-        self.rewards: dict[str, float] = {ROBOT: 0.0, EXPERT: 0.0}
-        self._cumulative_rewards: dict[str, float] = {ROBOT: 0.0, EXPERT: 0.0}
-        self.terminations: dict[str, bool] = {ROBOT: False, EXPERT: False}
-        self.truncations: dict[str, bool] = {ROBOT: False, EXPERT: False}
-        self._skip_agent_selection: str | None = None
-        self.agent_selection: str = ROBOT
-        self._update_infos()
+    def _robot_view(self) -> Any:
+        return self.world.observe(self._state)
 
-    def _update_infos(self) -> None:
-        # Fresh dicts each time: wrappers (turn_based_aec_to_parallel) write into them.
-        budget_left, calls = self._budget_left, self._calls
-        self.infos: dict[str, dict[str, Any]] = {
-            ROBOT: {"budget_left": budget_left, "calls": calls},
-            EXPERT: {
-                "budget_left": budget_left,
-                "calls": calls,
-                "suggested_action": self._suggested[self._state],
-            },
-        }
+    def _expert_view(self) -> Any:
+        return self._expert_views[self._state].copy()
+
+    def _suggested_action(self) -> int:
+        return self._suggested[self._state]
+
+    def _world_step(self, agent: str, move: int) -> tuple[float, bool, bool]:
+        if agent == ROBOT:
+            move = self.world.sample_move(move, float(self.np_random.random()))
+        s = self._state
+        self._state = self._next[s][move]
+        return self._reward[s][move], self._terminated[s][move], False
 
     @property
     def true_state(self) -> int:
         """The robot's true state (``row * cols + col``), for drivers and analysis."""
         return self._state
 
-    @property
-    def budget_left(self) -> int:
-        return self._budget_left
-
-    @property
-    def calls(self) -> int:
-        """Calls made this episode."""
-        return self._calls
-
-    @property
-    def world_steps(self) -> int:
-        """World steps taken this episode."""
-        return self._steps
-
     # --- PettingZoo API --------------------------------------------------------------------------
-
-    def observation_space(self, agent: str) -> spaces.Space[Any]:
-        try:
-            return self.observation_spaces[agent]
-        except KeyError:
-            raise ValueError(
-                f"unknown agent {agent!r}; agents are {self.possible_agents}"
-            ) from None
-
-    def action_space(self, agent: str) -> spaces.Space[Any]:
-        try:
-            return self.action_spaces[agent]
-        except KeyError:
-            raise ValueError(
-                f"unknown agent {agent!r}; agents are {self.possible_agents}"
-            ) from None
-
-    def observe(self, agent: str) -> Observation:
-        # Done agents (also those ended by TerminateIllegalWrapper, or removed) have no moves.
-        live = (
-            agent == self.agent_selection
-            and not self.terminations.get(agent, True)
-            and not self.truncations.get(agent, True)
-        )
-        if agent == ROBOT:
-            obs = self.world.observe(self._state)
-            if not live:
-                mask = self._robot_mask_none
-            elif self._budget_left:
-                mask = self._robot_mask_ask
-            else:
-                mask = self._robot_mask_no_ask
-        elif agent == EXPERT:
-            obs = self._expert_views[self._state].copy()
-            mask = self._expert_mask_all if live else self._expert_mask_none
-        else:
-            raise ValueError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
-        return {
-            "observation": obs,
-            "budget_left": np.array((self._budget_left,), dtype=np.int64),
-            "action_mask": mask.copy(),
-        }
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> None:
         """Start an episode from a start cell drawn uniformly.
@@ -438,72 +326,8 @@ class raw_env(AECEnv):  # type: ignore[misc]  # PettingZoo's naming
         if seed is not None:
             self.np_random, self.np_random_seed = seeding.np_random(seed)
         starts = self.world.start_states
-        self._start_episode(int(starts[int(self.np_random.integers(len(starts)))]))
-        if self.render_mode == "human":
-            self.render()
-
-    def _check_action(self, agent: str, action: object) -> int:
-        """The action as an ``int``; ``ValueError`` if it is not legal now."""
-        if type(action) is int:
-            a = action
-        elif isinstance(action, np.integer) or (
-            isinstance(action, np.ndarray)
-            and action.shape == ()
-            and np.issubdtype(action.dtype, np.integer)
-        ):
-            a = int(action)
-        else:
-            raise ValueError(f"the {agent}'s action must be an integer, got {action!r}")
-        if agent == ROBOT:
-            if not 0 <= a <= CALL_ACTION:
-                raise ValueError(
-                    f"the robot's action must be 0-3 (up, down, left, right) or 4 (ask), got {a}"
-                )
-            if a == CALL_ACTION and self._budget_left == 0:
-                raise ValueError(
-                    f"the robot cannot ask: its budget of {self.budget} calls is spent "
-                    f"(ask is masked out in its action_mask)"
-                )
-        elif not 0 <= a < N_MOVES:
-            raise ValueError(
-                f"the expert's action must be a move, 0-3 (up, down, left, right), got {a}"
-                + (" (4, ask, is masked out for the expert)" if a == CALL_ACTION else "")
-            )
-        return a
-
-    def step(self, action: Action | None) -> None:
-        agent = self.agent_selection
-        try:
-            done = self.terminations[agent] or self.truncations[agent]
-        except KeyError:
-            raise ValueError("no agent is left to act: the episode is over, call reset()") from None
-        if done:
-            self._was_dead_step(action)
-            return
-        a = self._check_action(agent, action)  # raises before anything changes
-
-        self._cumulative_rewards[agent] = 0.0
-        if agent == ROBOT and a == CALL_ACTION:
-            self._budget_left -= 1
-            self._calls += 1
-            reward = 0.0 - self.call_cost
-            self.agent_selection = EXPERT
-        else:
-            move = a
-            if agent == ROBOT:
-                move = self.world.sample_move(a, float(self.np_random.random()))
-            s = self._state
-            self._state = self._next[s][move]
-            reward = self._reward[s][move]
-            self._steps += 1
-            self.agent_selection = ROBOT
-            if self._terminated[s][move]:
-                self.terminations = {ROBOT: True, EXPERT: True}
-            elif self._steps >= self.max_cycles:
-                self.truncations = {ROBOT: True, EXPERT: True}
-        self.rewards = {ROBOT: reward, EXPERT: reward}
-        self._accumulate_rewards()
-        self._update_infos()
+        self._state = int(starts[int(self.np_random.integers(len(starts)))])
+        self._start_episode()
         if self.render_mode == "human":
             self.render()
 

@@ -78,7 +78,7 @@ async def list_help_requests(
         )
         left = give_up - time.monotonic()
         if rows or left <= 0:
-            return HelpRequestList(requests=[help_out(r) for r in rows])
+            return HelpRequestList(requests=[help_out(r, service.registry) for r in rows])
         await service.help_changes.wait(min(POLL_S, left))
 
 
@@ -98,7 +98,9 @@ async def help_request_events(
         partial(store.read, lambda c: hr.listing(c, hr.PENDING, now, limit=MAX_LISTED))
     )
     for row in pending:
-        yield ServerSentEvent(data=help_out(row), event="request", id=str(row.seq))
+        yield ServerSentEvent(
+            data=help_out(row, service.registry), event="request", id=str(row.seq)
+        )
     while not await request.is_disconnected():
         await service.help_changes.wait(POLL_S)
         while True:  # every change since the last look, a page at a time
@@ -106,7 +108,9 @@ async def help_request_events(
             rows = await service.storage.read(partial(store.read, changes))
             for row in rows:
                 cursor = (row.seq, row.id)
-                yield ServerSentEvent(data=help_out(row), event="request", id=str(row.seq))
+                yield ServerSentEvent(
+                    data=help_out(row, service.registry), event="request", id=str(row.seq)
+                )
             if len(rows) < MAX_LISTED:
                 break
 
@@ -124,7 +128,7 @@ async def get_help_request(
     row = await service.storage.read(
         partial(service.store.read, lambda c: hr.get(c, request_id, now))
     )
-    return help_out(row)
+    return help_out(row, service.registry)
 
 
 def _change(
@@ -163,7 +167,7 @@ async def claim_help_request(
     if took:
         _claimed(service, row)
     service.help_changes.changed()
-    return help_out(row)
+    return help_out(row, service.registry)
 
 
 @_change(
@@ -173,6 +177,11 @@ async def answer_help_request(
     request_id: RequestId, who: ExpertDep, request: Request, service: ServiceDep
 ) -> HelpRequestOut:
     body = await read_json(request, HelpAnswer)
+    now = time.time()
+    pending = await service.storage.read(
+        partial(service.store.read, lambda c: hr.get(c, request_id, now))
+    )
+    service.registry.check_move(pending.policy, body.action)
     ttl = service.settings.session_ttl_s
     row, replayed = await service.storage.write(  # the clock read in the transaction
         lambda c: hr.answer(
@@ -187,7 +196,7 @@ async def answer_help_request(
         metrics.help_answered.labels(row.policy).inc()
         metrics.expert_reports.labels(row.policy).inc()
         service.help_changes.changed()
-    return help_out(row)
+    return help_out(row, service.registry)
 
 
 @_change("/{request_id}/release", "Give your claim back: the request is open to the others again")
@@ -198,4 +207,4 @@ async def release_help_request(
         lambda c: hr.release(c, request_id, expert=who.name, now=time.time())
     )
     service.help_changes.changed()
-    return help_out(row)
+    return help_out(row, service.registry)

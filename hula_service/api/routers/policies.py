@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import math
 from typing import Annotated
 
 from fastapi import APIRouter, Path, Request, Response
 from starlette.concurrency import run_in_threadpool
 
 from hula_service.api.bodies import json_body, read_json
-from hula_service.api.decisions import MOVE_NAMES
 from hula_service.api.deps import ServiceDep, service_of
 from hula_service.api.errors import InvalidInput
 from hula_service.api.models import (
@@ -27,6 +25,8 @@ from hula_service.api.models import (
 from hula_service.api.problems import problem_responses
 from hula_service.api.registry import ServedPolicy
 from hula_service.api.responses import json_response
+from hula_service.policies.envpolicy import EnvDQNPolicy
+from hula_service.policies.policy import Policy
 
 router = APIRouter(prefix="/policies", tags=["policies"])
 THREADED_BATCH = 256
@@ -42,7 +42,7 @@ def _summary(served: ServedPolicy) -> PolicySummary:
         name=served.name,
         kind=p.kind,
         algorithm=p.algo,  # type: ignore[arg-type]
-        world=p.world.name,
+        world=p.name,
         observation=ObservationSpec.model_validate(p.observation_spec()),
         actions=p.action_names,
         digest=served.digest,
@@ -64,7 +64,7 @@ async def decide(name: NamePath, request: Request) -> Response:
     service = service_of(request)
     served = service.registry.get_policy(name)
     limits = BodyLimits(
-        observation_numbers=math.prod(served.decider.shape),
+        observation_numbers=served.decider.numbers,
         max_batch=service.settings.max_batch,
         served=f"the {name!r} policy",
     )
@@ -86,7 +86,7 @@ async def decide(name: NamePath, request: Request) -> Response:
         decision = {
             "decision": "ask" if ask else "act",
             "action": one.move,
-            "action_name": MOVE_NAMES[one.move],
+            "action_name": decider.action_name(one.move),
             "variance": one.variance,
             "q_values": one.q_values,
         }
@@ -102,7 +102,7 @@ async def decide(name: NamePath, request: Request) -> Response:
         service.metrics.decided(name, "decide", "ask", asks)
     if len(v.moves) > asks:
         service.metrics.decided(name, "decide", "act", len(v.moves) - asks)
-    names = MOVE_NAMES
+    names = decider.action_names
     decisions = [
         {
             "decision": "ask" if ask else "act",
@@ -137,10 +137,11 @@ async def list_policies(service: ServiceDep) -> PolicyList:
 )
 async def get_policy(name: NamePath, service: ServiceDep) -> PolicyDetail:
     served = service.registry.get_policy(name)
-    w = served.policy.world
-    return PolicyDetail(
-        **_summary(served).model_dump(),
-        world_info=WorldInfo(
+    policy = served.policy
+    world_info = None
+    if isinstance(policy, Policy):
+        w = policy.world
+        world_info = WorldInfo(
             name=w.name,
             rows=w.rows,
             cols=w.cols,
@@ -148,9 +149,13 @@ async def get_policy(name: NamePath, service: ServiceDep) -> PolicyDetail:
             observation=w.observation,
             horizon=served.horizon,
             map=w.draw(),
-        ),
-        training=served.policy.stats,
-        settings=served.policy.settings,
+        )
+    return PolicyDetail(
+        **_summary(served).model_dump(),
+        world_info=world_info,
+        env=policy.env_spec.to_json() if isinstance(policy, EnvDQNPolicy) else None,
+        training=policy.stats,
+        settings=policy.settings,
         calibration=[
             CalibrationPoint.model_validate(p, from_attributes=True) for p in served.calibration
         ],

@@ -21,7 +21,6 @@ from pydantic import BaseModel
 from hula_service.api import help_requests as hr
 from hula_service.api.bodies import json_body, read_json
 from hula_service.api.db import SessionConfig, SessionRow
-from hula_service.api.decisions import MOVE_NAMES
 from hula_service.api.deps import Service, ServiceDep, caller, service_of
 from hula_service.api.errors import (
     Conflict,
@@ -182,7 +181,7 @@ async def take_step(
         "index": step.index,
         "decision": step.decision,
         "action": step.action,
-        "action_name": MOVE_NAMES[step.action],
+        "action_name": decider.action_name(step.action),
         "variance": step.variance,
         "q_values": step.q_values,
         "budget_left": step.budget_left,
@@ -212,6 +211,10 @@ async def create_session(request: Request, response: Response, service: ServiceD
                 ["body", field], "a penalty policy decides its own calls; leave it out"
             )
     elif body.target_calls is not None:
+        if not served.calibration:
+            raise InvalidInput.at(
+                ["body", "target_calls"], "this policy has no calibration: give 'threshold'"
+            )
         point = for_target(served.calibration, body.target_calls)
         threshold, expected = point.threshold, point.mean_calls
     elif body.threshold is None:
@@ -264,6 +267,7 @@ async def report_expert(
 ) -> ExpertRecord:
     identity, config = await _session(request, service, session_id, "report")
     body = await read_json(request, ExpertReport)
+    service.registry.check_move(config.policy, body.action)
     row = await service.storage.write(
         service.store.expert_op(
             session_id,
@@ -280,7 +284,7 @@ async def report_expert(
         session_id=session_id,
         index=row.index,
         action=row.action,
-        action_name=MOVE_NAMES[row.action],
+        action_name=service.registry.action_name(config.policy, row.action),
         recorded_at=_time(row.recorded_at),
         replayed=row.replayed,
     )
@@ -330,7 +334,7 @@ async def wait_for_expert(
 ) -> ExpertWait:
     """200 with the expert's move once answered, 202 while it waits, 410 once it expired (the
     call is refunded: act on your own), 409 if the session ended first."""
-    await _session(request, service, session_id, "read")
+    _, config = await _session(request, service, session_id, "read")
     give_up = time.monotonic() + min(wait, service.settings.long_poll_max_s)
     while True:
         row = await service.storage.read(
@@ -366,7 +370,9 @@ async def wait_for_expert(
         index=index,
         state=row.state,
         action=row.answer,
-        action_name=None if row.answer is None else MOVE_NAMES[row.answer],
+        action_name=None
+        if row.answer is None
+        else service.registry.action_name(config.policy, row.answer),
         answered_by=row.answered_by,
         deadline=_time(row.deadline),
     )

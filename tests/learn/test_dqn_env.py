@@ -1,0 +1,88 @@
+"""DQN HULA on Gymnasium environments that are not grid worlds (tiny runs: seconds)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hula_service.learn.dqn import DQNConfig, train, train_env
+from hula_service.policies.artifact import load_policy
+from hula_service.policies.envpolicy import EnvDQNPolicy
+from hula_service.policies.envspec import EnvSpec
+from tests.support.env_policies import lavagap
+
+pytestmark = pytest.mark.slow  # trainings of a few seconds
+
+TINY = {
+    "episodes": 6,
+    "num_envs": 2,
+    "learning_starts": 32,
+    "batch_size": 16,
+    "hidden": (16,),
+    "target_sync": 10,
+}
+LAKE = EnvSpec(
+    entry_point="gymnasium.envs.toy_text.frozen_lake:FrozenLakeEnv",
+    kwargs={"is_slippery": False},
+    max_episode_steps=12,
+    slip=0.1,
+)
+
+
+def _weights(policy: EnvDQNPolicy) -> dict[str, np.ndarray]:
+    return policy.tensors()
+
+
+def test_discrete_observations_train_and_reproduce(tmp_path: Path) -> None:
+    a = train_env(DQNConfig(env=LAKE, seed=3, **TINY), progress=False)
+    b = train_env(DQNConfig(env=LAKE, seed=3, **TINY), progress=False)
+    c = train_env(DQNConfig(env=LAKE, seed=4, **TINY), progress=False)
+    assert a.stats["env_steps"] == b.stats["env_steps"] and a.stats["episodes"] >= 6
+    assert all(np.array_equal(v, _weights(b)[k]) for k, v in _weights(a).items())
+    assert any(not np.array_equal(v, _weights(c)[k]) for k, v in _weights(a).items())
+    assert a.space.type == "Discrete" and a.space.flat_size == 16
+    assert a.action_names == ["0", "1", "2", "3"]
+    loaded = load_policy(a.save(tmp_path / "lake"))
+    assert isinstance(loaded, EnvDQNPolicy)
+    assert np.array_equal(loaded.q_values(list(range(16))), a.q_values(list(range(16))))
+    assert loaded.settings["env"] == LAKE.to_json()
+
+
+def test_minigrid_image_observations_with_subset_and_slip() -> None:
+    pytest.importorskip("minigrid")
+    spec = lavagap(max_episode_steps=8)
+    policy = train_env(DQNConfig(env=spec, **{**TINY, "episodes": 3}), progress=False)
+    assert policy.action_names == ["left", "right", "forward"]
+    assert policy.space.shape == (7, 7, 3) and policy.architecture["obs_size"] == 147
+    env = policy.make_env()
+    obs, _ = env.reset(seed=0)
+    assert policy.act(obs) in (0, 1, 2) and policy.variance(obs) >= 0
+    env.close()
+
+
+def test_env_settings_are_checked() -> None:
+    with pytest.raises(ValueError, match="expert applies to the penalty baseline on an env"):
+        DQNConfig(env=LAKE, expert="m:f")
+    with pytest.raises(ValueError, match=r"EnvSpec\.slip"):
+        DQNConfig(env=LAKE, slip=0.1)
+    with pytest.raises(ValueError, match="train_env"):
+        train(DQNConfig(env=LAKE))
+    with pytest.raises(ValueError, match="train\\(config\\)"):
+        train_env(DQNConfig())
+    box_actions = EnvSpec(id="MountainCarContinuous-v0")
+    with pytest.raises(ValueError, match="Discrete action space"):
+        train_env(DQNConfig(env=box_actions, **TINY), progress=False)
+
+
+def test_penalty_baseline_calls_minigrids_planner() -> None:
+    pytest.importorskip("minigrid")
+    spec = lavagap(max_episode_steps=8)
+    config = DQNConfig(env=spec, algo="penalty", call_cost=0.05, **{**TINY, "episodes": 4})
+    policy = train_env(config, progress=False)
+    assert policy.action_names == ["left", "right", "forward", "call"]
+    assert policy.call_action == 3 and policy.n_moves == 3
+    assert policy.stats["expert_calls"] > 0
+    again = train_env(config, progress=False)
+    assert again.stats["expert_calls"] == policy.stats["expert_calls"]
