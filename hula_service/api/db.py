@@ -496,7 +496,7 @@ class SessionStore:
         try:
             return self._group(self._conn(wait=False), ops)
         except sqlite3.OperationalError as exc:
-            if exc.sqlite_errorcode & 0xFF in (sqlite3.SQLITE_BUSY, sqlite3.SQLITE_LOCKED):
+            if storage_kind(exc) == "busy":
                 return None  # rolled back: nothing of it is stored
             return _copies(self._failure(exc), len(ops))
         except self.db_errors as exc:
@@ -916,16 +916,18 @@ class SessionStore:
                 spent = c.execute(
                     "UPDATE sessions SET budget_left = budget_left - 1, asks = asks + 1, "
                     "steps = steps + 1, updated_at = ?, expires_at = ? "
-                    "WHERE id = ? AND budget_left > 0 RETURNING budget_left",
+                    "WHERE id = ? AND budget_left > 0 AND status = 'active' RETURNING budget_left",
                     (now, now + ttl, session_id),
                 ).fetchone()
             granted = spent is not None
             if spent is None:
                 spent = c.execute(
                     "UPDATE sessions SET steps = steps + 1, updated_at = ?, expires_at = ? "
-                    "WHERE id = ? RETURNING budget_left",
+                    "WHERE id = ? AND status = 'active' RETURNING budget_left",
                     (now, now + ttl, session_id),
                 ).fetchone()
+                if spent is None:  # ended by another host since the read above
+                    raise SessionEnded(f"session {session_id} has ended")
             # As the update left it: another host's step may have spent since the read above.
             budget_left = int(spent[0])
             decision: Decision = "ask" if granted else "act"
@@ -994,6 +996,12 @@ class SessionStore:
         def op(c: Connection) -> ExpertRow:
             take_token(c, key, limits, now)
             self._open(c, session_id, now)
+            # Lock the step's row before reading it: another host reporting the same step waits
+            # here, then reads what that one wrote (READ COMMITTED; SQLite has one writer).
+            c.execute(
+                "UPDATE steps SET expert_action = expert_action WHERE session_id = ? AND idx = ?",
+                (session_id, index),
+            )
             row = c.execute(
                 "SELECT st.decision, st.expert_action, st.expert_at, s.expert FROM steps AS st "
                 "JOIN sessions AS s ON s.id = st.session_id "
@@ -1050,6 +1058,9 @@ class SessionStore:
 
         def op(c: Connection) -> tuple[SessionRow, bool]:
             take_token(c, key, limits, now)
+            # Lock the session's row first: a second end (or a step) from another host waits
+            # for this one and then sees it ended.
+            c.execute("UPDATE sessions SET status = status WHERE id = ?", (session_id,))
             row = _session_row(
                 c,
                 session_id,

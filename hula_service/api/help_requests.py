@@ -256,6 +256,10 @@ def _get_for_update(c: Connection, request_id: str, now: float) -> HelpRow:
     # transaction waits here until the first commits, then reads what it wrote (READ
     # COMMITTED reads anew each statement); SQLite's write lock already admits one writer.
     c.execute("UPDATE help_requests SET seq = seq WHERE id = ?", (request_id,))
+    return _read(c, request_id, now)
+
+
+def _read(c: Connection, request_id: str, now: float) -> HelpRow:
     raw = c.execute(f"SELECT {_COLUMNS} FROM help_requests WHERE id = ?", (request_id,)).fetchone()
     if raw is None:
         raise UnknownHelpRequest(f"no help request {request_id!r}")
@@ -345,7 +349,8 @@ def answer(
 
 
 def get(c: Connection, request_id: str, now: float) -> HelpRow:
-    return _get_for_update(c, request_id, now)
+    """A read: no lock (a reader thread runs it outside any write transaction)."""
+    return _read(c, request_id, now)
 
 
 def settle_step(

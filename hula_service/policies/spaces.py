@@ -46,9 +46,15 @@ def _read_bound(value: Any, shape: tuple[int, ...], where: str) -> NDArray[np.fl
     def one(x: Any) -> float:
         if x in ("inf", "-inf"):
             return float(x)
-        if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x):
+        if isinstance(x, bool) or not isinstance(x, int | float):
             raise PolicyError(f"{where} must hold numbers, 'inf' or '-inf', got {x!r}")
-        return float(x)
+        try:
+            value = float(x)
+        except OverflowError:  # a JSON integer of hundreds of digits
+            raise PolicyError(f"{where} holds a number too large for a float") from None
+        if not math.isfinite(value):
+            raise PolicyError(f"{where} must hold numbers, 'inf' or '-inf', got {x!r}")
+        return value
 
     if isinstance(value, list):
         if len(value) != math.prod(shape):
@@ -153,6 +159,10 @@ class ObservationSpace:
                 np.isfinite(high - low).all() and (high - low < MAX_FLAT).all()
             ):
                 raise PolicyError(f"{where}: a {kind} space must have fewer than {MAX_FLAT} values")
+            if kind != "Box" and not (
+                np.all(low == np.round(low)) and np.all(high == np.round(high))
+            ):
+                raise PolicyError(f"{where}: a {kind} space's low and high must be whole numbers")
             space = cls(kind, shape, dtype, low, high)
         else:
             raise PolicyError(

@@ -521,3 +521,39 @@ def test_changes_are_read_in_pages_without_losing_any(
     store.write(lambda c: hr.cancel_for_session(c, sid, now))  # a change: the next number
     assert store.read(hr.latest)[0] == top + 1
     store.close()
+
+
+def test_reading_a_help_request_writes_nothing(tmp_path: Path) -> None:
+    store = SessionStore(tmp_path / "s.sqlite3")
+    store.initialize()
+    sid = store.create_session(
+        policy="trap",
+        budget=2,
+        threshold=0.0,
+        target_calls=None,
+        expected_calls=None,
+        now=time.time(),
+        ttl=3600.0,
+        expert="service",
+        expert_timeout_s=60.0,
+    ).id
+    step = store.record_step(
+        sid,
+        0,
+        observation="[0.0, 0.0]",
+        wants_ask=True,
+        action=1,
+        variance=5.0,
+        q_values=[1.0, 2.0, 3.0, 4.0],
+        now=time.time(),
+        ttl=3600.0,
+    )
+    assert step.help_request is not None
+    blocker = sqlite3.connect(store.path, isolation_level=None)
+    blocker.execute("BEGIN IMMEDIATE")  # another writer holds the lock: a read still answers
+    try:
+        row = store.read(lambda c: hr.get(c, str(step.help_request), time.time()))
+    finally:
+        blocker.execute("ROLLBACK")
+        blocker.close()
+    assert row.state == "open"

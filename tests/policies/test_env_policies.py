@@ -145,6 +145,8 @@ def test_observation_errors_name_the_shape_and_bounds() -> None:
         ({"type": "Box", "shape": [2], "dtype": "uint8", "low": [0], "high": 1}, "2 numbers"),
         ({"type": "Discrete", "shape": [], "dtype": "int64", "low": 0, "high": "inf"}, "fewer"),
         ({"type": "Box", "shape": [4096, 4096], "dtype": "uint8", "low": 0, "high": 1}, "more"),
+        ({"type": "Box", "shape": [2], "dtype": "float32", "low": 10**400, "high": 1}, "too large"),
+        ({"type": "Discrete", "shape": [], "dtype": "int64", "low": 0.5, "high": 3}, "whole"),
     ],
 )
 def test_space_refusals(data: dict[str, object], message: str) -> None:
