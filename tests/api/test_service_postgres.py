@@ -325,3 +325,75 @@ def test_postgresql_restarting_during_a_burst(
     assert all(stored[i] == body["decision"] for i, body in acked.items())
     assert list(stored.values()).count("ask") == 5
     assert session["budget_left"] == 0
+
+
+def _while_another_host_holds(pg_url: str, sql: str, params: tuple[Any, ...], act: Any) -> Any:
+    """Run ``act()`` in a thread while another host's transaction has run ``sql`` and not yet
+    committed; commit it once ``act`` waits on its row lock; ``act``'s result or error."""
+    other = psycopg.connect(pg_url)
+    other.execute(sql, params)  # a transaction is open: its row lock is held
+    box: dict[str, Any] = {}
+
+    def run() -> None:
+        try:
+            box["value"] = act()
+        except Exception as exc:  # the outcome the test looks at
+            box["error"] = exc
+
+    t = threading.Thread(target=run)
+    t.start()
+    time.sleep(0.5)
+    assert t.is_alive(), "it should wait for the other host's row lock"
+    other.commit()
+    other.close()
+    t.join(10)
+    return box
+
+
+def test_an_end_waits_for_another_hosts_end_and_sees_it(pg_url: str) -> None:
+    store = PgSessionStore(pg_url)
+    store.initialize()
+    sid = session(store, 2)
+    box = _while_another_host_holds(
+        pg_url,
+        "UPDATE sessions SET status = 'ended', outcome_return = 5.0, outcome_success = 1, "
+        "outcome_steps = 3 WHERE id = %s",
+        (sid,),
+        lambda: store.end_session(sid, episode_return=6.0, success=True, steps=3, now=time.time()),
+    )
+    from hula_service.api.errors import SessionEnded
+
+    assert isinstance(box.get("error"), SessionEnded), box  # not a second, different end
+
+
+def test_a_step_after_another_hosts_end_spends_nothing(pg_url: str) -> None:
+    store = PgSessionStore(pg_url)
+    store.initialize()
+    sid = session(store, 2)
+    box = _while_another_host_holds(
+        pg_url,
+        "UPDATE sessions SET status = 'ended' WHERE id = %s",
+        (sid,),
+        lambda: step(store, sid, 0),
+    )
+    from hula_service.api.errors import SessionEnded
+
+    assert isinstance(box.get("error"), SessionEnded), box
+    row = store.get_session(sid, now=time.time())
+    assert (row.budget_left, row.steps) == (2, 0)
+
+
+def test_an_expert_report_waits_for_another_hosts_report(pg_url: str) -> None:
+    store = PgSessionStore(pg_url)
+    store.initialize()
+    sid = session(store, 2)
+    assert step(store, sid, 0).decision == "ask"
+    box = _while_another_host_holds(
+        pg_url,
+        "UPDATE steps SET expert_action = 2, expert_at = 0 WHERE session_id = %s AND idx = 0",
+        (sid,),
+        lambda: store.record_expert(sid, 0, action=3, now=time.time(), ttl=3600.0),
+    )
+    from hula_service.api.errors import Conflict
+
+    assert isinstance(box.get("error"), Conflict), box  # 2 was recorded first: 3 is refused
