@@ -160,8 +160,16 @@ class Task:
         )
 
 
+ENV_ONLY = ("env", "expert")
+"""DQN settings of environment training: left out of a world's run (unset there), so that its
+key is the same as before they existed and earlier results still compare and resume."""
+
+
 def _json_ready(config: Any) -> dict[str, Any]:
     out: dict[str, Any] = json.loads(json.dumps(asdict(config), allow_nan=False))
+    for name in ENV_ONLY:
+        if name in out and out[name] is None:
+            del out[name]
     return out
 
 

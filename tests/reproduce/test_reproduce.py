@@ -527,3 +527,16 @@ def test_ray_missing_is_a_clear_error(monkeypatch: pytest.MonkeyPatch, tmp_path:
     monkeypatch.setattr(importlib, "import_module", no_ray)
     with pytest.raises(ValueError, match=r"pip install 'hula\[ray\]'"):
         reproduce(SMALL, tmp_path, backend="ray", progress=False, log=lambda _: None)
+
+
+def test_the_committed_reproduction_still_matches_the_plan_run_for_run() -> None:
+    """Settings added for environments (unset for the worlds) leave the runs' keys as they
+    were, so docs/reproduction compares with (and resumes) a new run."""
+    from hula_service.reproduce.plan import ReproductionSettings, build_tasks
+
+    committed = Path(__file__).resolve().parents[2] / "docs" / "reproduction" / "results.json"
+    keys = {run["key"] for run in json.loads(committed.read_text())["runs"]}
+    tasks = build_tasks(ReproductionSettings())
+    assert {t.key for t in tasks} == keys
+    dqn = [t for t in tasks if t.learner == "dqn"]
+    assert dqn and all("env" not in t.config and "expert" not in t.config for t in dqn)
