@@ -119,13 +119,7 @@ class SlipWrapper(
         if actions is None:
             chosen = tuple(range(start, start + n))
         else:
-            if isinstance(actions, str | bytes) or not isinstance(actions, Sequence | np.ndarray):
-                raise ValueError(f"actions must be a sequence of integers or None, got {actions!r}")
-            chosen = tuple(_check_member(a, space) for a in actions)
-            if not chosen:
-                raise ValueError("actions must hold at least one action")
-            if len(set(chosen)) != len(chosen):
-                raise ValueError(f"actions must be distinct, got {list(chosen)}")
+            chosen = _distinct_actions(actions, space, "a sequence of integers or None")
         gymnasium.utils.RecordConstructorArgs.__init__(
             self, p=p, actions=None if actions is None else list(chosen)
         )
@@ -175,6 +169,19 @@ class SlipWrapper(
         return obs, reward, terminated, truncated, info
 
 
+def _distinct_actions(actions: Any, space: spaces.Discrete, kind: str) -> tuple[int, ...]:
+    """``actions`` as distinct actions of ``space``, at least one; ``ValueError`` otherwise
+    (``kind`` says what was expected)."""
+    if isinstance(actions, str | bytes) or not isinstance(actions, Sequence | np.ndarray):
+        raise ValueError(f"actions must be {kind}, got {actions!r}")
+    chosen = tuple(_check_member(a, space) for a in actions)
+    if not chosen:
+        raise ValueError("actions must hold at least one action")
+    if len(set(chosen)) != len(chosen):
+        raise ValueError(f"actions must be distinct, got {list(chosen)}")
+    return chosen
+
+
 def _check_member(action: Any, space: spaces.Discrete) -> int:
     start, n = int(space.start), int(space.n)
     if not is_int(action) or not start <= int(action) < start + n:
@@ -202,13 +209,7 @@ class ActionSubset(
 
     def __init__(self, env: gymnasium.Env[Any, Any], actions: Sequence[int]) -> None:
         space = discrete_actions(env, "ActionSubset")
-        if isinstance(actions, str | bytes) or not isinstance(actions, Sequence | np.ndarray):
-            raise ValueError(f"actions must be a sequence of integers, got {actions!r}")
-        chosen = tuple(_check_member(a, space) for a in actions)
-        if not chosen:
-            raise ValueError("actions must hold at least one action")
-        if len(set(chosen)) != len(chosen):
-            raise ValueError(f"actions must be distinct, got {list(chosen)}")
+        chosen = _distinct_actions(actions, space, "a sequence of integers")
         gymnasium.utils.RecordConstructorArgs.__init__(self, actions=list(chosen))
         super().__init__(env)
         self.base_actions: tuple[int, ...] = chosen
