@@ -21,7 +21,22 @@ Rerun the paper's experiments: HULA over seeds and the penalty baseline over the
 of call penalties, in the trap, shortcut and partially observable worlds. Writes results.json,
 report.md, timings.json and figures/ to --out; finished runs are kept in --out/runs and skipped
 when the command is run again (an interrupted run loses nothing that had finished).
+
+--suite minigrid instead trains DQN HULA over seeds and the DQN penalty baseline on MiniGrid
+(LavaGap by default; pip install 'hula[minigrid]') and compares HULA with random asking and the
+Q-gap heuristic at matched calls: writes minigrid.json, minigrid.md and a figure to --out (and a
+MiniGrid section in --out/report.md when a paper run is there); runs are kept in --out/minigrid.
 """
+
+PAPER_ONLY = {
+    "worlds": "--worlds",
+    "dqn_episodes": "--dqn-episodes",
+    "backend": "--backend",
+    "ray_address": "--ray-address",
+}
+"""Options of the paper suite (``dest``: flag), refused under ``--suite minigrid``."""
+MINIGRID_ONLY = {"envs": "--envs", "eval_episodes": "--eval-episodes"}
+"""Options of the minigrid suite, refused under ``--suite paper``."""
 
 
 def _worlds(text: str) -> tuple[str, ...]:
@@ -48,13 +63,24 @@ def add_parser(subparsers: Any) -> None:
 def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="folder for results and runs")
     p.add_argument(
+        "--suite",
+        choices=["paper", "minigrid"],
+        default="paper",
+        help="paper: the paper's experiments (default); minigrid: HULA against random asking "
+        "and the Q-gap on MiniGrid, and the penalty baseline",
+    )
+    p.add_argument(
         "--quick",
         action="store_true",
         help="2 seeds and 600-episode DQN runs: a few minutes (the tabular runs are the same); "
-        "2 seeds are too few for intervals, so it reports means only",
+        "2 seeds are too few for intervals, so it reports means only (minigrid suite: 2 seeds, "
+        "600 training and 60 evaluation episodes)",
     )
     p.add_argument(
-        "--seeds", type=positive_int, metavar="N", help="seeds per agent (default 5, quick 2)"
+        "--seeds",
+        type=positive_int,
+        metavar="N",
+        help="seeds per agent (default 5, quick 2; minigrid 3, quick 2)",
     )
     p.add_argument(
         "--jobs", type=positive_int, metavar="K", help="runs at once (default: the CPUs here)"
@@ -62,8 +88,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--backend",
         choices=["local", "ray"],
-        default="local",
-        help="local process pool, or a Ray cluster (pip install 'hula[ray]')",
+        default=None,
+        help="local process pool (default), or a Ray cluster (pip install 'hula[ray]'); "
+        "paper suite only",
     )
     p.add_argument(
         "--ray-address",
@@ -88,6 +115,19 @@ def configure(p: argparse.ArgumentParser) -> None:
         type=positive_int,
         metavar="E",
         help="training episodes of each DQN run (partial world), overriding --episodes/--quick",
+    )
+    p.add_argument(
+        "--envs",
+        metavar="ID[,ID...]",
+        default=None,
+        help="minigrid suite: the environments (default MiniGrid-LavaGapS7-v0; also "
+        "MiniGrid-LavaCrossingS9N1-v0)",
+    )
+    p.add_argument(
+        "--eval-episodes",
+        type=positive_int,
+        metavar="E",
+        help="minigrid suite: evaluation episodes per policy and rule (default 334, quick 60)",
     )
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -114,9 +154,21 @@ def settings_from_args(args: argparse.Namespace) -> Any:
     )
 
 
+def _refuse(args: argparse.Namespace, options: dict[str, str], suite: str) -> None:
+    for dest, flag in options.items():
+        value = getattr(args, dest, None)
+        if value is not None and not (dest == "backend" and value == "local"):
+            raise ValueError(f"{flag} does not apply to --suite {suite}")
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
+    if getattr(args, "suite", "paper") == "minigrid":
+        _refuse(args, PAPER_ONLY, "minigrid")
+        return cmd_minigrid(args)
+    _refuse(args, MINIGRID_ONLY, "paper")
     from hula_service.reproduce.core import reproduce
 
+    args.backend = args.backend or "local"
     if args.ray_address is not None and args.backend != "ray":
         raise ValueError("--ray-address applies to --backend ray only")
     settings = settings_from_args(args)
@@ -164,6 +216,47 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     elif worlds:
         print("  [95% interval: Wilson over the pooled cells for top-N, t over seeds for Spearman]")
     print(f"  report: {result.out / 'report.md'}")
+    return 0
+
+
+def cmd_minigrid(args: argparse.Namespace) -> int:
+    from hula_service.reproduce import minigrid_suite as ms
+
+    suite = ms.MiniGridSuite.make(
+        quick=bool(args.quick),
+        envs=ms.parse_envs(args.envs) if args.envs is not None else None,
+        seeds=args.seeds,
+        train_episodes=args.episodes,
+        eval_episodes=args.eval_episodes,
+    )
+    jobs = args.jobs if args.jobs is not None else default_jobs()
+    done = ms.run_suite(
+        suite, args.out, jobs=jobs, progress=not args.quiet, figures=not args.no_figures
+    )
+    trained = done.trained
+    if trained.failed or done.result is None:
+        total = len(trained.failed) + len(trained.records)
+        print(
+            f"reproduce: {len(trained.failed)} of {total} runs failed (see above); the "
+            f"{len(trained.records)} finished ones are kept in {ms.runs_root(done.out)} - run the "
+            "same command again to retry the rest",
+            file=sys.stderr,
+        )
+        return EXIT_FAILED_RUNS
+    print(
+        f"reproduce minigrid: {len(trained.computed)} runs trained, {len(trained.cached)} reused, "
+        f"{done.wall_s:.0f} s -> {done.out}"
+    )
+    for env_id, r in done.result["envs"].items():
+        for row in r["matched"]:
+            cells = [
+                f"{k} {_ci(row[k]['mean_return'], '.3f')} ({row[k]['mean_calls']['mean']:.2f})"
+                for k in ms.RULES
+            ]
+            print(f"  {env_id} at {row['target_calls']:g} calls: " + "; ".join(cells))
+    if suite.quick:
+        print("  quick mode: too few seeds and episodes to support the comparison")
+    print(f"  report: {done.out / 'minigrid.md'}")
     return 0
 
 

@@ -121,7 +121,8 @@ def minigrid_variance_map(policy: EnvDQNPolicy, *, seed: int = 0) -> VarianceMap
         env.close()
 
 
-def _pyplot() -> Any:
+def pyplot() -> Any:
+    """matplotlib.pyplot on the Agg backend (no display needed)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -132,7 +133,7 @@ def _pyplot() -> Any:
 
 def draw_variance_map(vmap: VarianceMap, path: str | Path, *, title: str = "") -> Path:
     """A PNG of ``vmap``: the variance in colour, walls grey, lava orange, the goal green."""
-    plt = _pyplot()
+    plt = pyplot()
     from matplotlib.colors import ListedColormap
 
     fig, ax = plt.subplots(figsize=(5.2, 4.6), dpi=110)
@@ -157,7 +158,7 @@ def draw_variance_map(vmap: VarianceMap, path: str | Path, *, title: str = "") -
 def draw_curve(result: dict[str, Any], path: str | Path, *, what: str = "mean_return") -> Path:
     """A PNG of a deployment curve (:meth:`EnvEvaluator.curve`'s result): ``what`` (with its
     95% interval) against mean calls per episode, one line per rule."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 4), dpi=110)
     try:
         base = result["no_expert"]

@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import numpy as np
 import torch
@@ -31,7 +31,12 @@ from gymnasium.wrappers.vector import RecordEpisodeStatistics
 from torch import nn
 
 from hula_envs.world import World
-from hula_service.learn.common import check_settings, training_env, training_world
+from hula_service.learn.common import (
+    TrainingSettings,
+    check_settings,
+    training_env,
+    training_world,
+)
 from hula_service.learn.expert_call import ExpertCall, expert_for
 from hula_service.learn.network import Network, env_policy_from_network, policy_from_network
 from hula_service.policies.envpolicy import EnvDQNPolicy
@@ -40,10 +45,36 @@ from hula_service.policies.mlp import DQNPolicy
 from hula_service.policies.policy import Algo
 from hula_service.progress import progress_bar
 
+WORLD_DEFAULTS: dict[str, Any] = {
+    "gamma": 0.9,
+    "eps_end": 0.05,
+    "lr_final": 1.0,
+    "buffer_size": 5_000,
+    "learning_starts": 1_000,
+    "episodes": 6_000,
+    "return_scale": 100.0,
+}
+"""What the settings left ``None`` are for a world: the partial world in about two minutes."""
+
+ENV_DEFAULTS: dict[str, Any] = {
+    "gamma": 0.99,
+    "eps_end": 0.01,
+    "lr_final": 0.1,
+    "buffer_size": 50_000,
+    "learning_starts": 5_000,
+    "episodes": 8_000,
+    "return_scale": 1.0,
+}
+"""... and for a Gymnasium environment, tuned on MiniGrid's lava worlds: sparse rewards of at
+most 1 (at ``return_scale`` 100, Q and M were too small to learn), episodes of tens of steps
+(at gamma 0.9 the variance of the discounted return was mostly when the goal is reached, not
+whether), noisy images (a small buffer forgot the rare deaths) and deaths that exploration adds."""
+
 
 @dataclass(frozen=True)
 class DQNConfig:
-    """Settings of a DQN run; the defaults train the partial world in about two minutes."""
+    """Settings of a DQN run. Those left ``None`` take :data:`WORLD_DEFAULTS` for a world
+    and :data:`ENV_DEFAULTS` for ``env``; the stored config holds the values used."""
 
     world: str = "partial"
     """A built-in world name, a map file's path, or map text; seen through a window."""
@@ -63,22 +94,26 @@ class DQNConfig:
     """One trunk with a Q head and an M head instead of two separate networks."""
     lam: float = 0.8
     """Lambda of the multi-step targets: 0 is one-step TD, 1 is Monte Carlo."""
-    gamma: float = 0.9
-    """Discount factor."""
+    gamma: float | None = None
+    """Discount factor (0.9 for a world, 0.99 for an environment)."""
     lr: float = 1e-3
     """Adam step size."""
+    lr_final: float | None = None
+    """The step size falls linearly from ``lr`` to ``lr * lr_final`` over the episodes (1 for a
+    world, 0.1 for an environment): the last updates average out the noise of the earlier
+    ones, which M - Q^2 magnifies."""
     batch_size: int = 128
     """Transitions per gradient update."""
-    buffer_size: int = 5_000
-    """Replay buffer capacity, in transitions."""
-    learning_starts: int = 1_000
-    """Transitions collected before the first update."""
+    buffer_size: int | None = None
+    """Replay buffer capacity, in transitions (5,000 for a world, 50,000 for an environment)."""
+    learning_starts: int | None = None
+    """Transitions collected before the first update (1,000 / 5,000)."""
     updates_per_step: int = 2
     """Gradient updates after each vector step (of ``num_envs`` transitions)."""
     target_sync: int = 250
     """Gradient updates between target network syncs."""
-    episodes: int = 6_000
-    """Training stops once this many episodes have ended, over all copies."""
+    episodes: int | None = None
+    """Training stops once this many episodes have ended, over all copies (6,000 / 8,000)."""
     num_envs: int = 8
     """Copies of the world stepped at once."""
     max_episode_steps: int = 25
@@ -89,14 +124,15 @@ class DQNConfig:
     ground truth pools (a bootstrap there would read the aliased, pooled values)."""
     eps_start: float = 0.7
     """Exploration rate at the first episode."""
-    eps_end: float = 0.05
-    """Floor of eps = max(eps_start * exp(-k * episode), eps_end)."""
+    eps_end: float | None = None
+    """Floor of eps = max(eps_start * exp(-k * episode), eps_end) (0.05 for a world, 0.01 for
+    an environment)."""
     eps_decay_fraction: float = 0.6
     """Share of ``episodes`` after which epsilon reaches ``eps_end``."""
     return_scale: float | None = None
-    """Q is learned in units of this return and M in its square; about the largest return.
-    ``None``: 100 for a world (its returns reach about 100), 1 for an environment (as
-    MiniGrid's and most sparse-reward tasks' do; 100 there left Q and M too small to learn)."""
+    """Q is learned in units of this return and M in its square; about the largest return
+    (100 for a world, whose returns reach about 100; 1 for an environment, as MiniGrid's and
+    most sparse-reward tasks' do)."""
     call_cost: float = 1.0
     """Penalty baseline only: subtracted from the reward of each expert call at training."""
     expert: str | None = None
@@ -106,8 +142,11 @@ class DQNConfig:
     """Seeds the world, the exploration, the initial weights and the minibatches."""
 
     def __post_init__(self) -> None:
+        for name, value in (WORLD_DEFAULTS if self.env is None else ENV_DEFAULTS).items():
+            if getattr(self, name) is None:  # frozen: the resolved default is stored
+                object.__setattr__(self, name, value)
         check_settings(
-            self,
+            self.settings,
             positive=(
                 "batch_size",
                 "buffer_size",
@@ -122,8 +161,8 @@ class DQNConfig:
             raise ValueError(f"lam must be in [0, 1], got {self.lam!r}")
         if not self.hidden or any(not isinstance(h, int) or h < 1 for h in self.hidden):
             raise ValueError(f"hidden must be positive layer widths, got {self.hidden!r}")
-        if self.return_scale is None:  # frozen: the resolved default is stored, as given
-            object.__setattr__(self, "return_scale", 100.0 if self.env is None else 1.0)
+        if not 0.0 < self.step_size_final <= 1.0:
+            raise ValueError(f"lr_final must be in (0, 1], got {self.lr_final!r}")
         if self.lr <= 0 or self.scale <= 0:
             raise ValueError("lr and return_scale must be positive")
         if not 0.0 < self.eps_decay_fraction <= 1.0:
@@ -135,17 +174,42 @@ class DQNConfig:
         if self.env is not None and self.slip is not None:
             raise ValueError("set the slip of an env in its EnvSpec (EnvSpec.slip)")
 
+    def _resolved(self, name: str) -> Any:
+        value = getattr(self, name)
+        if value is None:
+            raise ValueError(f"{name} is resolved in __post_init__")
+        return value
+
+    @property
+    def settings(self) -> TrainingSettings:
+        """This config as the trainers' common settings (every default resolved)."""
+        return cast(TrainingSettings, self)
+
     @property
     def scale(self) -> float:
         """:attr:`return_scale`, resolved."""
-        if self.return_scale is None:
-            raise ValueError("return_scale is resolved in __post_init__")
-        return self.return_scale
+        return float(self._resolved("return_scale"))
+
+    @property
+    def discount(self) -> float:
+        """:attr:`gamma`, resolved."""
+        return float(self._resolved("gamma"))
+
+    @property
+    def step_size_final(self) -> float:
+        """:attr:`lr_final`, resolved."""
+        return float(self._resolved("lr_final"))
+
+    @property
+    def n_episodes(self) -> int:
+        """:attr:`episodes`, resolved."""
+        return int(self._resolved("episodes"))
 
     def epsilon(self, episode: int) -> float:
-        decay = max(1.0, self.eps_decay_fraction * self.episodes)
-        k = math.log(self.eps_start / self.eps_end) / decay
-        return max(self.eps_start * math.exp(-k * episode), self.eps_end)
+        decay = max(1.0, self.eps_decay_fraction * self.n_episodes)
+        floor = float(self._resolved("eps_end"))
+        k = math.log(self.eps_start / floor) / decay
+        return max(self.eps_start * math.exp(-k * episode), floor)
 
 
 class ReplayBuffer:
@@ -250,9 +314,9 @@ def _fit(
     world: World | None = None
     # Same-step autoreset: an ended episode's last observation comes in infos["final_obs"].
     if config.env is None:
-        world = training_world(config, observation="window", window=config.window)
+        world = training_world(config.settings, observation="window", window=config.window)
         n_actions, name = Algo(config.algo).n_actions, world.name
-        base = training_env(config, world, max_episode_steps=config.max_episode_steps)
+        base = training_env(config.settings, world, max_episode_steps=config.max_episode_steps)
     else:
         wrap = None
         if config.algo == "penalty":
@@ -273,9 +337,11 @@ def _fit(
     )
     target.load_state_dict(net.state_dict())
     optim = torch.optim.Adam(net.parameters(), lr=config.lr, foreach=True)
-    buffer = ReplayBuffer(config.buffer_size, obs_size)
-    scale = config.scale
-    g, lam = config.gamma, config.lam
+    buffer_size = int(config._resolved("buffer_size"))
+    starts = int(config._resolved("learning_starts"))
+    buffer = ReplayBuffer(buffer_size, obs_size)
+    scale, total, lr_final = config.scale, config.n_episodes, config.step_size_final
+    g, lam = config.discount, config.lam
 
     # Per-copy episode in progress: observations, actions, scaled rewards, next observations.
     paths: list[list[list[Any]]] = [[[], [], [], []] for _ in range(config.num_envs)]
@@ -287,10 +353,8 @@ def _fit(
     torch.set_num_threads(1)  # tiny networks: threads cost more than they give
     start = time.perf_counter()
     try:
-        with progress_bar(
-            total=config.episodes, desc=f"dqn {config.algo} {name}", enabled=progress
-        ) as bar:
-            while episodes < config.episodes:
+        with progress_bar(total=total, desc=f"dqn {config.algo} {name}", enabled=progress) as bar:
+            while episodes < total:
                 flat = torch.from_numpy(obs.reshape(config.num_envs, -1).astype(np.float32))
                 with torch.no_grad():
                     actions = net.q(flat).argmax(dim=1).numpy()
@@ -313,10 +377,14 @@ def _fit(
                         _store_episode(buffer, target, path, stop, g, lam)
                         paths[i] = [[], [], [], []]
                 episodes = int(env.episode_count)
-                bar.update(min(episodes, config.episodes) - bar.n)
+                bar.update(min(episodes, total) - bar.n)
                 obs = nxt
                 steps += config.num_envs
-                warm = buffer.size >= min(config.learning_starts, config.buffer_size)
+                warm = buffer.size >= min(starts, buffer_size)
+                if lr_final != 1.0:
+                    done = min(episodes / total, 1.0)
+                    for group in optim.param_groups:
+                        group["lr"] = config.lr * (1.0 - (1.0 - lr_final) * done)
                 for _ in range(config.updates_per_step if warm else 0):
                     o, a, q_t, m_t = buffer.sample(config.batch_size, gen)
                     q_pred, m_pred = net(o)
@@ -356,6 +424,8 @@ def _fit(
     settings["hidden"] = list(config.hidden)
     if config.env is None:  # a world's settings as they were before environments
         del settings["env"], settings["expert"]
+        if settings["lr_final"] == 1.0:
+            del settings["lr_final"]
     return net, world, settings, stats
 
 

@@ -31,66 +31,91 @@ from hula_service.policies.envpolicy import EnvDQNPolicy
 RULES = ("hula", "random", "qgap")
 
 
-def _policy(path: str) -> EnvDQNPolicy:
+def load_env_policy(path: str) -> EnvDQNPolicy:
+    """The environment policy in ``path`` (``ValueError`` for a grid world's)."""
     policy = load_policy(path)
     if not isinstance(policy, EnvDQNPolicy):
         raise ValueError(f"{path}: not an environment policy")
     return policy
 
 
+MatchedRuns = list[dict[str, Run]]
+"""One policy's runs at matched calls: per target (in order), each rule's run."""
+
+
+def matched_runs(
+    path: str, targets: Sequence[float], *, episodes: int, calibration: int
+) -> MatchedRuns:
+    """For each target of calls, each rule's run of the HULA policy at ``path``."""
+    out: MatchedRuns = []
+    ev = EnvEvaluator(load_env_policy(path))
+    try:
+        greedy = ev.run(AskRule("never"), episodes=calibration, record=True)
+        if greedy.trace is None:
+            raise ValueError("the greedy run recorded no trace")
+        var, gap = greedy.trace.variance, greedy.trace.gap
+        values = {"hula": np.asarray(var), "qgap": np.asarray(gap)}
+        kw: dict[str, Any] = {"episodes": calibration, "seed": 0, "budget": None}
+        for goal in targets:
+            row: dict[str, Run] = {}
+            for kind in ("hula", "qgap"):
+                t = ev.matched_threshold(kind, values[kind], goal, **kw)
+                row[kind] = ev.run(AskRule(kind, t), episodes=episodes)
+            made = row["hula"]
+            want = float(made.calls.mean())
+            start = want / max(float(made.steps.mean()), 1.0)
+            p = ev.matched_random(want, start_p=start, **kw)
+            row["random"] = ev.run(AskRule("random", p), episodes=episodes)
+            out.append(row)
+    finally:
+        ev.close()
+    return out
+
+
+def pool_matched(
+    per_policy: Sequence[MatchedRuns], targets: Sequence[float]
+) -> list[dict[str, Any]]:
+    """Each target's runs of each rule (:func:`matched_runs`, one per policy) pooled."""
+    for runs in per_policy:
+        if len(runs) != len(targets):
+            raise ValueError(f"{len(runs)} matched rows for {len(targets)} targets")
+    return [
+        {
+            "target_calls": goal,
+            **{kind: pool_runs([runs[i][kind] for runs in per_policy]) for kind in RULES},
+        }
+        for i, goal in enumerate(targets)
+    ]
+
+
 def matched(
     paths: Sequence[str], targets: Sequence[float], *, episodes: int, calibration: int
 ) -> list[dict[str, Any]]:
     """For each target of calls, each rule's runs over every HULA policy, pooled."""
-    runs: dict[tuple[float, str], list[Run]] = {}
-    for path in paths:
-        ev = EnvEvaluator(_policy(path))
-        try:
-            greedy = ev.run(AskRule("never"), episodes=calibration, record=True)
-            if greedy.trace is None:
-                raise ValueError("the greedy run recorded no trace")
-            var, gap = greedy.trace.variance, greedy.trace.gap
-            values = {"hula": np.asarray(var), "qgap": np.asarray(gap)}
-            kw: dict[str, Any] = {"episodes": calibration, "seed": 0, "budget": None}
-            for goal in targets:
-                for kind in ("hula", "qgap"):
-                    t = ev.matched_threshold(kind, values[kind], goal, **kw)
-                    runs.setdefault((goal, kind), []).append(
-                        ev.run(AskRule(kind, t), episodes=episodes)
-                    )
-                made = runs[(goal, "hula")][-1]
-                want = float(made.calls.mean())
-                start = want / max(float(made.steps.mean()), 1.0)
-                p = ev.matched_random(want, start_p=start, **kw)
-                runs.setdefault((goal, "random"), []).append(
-                    ev.run(AskRule("random", p), episodes=episodes)
-                )
-        finally:
-            ev.close()
-    return [
-        {"target_calls": goal, **{kind: pool_runs(runs[(goal, kind)]) for kind in RULES}}
-        for goal in targets
+    per_policy = [
+        matched_runs(path, targets, episodes=episodes, calibration=calibration) for path in paths
     ]
+    return pool_matched(per_policy, targets)
+
+
+def penalty_point(path: str, *, episodes: int) -> dict[str, Any]:
+    """The penalty policy at ``path`` run with its own calls, and the calls it made in training."""
+    policy = load_env_policy(path)
+    ev = EnvEvaluator(policy)
+    try:
+        run = ev.run(AskRule("penalty"), episodes=episodes)
+    finally:
+        ev.close()
+    return {
+        "policy": path,
+        "call_cost": policy.settings.get("call_cost"),
+        "training_calls": policy.stats.get("expert_calls"),
+        **run.as_dict(),
+    }
 
 
 def penalties(paths: Sequence[str], *, episodes: int) -> list[dict[str, Any]]:
-    out = []
-    for path in paths:
-        policy = _policy(path)
-        ev = EnvEvaluator(policy)
-        try:
-            run = ev.run(AskRule("penalty"), episodes=episodes)
-        finally:
-            ev.close()
-        out.append(
-            {
-                "policy": path,
-                "call_cost": policy.settings.get("call_cost"),
-                "training_calls": policy.stats.get("expert_calls"),
-                **run.as_dict(),
-            }
-        )
-    return out
+    return [penalty_point(path, episodes=episodes) for path in paths]
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -160,15 +160,17 @@ class Task:
         )
 
 
-ENV_ONLY = ("env", "expert")
-"""DQN settings of environment training: left out of a world's run (unset there), so that its
-key is the same as before they existed and earlier results still compare and resume."""
+ADDED_LATER: dict[str, Any] = {"env": None, "expert": None, "lr_final": 1.0}
+"""DQN settings added after runs were first keyed (environment training's, the step size
+schedule's), with the value that leaves training as it was: left out of a run that has that
+value, so that its key is the same as before they existed and earlier results still compare
+and resume."""
 
 
 def _json_ready(config: Any) -> dict[str, Any]:
     out: dict[str, Any] = json.loads(json.dumps(asdict(config), allow_nan=False))
-    for name in ENV_ONLY:
-        if name in out and out[name] is None:
+    for name, unchanged in ADDED_LATER.items():
+        if name in out and out[name] == unchanged:
             del out[name]
     return out
 

@@ -86,3 +86,31 @@ def test_penalty_baseline_calls_minigrids_planner() -> None:
     assert policy.stats["expert_calls"] > 0
     again = train_env(config, progress=False)
     assert again.stats["expert_calls"] == policy.stats["expert_calls"]
+
+
+def test_defaults_differ_for_a_world_and_an_environment() -> None:
+    from hula_service.learn.dqn import ENV_DEFAULTS, WORLD_DEFAULTS
+
+    world, env = DQNConfig(), DQNConfig(env=LAKE)
+    for name, value in WORLD_DEFAULTS.items():
+        assert getattr(world, name) == value
+    for name, value in ENV_DEFAULTS.items():
+        assert getattr(env, name) == value
+    assert (world.gamma, env.gamma) == (0.9, 0.99)
+    # a value given is kept, for either
+    assert DQNConfig(env=LAKE, gamma=0.9, episodes=5).episodes == 5
+    assert DQNConfig(gamma=0.95).gamma == 0.95
+    with pytest.raises(ValueError, match=r"lr_final must be in \(0, 1\]"):
+        DQNConfig(lr_final=0.0)
+    with pytest.raises(ValueError, match="buffer_size must be a positive integer"):
+        DQNConfig(env=LAKE, buffer_size=0)
+
+
+def test_the_step_size_falls_to_lr_final() -> None:
+    tiny = {**TINY, "episodes": 12, "learning_starts": 8}
+    flat = train_env(DQNConfig(env=LAKE, seed=1, lr_final=1.0, **tiny), progress=False)
+    falling = train_env(DQNConfig(env=LAKE, seed=1, lr_final=0.1, **tiny), progress=False)
+    assert flat.stats["gradient_updates"] > 0 and falling.stats["gradient_updates"] > 0
+    a, b = _weights(flat), _weights(falling)
+    assert any(not np.array_equal(v, b[k]) for k, v in a.items())  # smaller steps, other weights
+    assert falling.settings["lr_final"] == 0.1

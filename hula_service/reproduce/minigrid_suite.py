@@ -1,0 +1,824 @@
+"""``hula reproduce --suite minigrid``: train HULA and the penalty baseline on MiniGrid, compare.
+
+For each environment of the suite: DQN HULA at seeds ``0..N-1`` and the DQN penalty baseline at
+each call cost of :data:`PENALTY_COSTS` (seed 0), every other training setting
+:class:`~hula_service.learn.dqn.DQNConfig`'s default. Each training run is stored in
+``DIR/minigrid/runs/<key>/`` (the policy artifact and ``run.json``); its key hashes the run's
+config and the package version, and a stored run is loaded instead of trained again. A run is
+written into a temporary folder and renamed when complete, so an interrupted suite loses nothing
+that had finished.
+
+Then :func:`~hula_service.reproduce.minigrid.matched` (HULA vs random asking vs the Q-gap at
+matched mean calls, pooled over the seeds), :func:`~hula_service.reproduce.minigrid.penalties`,
+and a deployment curve pooled over the seeds (the episodes of each rule at each fraction of
+asked steps, :func:`~hula_service.evaluate.env_deployment.pool_runs`). Each policy is evaluated
+in a task of its own (:func:`evaluate_all`: a HULA one's matched runs and curve runs, a penalty
+one's point), in a pool of ``jobs`` workers like the trainings, and the tasks' runs are pooled over
+the seeds here: the numbers do not depend on ``jobs``. Writes
+``DIR/minigrid.json``, ``DIR/minigrid.md``, ``DIR/figures/minigrid_<env>.png`` and, when a
+paper reproduction's ``DIR/report.md`` is there, a MiniGrid section in it (between markers,
+replaced on a rerun).
+
+Training and evaluating build the environments: they import minigrid (``pip install
+'hula[minigrid]'``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import json
+import multiprocessing
+import os
+import re
+import shutil
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from hula_service import __version__
+from hula_service.evaluate.env_deployment import (
+    DEFAULT_FRACTIONS,
+    AskRule,
+    EnvEvaluator,
+    Run,
+    pool_runs,
+)
+from hula_service.learn.dqn import DQNConfig
+from hula_service.policies.envspec import EnvSpec, WrapperSpec
+from hula_service.progress import progress_bar
+from hula_service.reproduce.minigrid import RULES as RULES
+from hula_service.reproduce.minigrid import (
+    MatchedRuns,
+    load_env_policy,
+    matched_runs,
+    penalty_point,
+    pool_matched,
+)
+from hula_service.reproduce.runner import atomic_write, clean_json, dumps
+
+ENVS: tuple[str, ...] = ("MiniGrid-LavaGapS7-v0", "MiniGrid-LavaCrossingS9N1-v0")
+"""The environments the suite knows."""
+DEFAULT_ENVS: tuple[str, ...] = ("MiniGrid-LavaGapS7-v0",)
+PENALTY_COSTS: tuple[float, ...] = (0.02, 0.05, 0.2)
+"""Call costs of the DQN penalty baseline (seed 0 each)."""
+PENALTY_SEED = 0
+AT_CALLS: tuple[float, ...] = (1.0, 2.0)
+"""Targets of mean calls per episode of the matched comparison."""
+WRAPPERS: tuple[WrapperSpec, ...] = (WrapperSpec("minigrid.wrappers:ImgObsWrapper"),)
+ACTIONS: tuple[int, ...] = (0, 1, 2)
+"""MiniGrid's left, right and forward."""
+SLIP = 0.2
+
+FULL_SEEDS = 3
+QUICK_SEEDS = 2
+QUICK_TRAIN_EPISODES = 600
+EVAL_EPISODES = 334
+QUICK_EVAL_EPISODES = 60
+CALIBRATION_EPISODES = 200
+QUICK_CALIBRATION_EPISODES = 40
+CURVE_FRACTIONS: tuple[float, ...] = DEFAULT_FRACTIONS
+"""Fractions of the greedy run's steps whose variance (Q-gap) is above each curve threshold."""
+
+RUN_FILE = "run.json"
+POLICY_DIR = "policy"
+RUN_FORMAT = 1
+"""Bump when what a run stores changes: every stored run is then trained again."""
+MARK_BEGIN = "<!-- minigrid -->"
+MARK_END = "<!-- /minigrid -->"
+INSTALL_HINT = "pip install 'hula[minigrid]'"
+
+
+def require_minigrid() -> None:
+    if importlib.util.find_spec("minigrid") is None:
+        raise ValueError(
+            f"the minigrid suite needs minigrid, which is not installed: {INSTALL_HINT}"
+        )
+
+
+def env_spec(env_id: str) -> EnvSpec:
+    return EnvSpec(id=env_id, wrappers=WRAPPERS, actions=ACTIONS, slip=SLIP)
+
+
+def parse_envs(text: str) -> tuple[str, ...]:
+    envs = tuple(e.strip() for e in text.split(",") if e.strip())
+    if not envs:
+        raise ValueError("--envs: give at least one environment")
+    return envs
+
+
+@dataclass(frozen=True)
+class MiniGridSuite:
+    """What the suite trains and how it evaluates; ``None`` episodes: the trainer's default."""
+
+    envs: tuple[str, ...] = DEFAULT_ENVS
+    seeds: int = FULL_SEEDS
+    quick: bool = False
+    train_episodes: int | None = None
+    eval_episodes: int = EVAL_EPISODES
+    calibration_episodes: int = CALIBRATION_EPISODES
+    penalty_costs: tuple[float, ...] = PENALTY_COSTS
+    at_calls: tuple[float, ...] = AT_CALLS
+    fractions: tuple[float, ...] = CURVE_FRACTIONS
+
+    def __post_init__(self) -> None:
+        if not self.envs:
+            raise ValueError("give at least one environment")
+        unknown = [e for e in self.envs if e not in ENVS]
+        if unknown:
+            raise ValueError(f"unknown environment {unknown[0]!r}: choose from {', '.join(ENVS)}")
+        if len(set(self.envs)) != len(self.envs):
+            raise ValueError("each environment may be given once")
+        for name in ("seeds", "eval_episodes", "calibration_episodes"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if self.train_episodes is not None and (
+            not isinstance(self.train_episodes, int) or self.train_episodes < 1
+        ):
+            raise ValueError(
+                f"train_episodes must be a positive integer, got {self.train_episodes!r}"
+            )
+
+    @classmethod
+    def make(
+        cls,
+        *,
+        quick: bool = False,
+        envs: Sequence[str] | None = None,
+        seeds: int | None = None,
+        train_episodes: int | None = None,
+        eval_episodes: int | None = None,
+    ) -> MiniGridSuite:
+        """The suite, full or quick, with the given overrides."""
+        evals = (
+            eval_episodes
+            if eval_episodes is not None
+            else (QUICK_EVAL_EPISODES if quick else EVAL_EPISODES)
+        )
+        cal = QUICK_CALIBRATION_EPISODES if quick else CALIBRATION_EPISODES
+        return cls(
+            envs=tuple(envs) if envs else DEFAULT_ENVS,
+            seeds=seeds if seeds is not None else (QUICK_SEEDS if quick else FULL_SEEDS),
+            quick=quick,
+            train_episodes=train_episodes
+            if train_episodes is not None
+            else (QUICK_TRAIN_EPISODES if quick else None),
+            eval_episodes=evals,
+            calibration_episodes=min(cal, evals),
+        )
+
+    def as_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        for k, v in out.items():
+            if isinstance(v, tuple):
+                out[k] = list(v)
+        return out
+
+
+# --- the training runs ---------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TrainRun:
+    """One training: its environment, algorithm, seed and call cost, and the full config."""
+
+    env_id: str
+    algo: Literal["hula", "penalty"]
+    seed: int
+    call_cost: float | None
+    config: DQNConfig = field(repr=False)
+
+    def config_json(self) -> dict[str, Any]:
+        out = asdict(self.config)
+        out["env"] = self.config.env.to_json() if self.config.env is not None else None
+        data: dict[str, Any] = json.loads(json.dumps(out, allow_nan=False))
+        return data
+
+    @property
+    def key(self) -> str:
+        blob = json.dumps(
+            {"config": self.config_json(), "package_version": __version__, "format": RUN_FORMAT},
+            sort_keys=True,
+            allow_nan=False,
+        )
+        digest = hashlib.sha256(blob.encode()).hexdigest()[:12]
+        short = re.sub(r"[^A-Za-z0-9]+", "", self.env_id.removeprefix("MiniGrid-"))
+        cost = "" if self.call_cost is None else f"{self.call_cost:g}"
+        return f"{short}-{self.algo}{cost}-s{self.seed}-{digest}"
+
+    @property
+    def label(self) -> str:
+        cost = "" if self.call_cost is None else f" c={self.call_cost:g}"
+        return f"{self.env_id} {self.algo}{cost} seed {self.seed}"
+
+
+def build_runs(suite: MiniGridSuite) -> list[TrainRun]:
+    runs: list[TrainRun] = []
+    extra: dict[str, Any] = {}
+    if suite.train_episodes is not None:
+        extra["episodes"] = suite.train_episodes
+    for env_id in suite.envs:
+        spec = env_spec(env_id)
+        for seed in range(suite.seeds):
+            config = DQNConfig(env=spec, algo="hula", seed=seed, **extra)
+            runs.append(TrainRun(env_id, "hula", seed, None, config))
+        for c in suite.penalty_costs:
+            config = DQNConfig(
+                env=spec, algo="penalty", call_cost=float(c), seed=PENALTY_SEED, **extra
+            )
+            runs.append(TrainRun(env_id, "penalty", PENALTY_SEED, float(c), config))
+    return runs
+
+
+def runs_root(out: Path) -> Path:
+    return out / "minigrid" / "runs"
+
+
+def load_run(root: Path, run: TrainRun) -> dict[str, Any] | None:
+    """The stored ``run.json`` of ``run``, or ``None`` when it is not complete."""
+    folder = root / run.key
+    try:
+        record = json.loads((folder / RUN_FILE).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(record, dict) or record.get("key") != run.key:
+        return None
+    if record.get("config") != run.config_json() or not (folder / POLICY_DIR).is_dir():
+        return None
+    return record
+
+
+def train_one(run: TrainRun, root: str) -> dict[str, Any]:
+    """Train ``run`` and store it under ``root/<key>`` (a temporary folder, then a rename)."""
+    from threadpoolctl import threadpool_limits  # type: ignore[import-untyped]
+
+    from hula_service.learn.dqn import train_env
+
+    base = Path(root)
+    base.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    with threadpool_limits(limits=1, user_api="blas"):
+        policy = train_env(run.config, progress=False)
+    wall = time.perf_counter() - start
+    record = clean_json(
+        {
+            "format": RUN_FORMAT,
+            "key": run.key,
+            "package_version": __version__,
+            "env": run.env_id,
+            "algo": run.algo,
+            "seed": run.seed,
+            "call_cost": run.call_cost,
+            "config": run.config_json(),
+            "train_s": wall,
+            "training": dict(policy.stats),
+        }
+    )
+    tmp = Path(tempfile.mkdtemp(dir=base, prefix=f".{run.key}."))
+    try:
+        policy.save(tmp / POLICY_DIR)
+        atomic_write(tmp / RUN_FILE, dumps(record))
+        target = base / run.key
+        if target.exists():  # an incomplete leftover (a complete one is never retrained)
+            shutil.rmtree(target)
+        os.replace(tmp, target)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return dict(record)
+
+
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextmanager
+def worker_pool(workers: int) -> Iterator[ProcessPoolExecutor]:
+    """A pool of ``workers`` spawned processes, each with one BLAS thread (the thread
+    variables, unless set, while the pool lives). Left by an error (or Ctrl-C), its queued
+    tasks are cancelled and its running workers terminated."""
+    saved = {k: os.environ.get(k) for k in _THREAD_VARS}
+    for k in _THREAD_VARS:
+        os.environ.setdefault(k, "1")
+    others = set(multiprocessing.active_children())  # not the pool's
+    ctx = multiprocessing.get_context("spawn")
+    completed = False
+    try:
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+        try:
+            yield pool
+            completed = True
+        finally:
+            pool.shutdown(wait=completed, cancel_futures=not completed)
+            if not completed:  # stop what is running (a training's temp folder is dropped)
+                workers_left = [p for p in multiprocessing.active_children() if p not in others]
+                for proc in workers_left:
+                    proc.terminate()
+                for proc in workers_left:
+                    proc.join(timeout=5)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+@dataclass
+class Trained:
+    records: dict[str, dict[str, Any]] = field(default_factory=dict)
+    computed: list[str] = field(default_factory=list)
+    cached: list[str] = field(default_factory=list)
+    failed: dict[str, str] = field(default_factory=dict)
+
+
+def train_all(
+    runs: Sequence[TrainRun],
+    root: Path,
+    *,
+    jobs: int = 1,
+    progress: bool = True,
+    log: Callable[[str], None] | None = None,
+) -> Trained:
+    """Train every run not yet stored under ``root``; failures are collected, not raised."""
+    say = log or (lambda msg: print(msg, file=sys.stderr))
+    done = Trained()
+    todo: list[TrainRun] = []
+    for run in runs:
+        record = load_run(root, run)
+        if record is None:
+            todo.append(run)
+        else:
+            done.records[run.key], done.cached = record, [*done.cached, run.key]
+    say(
+        f"reproduce minigrid: {len(runs)} runs, {len(done.cached)} already done, {len(todo)} to run"
+    )
+    with progress_bar(total=len(runs), desc="runs", enabled=progress, unit="run") as bar:
+        bar.update(len(done.cached))
+
+        def finish(run: TrainRun, record: dict[str, Any] | None, exc: BaseException | None) -> None:
+            bar.update(1)
+            if exc is not None or record is None:
+                done.failed[run.key] = f"{type(exc).__name__}: {exc}"
+                say(f"reproduce minigrid: run {run.label} failed: {type(exc).__name__}: {exc}")
+            else:
+                done.records[run.key] = record
+                done.computed.append(run.key)
+
+        if jobs <= 1 or len(todo) <= 1:
+            for run in todo:
+                try:
+                    finish(run, train_one(run, str(root)), None)
+                except Exception as exc:
+                    finish(run, None, exc)
+            return done
+        with worker_pool(min(jobs, len(todo))) as pool:
+            futures: dict[Future[dict[str, Any]], TrainRun] = {
+                pool.submit(train_one, run, str(root)): run for run in todo
+            }
+            pending = set(futures)
+            while pending:
+                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    error = fut.exception()
+                    finish(futures[fut], None if error else fut.result(), error)
+    return done
+
+
+# --- evaluation ----------------------------------------------------------------------------
+
+
+CurveRuns = tuple[Run, list[dict[str, Run]]]
+"""One policy's curve runs: its greedy run (no trace) and, per fraction, each rule's run."""
+
+
+def curve_runs(
+    path: str, *, fractions: Sequence[float], episodes: int, calibration: int
+) -> CurveRuns:
+    """The deployment curve of the HULA policy at ``path``.
+
+    A greedy run (recorded) over ``episodes``; at each fraction ``f``, HULA's and the Q-gap's
+    thresholds at the ``1 - f`` quantile of its variances and Q-gaps, random asking matched to
+    HULA's calls; each rule run over the same ``episodes`` seeds.
+    """
+    points: list[dict[str, Run]] = []
+    ev = EnvEvaluator(load_env_policy(path))
+    try:
+        g = ev.run(AskRule("never"), episodes=episodes, record=True)
+        values = {
+            "hula": np.asarray(g.trace.variance if g.trace else [], dtype=np.float64),
+            "qgap": np.asarray(g.trace.gap if g.trace else [], dtype=np.float64),
+        }
+        for f in fractions:
+            point: dict[str, Run] = {}
+            for kind in ("hula", "qgap"):
+                v = values[kind]
+                t = -np.inf if f >= 1.0 or v.size == 0 else float(np.quantile(v, 1.0 - f))
+                point[kind] = ev.run(AskRule(kind, t), episodes=episodes)
+            made = point["hula"]
+            want = float(made.calls.mean())
+            p = ev.matched_random(
+                want,
+                start_p=want / max(float(made.steps.mean()), 1.0),
+                episodes=min(calibration, episodes),
+                seed=0,
+                budget=None,
+            )
+            point["random"] = ev.run(AskRule("random", p), episodes=episodes)
+            points.append(point)
+    finally:
+        ev.close()
+    return replace(g, trace=None), points
+
+
+def pool_curve(per_policy: Sequence[CurveRuns], fractions: Sequence[float]) -> dict[str, Any]:
+    """Each point of the curves (:func:`curve_runs`, one per policy) pooled over the policies
+    (:func:`pool_runs`), and the greedy runs pooled."""
+    curves = {
+        kind: [
+            {**pool_runs([points[i][kind] for _, points in per_policy]), "fraction": f}
+            for i, f in enumerate(fractions)
+        ]
+        for kind in RULES
+    }
+    return {"no_expert": pool_runs([g for g, _ in per_policy]), "curves": curves}
+
+
+def pooled_curve(
+    paths: Sequence[str], *, fractions: Sequence[float], episodes: int, calibration: int
+) -> dict[str, Any]:
+    """The deployment curve of each HULA policy (:func:`curve_runs`), each point pooled over
+    the policies (:func:`pool_curve`)."""
+    per_policy = [
+        curve_runs(path, fractions=fractions, episodes=episodes, calibration=calibration)
+        for path in paths
+    ]
+    return pool_curve(per_policy, fractions)
+
+
+@dataclass(frozen=True)
+class EvalTask:
+    """The evaluation of one policy: a HULA one (its matched runs at each of ``at_calls`` and
+    its curve runs) or a penalty one (its own calls over ``episodes``)."""
+
+    env_id: str
+    algo: Literal["hula", "penalty"]
+    path: str
+    episodes: int
+    calibration: int = 0
+    at_calls: tuple[float, ...] = ()
+    fractions: tuple[float, ...] = ()
+
+
+@dataclass(frozen=True)
+class HulaEval:
+    matched: MatchedRuns
+    curve: CurveRuns
+
+
+def evaluate_one(task: EvalTask) -> HulaEval | dict[str, Any]:
+    """Evaluate one policy (one BLAS thread, as a training): a :class:`HulaEval` of its runs,
+    or a penalty policy's point (:func:`~hula_service.reproduce.minigrid.penalty_point`)."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        if task.algo == "penalty":
+            return penalty_point(task.path, episodes=task.episodes)
+        e, cal = task.episodes, task.calibration
+        return HulaEval(
+            matched=matched_runs(task.path, task.at_calls, episodes=e, calibration=cal),
+            curve=curve_runs(task.path, fractions=task.fractions, episodes=e, calibration=cal),
+        )
+
+
+def _evaluate_in_worker(task: EvalTask) -> HulaEval | dict[str, Any]:
+    try:
+        return evaluate_one(task)
+    except ValueError as exc:  # a plain one: any subclass comes back to the parent intact
+        raise ValueError(str(exc)) from None
+
+
+def eval_tasks(
+    suite: MiniGridSuite, env_id: str, hula: Sequence[str], penalty: Sequence[str]
+) -> list[EvalTask]:
+    """One task per HULA policy, then one per penalty policy (``episodes`` x the HULA ones)."""
+    e, cal = suite.eval_episodes, suite.calibration_episodes
+    return [
+        *(
+            EvalTask(env_id, "hula", path, e, cal, tuple(suite.at_calls), tuple(suite.fractions))
+            for path in hula
+        ),
+        *(EvalTask(env_id, "penalty", path, e * len(hula)) for path in penalty),
+    ]
+
+
+def evaluate_all(
+    tasks: Sequence[EvalTask], *, jobs: int = 1, progress: bool = True
+) -> list[HulaEval | dict[str, Any]]:
+    """Each task's result, in order: in this process (``jobs`` 1) or in a pool of ``jobs``
+    spawned workers; the first error (a worker's ``ValueError`` as one) stops them all."""
+    results: list[HulaEval | dict[str, Any] | None] = [None] * len(tasks)
+    with progress_bar(total=len(tasks), desc="evaluations", enabled=progress, unit="policy") as bar:
+        if jobs <= 1 or len(tasks) <= 1:
+            for i, task in enumerate(tasks):
+                results[i] = evaluate_one(task)
+                bar.update(1)
+        else:
+            with worker_pool(min(jobs, len(tasks))) as pool:
+                futures = {pool.submit(_evaluate_in_worker, t): i for i, t in enumerate(tasks)}
+                pending = set(futures)
+                while pending:
+                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for fut in finished:
+                        results[futures[fut]] = fut.result()  # raises the worker's error
+                        bar.update(1)
+    return [r for r in results if r is not None]
+
+
+def assemble_env(
+    suite: MiniGridSuite,
+    env_id: str,
+    tasks: Sequence[EvalTask],
+    results: Sequence[HulaEval | dict[str, Any]],
+) -> dict[str, Any]:
+    """The result of ``env_id`` from its tasks' results: each rule pooled over the seeds."""
+    hula = [
+        r
+        for t, r in zip(tasks, results, strict=True)
+        if t.env_id == env_id and isinstance(r, HulaEval)
+    ]
+    pen = [
+        r for t, r in zip(tasks, results, strict=True) if t.env_id == env_id and isinstance(r, dict)
+    ]
+    return {
+        "env": env_id,
+        "matched": pool_matched([h.matched for h in hula], suite.at_calls),
+        "penalty": pen,
+        "curve": pool_curve([h.curve for h in hula], suite.fractions),
+    }
+
+
+def evaluate_env(
+    suite: MiniGridSuite,
+    env_id: str,
+    hula: Sequence[str],
+    penalty: Sequence[str],
+    *,
+    jobs: int = 1,
+    progress: bool = False,
+) -> dict[str, Any]:
+    tasks = eval_tasks(suite, env_id, hula, penalty)
+    return assemble_env(suite, env_id, tasks, evaluate_all(tasks, jobs=jobs, progress=progress))
+
+
+def verdict(row: dict[str, Any]) -> dict[str, str]:
+    """HULA against random asking (intervals apart or not) and against the Q-gap (means)."""
+    h, r, q = (row[k]["mean_return"] for k in ("hula", "random", "qgap"))
+    if h["low"] > r["high"]:
+        vs_random = "HULA above random asking (intervals apart)"
+    elif h["high"] < r["low"]:
+        vs_random = "HULA below random asking (intervals apart)"
+    else:
+        vs_random = "HULA and random asking not separated (intervals overlap)"
+    if h["mean"] > q["mean"]:
+        vs_qgap = "HULA's mean above the Q-gap's"
+    elif h["mean"] < q["mean"]:
+        vs_qgap = "HULA's mean below the Q-gap's"
+    else:
+        vs_qgap = "HULA's mean equal to the Q-gap's"
+    return {"vs_random": vs_random, "vs_qgap": vs_qgap}
+
+
+# --- figure and report ---------------------------------------------------------------------
+
+
+def draw_figure(env_result: dict[str, Any], path: Path, *, seeds: int) -> Path:
+    """Mean return against mean calls: HULA, random and Q-gap curves (95% intervals), the
+    penalty agents labelled with their cost, the greedy point at 0 calls."""
+    from hula_service.evaluate.env_figures import CURVE_STYLE, pyplot
+
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=110)
+    try:
+        curve = env_result["curve"]
+        g = curve["no_expert"]["mean_return"]
+        ax.errorbar(
+            [0.0],
+            [g["mean"]],
+            yerr=[[g["mean"] - g["low"]], [g["high"] - g["mean"]]],
+            color="black",
+            marker="D",
+            capsize=2,
+            lw=0,
+            elinewidth=1,
+            label="greedy (no expert)",
+        )
+        for rule in RULES:
+            pts = sorted(curve["curves"][rule], key=lambda p: p["mean_calls"]["mean"])
+            xs = [p["mean_calls"]["mean"] for p in pts]
+            ys = [p["mean_return"]["mean"] for p in pts]
+            err = [
+                [p["mean_return"]["mean"] - p["mean_return"]["low"] for p in pts],
+                [p["mean_return"]["high"] - p["mean_return"]["mean"] for p in pts],
+            ]
+            style = {"lw": 1.5, "ms": 5, **CURVE_STYLE[rule]}
+            ax.errorbar(xs, ys, yerr=err, capsize=2, **style)
+        pen_style = dict(CURVE_STYLE["penalty"])
+        for i, p in enumerate(env_result["penalty"]):
+            m = p["mean_return"]
+            x = p["mean_calls"]["mean"]
+            ax.errorbar(
+                [x],
+                [m["mean"]],
+                yerr=[[m["mean"] - m["low"]], [m["high"] - m["mean"]]],
+                capsize=2,
+                elinewidth=1,
+                ms=6,
+                **{**pen_style, "label": "penalty agent (seed 0)" if i == 0 else None},
+            )
+            ax.annotate(
+                f"c={p['call_cost']:g}", (x, m["mean"]), textcoords="offset points",
+                xytext=(5, 4 + 9 * i), fontsize=7, color=pen_style["color"],
+            )  # fmt: skip
+        ax.set_xlabel("mean expert calls per episode")
+        ax.set_ylabel("mean return")
+        ax.set_title(f"{env_result['env']}: {seeds} seeds pooled, 95% intervals", fontsize=9)
+        ax.legend(fontsize=8)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, bbox_inches="tight")
+    finally:
+        plt.close(fig)
+    return path
+
+
+def _ci(stat: dict[str, Any], fmt: str = ".3f") -> str:
+    if stat.get("low") is None or stat.get("high") is None:
+        return format(stat["mean"], fmt)
+    return f"{stat['mean']:{fmt}} [{stat['low']:{fmt}}, {stat['high']:{fmt}}]"
+
+
+def markdown(result: dict[str, Any]) -> str:
+    """The report section of a suite's result (``minigrid.json``)."""
+    s = result["settings"]
+    lines = [
+        "## MiniGrid",
+        "",
+        f"DQN HULA at {s['seeds']} seeds and the DQN penalty baseline (seed {PENALTY_SEED}) per "
+        f"environment; training episodes: {s['train_episodes'] or 'the trainer default'}; "
+        f"{s['eval_episodes']} evaluation episodes per policy and rule (pooled over the seeds), "
+        f"{s['calibration_episodes']} to match calls. Intervals are 95%.",
+        "",
+    ]
+    if s["quick"]:
+        lines += [
+            "**Quick mode:** its few seeds and short training and evaluation cannot support the "
+            "comparison; run without `--quick` for numbers to read.",
+            "",
+        ]
+    for env_id, r in result["envs"].items():
+        lines += [
+            f"### {env_id}",
+            "",
+            "| mean calls | HULA | random | Q-gap |",
+            "|---|---|---|---|",
+        ]
+        for row in r["matched"]:
+            cells = [
+                f"{_ci(row[k]['mean_return'])} ({row[k]['mean_calls']['mean']:.2f})" for k in RULES
+            ]
+            lines.append(f"| {row['target_calls']:g} | " + " | ".join(cells) + " |")
+        lines += [
+            "",
+            "Cells: mean return [95% interval] (mean calls per episode at deployment).",
+            "",
+            "| penalty cost | return | calls at deployment | calls in training |",
+            "|---|---|---|---|",
+        ]
+        for p in r["penalty"]:
+            lines.append(
+                f"| {p['call_cost']:g} | {_ci(p['mean_return'])} | "
+                f"{p['mean_calls']['mean']:.2f} | {p['training_calls']} |"
+            )
+        lines.append("")
+        for row in r["matched"]:
+            v = row["verdict"]
+            n = row["target_calls"]
+            lines.append(
+                f"- at {n:g} call{'' if n == 1 else 's'}: {v['vs_random']}; {v['vs_qgap']}."
+            )
+        if r.get("figure"):
+            lines += ["", f"![{env_id}: mean return against mean calls]({r['figure']})"]
+        lines.append("")
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def update_report(report: Path, section: str) -> bool:
+    """Put ``section`` between the markers in ``report`` (replacing one that is there)."""
+    if not report.is_file():
+        return False
+    text = report.read_text(encoding="utf-8")
+    block = f"{MARK_BEGIN}\n{section.rstrip()}\n{MARK_END}\n"
+    begin, end = text.find(MARK_BEGIN), text.find(MARK_END)
+    if begin != -1 and end > begin:
+        text = text[:begin] + block + text[end + len(MARK_END) :].lstrip("\n")
+    else:
+        text = text.rstrip("\n") + "\n\n" + block
+    atomic_write(report, text.encode("utf-8"))
+    return True
+
+
+# --- end to end ----------------------------------------------------------------------------
+
+
+@dataclass
+class SuiteResult:
+    out: Path
+    result: dict[str, Any] | None
+    trained: Trained
+    wall_s: float
+
+
+def run_suite(
+    suite: MiniGridSuite,
+    out: str | Path,
+    *,
+    jobs: int = 1,
+    progress: bool = True,
+    figures: bool = True,
+    log: Callable[[str], None] | None = None,
+) -> SuiteResult:
+    """Train (or reuse) every run of ``suite`` in ``out``, evaluate, draw and report."""
+    require_minigrid()
+    say = log or (lambda msg: print(msg, file=sys.stderr))
+    start = time.perf_counter()
+    root = Path(out)
+    runs = build_runs(suite)
+    trained = train_all(runs, runs_root(root), jobs=jobs, progress=progress, log=say)
+    if trained.failed:
+        return SuiteResult(root, None, trained, time.perf_counter() - start)
+    folder = runs_root(root)
+    tasks: list[EvalTask] = []
+    for env_id in suite.envs:
+        hula = [
+            str(folder / r.key / POLICY_DIR) for r in runs if (r.env_id, r.algo) == (env_id, "hula")
+        ]
+        pen = [
+            str(folder / r.key / POLICY_DIR)
+            for r in runs
+            if (r.env_id, r.algo) == (env_id, "penalty")
+        ]
+        tasks += eval_tasks(suite, env_id, hula, pen)
+    say(
+        f"reproduce minigrid: evaluating {len(tasks)} policies of {', '.join(suite.envs)} "
+        f"({suite.eval_episodes} episodes a rule)"
+    )
+    results = evaluate_all(tasks, jobs=jobs, progress=progress)
+    envs: dict[str, Any] = {}
+    for env_id in suite.envs:
+        r = assemble_env(suite, env_id, tasks, results)
+        for row in r["matched"]:
+            row["verdict"] = verdict(row)
+        for p in r["penalty"]:
+            p["policy"] = str(Path(p["policy"]).relative_to(root))
+        if figures:
+            name = re.sub(r"[^A-Za-z0-9]+", "_", env_id)
+            path = draw_figure(r, root / "figures" / f"minigrid_{name}.png", seeds=suite.seeds)
+            r["figure"] = str(path.relative_to(root))
+        envs[env_id] = r
+    result: dict[str, Any] = clean_json(
+        {
+            "format": RUN_FORMAT,
+            "package_version": __version__,
+            "settings": suite.as_dict(),
+            "envs": envs,
+            "runs": [
+                {
+                    "key": r.key,
+                    "env": r.env_id,
+                    "algo": r.algo,
+                    "seed": r.seed,
+                    "call_cost": r.call_cost,
+                    "train_s": trained.records[r.key].get("train_s"),
+                    "training_expert_calls": trained.records[r.key]
+                    .get("training", {})
+                    .get("expert_calls"),
+                    "cached": r.key in trained.cached,
+                }
+                for r in runs
+            ],
+            "wall_s": time.perf_counter() - start,
+        }
+    )
+    atomic_write(root / "minigrid.json", dumps(result))
+    section = markdown(result)
+    atomic_write(root / "minigrid.md", section.encode("utf-8"))
+    update_report(root / "report.md", section)
+    return SuiteResult(root, result, trained, time.perf_counter() - start)

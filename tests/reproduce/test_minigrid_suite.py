@@ -1,0 +1,200 @@
+"""``hula reproduce --suite minigrid`` on a tiny configuration: files, numbers, cache, errors."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from hula_service.cli import reproduce as rcli
+from hula_service.reproduce import minigrid_suite as ms
+from tests.support.env_policies import env_policy, lavagap
+
+TINY = ["--suite", "minigrid", "--episodes", "20", "--seeds", "2", "--eval-episodes", "4"]
+PAPER_REPORT = "# Reproduction\n\nThe paper's part.\n"
+TIMINGS = {"seconds_per_episode", "seconds", "wall_s", "train_s"}
+
+
+def without_timings(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: without_timings(v) for k, v in x.items() if k not in TIMINGS}
+    if isinstance(x, list):
+        return [without_timings(v) for v in x]
+    return x
+
+
+@pytest.mark.slow
+def test_tiny_suite_writes_everything_and_reuses_its_runs(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    pytest.importorskip("minigrid")
+    (tmp_path / "report.md").write_text(PAPER_REPORT, encoding="utf-8")
+    argv = [*TINY, "--out", str(tmp_path), "--jobs", "1", "--quiet"]
+    assert rcli.main(argv) == 0
+
+    result = json.loads((tmp_path / "minigrid.json").read_text())
+    assert result["settings"]["seeds"] == 2 and result["settings"]["train_episodes"] == 20
+    (env,) = result["envs"]
+    assert env == "MiniGrid-LavaGapS7-v0"
+    r = result["envs"][env]
+    assert [row["target_calls"] for row in r["matched"]] == [1.0, 2.0]
+    for row in r["matched"]:
+        for kind in ("hula", "random", "qgap"):
+            assert row[kind]["runs"] == 2 and row[kind]["episodes"] == 8  # 4 x 2 seeds
+            m = row[kind]["mean_return"]
+            assert m["low"] <= m["mean"] <= m["high"]
+            assert row[kind]["mean_calls"]["mean"] >= 0
+        assert set(row["verdict"]) == {"vs_random", "vs_qgap"}
+    assert [p["call_cost"] for p in r["penalty"]] == list(ms.PENALTY_COSTS)
+    for p in r["penalty"]:
+        assert p["episodes"] == 8 and isinstance(p["training_calls"], int)
+    for kind in ("hula", "random", "qgap"):
+        assert len(r["curve"]["curves"][kind]) == len(ms.CURVE_FRACTIONS)
+    assert r["curve"]["no_expert"]["runs"] == 2
+    assert (tmp_path / r["figure"]).stat().st_size > 0
+    runs = result["runs"]
+    assert len(runs) == 2 + len(ms.PENALTY_COSTS) and not any(x["cached"] for x in runs)
+    assert all(x["train_s"] > 0 for x in runs)
+    assert all(x["training_expert_calls"] == 0 for x in runs if x["algo"] == "hula")
+
+    md = (tmp_path / "minigrid.md").read_text()
+    assert "| 1 |" in md and "| 2 |" in md and "penalty cost" in md and r["figure"] in md
+    report = (tmp_path / "report.md").read_text()
+    assert report.startswith(PAPER_REPORT.rstrip()) and md.strip() in report
+
+    stored = sorted(ms.runs_root(tmp_path).glob(f"*/{ms.RUN_FILE}"))
+    assert len(stored) == len(runs)
+    mtimes = [p.stat().st_mtime_ns for p in stored]
+
+    def no_training(*_: object) -> dict[str, object]:
+        raise AssertionError("a stored run was trained again")
+
+    monkeypatch.setattr(ms, "train_one", no_training)
+    capsys.readouterr()
+    pooled = [*argv[:-3], "--jobs", "2", "--quiet"]  # evaluated in a pool of 2 this time
+    assert rcli.main(pooled) == 0
+    assert "0 runs trained, 5 reused" in capsys.readouterr().out
+    assert [p.stat().st_mtime_ns for p in stored] == mtimes
+    again = json.loads((tmp_path / "minigrid.json").read_text())
+    assert all(x["cached"] for x in again["runs"])
+    assert without_timings(again["envs"]) == without_timings(result["envs"])
+    report = (tmp_path / "report.md").read_text()
+    assert report.count(ms.MARK_BEGIN) == 1 and report.count(ms.MARK_END) == 1
+    assert report.count("\n## MiniGrid\n") == 1 and report.startswith(PAPER_REPORT.rstrip())
+
+
+def test_an_interrupted_run_is_trained_again(tmp_path: Path) -> None:
+    suite = ms.MiniGridSuite.make(seeds=1, train_episodes=5)
+    run = ms.build_runs(suite)[0]
+    folder = ms.runs_root(tmp_path) / run.key
+    (folder / ms.POLICY_DIR).mkdir(parents=True)  # no run.json: not complete
+    assert ms.load_run(ms.runs_root(tmp_path), run) is None
+
+
+def test_runs_follow_the_trainer_defaults() -> None:
+    from hula_service.learn.dqn import ENV_DEFAULTS, DQNConfig
+
+    runs = ms.build_runs(ms.MiniGridSuite.make())
+    assert [(r.algo, r.seed, r.call_cost) for r in runs] == [
+        ("hula", 0, None),
+        ("hula", 1, None),
+        ("hula", 2, None),
+        *[("penalty", 0, c) for c in ms.PENALTY_COSTS],
+    ]
+    assert runs[0].config == DQNConfig(env=runs[0].config.env, seed=0)  # the env defaults
+    assert runs[0].config.episodes == ENV_DEFAULTS["episodes"]
+    assert runs[3].config.call_cost == 0.02 and runs[3].config.algo == "penalty"
+    spec = runs[0].config.env
+    assert spec is not None and spec.actions == (0, 1, 2) and spec.slip == 0.2
+    assert len({r.key for r in runs}) == len(runs)
+    quick = ms.MiniGridSuite.make(quick=True)
+    assert (quick.seeds, quick.train_episodes, quick.eval_episodes) == (
+        ms.QUICK_SEEDS,
+        ms.QUICK_TRAIN_EPISODES,
+        ms.QUICK_EVAL_EPISODES,
+    )
+    assert ms.build_runs(quick)[0].key != runs[0].key
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (
+            ["--suite", "minigrid", "--worlds", "trap"],
+            "--worlds does not apply to --suite minigrid",
+        ),
+        (["--suite", "minigrid", "--dqn-episodes", "5"], "--dqn-episodes does not apply"),
+        (["--suite", "minigrid", "--backend", "ray"], "--backend does not apply"),
+        (["--envs", "MiniGrid-LavaGapS7-v0"], "--envs does not apply to --suite paper"),
+        (["--eval-episodes", "3"], "--eval-episodes does not apply to --suite paper"),
+        (["--suite", "minigrid", "--envs", "MiniGrid-Empty-5x5-v0"], "unknown environment"),
+        (["--suite", "minigrid", "--envs", ","], "at least one environment"),
+    ],
+)
+def test_option_errors_are_one_line(
+    argv: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert rcli.main(["--out", str(tmp_path), *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("hula reproduce: error:") and message in err[0]
+    assert not (tmp_path / "minigrid").exists()
+
+
+def test_missing_minigrid_is_one_line(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setitem(sys.modules, "minigrid", None)  # find_spec: not installed
+    assert rcli.main(["--suite", "minigrid", "--out", str(tmp_path), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "pip install 'hula[minigrid]'" in err[0]
+
+
+def _same_run(a: Any, b: Any) -> None:
+    assert (a.rule, a.budget, a.seed, a.trace) == (b.rule, b.budget, b.seed, b.trace)
+    for name in ("returns", "calls", "steps", "success"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+
+
+@pytest.mark.slow
+def test_a_pool_of_evaluations_gives_the_serial_results(tmp_path: Path) -> None:
+    pytest.importorskip("minigrid")
+    spec = lavagap(max_episode_steps=20)
+    hula = [str(env_policy(spec=spec, seed=s).save(tmp_path / f"h{s}")) for s in (0, 1)]
+    pen = [str(env_policy(spec=spec, algo="penalty").save(tmp_path / "p"))]
+    suite = ms.MiniGridSuite.make(seeds=2, eval_episodes=4)
+    tasks = ms.eval_tasks(suite, suite.envs[0], hula, pen)
+    assert [t.algo for t in tasks] == ["hula", "hula", "penalty"] and tasks[2].episodes == 8
+    serial = ms.evaluate_all(tasks, jobs=1, progress=False)
+    pooled = ms.evaluate_all(tasks, jobs=2, progress=False)
+    assert len(serial) == len(pooled) == len(tasks)
+    for a, b in zip(serial, pooled, strict=True):
+        if isinstance(a, dict):
+            assert isinstance(b, dict) and without_timings(a) == without_timings(b)
+            continue
+        assert isinstance(a, ms.HulaEval) and isinstance(b, ms.HulaEval)
+        for row_a, row_b in zip(a.matched, b.matched, strict=True):
+            assert set(row_a) == set(row_b) == set(ms.RULES)
+            for kind in ms.RULES:
+                _same_run(row_a[kind], row_b[kind])
+        _same_run(a.curve[0], b.curve[0])
+        for pt_a, pt_b in zip(a.curve[1], b.curve[1], strict=True):
+            for kind in ms.RULES:
+                _same_run(pt_a[kind], pt_b[kind])
+    env = suite.envs[0]
+    assert without_timings(ms.assemble_env(suite, env, tasks, pooled)) == without_timings(
+        ms.assemble_env(suite, env, tasks, serial)
+    )
+
+
+@pytest.mark.slow
+def test_a_workers_error_comes_back_as_a_value_error(tmp_path: Path) -> None:
+    tasks = [
+        ms.EvalTask("MiniGrid-LavaGapS7-v0", "penalty", str(tmp_path / f"missing{i}"), 2)
+        for i in range(2)
+    ]
+    with pytest.raises(ValueError, match="missing"):
+        ms.evaluate_all(tasks, jobs=2, progress=False)
