@@ -127,7 +127,7 @@ def configure(p: argparse.ArgumentParser) -> None:
         "--eval-episodes",
         type=positive_int,
         metavar="E",
-        help="minigrid suite: evaluation episodes per policy and rule (default 334, quick 60)",
+        help="minigrid suite: evaluation episodes per policy and rule (default 500, quick 60)",
     )
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

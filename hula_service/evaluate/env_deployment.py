@@ -577,7 +577,9 @@ class EnvEvaluator:
 
 def pool_runs(runs: Sequence[Run]) -> dict[str, Any]:
     """The episodes of ``runs`` (of one rule, say one per training seed) pooled: mean return,
-    success rate and mean calls with their 95% intervals over all of them."""
+    success rate and mean calls with their 95% intervals over all of them, and each run's own
+    means (``per_run``, in order), which show the spread between seeds that the pooled
+    intervals leave out."""
     if not runs:
         raise ValueError("pool_runs needs at least one run")
     budgets = {r.budget for r in runs}
@@ -591,7 +593,21 @@ def pool_runs(runs: Sequence[Run]) -> dict[str, Any]:
         success=np.concatenate([r.success for r in runs]),
         seconds=sum(r.seconds for r in runs),
     )
-    return {**pooled.as_dict(), "runs": len(runs), "rules": sorted({r.rule.name for r in runs})}
+    per_run = [
+        {
+            "rule": r.rule.name,
+            "episodes": r.episodes,
+            "mean_return": float(r.returns.mean()),
+            "mean_calls": float(r.calls.mean()),
+        }
+        for r in runs
+    ]
+    return {
+        **pooled.as_dict(),
+        "runs": len(runs),
+        "rules": sorted({r.rule.name for r in runs}),
+        "per_run": per_run,
+    }
 
 
 # --- agreement with the pooled Monte Carlo variance ---------------------------------------------

@@ -5,11 +5,13 @@
 
 For each HULA policy (one per training seed) and each target of mean calls per episode
 (``--at-calls``, default 1 and 2): HULA's and the Q-gap's thresholds matched to the target on
-the first episodes, random asking's probability matched to HULA's calls there, then each rule
-run over ``--episodes`` seeded episodes (episode ``i`` reset with ``i``); the runs of each rule
-are pooled over the seeds (mean return, success and calls with 95% intervals over all their
-episodes). Each penalty policy runs its own calls over ``episodes`` x the number of HULA
-policies, with the calls it made in training. Evaluating rebuilds each policy's environment:
+``--calibration`` episodes of their own (seeds from :data:`CALIBRATION_SEED`), random asking's
+probability matched there to the calls HULA made when scored, then each rule run over
+``--episodes`` seeded episodes (episode ``i`` reset with ``i``); the runs of each rule are
+pooled over the seeds (mean return, success and calls with 95% intervals over all their
+episodes, as if independent: the spread between trained seeds is not in them). Each penalty
+policy runs its own calls over ``episodes`` x the number of HULA policies, with the calls it
+made in training. Evaluating rebuilds each policy's environment:
 it imports the modules its artifact names (trust them).
 """
 
@@ -39,6 +41,10 @@ def load_env_policy(path: str) -> EnvDQNPolicy:
     return policy
 
 
+CALIBRATION_SEED = 1_000_000
+"""First episode seed of the calibration runs (greedy trace, threshold and ``p`` matching):
+apart from the scored episodes ``0..episodes-1``, so no rule is scored on its own fit."""
+
 MatchedRuns = list[dict[str, Run]]
 """One policy's runs at matched calls: per target (in order), each rule's run."""
 
@@ -50,12 +56,12 @@ def matched_runs(
     out: MatchedRuns = []
     ev = EnvEvaluator(load_env_policy(path))
     try:
-        greedy = ev.run(AskRule("never"), episodes=calibration, record=True)
+        greedy = ev.run(AskRule("never"), episodes=calibration, seed=CALIBRATION_SEED, record=True)
         if greedy.trace is None:
             raise ValueError("the greedy run recorded no trace")
         var, gap = greedy.trace.variance, greedy.trace.gap
         values = {"hula": np.asarray(var), "qgap": np.asarray(gap)}
-        kw: dict[str, Any] = {"episodes": calibration, "seed": 0, "budget": None}
+        kw: dict[str, Any] = {"episodes": calibration, "seed": CALIBRATION_SEED, "budget": None}
         for goal in targets:
             row: dict[str, Run] = {}
             for kind in ("hula", "qgap"):

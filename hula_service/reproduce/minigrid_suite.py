@@ -63,6 +63,7 @@ from hula_service.reproduce.minigrid import (
     penalty_point,
     pool_matched,
 )
+from hula_service.reproduce.report import SECTION_BEGIN, SECTION_END, added_section
 from hula_service.reproduce.runner import atomic_write, clean_json, dumps
 
 ENVS: tuple[str, ...] = ("MiniGrid-LavaGapS7-v0", "MiniGrid-LavaCrossingS9N1-v0")
@@ -81,7 +82,8 @@ SLIP = 0.2
 FULL_SEEDS = 3
 QUICK_SEEDS = 2
 QUICK_TRAIN_EPISODES = 600
-EVAL_EPISODES = 334
+EVAL_EPISODES = 500
+"""Scored episodes per HULA policy and rule (1500 pooled over 3 seeds)."""
 QUICK_EVAL_EPISODES = 60
 CALIBRATION_EPISODES = 200
 QUICK_CALIBRATION_EPISODES = 40
@@ -92,8 +94,6 @@ RUN_FILE = "run.json"
 POLICY_DIR = "policy"
 RUN_FORMAT = 1
 """Bump when what a run stores changes: every stored run is then trained again."""
-MARK_BEGIN = "<!-- minigrid -->"
-MARK_END = "<!-- /minigrid -->"
 INSTALL_HINT = "pip install 'hula[minigrid]'"
 
 
@@ -697,7 +697,18 @@ def markdown(result: dict[str, Any]) -> str:
             lines.append(f"| {row['target_calls']:g} | " + " | ".join(cells) + " |")
         lines += [
             "",
-            "Cells: mean return [95% interval] (mean calls per episode at deployment).",
+            "Cells: mean return [95% interval] (mean calls per episode at deployment); the "
+            "intervals are over the pooled episodes, as if independent.",
+            "",
+        ]
+        for row in r["matched"]:
+            if all("per_run" in row[k] for k in RULES):
+                seeds = "; ".join(
+                    f"{k} " + " / ".join(f"{x['mean_return']:.3f}" for x in row[k]["per_run"])
+                    for k in RULES
+                )
+                lines.append(f"- per trained seed at {row['target_calls']:g} calls: {seeds}")
+        lines += [
             "",
             "| penalty cost | return | calls at deployment | calls in training |",
             "|---|---|---|---|",
@@ -725,10 +736,11 @@ def update_report(report: Path, section: str) -> bool:
     if not report.is_file():
         return False
     text = report.read_text(encoding="utf-8")
-    block = f"{MARK_BEGIN}\n{section.rstrip()}\n{MARK_END}\n"
-    begin, end = text.find(MARK_BEGIN), text.find(MARK_END)
-    if begin != -1 and end > begin:
-        text = text[:begin] + block + text[end + len(MARK_END) :].lstrip("\n")
+    block = f"{SECTION_BEGIN}\n{section.rstrip()}\n{SECTION_END}\n"
+    old = added_section(text)
+    if old:
+        at = text.find(old.rstrip("\n"))
+        text = text[:at] + block + text[at + len(old.rstrip("\n")) :].lstrip("\n")
     else:
         text = text.rstrip("\n") + "\n\n" + block
     atomic_write(report, text.encode("utf-8"))

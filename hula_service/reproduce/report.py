@@ -9,6 +9,29 @@ from typing import Any
 from hula_service.reproduce.aggregate import AT_CALLS, MIN_SEEDS, RULE_LABELS, too_few_seeds
 from hula_service.reproduce.runner import atomic_write
 
+SECTION_BEGIN = "<!-- minigrid -->"
+SECTION_END = "<!-- /minigrid -->"
+"""Markers of the section ``hula reproduce --suite minigrid`` adds at the end of a report."""
+
+
+def added_section(text: str) -> str:
+    """The block between the markers (the markers included), or ``""``; a begin marker
+    without its end counts up to the end of the text (the section is always last)."""
+    begin = text.find(SECTION_BEGIN)
+    if begin == -1:
+        return ""
+    end = text.find(SECTION_END, begin)
+    stop = len(text) if end == -1 else end + len(SECTION_END)
+    return text[begin:stop].rstrip("\n") + "\n"
+
+
+def with_added_section(path: Path, text: str) -> str:
+    """``text`` (a new report for ``path``) with the section of the report there, if any: a
+    rerun of the paper's suite keeps the MiniGrid suite's section."""
+    kept = added_section(path.read_text(encoding="utf-8")) if path.is_file() else ""
+    return text + "\n" + kept if kept else text
+
+
 WORLD_TITLES = {
     "trap": "trap world",
     "shortcut": "shortcut world",
@@ -378,5 +401,5 @@ def write_report(out: Path, results: dict[str, Any], *, figures: bool = True) ->
         lines += [*_comparison(w, s), ""]
     lines += ["## Where we differ from the paper, and why", "", _differences(results["runs"])]
     path = out / "report.md"
-    atomic_write(path, ("\n".join(lines).rstrip() + "\n").encode())
+    atomic_write(path, with_added_section(path, "\n".join(lines).rstrip() + "\n").encode())
     return path

@@ -235,5 +235,7 @@ def test_pooled_runs_cover_all_episodes(toy: EnvEvaluator) -> None:
     assert pooled["episodes"] == 90 and pooled["runs"] == 3
     everything = np.concatenate([r.returns for r in runs])
     assert pooled["mean_return"]["mean"] == pytest.approx(everything.mean())
+    assert [r["mean_return"] for r in pooled["per_run"]] == [r.returns.mean() for r in runs]
+    assert [r["episodes"] for r in pooled["per_run"]] == [30, 30, 30]
     with pytest.raises(ValueError, match="at least one"):
         pool_runs([])

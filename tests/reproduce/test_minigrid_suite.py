@@ -83,7 +83,7 @@ def test_tiny_suite_writes_everything_and_reuses_its_runs(
     assert all(x["cached"] for x in again["runs"])
     assert without_timings(again["envs"]) == without_timings(result["envs"])
     report = (tmp_path / "report.md").read_text()
-    assert report.count(ms.MARK_BEGIN) == 1 and report.count(ms.MARK_END) == 1
+    assert report.count(ms.SECTION_BEGIN) == 1 and report.count(ms.SECTION_END) == 1
     assert report.count("\n## MiniGrid\n") == 1 and report.startswith(PAPER_REPORT.rstrip())
 
 
@@ -198,3 +198,26 @@ def test_a_workers_error_comes_back_as_a_value_error(tmp_path: Path) -> None:
     ]
     with pytest.raises(ValueError, match="missing"):
         ms.evaluate_all(tasks, jobs=2, progress=False)
+
+
+def test_the_section_survives_a_paper_report_and_a_lone_marker(tmp_path: Path) -> None:
+    from hula_service.reproduce import report as paper
+
+    path = tmp_path / "report.md"
+    path.write_text("# Paper\n\nold text\n", encoding="utf-8")
+    assert ms.update_report(path, "## MiniGrid\n\nfirst\n")
+    assert ms.update_report(path, "## MiniGrid\n\nsecond\n")  # replaced, not added
+    text = path.read_text(encoding="utf-8")
+    assert text.count(ms.SECTION_BEGIN) == 1 and "second" in text and "first" not in text
+    assert text.startswith("# Paper\n\nold text\n")
+    # a paper rerun rewrites its own part and keeps the section at the end
+    rerun = paper.with_added_section(path, "# Paper\n\nnew text\n")
+    assert rerun.startswith("# Paper\n\nnew text\n") and "old text" not in rerun
+    assert rerun.count(ms.SECTION_BEGIN) == 1 and "second" in rerun
+    assert paper.with_added_section(tmp_path / "none.md", "# Paper\n") == "# Paper\n"
+    # a begin marker whose end was lost: the section runs to the end, and is replaced whole
+    path.write_text(f"# Paper\n\n{ms.SECTION_BEGIN}\n## MiniGrid\n\nstale\n", encoding="utf-8")
+    assert ms.update_report(path, "## MiniGrid\n\nfresh\n")
+    text = path.read_text(encoding="utf-8")
+    assert "stale" not in text and "fresh" in text and text.startswith("# Paper\n")
+    assert text.count(ms.SECTION_BEGIN) == 1 and text.count(ms.SECTION_END) == 1
