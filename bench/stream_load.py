@@ -26,7 +26,7 @@ async def one_session(
 ) -> int:
     errors = 0
     ws_url = url.replace("http://", "ws://", 1) + f"/v1/sessions/{sid}/stream"
-    async with connect(ws_url, max_size=None) as ws:
+    async with connect(ws_url, max_size=None, compression=None) as ws:  # as the client
         i = 0
         while time.perf_counter() < stop_at:
             message = json.dumps({"index": i, "observation": cells[i % len(cells)]})

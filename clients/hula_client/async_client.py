@@ -120,6 +120,7 @@ class AsyncStepStream:
                 self._stream.url,
                 additional_headers=self._stream.headers,
                 open_timeout=self._stream.open_timeout_s,
+                compression=None,  # steps are small: deflating each costs more than it saves
             )
         except InvalidStatus as exc:
             r = exc.response

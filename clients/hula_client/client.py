@@ -121,6 +121,7 @@ class StepStream:
                     self._stream.url,
                     additional_headers=self._stream.headers,
                     open_timeout=self._stream.open_timeout_s,
+                    compression=None,  # steps are small: deflating costs more than it saves
                 )
             )
         except InvalidStatus as exc:

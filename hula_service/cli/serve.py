@@ -152,8 +152,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
             timeout_keep_alive=settings.timeout_keep_alive_s,
             limit_concurrency=settings.limit_concurrency or None,
             # Step streams (api/routers/stream.py): websockets' protocol, a message no larger
-            # than a request's body.
+            # than a request's body, and no per-message deflate: a step is a few hundred bytes,
+            # and zlib on each cost a stream a fifth to a quarter of its steps/s (measured A/B).
             ws="websockets",
+            ws_per_message_deflate=False,
             ws_max_size=settings.max_body_bytes,
         )
     finally:

@@ -10,6 +10,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from websockets.sync.client import connect
 
 from hula_client import AsyncHulaClient, Conflict, HulaClient, Retry, Unauthorized
 from hula_client.client import Session
@@ -42,6 +43,17 @@ def test_both_shells_stream_a_session(server: LiveServer) -> None:
                 return [(await stream.step([2, 1])).index for _ in range(10)]
 
     assert asyncio.run(run()) == list(range(10))
+
+
+def test_the_server_declines_per_message_deflate(server: LiveServer) -> None:
+    # Steps are a few hundred bytes: zlib on each cost the streams a fifth of their steps/s.
+    with HulaClient(base_url=server.url, api_key=KEY) as client:
+        sid = client.create_session("trap", budget=1, threshold=0.0).id
+    url = server.url.replace("http://", "ws://", 1) + f"/v1/sessions/{sid}/stream"
+    with connect(url, additional_headers={"Authorization": f"Bearer {KEY}"}) as ws:  # offers it
+        assert "Sec-WebSocket-Extensions" not in ws.response.headers
+        ws.send('{"index": 0, "observation": [2, 1]}')
+        assert '"decision":"ask"' in str(ws.recv())
 
 
 def test_stream_errors_are_the_clients_errors(server: LiveServer) -> None:
