@@ -651,10 +651,10 @@ class SessionStore:
     def check(self, *, integrity: bool = False) -> str | None:
         """One round of the storage check; returns why a write would fail now, or ``None``.
 
-        The file is checked first (deleted or replaced: lost, and its contents rescued); then
-        a write probe in a new connection (which reads the schema from the file, not from a
-        connection's cache), with ``PRAGMA quick_check`` when ``integrity``; then the WAL is
-        checkpointed.
+        The file is checked first (deleted or replaced: lost, and its contents rescued); then,
+        unless a request's write committed since the last check, a write probe in a new
+        connection (which reads the schema from the file, not from a connection's cache), with
+        ``PRAGMA quick_check`` when ``integrity``; then the WAL is checkpointed.
         """
         if self.health.final is not None:
             self._rescue()
@@ -666,11 +666,11 @@ class SessionStore:
             return self.health.not_ready(background=False)
         self.health.probe_started()
         try:
-            self._probe()
+            if not self.health.wrote_since_check():  # else the steps' commits were the probe
+                self._probe()
+                self.health.ok()
         except sqlite3.Error as exc:
             self.health.error(exc)
-        else:
-            self.health.ok()
         finally:
             self.health.probe_done()
         if integrity:

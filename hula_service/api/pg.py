@@ -252,9 +252,12 @@ class PgSessionStore(db.SessionStore):
     # --- the storage check --------------------------------------------------------------------
 
     def check(self, *, integrity: bool = False) -> str | None:
-        """One write probe; returns why a write would fail now, or ``None``."""
+        """One write probe (none where a request's write committed since the last check);
+        returns why a write would fail now, or ``None``."""
         self.health.probe_started()
         try:
+            if self.health.wrote_since_check():
+                return self.health.not_ready(background=False)
             with self._connection() as c:
                 c.execute(
                     "UPDATE probe SET writes = writes + 1, at = ? WHERE id = 1", (time.time(),)

@@ -104,6 +104,7 @@ class StorageHealth:
         self._trouble: tuple[Kind, str] | None = None
         self._probe_since: float | None = None
         self._checked_at: float | None = None
+        self._wrote_at: float | None = None
         self.check_every_s = 1.0
         """How often the background check runs (set when it starts)."""
 
@@ -241,6 +242,7 @@ class StorageHealth:
     def ok(self) -> None:
         """A write (or the write probe, which writes a few pages, as a group of steps does)
         committed: the latest trouble is over."""
+        self._wrote_at = time.monotonic()
         if self._trouble is None:
             return
         with self._lock:
@@ -270,6 +272,15 @@ class StorageHealth:
     def probe_done(self) -> None:
         self._probe_since = None
         self._checked_at = time.monotonic()
+
+    def wrote_since_check(self) -> bool:
+        """Whether a write committed after the last check ended, with no trouble since: the
+        storage takes writes, and the next check need not probe (a probe holds the write lock,
+        and the steps that come meanwhile wait: the HTTP steps' p99)."""
+        wrote, checked = self._wrote_at, self._checked_at
+        return (
+            self._trouble is None and wrote is not None and checked is not None and wrote > checked
+        )
 
     @property
     def checked(self) -> bool:

@@ -4,15 +4,45 @@ parser that reports a bad argument in one line, and :func:`run`, which runs a pa
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
+import signal
 import sys
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterator
+from types import FrameType
 from typing import Any
 
 EXIT_USAGE = 2
 """Exit status of a user error: a bad argument, or a ``ValueError`` (or ``OSError``) it led to."""
 EXIT_INTERRUPTED = 130
 """Exit status after Ctrl-C, as a shell reports SIGINT."""
+EXIT_TERMINATED = 128 + signal.SIGTERM
+"""Exit status after SIGTERM (``kill``), as a shell reports it."""
+
+
+class Terminated(BaseException):
+    """SIGTERM arrived: raised in the main thread so that ``finally`` blocks and context
+    managers run (a process pool stops its workers) before the process exits."""
+
+
+def _terminate(signum: int, frame: FrameType | None) -> None:
+    raise Terminated
+
+
+@contextlib.contextmanager
+def _sigterm_unwinds() -> Iterator[None]:
+    # Python's default for SIGTERM ends the process at once, clean-up skipped: a reproduction's
+    # spawned workers were left running for an hour. uvicorn (hula serve) sets its own while
+    # it runs and puts this one back after.
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def whole(low: int) -> Callable[[str], int]:
@@ -62,10 +92,15 @@ def run(args: argparse.Namespace, *, prog: str, interrupted: str = "interrupted"
     """Run the parsed command ``args.func(args)`` and return its exit status.
 
     A ``ValueError`` or ``OSError`` (a user error) ends with one ``PROG: error: ...`` line on
-    stderr and status 2; Ctrl-C with ``PROG: INTERRUPTED`` and status 130.
+    stderr and status 2; Ctrl-C with ``PROG: INTERRUPTED`` and status 130; SIGTERM, after the
+    same clean-up as Ctrl-C's, with ``PROG: terminated`` and status 143.
     """
     try:
-        return int(args.func(args))
+        with _sigterm_unwinds():
+            return int(args.func(args))
+    except Terminated:
+        print(f"{prog}: terminated", file=sys.stderr)
+        return EXIT_TERMINATED
     except (ValueError, OSError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE

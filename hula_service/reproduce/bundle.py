@@ -53,7 +53,8 @@ BUNDLE: list[tuple[str, Builder]] = [
 
 
 def bundled_dir() -> Path:
-    return Path(__file__).resolve().parent / "bundled"
+    """``hula_service/bundled``, where the service finds them (not beside this module)."""
+    return Path(__file__).resolve().parents[1] / "bundled"
 
 
 def build_entry(name: str, builder: Builder, out: Path) -> Path:

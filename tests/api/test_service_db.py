@@ -187,6 +187,26 @@ def test_expiry_is_judged_in_the_transaction(new_store: NewStore) -> None:
 # --- group commit, the writer thread, storage faults (issue 11) ---------------------------------
 
 
+def test_the_check_probes_only_where_no_write_committed_since_the_last(
+    new_store: NewStore,
+) -> None:
+    # A probe holds the write lock while steps wait; the steps' own commits prove as much.
+    store = new_store()
+
+    def probes() -> int:
+        return int(store.read(lambda c: c.execute("SELECT writes FROM probe").fetchone()[0]))
+
+    assert store.check() is None
+    before = probes()
+    assert store.check() is None  # no traffic since: it probes
+    assert probes() == before + 1
+    step(store, session(store, 1), 0)
+    assert store.check() is None  # a step committed since: no probe
+    assert probes() == before + 1
+    assert store.check() is None
+    assert probes() == before + 2
+
+
 def test_a_group_commits_together_and_undoes_only_what_failed(new_store: NewStore) -> None:
     store = new_store()
     sid, ended = session(store, 1), session(store, 1)

@@ -15,6 +15,7 @@ def test_bundle_lists_what_is_bundled() -> None:
     assert names[:2] == ["trap", "shortcut"]
     on_disk = sorted(p.name for p in bundled_dir().iterdir() if (p / "policy.json").is_file())
     assert on_disk == sorted(names)
+    assert bundle.bundled_dir() == bundled_dir().resolve()  # it writes where the service reads
 
 
 def test_bundled_calibrations_match_their_artifacts() -> None:
