@@ -46,17 +46,22 @@ from hula_service.policies.policy import Algo
 from hula_service.progress import progress_bar
 
 WORLD_DEFAULTS: dict[str, Any] = {
+    "hidden": (128, 128),
     "gamma": 0.9,
     "eps_end": 0.05,
-    "lr_final": 1.0,
+    "lr_final": 0.1,
     "buffer_size": 5_000,
     "learning_starts": 1_000,
     "episodes": 6_000,
     "return_scale": 100.0,
 }
-"""What the settings left ``None`` are for a world: the partial world in about two minutes."""
+"""What the settings left ``None`` are for a world: the partial world in one to two minutes.
+Its windows' variances differ by small steps between neighbouring windows; with 64 units and a
+constant step size the learned map blurred them (tie-aware top-5 0.4 on seeds 3 and 4 of 0-4),
+with 128 and a step size falling to a tenth it is at least 0.8 on each."""
 
 ENV_DEFAULTS: dict[str, Any] = {
+    "hidden": (64, 64),
     "gamma": 0.99,
     "eps_end": 0.01,
     "lr_final": 0.1,
@@ -88,8 +93,9 @@ class DQNConfig:
     """Overrides the world's slip probability (the partial world has none)."""
     algo: Literal["hula", "penalty"] = "hula"
     """``hula``: 4 actions, no expert. ``penalty``: a fifth action calls the expert at a cost."""
-    hidden: tuple[int, ...] = (64, 64)
-    """Hidden layer widths of each network."""
+    hidden: tuple[int, ...] | None = None
+    """Hidden layer widths of each network ((128, 128) for a world, (64, 64) for an
+    environment)."""
     shared_trunk: bool = False
     """One trunk with a Q head and an M head instead of two separate networks."""
     lam: float = 0.8
@@ -99,9 +105,8 @@ class DQNConfig:
     lr: float = 1e-3
     """Adam step size."""
     lr_final: float | None = None
-    """The step size falls linearly from ``lr`` to ``lr * lr_final`` over the episodes (1 for a
-    world, 0.1 for an environment): the last updates average out the noise of the earlier
-    ones, which M - Q^2 magnifies."""
+    """The step size falls linearly from ``lr`` to ``lr * lr_final`` over the episodes (0.1):
+    the last updates average out the noise of the earlier ones, which M - Q^2 magnifies."""
     batch_size: int = 128
     """Transitions per gradient update."""
     buffer_size: int | None = None
@@ -159,7 +164,12 @@ class DQNConfig:
         )
         if not 0.0 <= self.lam <= 1.0:
             raise ValueError(f"lam must be in [0, 1], got {self.lam!r}")
-        if not self.hidden or any(not isinstance(h, int) or h < 1 for h in self.hidden):
+        hidden = self.hidden
+        if (
+            not isinstance(hidden, (tuple, list))
+            or not hidden
+            or any(not isinstance(h, int) or h < 1 for h in hidden)
+        ):
             raise ValueError(f"hidden must be positive layer widths, got {self.hidden!r}")
         if not 0.0 < self.step_size_final <= 1.0:
             raise ValueError(f"lr_final must be in (0, 1], got {self.lr_final!r}")
@@ -184,6 +194,11 @@ class DQNConfig:
     def settings(self) -> TrainingSettings:
         """This config as the trainers' common settings (every default resolved)."""
         return cast(TrainingSettings, self)
+
+    @property
+    def layers(self) -> tuple[int, ...]:
+        """:attr:`hidden`, resolved."""
+        return tuple(self._resolved("hidden"))
 
     @property
     def scale(self) -> float:
@@ -330,10 +345,10 @@ def _fit(
     rng = np.random.default_rng(np.random.SeedSequence([config.seed, 2]))
     gen = torch.Generator().manual_seed(config.seed)
     net = Network(
-        obs_size, config.hidden, n_actions, shared_trunk=config.shared_trunk, generator=gen
+        obs_size, config.layers, n_actions, shared_trunk=config.shared_trunk, generator=gen
     )
     target = Network(
-        obs_size, config.hidden, n_actions, shared_trunk=config.shared_trunk, generator=gen
+        obs_size, config.layers, n_actions, shared_trunk=config.shared_trunk, generator=gen
     )
     target.load_state_dict(net.state_dict())
     optim = torch.optim.Adam(net.parameters(), lr=config.lr, foreach=True)
@@ -421,7 +436,7 @@ def _fit(
     }
     env.close()
     settings = asdict(config)
-    settings["hidden"] = list(config.hidden)
+    settings["hidden"] = list(config.layers)
     if config.env is None:  # a world's settings as they were before environments
         del settings["env"], settings["expert"]
         if settings["lr_final"] == 1.0:

@@ -234,7 +234,7 @@ def test_weights_of_the_wrong_shape_are_refused_from_the_header(
     _refused(
         part,
         str(part / WEIGHTS_FILE),
-        "tensor 'q_net.0.weight' has shape [10, 25], expected [64, 25]",
+        "tensor 'q_net.0.weight' has shape [10, 25], expected [128, 25]",
     )
 
 
