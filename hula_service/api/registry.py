@@ -92,14 +92,17 @@ def serve_policy(name: str, path: Path) -> ServedPolicy:
     policy = artifact.policy
     if isinstance(policy, EnvDQNPolicy):
         _check_servable(path, policy)
-    if not isinstance(policy, Policy):  # no exact calibration without a world's table
+    if not isinstance(policy, Policy):
+        # No exact calibration without a world's table: only the one `hula calibrate` wrote
+        # (the service runs no environment).
         limit = policy.env_spec.max_episode_steps if isinstance(policy, EnvDQNPolicy) else None
+        cached = calibration.read_cache(path, artifact.digest, algorithm=str(policy.algo))
         return ServedPolicy(
             name=name,
             policy=policy,
             digest=artifact.digest,
-            horizon=limit or 0,
-            calibration=(),
+            horizon=cached.horizon if cached else limit or 0,
+            calibration=cached.points if cached else (),
             decider=Decider(policy),
         )
     table = calibration.read_cache(

@@ -368,10 +368,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=non_negative_int, default=0)
     p.set_defaults(func=cmd_demo)
 
+    from hula_service.cli.calibrate import add_calibrate_parser
     from hula_service.cli.database import add_db_parser
     from hula_service.cli.reproduce import add_parser as add_reproduce_parser
     from hula_service.cli.serve import add_keys_parser, add_serve_parser, add_sessions_parser
 
+    add_calibrate_parser(sub)
     add_reproduce_parser(sub)
     add_serve_parser(sub)
     add_keys_parser(sub)

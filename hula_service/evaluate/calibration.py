@@ -12,17 +12,20 @@ import itertools
 import json
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from hula_service.policies.envpolicy import EnvDQNPolicy
 from hula_service.policies.policy import (
     MAX_POLICY_JSON_BYTES,
     MAX_WEIGHTS_BYTES,
     POLICY_FILE,
     WEIGHTS_FILE,
+    Algo,
     MissingFile,
     Policy,
     PolicyError,
@@ -95,6 +98,69 @@ def calibrate(policy: Policy, *, points: int = DEFAULT_POINTS) -> Calibration:
     return Calibration(horizon=horizon, points=tuple(table))
 
 
+ENV_EPISODES = 200
+"""Monte Carlo episodes of each point of an environment policy's table."""
+ENV_SEED = 2_000_000
+"""The first seed of those episodes: episodes of their own, not those an evaluation scores
+(which start at 0)."""
+
+
+def calibrate_env(
+    policy: EnvDQNPolicy,
+    *,
+    episodes: int = ENV_EPISODES,
+    points: int = DEFAULT_POINTS,
+    seed: int = ENV_SEED,
+    expert: Callable[[Any], int] | None = None,
+    max_steps: int | None = None,
+    progress: bool = False,
+) -> Calibration:
+    """:func:`calibrate` for an environment policy, by Monte Carlo: thresholds at quantiles of
+    the variance over the steps of ``episodes`` greedy episodes, each run over the same seeded
+    episodes with no budget, then never asking; means over the episodes.
+
+    It rebuilds the environment, which imports the modules the artifact names: run it on
+    artifacts you trust (``hula calibrate``), and the service reads the table it writes.
+    """
+    from hula_service.evaluate.env_deployment import AskRule, EnvEvaluator
+
+    if not isinstance(points, int) or isinstance(points, bool) or not 2 <= points <= MAX_POINTS:
+        raise ValueError(f"points must be a whole number in 2..{MAX_POINTS}, got {points!r}")
+    evaluator = EnvEvaluator(policy, expert=expert, max_steps=max_steps)
+    try:
+        kw: dict[str, Any] = {"episodes": episodes, "seed": seed, "progress": progress}
+        if policy.algo != Algo.HULA:  # a penalty policy decides its own calls
+            own = evaluator.run(AskRule("penalty"), desc="penalty", **kw)
+            return Calibration(horizon=_horizon(policy, max_steps, own), points=())
+        greedy = evaluator.run(AskRule("never"), record=True, desc="never asking", **kw)
+        variance = np.asarray(greedy.trace.variance if greedy.trace else [], dtype=np.float64)
+        levels = np.linspace(0.0, 1.0, points)
+        table: list[Point] = []
+        for t in np.unique(np.quantile(variance, levels)).tolist():
+            made = evaluator.run(AskRule("hula", t), desc=f"threshold {t:.4g}", **kw)
+            table.append(_point(t, made.calls, made.returns, made.success))
+        table.append(_point(None, np.zeros(1), greedy.returns, greedy.success))
+    finally:
+        evaluator.close()
+    return Calibration(horizon=_horizon(policy, max_steps, greedy), points=tuple(table))
+
+
+def _point(threshold: float | None, calls: Any, returns: Any, success: Any) -> Point:
+    return Point(
+        threshold=threshold,
+        mean_calls=float(np.mean(calls)),
+        mean_return=float(np.mean(returns)),
+        success_rate=float(np.mean(success)),
+    )
+
+
+def _horizon(policy: EnvDQNPolicy, max_steps: int | None, run: Any) -> int:
+    """The episode limit the table holds for: the env's own, else ``max_steps``, else the
+    longest episode run."""
+    limit = policy.env_spec.max_episode_steps or max_steps or int(run.steps.max())
+    return max(1, min(int(limit), MAX_HORIZON))
+
+
 def for_target(table: tuple[Point, ...], target_calls: float) -> Point:
     """The lowest threshold whose expected calls do not exceed ``target_calls``."""
     for point in table:
@@ -136,8 +202,8 @@ def read_cache(path: Path, digest: str, *, algorithm: str | None = None) -> Cali
         raise PolicyError(f"{file} must hold a JSON object")
     if data.get("format") != CALIBRATION_FORMAT or data.get("digest") != digest:
         log.warning(
-            "%s is for another version of the artifact (format or digest differ): "
-            "calibrating again",
+            "%s is for another version of the artifact (format or digest differ): not used "
+            "(a world's policy is calibrated again; an environment's needs `hula calibrate`)",
             file,
         )
         return None

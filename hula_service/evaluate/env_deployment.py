@@ -55,7 +55,7 @@ from numpy.typing import NDArray
 from hula_service.evaluate.agreement import spearman, top_n_agreement
 from hula_service.evaluate.montecarlo import Estimate, mean_interval, wilson_interval
 from hula_service.policies.envpolicy import EnvDQNPolicy
-from hula_service.policies.policy import Algo
+from hula_service.policies.policy import Algo, asks
 from hula_service.progress import progress_bar
 
 RULE_KINDS = ("never", "hula", "random", "qgap", "penalty")
@@ -338,10 +338,10 @@ class EnvEvaluator:
                 moves = decided.move
                 q = decided.q[:, :n_moves]
                 gap = q.max(axis=1) - q.min(axis=1)
-                if rule.kind == "hula":
-                    ask = decided.variance > value
+                if rule.kind == "hula":  # the service's rule: at or above the threshold
+                    ask = asks(Algo.HULA, decided.greedy, decided.variance, value)
                 elif rule.kind == "qgap":
-                    ask = gap > value
+                    ask = gap >= value
                 elif rule.kind == "random":
                     draws = np.array([s.rng.random() for s in active])  # type: ignore[union-attr]
                     ask = draws < value

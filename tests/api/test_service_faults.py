@@ -327,7 +327,10 @@ def test_a_deleted_database_acknowledges_nothing_more(tmp_path: Path) -> None:
         i for (i,) in conn.execute("SELECT idx FROM steps WHERE session_id = ?", (robot.sid,))
     }
     conn.close()
-    assert stored == set(robot.acked)
+    # Every acknowledged step is there. So may be the first refused one: its group committed
+    # just before the file went and was refused by the check after the commit (a retry of that
+    # index gets the stored decision), but none after it.
+    assert stored in (set(robot.acked), set(robot.acked) | {after})
     for suffix in ("", "-wal", "-shm"):  # the new, empty database of no use
         (data / f"sessions.sqlite3{suffix}").unlink(missing_ok=True)
     os.replace(rescued[0], data / "sessions.sqlite3")

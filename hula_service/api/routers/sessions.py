@@ -213,7 +213,9 @@ async def create_session(request: Request, response: Response, service: ServiceD
     elif body.target_calls is not None:
         if not served.calibration:
             raise InvalidInput.at(
-                ["body", "target_calls"], "this policy has no calibration: give 'threshold'"
+                ["body", "target_calls"],
+                "this policy has no calibration: give 'threshold' (an environment's policy is "
+                "calibrated by `hula calibrate DIR` before it is served)",
             )
         point = for_target(served.calibration, body.target_calls)
         threshold, expected = point.threshold, point.mean_calls
