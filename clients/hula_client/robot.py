@@ -411,6 +411,7 @@ def run_env_episode(
     seed: int | None,
     expert_timeout_s: float = 60.0,
     stream: bool = False,
+    target_calls: float | None = None,
 ) -> Episode:
     """One episode of a Gymnasium environment in its own session; ``expert(env)`` gives the
     expert's move (``-1``: none, the robot moves), or, with ``expert=None``, people answer
@@ -424,6 +425,7 @@ def run_env_episode(
         policy,
         budget=budget,
         threshold=threshold,
+        target_calls=target_calls,
         expert="service" if via_service else "robot",
         expert_timeout_s=expert_timeout_s if via_service else None,
     )
@@ -496,13 +498,18 @@ def _main_env(args: argparse.Namespace, spec: dict[str, Any]) -> int:
                     file=sys.stderr,
                 )
                 return EXIT_USAGE
-            threshold = None if info.algorithm == "penalty" else args.threshold
-            if threshold is None and info.algorithm != "penalty":
+            threshold, target = args.threshold, args.target_calls
+            if info.algorithm == "penalty":
+                threshold = target = None
+            elif threshold is None and not info.calibration:
                 print(
-                    f"{PROG}: error: policy {policy!r} has no calibration: give --threshold",
+                    f"{PROG}: error: policy {policy!r} has no calibration: give --threshold "
+                    "(or make its table with `hula calibrate DIR` where it is served from)",
                     file=sys.stderr,
                 )
                 return EXIT_USAGE
+            elif threshold is None and target is None:
+                target = float(args.budget)
             bar = tqdm(
                 range(args.episodes),
                 desc=f"{policy} episodes",
@@ -518,6 +525,7 @@ def _main_env(args: argparse.Namespace, spec: dict[str, Any]) -> int:
                         policy=policy,
                         budget=args.budget,
                         threshold=threshold,
+                        target_calls=target,
                         expert=expert,
                         seed=args.seed + i,
                         expert_timeout_s=args.expert_timeout,

@@ -116,8 +116,9 @@ def calibrate_env(
     progress: bool = False,
 ) -> Calibration:
     """:func:`calibrate` for an environment policy, by Monte Carlo: thresholds at quantiles of
-    the variance over the steps of ``episodes`` greedy episodes, each run over the same seeded
-    episodes with no budget, then never asking; means over the episodes.
+    the variance over the steps of ``episodes`` greedy episodes (from all steps above to a
+    thousandth of them), each run over the same seeded episodes with no budget, then never
+    asking; means over the episodes.
 
     It rebuilds the environment, which imports the modules the artifact names: run it on
     artifacts you trust (``hula calibrate``), and the service reads the table it writes.
@@ -134,7 +135,9 @@ def calibrate_env(
             return Calibration(horizon=_horizon(policy, max_steps, own), points=())
         greedy = evaluator.run(AskRule("never"), record=True, desc="never asking", **kw)
         variance = np.asarray(greedy.trace.variance if greedy.trace else [], dtype=np.float64)
-        levels = np.linspace(0.0, 1.0, points)
+        # The share of steps at or above each threshold, from all of them to a thousandth,
+        # evenly on a log scale: the few-calls end, where sessions ask, gets most points.
+        levels = 1.0 - np.geomspace(1.0, 1e-3, points)
         table: list[Point] = []
         for t in np.unique(np.quantile(variance, levels)).tolist():
             made = evaluator.run(AskRule("hula", t), desc=f"threshold {t:.4g}", **kw)

@@ -10,6 +10,8 @@ from pathlib import Path
 import pytest
 
 from hula_client.robot import main
+from hula_service.evaluate import calibration
+from hula_service.policies.artifact import load_policy
 from tests.support.env_policies import env_policy, lavagap
 from tests.support.live_server import LiveServer
 
@@ -38,6 +40,9 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
     root = tmp_path_factory.mktemp("policies")
     env_policy(spec=SPEC).save(root / "lavagap")
     env_policy(spec=SPEC, algo="penalty").save(root / "lavapen")
+    env_policy(spec=SPEC).save(root / "lavacal")  # with its table, as `hula calibrate` writes it
+    table = calibration.calibrate_env(load_policy(root / "lavacal"), episodes=3, points=3)
+    calibration.write_cache(root / "lavacal", table)
     with LiveServer(data_dir=tmp_path_factory.mktemp("data"), policies=root) as s:
         yield s
 
@@ -79,3 +84,15 @@ def test_a_penalty_policy_needs_no_threshold(
     assert code == 0, out.err
     summary = json.loads(out.out)
     assert summary["policy"] == "lavapen" and summary["episodes"] == 2
+
+
+def test_a_calibrated_policy_takes_target_calls(
+    server: LiveServer, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["--server", server.url, *ARGS[:-1], "lavacal", "--budget", "40"]
+    # More calls than any point of the table: its lowest threshold, asking at every step.
+    code = main([*argv, "--target-calls", "1000", "--episodes", "2", "--json", "--quiet"])
+    out = capsys.readouterr()
+    assert code == 0, out.err
+    summary = json.loads(out.out)
+    assert summary["success_rate"] == 1.0 and summary["mean_calls"] == summary["mean_steps"]
