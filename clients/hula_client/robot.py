@@ -504,7 +504,8 @@ def _main_env(args: argparse.Namespace, spec: dict[str, Any]) -> int:
             elif threshold is None and not info.calibration:
                 print(
                     f"{PROG}: error: policy {policy!r} has no calibration: give --threshold "
-                    "(or make its table with `hula calibrate DIR` where it is served from)",
+                    "(or make its table with `hula calibrate DIR` where it is served from, "
+                    "then restart the service)",
                     file=sys.stderr,
                 )
                 return EXIT_USAGE

@@ -652,7 +652,8 @@ class SessionStore:
         """One round of the storage check; returns why a write would fail now, or ``None``.
 
         The file is checked first (deleted or replaced: lost, and its contents rescued); then,
-        unless a request's write committed since the last check, a write probe in a new
+        unless a request's write committed since the last check (and a probe ran within
+        ``PROBE_EVERY_S``), a write probe in a new
         connection (which reads the schema from the file, not from a connection's cache), with
         ``PRAGMA quick_check`` when ``integrity``; then the WAL is checkpointed.
         """
@@ -666,8 +667,9 @@ class SessionStore:
             return self.health.not_ready(background=False)
         self.health.probe_started()
         try:
-            if not self.health.wrote_since_check():  # else the steps' commits were the probe
+            if self.health.needs_probe():  # else the steps' commits were the probe
                 self._probe()
+                self.health.probed()
                 self.health.ok()
         except sqlite3.Error as exc:
             self.health.error(exc)

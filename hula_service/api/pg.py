@@ -252,11 +252,11 @@ class PgSessionStore(db.SessionStore):
     # --- the storage check --------------------------------------------------------------------
 
     def check(self, *, integrity: bool = False) -> str | None:
-        """One write probe (none where a request's write committed since the last check);
-        returns why a write would fail now, or ``None``."""
+        """One write probe (none where a request's write committed since the last check and a
+        probe ran within ``PROBE_EVERY_S``); returns why a write would fail now, or ``None``."""
         self.health.probe_started()
         try:
-            if self.health.wrote_since_check():
+            if not self.health.needs_probe():
                 return self.health.not_ready(background=False)
             with self._connection() as c:
                 c.execute(
@@ -266,6 +266,7 @@ class PgSessionStore(db.SessionStore):
             if self.health.error(exc) is None:  # e.g. the schema was dropped: not ready either
                 self.health.trouble("io", str(exc))
         else:
+            self.health.probed()
             self.health.ok()
         finally:
             self.health.probe_done()

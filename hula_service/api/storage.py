@@ -48,6 +48,8 @@ PROBE_STUCK_S = 1.0
 STALE_CHECKS = 3
 """Without a completed check for this many intervals (and 5 s), the background check is stuck:
 not ready."""
+PROBE_EVERY_S = 10.0
+"""Under traffic the write probe is left out, but it still runs this often."""
 
 
 def storage_kind(exc: Exception) -> Kind | None:
@@ -105,6 +107,7 @@ class StorageHealth:
         self._probe_since: float | None = None
         self._checked_at: float | None = None
         self._wrote_at: float | None = None
+        self._probed_at: float | None = None
         self.check_every_s = 1.0
         """How often the background check runs (set when it starts)."""
 
@@ -273,14 +276,19 @@ class StorageHealth:
         self._probe_since = None
         self._checked_at = time.monotonic()
 
-    def wrote_since_check(self) -> bool:
-        """Whether a write committed after the last check ended, with no trouble since: the
-        storage takes writes, and the next check need not probe (a probe holds the write lock,
-        and the steps that come meanwhile wait: the HTTP steps' p99)."""
-        wrote, checked = self._wrote_at, self._checked_at
-        return (
-            self._trouble is None and wrote is not None and checked is not None and wrote > checked
-        )
+    def needs_probe(self) -> bool:
+        """Whether this check writes its probe. Not where a request's write committed since the
+        last check, with no trouble since, and a probe ran within :data:`PROBE_EVERY_S`: the
+        storage takes writes, and a probe holds the write lock while the steps that come
+        meanwhile wait (the HTTP steps' p99). Only the probe writes through a new connection."""
+        wrote, checked, probed = self._wrote_at, self._checked_at, self._probed_at
+        if self._trouble is not None or wrote is None or checked is None or probed is None:
+            return True
+        return wrote <= checked or time.monotonic() - probed >= PROBE_EVERY_S
+
+    def probed(self) -> None:
+        """The write probe committed."""
+        self._probed_at = time.monotonic()
 
     @property
     def checked(self) -> bool:

@@ -27,18 +27,24 @@ class Terminated(BaseException):
 
 
 def _terminate(signum: int, frame: FrameType | None) -> None:
+    # Once: a second SIGTERM during the clean-up would cut it short (workers left behind).
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     raise Terminated
 
 
 @contextlib.contextmanager
 def _sigterm_unwinds() -> Iterator[None]:
     # Python's default for SIGTERM ends the process at once, clean-up skipped: a reproduction's
-    # spawned workers were left running for an hour. uvicorn (hula serve) sets its own while
-    # it runs and puts this one back after.
+    # spawned workers were left running for an hour. `hula serve` puts the default back
+    # (uvicorn handles SIGTERM itself, then sends it again to the handler it found).
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.signal(signal.SIGTERM, _terminate)
+    previous = signal.getsignal(signal.SIGTERM)
+    if previous is signal.SIG_IGN or previous is None:  # ignored on purpose, or set from C
+        yield
+        return
+    signal.signal(signal.SIGTERM, _terminate)
     try:
         yield
     finally:

@@ -41,14 +41,12 @@ def add_calibrate_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--episodes",
         type=positive_int,
-        default=ENV_EPISODES,
         metavar="K",
         help=f"env policies: Monte Carlo episodes of each point (default {ENV_EPISODES})",
     )
     p.add_argument(
         "--seed",
         type=non_negative_int,
-        default=ENV_SEED,
         help=f"env policies: the first episode's seed (default {ENV_SEED}, apart from the "
         "seeds an evaluation scores)",
     )
@@ -82,18 +80,23 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         expert = load_expert(args.expert) if args.expert else None
         table = calibration.calibrate_env(
             policy,
-            episodes=args.episodes,
+            episodes=calibration.ENV_EPISODES if args.episodes is None else args.episodes,
             points=args.points,
-            seed=args.seed,
+            seed=calibration.ENV_SEED if args.seed is None else args.seed,
             expert=expert,
             max_steps=args.horizon,
             progress=True,
         )
     elif isinstance(policy, Policy):
-        if args.expert or args.horizon:
+        given = [
+            f"--{k}"
+            for k in ("episodes", "seed", "expert", "horizon")
+            if getattr(args, k) is not None
+        ]
+        if given:
             raise ValueError(
-                "a grid world's policy is calibrated exactly over its own world: --expert and "
-                "--horizon apply to environment policies"
+                "a grid world's policy is calibrated exactly over its own world: "
+                f"{', '.join(given)} apply to environment policies"
             )
         table = calibration.calibrate(policy, points=args.points)
     else:

@@ -13,6 +13,7 @@ import argparse
 import contextlib
 import os
 import shutil
+import signal
 import tempfile
 from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any
@@ -133,6 +134,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if settings.workers > 1 and not os.environ.get(MULTIPROC_ENV):
         metrics_dir = tempfile.mkdtemp(prefix="hula-metrics-")
         os.environ[MULTIPROC_ENV] = metrics_dir
+    # uvicorn handles SIGTERM (a graceful stop), then sends it again to the handler it found:
+    # the default one, so that the process ends by the signal, as a supervisor expects.
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     try:
         uvicorn.run(
             APP_FACTORY,

@@ -12,6 +12,7 @@ import itertools
 import json
 import logging
 import math
+import os
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -135,6 +136,11 @@ def calibrate_env(
             return Calibration(horizon=_horizon(policy, max_steps, own), points=())
         greedy = evaluator.run(AskRule("never"), record=True, desc="never asking", **kw)
         variance = np.asarray(greedy.trace.variance if greedy.trace else [], dtype=np.float64)
+        if not np.isfinite(variance).all():
+            raise ValueError(
+                f"{policy.name}: the learned variance is not a finite number at some steps "
+                "(the networks overflowed?): no table can be made"
+            )
         # The share of steps at or above each threshold, from all of them to a thousandth,
         # evenly on a log scale: the few-calls end, where sessions ask, gets most points.
         levels = 1.0 - np.geomspace(1.0, 1e-3, points)
@@ -173,6 +179,8 @@ def for_target(table: tuple[Point, ...], target_calls: float) -> Point:
 
 
 def write_cache(path: Path, calibration: Calibration) -> Path:
+    """Write the table as ``path/calibration.json``: checked as a reader would check it, to a
+    temporary file first and renamed (the service refuses to start on a torn one)."""
     out = path / CALIBRATION_FILE
     data = {
         "format": CALIBRATION_FORMAT,
@@ -180,7 +188,17 @@ def write_cache(path: Path, calibration: Calibration) -> Path:
         "horizon": calibration.horizon,
         "points": [asdict(p) for p in calibration.points],
     }
-    out.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    try:
+        _parse_table(data, None)
+        text = json.dumps(data, indent=2, allow_nan=False) + "\n"
+    except (PolicyError, ValueError) as exc:
+        raise ValueError(f"{out}: not a usable table: {exc}") from None
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
     return out
 
 

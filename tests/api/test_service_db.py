@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from hula_service.api import storage
 from hula_service.api.db import SCHEMA_VERSION, SchemaError, SessionStore
 from hula_service.api.errors import (
     Conflict,
@@ -188,7 +189,7 @@ def test_expiry_is_judged_in_the_transaction(new_store: NewStore) -> None:
 
 
 def test_the_check_probes_only_where_no_write_committed_since_the_last(
-    new_store: NewStore,
+    new_store: NewStore, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     # A probe holds the write lock while steps wait; the steps' own commits prove as much.
     store = new_store()
@@ -205,6 +206,14 @@ def test_the_check_probes_only_where_no_write_committed_since_the_last(
     assert probes() == before + 1
     assert store.check() is None
     assert probes() == before + 2
+    step(store, session(store, 1), 0)
+    store.health.trouble("io", "a write failed")  # after trouble: probed until one succeeds
+    assert store.check() is None
+    assert probes() == before + 3
+    step(store, session(store, 1), 0)
+    monkeypatch.setattr(storage, "PROBE_EVERY_S", 0.0)  # and at least every PROBE_EVERY_S
+    assert store.check() is None
+    assert probes() == before + 4
 
 
 def test_a_group_commits_together_and_undoes_only_what_failed(new_store: NewStore) -> None:

@@ -66,3 +66,18 @@ def test_sigterm_stops_the_pools_workers_and_exits_143() -> None:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
+
+
+def test_hula_serve_still_stops_by_the_signal(tmp_path: Path) -> None:
+    # uvicorn stops gracefully, then sends SIGTERM again to the handler it found: the default
+    # one, so the process ends by the signal (as before), not with "terminated" and 143.
+    from tests.support.live_server import LiveServer
+
+    server = LiveServer(data_dir=tmp_path / "data").start()
+    proc = server.proc
+    assert proc is not None
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=30) in (0, -signal.SIGTERM)
+    logs = server.logs()
+    server.kill()
+    assert "terminated" not in logs and "Finished server process" in logs, logs[-2000:]

@@ -81,7 +81,20 @@ def test_without_a_table_target_calls_says_how_to_make_one(tmp_path: Path) -> No
     assert r.status_code == 422 and "hula calibrate" in r.text
 
 
-def test_grid_world_policies_refuse_env_options(tmp_path: Path) -> None:
+def test_grid_world_policies_refuse_env_options(capsys: pytest.CaptureFixture[str]) -> None:
     from hula_service.api.registry import bundled_dir
 
-    assert main(["calibrate", str(bundled_dir() / "trap"), "--horizon", "5"]) == 2
+    trap = str(bundled_dir() / "trap")
+    assert main(["calibrate", trap, "--horizon", "5", "--episodes", "9"]) == 2
+    assert "--episodes, --horizon apply to environment policies" in capsys.readouterr().err
+
+
+def test_a_table_that_no_reader_would_take_is_not_written(tmp_path: Path) -> None:
+    toy_policy().save(tmp_path / "toy")
+    bad = calibration.Calibration(horizon=5, points=(calibration.Point(1.0, 0.5, 0.0, 1.0),))
+    with pytest.raises(ValueError, match="not a usable table"):
+        calibration.write_cache(tmp_path / "toy", bad)
+    assert sorted(p.name for p in (tmp_path / "toy").iterdir()) == [
+        "policy.json",
+        "weights.safetensors",
+    ]

@@ -215,7 +215,7 @@ async def create_session(request: Request, response: Response, service: ServiceD
             raise InvalidInput.at(
                 ["body", "target_calls"],
                 "this policy has no calibration: give 'threshold' (an environment's policy is "
-                "calibrated by `hula calibrate DIR` before it is served)",
+                "calibrated by `hula calibrate DIR`, then the service restarted)",
             )
         point = for_target(served.calibration, body.target_calls)
         threshold, expected = point.threshold, point.mean_calls
