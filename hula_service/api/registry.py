@@ -92,22 +92,12 @@ def serve_policy(name: str, path: Path) -> ServedPolicy:
     policy = artifact.policy
     if isinstance(policy, EnvDQNPolicy):
         _check_servable(path, policy)
-    if not isinstance(policy, Policy):
-        # No exact calibration without a world's table: only the one `hula calibrate` wrote
-        # (the service runs no environment).
+    table = calibration.read_cache(path, artifact.digest, algorithm=str(policy.algo))
+    if table is None and isinstance(policy, Policy):
+        table = calibration.calibrate(policy)  # exact, from the world's table
+    if table is None:  # an environment's: only `hula calibrate` makes one (no env runs here)
         limit = policy.env_spec.max_episode_steps if isinstance(policy, EnvDQNPolicy) else None
-        cached = calibration.read_cache(path, artifact.digest, algorithm=str(policy.algo))
-        return ServedPolicy(
-            name=name,
-            policy=policy,
-            digest=artifact.digest,
-            horizon=cached.horizon if cached else limit or 0,
-            calibration=cached.points if cached else (),
-            decider=Decider(policy),
-        )
-    table = calibration.read_cache(
-        path, artifact.digest, algorithm=policy.algo
-    ) or calibration.calibrate(policy)
+        table = calibration.Calibration(horizon=limit or 0, points=())
     return ServedPolicy(
         name=name,
         policy=policy,
