@@ -29,6 +29,7 @@ import torch
 from gymnasium import spaces
 from gymnasium.wrappers.vector import RecordEpisodeStatistics
 from torch import nn
+from torch.optim.swa_utils import AveragedModel
 
 from hula_envs.world import World
 from hula_service.learn.common import (
@@ -50,6 +51,7 @@ WORLD_DEFAULTS: dict[str, Any] = {
     "gamma": 0.9,
     "eps_end": 0.05,
     "lr_final": 0.1,
+    "average": 0.0,
     "buffer_size": 5_000,
     "learning_starts": 1_000,
     "episodes": 6_000,
@@ -61,19 +63,24 @@ constant step size the learned map blurred them (tie-aware top-5 0.4 on seeds 3 
 with 128 and a step size falling to a tenth it is at least 0.8 on each."""
 
 ENV_DEFAULTS: dict[str, Any] = {
-    "hidden": (64, 64),
+    "hidden": (128, 128),
     "gamma": 0.99,
     "eps_end": 0.01,
-    "lr_final": 0.1,
+    "lr_final": 0.02,
+    "average": 0.3,
     "buffer_size": 50_000,
     "learning_starts": 5_000,
-    "episodes": 8_000,
+    "episodes": 24_000,
     "return_scale": 1.0,
 }
 """... and for a Gymnasium environment, tuned on MiniGrid's lava worlds: sparse rewards of at
 most 1 (at ``return_scale`` 100, Q and M were too small to learn), episodes of tens of steps
 (at gamma 0.9 the variance of the discounted return was mostly when the goal is reached, not
-whether), noisy images (a small buffer forgot the rare deaths) and deaths that exploration adds."""
+whether), noisy images (a small buffer forgot the rare deaths) and deaths that exploration adds.
+Asking on the variance needs it to within about 0.01 where it is 0.01-0.06 and Q near 0.9:
+M - Q^2 magnifies the networks' noise, which 24,000 episodes, 128 units, a step size falling to
+a fiftieth and the weights averaged over the last 30% of the episodes cut (with 8,000 episodes,
+64 units and a tenth, HULA asked worse than the Q-gap; with 256 units it was no better)."""
 
 
 @dataclass(frozen=True)
@@ -94,8 +101,7 @@ class DQNConfig:
     algo: Literal["hula", "penalty"] = "hula"
     """``hula``: 4 actions, no expert. ``penalty``: a fifth action calls the expert at a cost."""
     hidden: tuple[int, ...] | None = None
-    """Hidden layer widths of each network ((128, 128) for a world, (64, 64) for an
-    environment)."""
+    """Hidden layer widths of each network ((128, 128))."""
     shared_trunk: bool = False
     """One trunk with a Q head and an M head instead of two separate networks."""
     lam: float = 0.8
@@ -105,8 +111,13 @@ class DQNConfig:
     lr: float = 1e-3
     """Adam step size."""
     lr_final: float | None = None
-    """The step size falls linearly from ``lr`` to ``lr * lr_final`` over the episodes (0.1):
+    """The step size falls linearly from ``lr`` to ``lr * lr_final`` over the episodes (0.1 for a
+    world, 0.02 for an environment):
     the last updates average out the noise of the earlier ones, which M - Q^2 magnifies."""
+    average: float | None = None
+    """Share of the episodes, at the end, over which the weights are averaged (every 10th
+    update, equally) into the trained network (0 for a world: the last weights; 0.3 for an
+    environment)."""
     batch_size: int = 128
     """Transitions per gradient update."""
     buffer_size: int | None = None
@@ -118,7 +129,7 @@ class DQNConfig:
     target_sync: int = 250
     """Gradient updates between target network syncs."""
     episodes: int | None = None
-    """Training stops once this many episodes have ended, over all copies (6,000 / 8,000)."""
+    """Training stops once this many episodes have ended, over all copies (6,000 / 24,000)."""
     num_envs: int = 8
     """Copies of the world stepped at once."""
     max_episode_steps: int = 25
@@ -175,6 +186,8 @@ class DQNConfig:
             raise ValueError(f"lr_final must be in (0, 1], got {self.lr_final!r}")
         if self.lr <= 0 or self.scale <= 0:
             raise ValueError("lr and return_scale must be positive")
+        if not 0.0 <= self.average_share < 1.0:
+            raise ValueError(f"average must be in [0, 1), got {self.average!r}")
         if not 0.0 < self.eps_decay_fraction <= 1.0:
             raise ValueError("eps_decay_fraction must be in (0, 1]")
         if self.env is not None and not isinstance(self.env, EnvSpec):
@@ -214,6 +227,11 @@ class DQNConfig:
     def step_size_final(self) -> float:
         """:attr:`lr_final`, resolved."""
         return float(self._resolved("lr_final"))
+
+    @property
+    def average_share(self) -> float:
+        """:attr:`average`, resolved."""
+        return float(self._resolved("average"))
 
     @property
     def n_episodes(self) -> int:
@@ -357,6 +375,8 @@ def _fit(
     buffer = ReplayBuffer(buffer_size, obs_size)
     scale, total, lr_final = config.scale, config.n_episodes, config.step_size_final
     g, lam = config.discount, config.lam
+    averaged = AveragedModel(net) if config.average_share > 0 else None
+    average_from = (1.0 - config.average_share) * total
 
     # Per-copy episode in progress: observations, actions, scaled rewards, next observations.
     paths: list[list[list[Any]]] = [[[], [], [], []] for _ in range(config.num_envs)]
@@ -413,6 +433,8 @@ def _fit(
                     updates += 1
                     if updates % config.target_sync == 0:
                         target.load_state_dict(net.state_dict())
+                    if averaged is not None and episodes >= average_from and updates % 10 == 0:
+                        averaged.update_parameters(net)
                 if env.return_queue and bar.n % 50 == 0:
                     bar.set_postfix(
                         ret=f"{np.mean(env.return_queue):.1f}", loss=f"{loss_q + loss_m:.4f}"
@@ -420,6 +442,9 @@ def _fit(
     finally:
         torch.set_num_threads(threads)
     wall = time.perf_counter() - start
+    snapshots = int(averaged.n_averaged) if averaged is not None else 0
+    if snapshots > 0 and averaged is not None:
+        net.load_state_dict(averaged.module.state_dict())
     stats = {
         "env_steps": steps,
         "episodes": episodes,
@@ -434,6 +459,8 @@ def _fit(
             float(np.mean(env.return_queue)) if env.return_queue else float("nan")
         ),
     }
+    if averaged is not None:
+        stats["weights_averaged"] = snapshots
     env.close()
     settings = asdict(config)
     settings["hidden"] = list(config.layers)
@@ -441,6 +468,8 @@ def _fit(
         del settings["env"], settings["expert"]
         if settings["lr_final"] == 1.0:
             del settings["lr_final"]
+        if settings["average"] == 0.0:
+            del settings["average"]
     return net, world, settings, stats
 
 

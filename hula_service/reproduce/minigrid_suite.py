@@ -85,7 +85,7 @@ QUICK_TRAIN_EPISODES = 600
 EVAL_EPISODES = 500
 """Scored episodes per HULA policy and rule (1500 pooled over 3 seeds)."""
 QUICK_EVAL_EPISODES = 60
-CALIBRATION_EPISODES = 200
+CALIBRATION_EPISODES = 500
 QUICK_CALIBRATION_EPISODES = 40
 CURVE_FRACTIONS: tuple[float, ...] = DEFAULT_FRACTIONS
 """Fractions of the greedy run's steps whose variance (Q-gap) is above each curve threshold."""
@@ -580,7 +580,8 @@ def evaluate_env(
 
 
 def verdict(row: dict[str, Any]) -> dict[str, str]:
-    """HULA against random asking (intervals apart or not) and against the Q-gap (means)."""
+    """HULA against random asking (intervals apart or not) and against the Q-gap (means, and
+    whether the intervals overlap)."""
     h, r, q = (row[k]["mean_return"] for k in ("hula", "random", "qgap"))
     if h["low"] > r["high"]:
         vs_random = "HULA above random asking (intervals apart)"
@@ -594,6 +595,8 @@ def verdict(row: dict[str, Any]) -> dict[str, str]:
         vs_qgap = "HULA's mean below the Q-gap's"
     else:
         vs_qgap = "HULA's mean equal to the Q-gap's"
+    apart = h["low"] > q["high"] or h["high"] < q["low"]
+    vs_qgap += " (intervals apart)" if apart else " (intervals overlap)"
     return {"vs_random": vs_random, "vs_qgap": vs_qgap}
 
 
@@ -644,9 +647,11 @@ def draw_figure(env_result: dict[str, Any], path: Path, *, seeds: int) -> Path:
                 ms=6,
                 **{**pen_style, "label": "penalty agent (seed 0)" if i == 0 else None},
             )
+            # above and below by turns: neighbouring points' labels would collide
             ax.annotate(
                 f"c={p['call_cost']:g}", (x, m["mean"]), textcoords="offset points",
-                xytext=(5, 4 + 9 * i), fontsize=7, color=pen_style["color"],
+                xytext=(5, 4 + 9 * (i // 2) if i % 2 == 0 else -11 - 9 * (i // 2)),
+                fontsize=7, color=pen_style["color"],
             )  # fmt: skip
         ax.set_xlabel("mean expert calls per episode")
         ax.set_ylabel("mean return")

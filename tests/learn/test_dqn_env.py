@@ -114,3 +114,18 @@ def test_the_step_size_falls_to_lr_final() -> None:
     a, b = _weights(flat), _weights(falling)
     assert any(not np.array_equal(v, b[k]) for k, v in a.items())  # smaller steps, other weights
     assert falling.settings["lr_final"] == 0.1
+
+
+def test_the_weights_are_averaged_over_the_last_episodes() -> None:
+    tiny = {**TINY, "episodes": 12, "learning_starts": 8}
+    last = train_env(DQNConfig(env=LAKE, seed=2, average=0.0, **tiny), progress=False)
+    mean = train_env(DQNConfig(env=LAKE, seed=2, average=0.5, **tiny), progress=False)
+    assert "weights_averaged" not in last.stats
+    assert mean.stats["weights_averaged"] > 1 and mean.settings["average"] == 0.5
+    # averaging reads the weights without changing the training: same updates, other weights
+    assert mean.stats["gradient_updates"] == last.stats["gradient_updates"]
+    assert mean.stats["final_loss_q"] == last.stats["final_loss_q"]
+    a, b = _weights(last), _weights(mean)
+    assert any(not np.array_equal(v, b[k]) for k, v in a.items())
+    with pytest.raises(ValueError, match=r"average must be in \[0, 1\)"):
+        DQNConfig(env=LAKE, average=1.0)

@@ -221,3 +221,17 @@ def test_the_section_survives_a_paper_report_and_a_lone_marker(tmp_path: Path) -
     text = path.read_text(encoding="utf-8")
     assert "stale" not in text and "fresh" in text and text.startswith("# Paper\n")
     assert text.count(ms.SECTION_BEGIN) == 1 and text.count(ms.SECTION_END) == 1
+
+
+def test_the_verdict_says_whether_the_intervals_overlap() -> None:
+    def row(h: tuple[float, float, float], q: tuple[float, float, float]) -> dict[str, Any]:
+        def est(m: tuple[float, float, float]) -> dict[str, Any]:
+            return {"mean_return": dict(zip(("low", "mean", "high"), m, strict=True))}
+
+        return {"hula": est(h), "random": est((0.0, 0.1, 0.2)), "qgap": est(q)}
+
+    v = ms.verdict(row((0.90, 0.92, 0.94), (0.92, 0.93, 0.94)))
+    assert v["vs_qgap"] == "HULA's mean below the Q-gap's (intervals overlap)"
+    assert v["vs_random"] == "HULA above random asking (intervals apart)"
+    v = ms.verdict(row((0.95, 0.96, 0.97), (0.92, 0.93, 0.94)))
+    assert v["vs_qgap"] == "HULA's mean above the Q-gap's (intervals apart)"
