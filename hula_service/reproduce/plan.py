@@ -160,11 +160,11 @@ class Task:
         )
 
 
-ADDED_LATER: dict[str, Any] = {"env": None, "expert": None, "lr_final": 1.0}
+ADDED_LATER: dict[str, Any] = {"env": None, "expert": None, "lr_final": 1.0, "average": 0.0}
 """DQN settings added after runs were first keyed (environment training's, the step size
-schedule's), with the value that leaves training as it was: left out of a run that has that
-value, so that its key is the same as before they existed and earlier results still compare
-and resume."""
+schedule's, the weight averaging's), with the value that leaves training as it was: left out of
+a run that has that value, so that its key is the same as before they existed and earlier
+results still compare and resume."""
 
 
 def _json_ready(config: Any) -> dict[str, Any]:
