@@ -442,9 +442,6 @@ def _fit(
     finally:
         torch.set_num_threads(threads)
     wall = time.perf_counter() - start
-    snapshots = int(averaged.n_averaged) if averaged is not None else 0
-    if snapshots > 0 and averaged is not None:
-        net.load_state_dict(averaged.module.state_dict())
     stats = {
         "env_steps": steps,
         "episodes": episodes,
@@ -460,7 +457,9 @@ def _fit(
         ),
     }
     if averaged is not None:
-        stats["weights_averaged"] = snapshots
+        stats["weights_averaged"] = int(averaged.n_averaged)
+        if stats["weights_averaged"] > 0:  # else no update came after average_from
+            net.load_state_dict(averaged.module.state_dict())
     env.close()
     settings = asdict(config)
     settings["hidden"] = list(config.layers)
