@@ -138,6 +138,11 @@ def evaluate_env(args: argparse.Namespace, policy: Any) -> int:
         print(f"  at {row['target_calls']:g} mean calls per episode:")
         for kind in ("hula", "qgap", "random"):
             print("  " + _row(row[kind]))
+        d = row["hula_minus_qgap"]["mean_return"]
+        print(
+            f"    hula - qgap return {d['mean']:+.4f} [{d['low']:+.4f}, {d['high']:+.4f}] "
+            "(paired by episode)"
+        )
     a = result.get("agreement")
     if a:
         print(

@@ -253,6 +253,7 @@ def cmd_minigrid(args: argparse.Namespace) -> int:
                 f"{k} {_ci(row[k]['mean_return'], '.3f')} ({row[k]['mean_calls']['mean']:.2f})"
                 for k in ms.RULES
             ]
+            cells.append(f"hula - qgap {_ci(row['hula_minus_qgap']['mean_return'], '+.4f')}")
             print(f"  {env_id} at {row['target_calls']:g} calls: " + "; ".join(cells))
     if suite.quick:
         print("  quick mode: too few seeds and episodes to support the comparison")

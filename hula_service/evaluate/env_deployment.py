@@ -544,9 +544,12 @@ class EnvEvaluator:
                 raise ValueError(f"at_calls must be numbers >= 0, got {goal!r}")
             row: dict[str, Any] = {"target_calls": goal}
             ckw: dict[str, Any] = {"episodes": cal, "seed": seed, "budget": budget}
+            made_by: dict[str, Run] = {}
             for kind, values in (("hula", var), ("qgap", gaps)):
                 threshold = self.matched_threshold(kind, values, goal, **ckw)
-                row[kind] = run(AskRule(kind, threshold), progress=progress, **kw).as_dict()
+                made_by[kind] = run(AskRule(kind, threshold), progress=progress, **kw)
+                row[kind] = made_by[kind].as_dict()
+            row["hula_minus_qgap"] = paired_difference([made_by["hula"]], [made_by["qgap"]])
             made = row["hula"]["mean_calls"]["mean"]
             p = self.matched_random(
                 made,
@@ -608,6 +611,25 @@ def pool_runs(runs: Sequence[Run]) -> dict[str, Any]:
         "rules": sorted({r.rule.name for r in runs}),
         "per_run": per_run,
     }
+
+
+def paired_difference(first: Sequence[Run], second: Sequence[Run]) -> dict[str, Any]:
+    """The mean of ``first``'s return minus ``second``'s, episode by episode, over all the pairs
+    of runs, with its 95% interval. The runs of a pair are of the same episode seeds, so what
+    both rules would have met alike cancels: the interval is narrower than the two rules'
+    intervals compared."""
+    if len(first) != len(second) or not first:
+        raise ValueError("paired runs: give the same number of runs of each rule, at least one")
+    diffs = []
+    for a, b in zip(first, second, strict=True):
+        if (a.seed, a.episodes) != (b.seed, b.episodes):
+            raise ValueError(
+                f"paired runs need the same episodes: seeds from {a.seed} ({a.episodes}) "
+                f"and from {b.seed} ({b.episodes})"
+            )
+        diffs.append(a.returns - b.returns)
+    d = np.concatenate(diffs)
+    return {"episodes": int(d.size), "mean_return": mean_interval(d).as_dict()}
 
 
 # --- agreement with the pooled Monte Carlo variance ---------------------------------------------

@@ -2,10 +2,11 @@
 environment with ``Discrete`` actions (``DQNConfig.env``: an
 :class:`~hula_service.policies.envspec.EnvSpec`, observations flattened). Read top to bottom.
 
-Two networks (or one trunk with two heads) estimate Q and the second moment M of the return, in
-units of a fixed ``return_scale`` so that M (of the order of the squared return, tens of
-thousands here) trains as stably as Q. Targets are lambda-returns computed when an episode ends,
-with the target networks and ``a' = argmax Q(s', .)``:
+Two networks (a world's default) or one trunk with two heads (an environment's) estimate Q and
+the second moment M of the return, in units of a fixed ``return_scale`` so that M (of the order
+of the squared return, tens of thousands in a world) trains as stably as Q. Targets are
+lambda-returns computed when an episode ends, with the target networks and
+``a' = argmax Q(s', .)``:
 
     B_{t+1} = (1 - lam) Q'(s_{t+1}, a') + lam G_{t+1}         G_t = r_t + gamma B_{t+1}
     C_{t+1} = (1 - lam) M'(s_{t+1}, a') + lam H_{t+1}         H_t = r_t^2 + 2 gamma r_t B_{t+1}
@@ -48,6 +49,7 @@ from hula_service.progress import progress_bar
 
 WORLD_DEFAULTS: dict[str, Any] = {
     "hidden": (128, 128),
+    "shared_trunk": False,
     "gamma": 0.9,
     "eps_end": 0.05,
     "lr_final": 0.1,
@@ -64,6 +66,7 @@ with 128 and a step size falling to a tenth it is at least 0.8 on each."""
 
 ENV_DEFAULTS: dict[str, Any] = {
     "hidden": (128, 128),
+    "shared_trunk": True,
     "gamma": 0.99,
     "eps_end": 0.01,
     "lr_final": 0.02,
@@ -78,9 +81,11 @@ most 1 (at ``return_scale`` 100, Q and M were too small to learn), episodes of t
 (at gamma 0.9 the variance of the discounted return was mostly when the goal is reached, not
 whether), noisy images (a small buffer forgot the rare deaths) and deaths that exploration adds.
 Asking on the variance needs it to within about 0.01 where it is 0.01-0.06 and Q near 0.9:
-M - Q^2 magnifies the networks' noise, which 24,000 episodes, 128 units, a step size falling to
-a fiftieth and the weights averaged over the last 30% of the episodes cut (with 8,000 episodes,
-64 units and a tenth, HULA asked worse than the Q-gap; with 256 units it was no better)."""
+M - Q^2 magnifies the estimates' errors. One trunk cuts them most (where a return is either
+near 0.95 or 0, M's targets are nearly Q's times it, and two heads on the same features err
+alike; two networks' errors add), then 24,000 episodes, 128 units, a step size falling to a
+fiftieth and the weights averaged over the last 30% of the episodes (with two networks of 64
+units, 8,000 episodes and a tenth, HULA asked worse than the Q-gap; with 256 units no better)."""
 
 
 @dataclass(frozen=True)
@@ -102,8 +107,10 @@ class DQNConfig:
     """``hula``: 4 actions, no expert. ``penalty``: a fifth action calls the expert at a cost."""
     hidden: tuple[int, ...] | None = None
     """Hidden layer widths of each network ((128, 128))."""
-    shared_trunk: bool = False
-    """One trunk with a Q head and an M head instead of two separate networks."""
+    shared_trunk: bool | None = None
+    """One trunk with a Q head and an M head instead of two separate networks (two for a world,
+    one for an environment: M - Q^2 then reads two heads of the same features, whose errors
+    partly cancel)."""
     lam: float = 0.8
     """Lambda of the multi-step targets: 0 is one-step TD, 1 is Monte Carlo."""
     gamma: float | None = None
@@ -173,6 +180,8 @@ class DQNConfig:
                 "max_episode_steps",
             ),
         )
+        if not isinstance(self.shared_trunk, bool):
+            raise ValueError(f"shared_trunk must be True or False, got {self.shared_trunk!r}")
         if not 0.0 <= self.lam <= 1.0:
             raise ValueError(f"lam must be in [0, 1], got {self.lam!r}")
         hidden = self.hidden
@@ -212,6 +221,11 @@ class DQNConfig:
     def layers(self) -> tuple[int, ...]:
         """:attr:`hidden`, resolved."""
         return tuple(self._resolved("hidden"))
+
+    @property
+    def one_trunk(self) -> bool:
+        """:attr:`shared_trunk`, resolved."""
+        return bool(self._resolved("shared_trunk"))
 
     @property
     def scale(self) -> float:
@@ -362,11 +376,9 @@ def _fit(
     obs_size = math.prod(base.single_observation_space.shape or (1,))
     rng = np.random.default_rng(np.random.SeedSequence([config.seed, 2]))
     gen = torch.Generator().manual_seed(config.seed)
-    net = Network(
-        obs_size, config.layers, n_actions, shared_trunk=config.shared_trunk, generator=gen
-    )
+    net = Network(obs_size, config.layers, n_actions, shared_trunk=config.one_trunk, generator=gen)
     target = Network(
-        obs_size, config.layers, n_actions, shared_trunk=config.shared_trunk, generator=gen
+        obs_size, config.layers, n_actions, shared_trunk=config.one_trunk, generator=gen
     )
     target.load_state_dict(net.state_dict())
     optim = torch.optim.Adam(net.parameters(), lr=config.lr, foreach=True)

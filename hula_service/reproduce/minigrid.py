@@ -26,7 +26,13 @@ from typing import Any
 
 import numpy as np
 
-from hula_service.evaluate.env_deployment import AskRule, EnvEvaluator, Run, pool_runs
+from hula_service.evaluate.env_deployment import (
+    AskRule,
+    EnvEvaluator,
+    Run,
+    paired_difference,
+    pool_runs,
+)
 from hula_service.policies.artifact import load_policy
 from hula_service.policies.envpolicy import EnvDQNPolicy
 
@@ -81,17 +87,23 @@ def matched_runs(
 def pool_matched(
     per_policy: Sequence[MatchedRuns], targets: Sequence[float]
 ) -> list[dict[str, Any]]:
-    """Each target's runs of each rule (:func:`matched_runs`, one per policy) pooled."""
+    """Each target's runs of each rule (:func:`matched_runs`, one per policy) pooled, and
+    HULA's return less each other rule's, paired by episode (:func:`paired_difference`)."""
     for runs in per_policy:
         if len(runs) != len(targets):
             raise ValueError(f"{len(runs)} matched rows for {len(targets)} targets")
-    return [
-        {
+    rows = []
+    for i, goal in enumerate(targets):
+        row: dict[str, Any] = {
             "target_calls": goal,
             **{kind: pool_runs([runs[i][kind] for runs in per_policy]) for kind in RULES},
         }
-        for i, goal in enumerate(targets)
-    ]
+        hula = [runs[i]["hula"] for runs in per_policy]
+        for kind in ("qgap", "random"):
+            other = [runs[i][kind] for runs in per_policy]
+            row[f"hula_minus_{kind}"] = paired_difference(hula, other)
+        rows.append(row)
+    return rows
 
 
 def matched(
@@ -154,6 +166,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"{kind} {m['mean']:.3f} [{m['low']:.3f}, {m['high']:.3f}] "
                 f"({r['mean_calls']['mean']:.2f} calls, {r['episodes']} episodes)"
             )
+        d = row["hula_minus_qgap"]["mean_return"]
+        cells.append(f"hula - qgap {d['mean']:+.4f} [{d['low']:+.4f}, {d['high']:+.4f}] (paired)")
         print(f"at {row['target_calls']:g} calls: " + "; ".join(cells))
     for r in result["penalty"]:
         m = r["mean_return"]

@@ -580,23 +580,24 @@ def evaluate_env(
 
 
 def verdict(row: dict[str, Any]) -> dict[str, str]:
-    """HULA against random asking (intervals apart or not) and against the Q-gap (means, and
-    whether the intervals overlap)."""
-    h, r, q = (row[k]["mean_return"] for k in ("hula", "random", "qgap"))
+    """HULA against random asking (their intervals apart or not) and against the Q-gap (the
+    interval of the return difference, paired by episode: above, below, or level where it
+    holds 0)."""
+    h, r = (row[k]["mean_return"] for k in ("hula", "random"))
     if h["low"] > r["high"]:
         vs_random = "HULA above random asking (intervals apart)"
     elif h["high"] < r["low"]:
         vs_random = "HULA below random asking (intervals apart)"
     else:
         vs_random = "HULA and random asking not separated (intervals overlap)"
-    if h["mean"] > q["mean"]:
-        vs_qgap = "HULA's mean above the Q-gap's"
-    elif h["mean"] < q["mean"]:
-        vs_qgap = "HULA's mean below the Q-gap's"
+    d = row["hula_minus_qgap"]["mean_return"]
+    said = f"HULA - Q-gap {d['mean']:+.4f} [{d['low']:+.4f}, {d['high']:+.4f}], paired by episode"
+    if d["low"] > 0:
+        vs_qgap = f"HULA above the Q-gap ({said})"
+    elif d["high"] < 0:
+        vs_qgap = f"HULA below the Q-gap ({said})"
     else:
-        vs_qgap = "HULA's mean equal to the Q-gap's"
-    apart = h["low"] > q["high"] or h["high"] < q["low"]
-    vs_qgap += " (intervals apart)" if apart else " (intervals overlap)"
+        vs_qgap = f"HULA level with the Q-gap ({said}: 0 is inside)"
     return {"vs_random": vs_random, "vs_qgap": vs_qgap}
 
 
@@ -692,18 +693,22 @@ def markdown(result: dict[str, Any]) -> str:
         lines += [
             f"### {env_id}",
             "",
-            "| mean calls | HULA | random | Q-gap |",
-            "|---|---|---|---|",
+            "| mean calls | HULA | random | Q-gap | HULA - Q-gap, paired |",
+            "|---|---|---|---|---|",
         ]
         for row in r["matched"]:
             cells = [
                 f"{_ci(row[k]['mean_return'])} ({row[k]['mean_calls']['mean']:.2f})" for k in RULES
             ]
+            d = row["hula_minus_qgap"]["mean_return"]
+            cells.append(f"{d['mean']:+.4f} [{d['low']:+.4f}, {d['high']:+.4f}]")
             lines.append(f"| {row['target_calls']:g} | " + " | ".join(cells) + " |")
         lines += [
             "",
             "Cells: mean return [95% interval] (mean calls per episode at deployment); the "
-            "intervals are over the pooled episodes, as if independent.",
+            "intervals are over the pooled episodes, as if independent. The last column is "
+            "HULA's return less the Q-gap's, episode by episode (both rules run the same "
+            "episode seeds), with its 95% interval.",
             "",
         ]
         for row in r["matched"]:
@@ -712,7 +717,8 @@ def markdown(result: dict[str, Any]) -> str:
                     f"{k} " + " / ".join(f"{x['mean_return']:.3f}" for x in row[k]["per_run"])
                     for k in RULES
                 )
-                lines.append(f"- per trained seed at {row['target_calls']:g} calls: {seeds}")
+                n = row["target_calls"]
+                lines.append(f"- per trained seed at {n:g} call{'' if n == 1 else 's'}: {seeds}")
         lines += [
             "",
             "| penalty cost | return | calls at deployment | calls in training |",

@@ -225,6 +225,9 @@ def test_rules_matched_at_a_number_of_calls(toy: EnvEvaluator) -> None:
     assert row["target_calls"] == 2.0
     for kind in ("hula", "qgap", "random"):
         assert abs(row[kind]["mean_calls"]["mean"] - 2.0) < 0.5, kind
+    d = row["hula_minus_qgap"]
+    want = row["hula"]["mean_return"]["mean"] - row["qgap"]["mean_return"]["mean"]
+    assert d["episodes"] == 200 and d["mean_return"]["mean"] == pytest.approx(want)
     with pytest.raises(ValueError, match="at_calls"):
         toy.curve(episodes=5, fractions=(0.5,), at_calls=(-1.0,))
 

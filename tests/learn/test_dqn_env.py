@@ -129,3 +129,16 @@ def test_the_weights_are_averaged_over_the_last_episodes() -> None:
     assert any(not np.array_equal(v, b[k]) for k, v in a.items())
     with pytest.raises(ValueError, match=r"average must be in \[0, 1\)"):
         DQNConfig(env=LAKE, average=1.0)
+
+
+def test_an_environment_trains_one_trunk_and_a_world_two_networks(tmp_path: Path) -> None:
+    env = train_env(DQNConfig(env=LAKE, seed=0, **TINY), progress=False)
+    assert env.architecture["shared_trunk"] is True and env.settings["shared_trunk"] is True
+    two = train_env(DQNConfig(env=LAKE, seed=0, shared_trunk=False, **TINY), progress=False)
+    assert two.architecture["shared_trunk"] is False
+    env.save(tmp_path / "one")
+    loaded = load_policy(tmp_path / "one")
+    assert isinstance(loaded, EnvDQNPolicy) and loaded.architecture["shared_trunk"] is True
+    assert DQNConfig().one_trunk is False  # a world keeps its two networks
+    with pytest.raises(ValueError, match="shared_trunk must be True or False"):
+        DQNConfig(env=LAKE, shared_trunk=1)  # type: ignore[arg-type]

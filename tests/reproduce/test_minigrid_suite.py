@@ -49,6 +49,7 @@ def test_tiny_suite_writes_everything_and_reuses_its_runs(
             assert m["low"] <= m["mean"] <= m["high"]
             assert row[kind]["mean_calls"]["mean"] >= 0
         assert set(row["verdict"]) == {"vs_random", "vs_qgap"}
+        assert row["hula_minus_qgap"]["episodes"] == 8
     assert [p["call_cost"] for p in r["penalty"]] == list(ms.PENALTY_COSTS)
     for p in r["penalty"]:
         assert p["episodes"] == 8 and isinstance(p["training_calls"], int)
@@ -63,6 +64,7 @@ def test_tiny_suite_writes_everything_and_reuses_its_runs(
 
     md = (tmp_path / "minigrid.md").read_text()
     assert "| 1 |" in md and "| 2 |" in md and "penalty cost" in md and r["figure"] in md
+    assert "| HULA - Q-gap, paired |" in md
     report = (tmp_path / "report.md").read_text()
     assert report.startswith(PAPER_REPORT.rstrip()) and md.strip() in report
 
@@ -223,15 +225,26 @@ def test_the_section_survives_a_paper_report_and_a_lone_marker(tmp_path: Path) -
     assert text.count(ms.SECTION_BEGIN) == 1 and text.count(ms.SECTION_END) == 1
 
 
-def test_the_verdict_says_whether_the_intervals_overlap() -> None:
-    def row(h: tuple[float, float, float], q: tuple[float, float, float]) -> dict[str, Any]:
-        def est(m: tuple[float, float, float]) -> dict[str, Any]:
-            return {"mean_return": dict(zip(("low", "mean", "high"), m, strict=True))}
+def test_the_verdict_reads_the_paired_difference_against_the_q_gap() -> None:
+    def est(m: tuple[float, float, float]) -> dict[str, Any]:
+        return {"mean_return": dict(zip(("low", "mean", "high"), m, strict=True))}
 
-        return {"hula": est(h), "random": est((0.0, 0.1, 0.2)), "qgap": est(q)}
+    def row(h: tuple[float, float, float], d: tuple[float, float, float]) -> dict[str, Any]:
+        return {
+            "hula": est(h),
+            "random": est((0.0, 0.1, 0.2)),
+            "qgap": est((0.92, 0.93, 0.94)),
+            "hula_minus_qgap": est(d),
+        }
 
-    v = ms.verdict(row((0.90, 0.92, 0.94), (0.92, 0.93, 0.94)))
-    assert v["vs_qgap"] == "HULA's mean below the Q-gap's (intervals overlap)"
+    v = ms.verdict(row((0.90, 0.92, 0.94), (-0.003, -0.001, 0.001)))
+    assert v["vs_qgap"] == (
+        "HULA level with the Q-gap (HULA - Q-gap -0.0010 [-0.0030, +0.0010], paired by episode: "
+        "0 is inside)"
+    )
     assert v["vs_random"] == "HULA above random asking (intervals apart)"
-    v = ms.verdict(row((0.95, 0.96, 0.97), (0.92, 0.93, 0.94)))
-    assert v["vs_qgap"] == "HULA's mean above the Q-gap's (intervals apart)"
+    v = ms.verdict(row((0.95, 0.96, 0.97), (0.01, 0.02, 0.03)))
+    assert v["vs_qgap"].startswith("HULA above the Q-gap (HULA - Q-gap +0.0200")
+    v = ms.verdict(row((0.15, 0.16, 0.17), (-0.03, -0.02, -0.01)))
+    assert v["vs_qgap"].startswith("HULA below the Q-gap")
+    assert v["vs_random"] == "HULA and random asking not separated (intervals overlap)"
