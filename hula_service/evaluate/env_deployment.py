@@ -616,8 +616,7 @@ def pool_runs(runs: Sequence[Run]) -> dict[str, Any]:
 def paired_difference(first: Sequence[Run], second: Sequence[Run]) -> dict[str, Any]:
     """The mean of ``first``'s return minus ``second``'s, episode by episode, over all the pairs
     of runs, with its 95% interval. The runs of a pair are of the same episode seeds, so what
-    both rules would have met alike cancels: the interval is narrower than the two rules'
-    intervals compared."""
+    both rules met alike (a layout, a slip before either asked) cancels in the difference."""
     if len(first) != len(second) or not first:
         raise ValueError("paired runs: give the same number of runs of each rule, at least one")
     diffs = []
