@@ -591,7 +591,7 @@ def verdict(row: dict[str, Any]) -> dict[str, str]:
     else:
         vs_random = "HULA and random asking not separated (intervals overlap)"
     d = row["hula_minus_qgap"]["mean_return"]
-    said = f"HULA - Q-gap {d['mean']:+.4f} [{d['low']:+.4f}, {d['high']:+.4f}], paired by episode"
+    said = f"HULA - Q-gap {_ci(d, '+.4f')}, paired by episode"
     if d["low"] > 0:
         vs_qgap = f"HULA above the Q-gap ({said})"
     elif d["high"] < 0:
@@ -700,8 +700,7 @@ def markdown(result: dict[str, Any]) -> str:
             cells = [
                 f"{_ci(row[k]['mean_return'])} ({row[k]['mean_calls']['mean']:.2f})" for k in RULES
             ]
-            d = row["hula_minus_qgap"]["mean_return"]
-            cells.append(f"{d['mean']:+.4f} [{d['low']:+.4f}, {d['high']:+.4f}]")
+            cells.append(_ci(row["hula_minus_qgap"]["mean_return"], "+.4f"))
             lines.append(f"| {row['target_calls']:g} | " + " | ".join(cells) + " |")
         lines += [
             "",
