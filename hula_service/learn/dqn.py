@@ -106,7 +106,7 @@ class DQNConfig:
     algo: Literal["hula", "penalty"] = "hula"
     """``hula``: 4 actions, no expert. ``penalty``: a fifth action calls the expert at a cost."""
     hidden: tuple[int, ...] | None = None
-    """Hidden layer widths of each network ((128, 128))."""
+    """Hidden layer widths of each network, or of the one trunk ((128, 128))."""
     shared_trunk: bool | None = None
     """One trunk with a Q head and an M head instead of two separate networks (two for a world,
     one for an environment: M - Q^2 then reads two heads of the same features, whose errors
