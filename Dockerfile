@@ -1,4 +1,5 @@
-# HULA service: CPU-only torch, the bundled policies, the session database in the /data volume.
+# HULA service: the bundled policies, the session database in the /data volume; no torch (serving
+# never imports it: training is `pip install 'hula-service[train]'`, outside this image).
 #
 #   docker build -t hula .
 #   docker run -d -p 8000:8000 -e HULA_API_KEYS=KEY1,KEY2 -v hula-data:/data hula
@@ -7,16 +8,10 @@
 # (comma-separated). Other settings come from HULA_* variables as well: HULA_PORT (the
 # HEALTHCHECK follows it), HULA_WORKERS, HULA_LOG_LEVEL, HULA_SESSION_TTL_S, HULA_POLICIES_DIR.
 #
-# torch comes from the CPU-only index (TORCH_INDEX_URL), unless a torch-VERSION+cpu wheel lies in
-# scripts/container/wheels/ (bind-mounted, so it never lands in a layer): scripts/container_check.sh
-# puts one there where that index cannot be reached. Everything else: the versions pinned in
-# constraints/image.txt (refresh it with `bash scripts/lock.sh`). Needs BuildKit (RUN --mount)
-# or buildah.
+# The dependencies: the versions pinned in constraints/image.txt (refresh it with
+# `bash scripts/lock.sh`). Needs BuildKit or buildah.
 
 FROM python:3.11-slim-bookworm
-
-ARG TORCH_VERSION=2.13.0
-ARG TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu
 
 LABEL org.opencontainers.image.title="hula" \
       org.opencontainers.image.description="HULA service: robots that learn when to ask a human for help" \
@@ -30,28 +25,21 @@ ENV PATH=/opt/venv/bin:$PATH \
     HULA_DATA_DIR=/data \
     HULA_PORT=8000
 
-# CPU torch first (its own dependencies come next, pinned), so that nothing pulls in a CUDA build.
-RUN --mount=type=bind,source=scripts/container/wheels,target=/tmp/wheels \
-    python3 -m venv /opt/venv \
-    && if ls /tmp/wheels/torch-"${TORCH_VERSION}"+cpu-*.whl >/dev/null 2>&1; then \
-        pip install --no-cache-dir --no-deps --find-links /tmp/wheels "torch==${TORCH_VERSION}+cpu"; \
-    else \
-        pip install --no-cache-dir --no-deps --index-url "${TORCH_INDEX_URL}" "torch==${TORCH_VERSION}"; \
-    fi
-
 # The dependencies, exactly the versions pinned in constraints/image.txt (bash scripts/lock.sh
 # makes it from pyproject.toml), in a layer of their own that stays cached while the code changes.
 RUN --mount=type=bind,source=constraints/image.txt,target=/tmp/image.txt \
-    pip install --no-cache-dir -r /tmp/image.txt
+    python3 -m venv /opt/venv \
+    && pip install --no-cache-dir -r /tmp/image.txt
 
-# The package, with its bundled policies (hula_service/bundled, package data): the build stops
-# here if none were installed. (README.m[d]: copied if it is there; pyproject.toml names it.)
-# --no-deps: they are all in already, and pip check fails the build if the lock missed one.
-COPY pyproject.toml README.m[d] /tmp/src/
+# The three distributions (hula-envs, hula-client, hula-service with its bundled policies in
+# hula_service/bundled, package data): the build stops here if no policy was installed.
+# --no-deps: the rest is in already, and pip check fails the build if the lock missed one.
+COPY pyproject.toml setup.py MANIFEST.in README.m[d] LICENSE /tmp/src/
+COPY build_backend/ /tmp/src/build_backend/
 COPY hula_service/ /tmp/src/hula_service/
 COPY envs/ /tmp/src/envs/
 COPY clients/ /tmp/src/clients/
-RUN pip install --no-cache-dir --no-deps /tmp/src \
+RUN pip install --no-cache-dir --no-deps /tmp/src/envs /tmp/src/clients /tmp/src \
     && rm -rf /tmp/src \
     && pip check \
     && python -c "import importlib.resources as r, sys; sys.exit(not any((r.files('hula_service') / 'bundled').glob('*/policy.json')) and 'no bundled policies were installed')"

@@ -14,9 +14,9 @@ import time
 
 import numpy as np
 
+from hula_envs.envspec import EnvSpec, WrapperSpec
 from hula_service.learn.dqn import DQNConfig, train, train_env
 from hula_service.policies.artifact import load_world_policy
-from hula_service.policies.envspec import EnvSpec, WrapperSpec
 
 
 def decisions_per_second(policy, batch, seconds: float) -> float:

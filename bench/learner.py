@@ -68,7 +68,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from hula_service.policies.envspec import EnvSpec, WrapperSpec
+from hula_envs.envspec import EnvSpec, WrapperSpec
 
 FORMAT = 1
 """Bump when what a job stores changes: every cached job then runs again."""

@@ -5,6 +5,6 @@ from __future__ import annotations
 from importlib.metadata import PackageNotFoundError, version
 
 try:
-    __version__ = version("hula")
+    __version__ = version("hula-service")
 except PackageNotFoundError:  # running from a source tree that was not installed
     __version__ = "0.0.0"

@@ -18,14 +18,16 @@ CONSTRAINTS="${CONSTRAINTS:-}"
 TORCH="torch==2.13.0"
 STAMP="$VENV/.hula-setup"
 
-# What the stamp covers: this script, the constraints file, and what pip installs from
-# pyproject.toml ([build-system], [project], [tool.setuptools]; not the tools' settings).
+# What the stamp covers: this script, the constraints file, the build's setup.py and backend,
+# and what pip installs from the three pyproject.toml files (the root's [build-system],
+# [project], [tool.setuptools] and [tool.hula-service]; not the tools' settings).
 digest() {
   {
-    cat scripts/setup.sh
+    cat scripts/setup.sh setup.py build_backend/*.py envs/pyproject.toml clients/pyproject.toml
     "$PYTHON" -c 'import json, sys, tomllib
 t = tomllib.load(open("pyproject.toml", "rb"))
-print(json.dumps([t.get("build-system"), t.get("project"), t.get("tool", {}).get("setuptools")], sort_keys=True))'
+tool = t.get("tool", {})
+print(json.dumps([t.get("build-system"), t.get("project"), tool.get("setuptools"), tool.get("hula-service")], sort_keys=True))'
     if [ -n "$CONSTRAINTS" ]; then cat "$CONSTRAINTS"; fi
   } | sha256sum | cut -d' ' -f1
 }
@@ -60,11 +62,15 @@ if [ -n "$CONSTRAINTS" ]; then PIP+=(--constraint "$CONSTRAINTS"); fi
 "$VENV/bin/python" -m pip install --quiet --upgrade pip
 # The CPU build of torch first: anything else that asks for torch must find it installed.
 "${PIP[@]}" "$TORCH"
+# The service with its extras; its editable build names hula-envs and hula-client by their
+# folders here (setup.py), so pip takes them from this checkout, never from an index ...
 if [ -n "$want_extras" ]; then
   "${PIP[@]}" -e ".[$want_extras]"
 else
   "${PIP[@]}" -e .
 fi
+# ... and then those two again as editable installs, so that an edit there needs no reinstall.
+"${PIP[@]}" --no-deps -e ./envs -e ./clients
 printf '%s\n%s\n' "$(digest)" "$want_extras" >"$STAMP"
 echo "[setup] $VENV ready in $(($(date +%s) - start))s."
 if [ "$VENV" = .venv ] && [ -z "${VIRTUAL_ENV:-}" ]; then

@@ -1,8 +1,10 @@
-"""The pinned dependency sets in constraints/ agree with pyproject.toml (bash scripts/lock.sh).
+"""The pinned dependency sets in constraints/ agree with the three pyproject.toml files (the
+service's, envs/ and clients/; bash scripts/lock.sh).
 
-constraints/lowest.txt is what the CI job scripts/lowest.sh installs: every floor pyproject.toml
-declares must be the version pinned there, so that the lowest versions it allows are the ones
-tested. constraints/image.txt is what the container image installs.
+constraints/lowest.txt is what the CI job scripts/lowest.sh installs: every floor they declare
+must be the version pinned there, so that the lowest versions they allow are the ones tested.
+constraints/image.txt is what the container image installs: the service without extras, which
+has no torch.
 """
 
 from __future__ import annotations
@@ -11,7 +13,6 @@ import re
 import tomllib
 from pathlib import Path
 
-import pytest
 from packaging.markers import default_environment
 from packaging.requirements import Requirement
 from packaging.utils import canonicalize_name
@@ -24,13 +25,25 @@ TARGET = {**default_environment(), "python_version": "3.11", "python_full_versio
           "sys_platform": "linux", "platform_system": "Linux", "os_name": "posix"}  # fmt: skip
 
 
+OURS = {"hula-envs", "hula-client", "hula-service"}
+"""The distributions of this repository: taken from its folders, never pinned."""
+
+
 def requirements(*, extras: bool) -> list[Requirement]:
-    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
-    found = [Requirement(r) for r in project["dependencies"]]
-    if extras:
-        for group in project.get("optional-dependencies", {}).values():
-            found += [Requirement(r) for r in group]
-    return [r for r in found if r.marker is None or r.marker.evaluate(TARGET)]
+    found = []
+    for path in ("pyproject.toml", "envs/pyproject.toml", "clients/pyproject.toml"):
+        toml = tomllib.loads((ROOT / path).read_text())
+        project = toml["project"]
+        own = toml.get("tool", {}).get("hula-service", {}).get("dependencies", [])
+        found += [Requirement(r) for r in [*project.get("dependencies", []), *own]]
+        if extras:
+            for group in project.get("optional-dependencies", {}).values():
+                found += [Requirement(r) for r in group]
+    return [
+        r
+        for r in found
+        if (r.marker is None or r.marker.evaluate(TARGET)) and canonicalize_name(r.name) not in OURS
+    ]
 
 
 def pins(name: str) -> dict[str, Version]:
@@ -78,13 +91,14 @@ def test_image_pins_satisfy_pyproject() -> None:
     assert not problems, f"{REFRESH}:\n" + "\n".join(problems)
 
 
-@pytest.mark.parametrize("name", ["image.txt", "lowest.txt"])
-def test_torch_is_the_cpu_pin_everywhere(name: str) -> None:
+def test_torch_is_the_cpu_pin_and_not_in_the_image() -> None:
     setup = re.search(r'^TORCH="torch==(\S+)"$', (ROOT / "scripts/setup.sh").read_text(), re.M)
-    docker = re.search(r"^ARG TORCH_VERSION=(\S+)$", (ROOT / "Dockerfile").read_text(), re.M)
-    assert setup and docker
-    assert setup[1] == docker[1], "scripts/setup.sh and the Dockerfile pin different torch"
-    found = pins(name)
-    assert found["torch"] == Version(setup[1]), f"constraints/{name}: {REFRESH}"
-    cuda = sorted(p for p in found if re.fullmatch(r"nvidia-.*-cu\d+|triton", p))
-    assert not cuda, f"constraints/{name} has CUDA packages: {cuda}"
+    assert setup
+    lowest, image = pins("lowest.txt"), pins("image.txt")
+    assert lowest["torch"] == Version(setup[1]), f"constraints/lowest.txt: {REFRESH}"
+    assert "torch" not in image, "the image serves without torch: constraints/image.txt has it"
+    for name, found in (("lowest.txt", lowest), ("image.txt", image)):
+        cuda = sorted(p for p in found if re.fullmatch(r"nvidia-.*-cu\d+|triton", p))
+        assert not cuda, f"constraints/{name} has CUDA packages: {cuda}"
+        ours = sorted(OURS & set(found))
+        assert not ours, f"constraints/{name} pins this repository's own distributions: {ours}"

@@ -11,8 +11,13 @@ ends with its outcome. A summary (mean return, calls and success) is printed at 
 A bad argument ends with one ``hula-robot: error: ...`` line on stderr and exit status 2, as in
 ``hula``; a run that fails on the way (no server, an error answer) exits with status 1.
 
-The environments come from the ``hula`` distribution's ``hula_envs`` package, imported when
-the program runs; the client modules themselves import nothing from it.
+The environments come from the ``hula-envs`` distribution (``pip install 'hula-client[envs]'``
+brings it), imported when the program runs; the client modules themselves import nothing from
+it, and without it ``hula-robot`` says what to install.
+
+With ``--policy NAME`` alone, the robot drives what that policy was trained on: its world, or
+its env spec as the service reports it (building that env imports the modules the spec names:
+point the robot at a service you trust).
 
 With ``--env ID`` (or ``--entry-point MODULE:CALLABLE``, or ``--env-spec FILE``) the robot runs
 a Gymnasium environment instead, built as ``hula train --env`` builds it (the same options:
@@ -55,6 +60,8 @@ EPILOG = (
     "directory, or an installed module): name only code you trust."
 )
 EXIT_FAILED, EXIT_USAGE = 1, 2
+INSTALL_ENVS = "pip install 'hula-client[envs]'"
+"""What brings the environments the robot drives (the hula-envs distribution and tqdm)."""
 KEYS = {
     **{"w": 0, "up": 0, "s": 1, "down": 1, "a": 2, "left": 2, "d": 3, "right": 3},
     **{"0": 0, "1": 1, "2": 2, "3": 3},
@@ -192,29 +199,6 @@ def _expert(text: str) -> str:
     )
 
 
-def _indices(text: str) -> list[int]:
-    try:
-        values = [int(x) for x in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected indices like 0,1,2, got {text!r}") from None
-    return values
-
-
-def _json_object(text: str) -> dict[str, Any]:
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise argparse.ArgumentTypeError(f"expected a JSON object: {exc}") from None
-    if not isinstance(value, dict):
-        raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r}")
-    return value
-
-
-def _wrapper(text: str) -> dict[str, Any]:
-    target, sep, kwargs = text.partition("=")
-    return {"target": target, "kwargs": _json_object(kwargs) if sep else {}}
-
-
 @dataclass(frozen=True)
 class Episode:
     episode_return: float
@@ -230,7 +214,9 @@ def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog=PROG, description=DESCRIPTION, epilog=EPILOG, formatter_class=_HelpFormatter)
     p.add_argument("--server", default="http://127.0.0.1:8000", help="the service's URL")
     p.add_argument(
-        "--world", default="trap", help="a built-in world (trap, shortcut, partial) or a map file"
+        "--world",
+        help="a built-in world (trap, shortcut, partial) or a map file (default: the world or "
+        "env --policy was trained on; trap without --policy)",
     )
     p.add_argument(
         "--episodes",
@@ -245,7 +231,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--policy",
         help="the served policy to ask (default: the world's name; a map file needs it unless "
-        "a policy is served under the map file's name; --env needs it)",
+        "a policy is served under the map file's name; --env needs it); alone, it names the "
+        "environment too",
     )
     how = p.add_mutually_exclusive_group()
     how.add_argument(
@@ -292,54 +279,20 @@ def _parser() -> argparse.ArgumentParser:
     env = p.add_argument_group(
         "a Gymnasium environment instead of --world",
         "Built as hula train --env builds it, from the same options; the served policy must "
-        "have been trained on exactly that environment.",
+        "have been trained on exactly that environment. Without these and without --world, "
+        "the robot drives the environment --policy was trained on.",
     )
-    where = env.add_mutually_exclusive_group()
-    where.add_argument("--env", metavar="ID", help="a Gymnasium id, as given to hula train")
-    where.add_argument(
-        "--entry-point",
-        metavar="MODULE:CALLABLE",
-        help="a callable that makes the environment, as given to hula train",
-    )
-    where.add_argument("--env-spec", metavar="FILE", help="an env spec as JSON (policy's 'env')")
-    env.add_argument(
-        "--env-kwargs",
-        type=_json_object,
-        metavar="JSON",
-        help="the env's keyword arguments, a JSON object (default: none)",
-    )
-    env.add_argument(
-        "--wrapper",
-        type=_wrapper,
-        action="append",
-        metavar="MODULE:CLASS[=JSON]",
-        help="a wrapper, with kwargs as JSON after '='; repeat to apply several, in order "
-        "(default: none)",
-    )
-    env.add_argument(
-        "--actions",
-        type=_indices,
-        metavar="A,B,..",
-        help="keep only these actions, in this order (default: all)",
-    )
-    env.add_argument(
-        "--slip",
-        type=_number(low=0.0),
-        metavar="P",
-        help="probability that the robot's own move is replaced by a random one (default: 0)",
-    )
-    env.add_argument(
-        "--slip-actions",
-        type=_indices,
-        metavar="A,B,..",
-        help="what a slip draws from, indices after --actions (default: all)",
-    )
-    env.add_argument(
-        "--max-episode-steps",
-        type=_whole(1),
-        metavar="N",
-        help="the env's episode limit (default: the registered one, if any)",
-    )
+    try:
+        from hula_envs.envargs import add_env_arguments
+    except ImportError:  # the client alone: say what brings them
+        env.description = f"(not installed: {INSTALL_ENVS})"
+    else:
+        add_env_arguments(
+            p,
+            env.add_mutually_exclusive_group(),
+            slip_help="probability that the robot's own move is replaced by a random one "
+            "(default: 0)",
+        )
     p.add_argument(
         "--seed",
         type=_whole(0),
@@ -492,70 +445,6 @@ def _wait_for_expert(session: Session, timeout_s: float) -> int | None:
 # --- a Gymnasium environment (--env) ---------------------------------------------------------
 
 
-def env_spec(args: argparse.Namespace) -> dict[str, Any] | None:
-    """The env spec the options give, as ``policy.json``'s ``env`` holds it; ``None``: a world."""
-    if args.env_spec is not None:
-        try:
-            with open(args.env_spec, encoding="utf-8") as f:
-                spec = json.loads(f.read(1 << 20))
-        except (OSError, json.JSONDecodeError) as exc:
-            raise ValueError(f"--env-spec {args.env_spec}: {exc}") from None
-        if not isinstance(spec, dict):
-            raise ValueError(f"--env-spec {args.env_spec} must hold a JSON object")
-        return spec
-    if args.env is None and args.entry_point is None:
-        return None
-    return {
-        "id": args.env,
-        "entry_point": args.entry_point,
-        "kwargs": args.env_kwargs or {},
-        "wrappers": args.wrapper or [],
-        "max_episode_steps": args.max_episode_steps,
-        "actions": args.actions,
-        "slip": float(args.slip or 0.0),
-        "slip_actions": args.slip_actions,
-    }
-
-
-def _named(target: str) -> Any:
-    import importlib
-
-    module, _, attr = target.partition(":")
-    found: Any = importlib.import_module(module)
-    for name in attr.split("."):
-        found = getattr(found, name)
-    return found
-
-
-def build_env(spec: dict[str, Any]) -> Any:
-    """The environment of an env spec (imports the modules it names: trusts it)."""
-    import importlib
-
-    import gymnasium
-
-    from hula_envs.wrappers import ActionSubset, SlipWrapper
-
-    wrappers = spec.get("wrappers") or []
-    for w in wrappers:  # a wrapper's package may register the id (minigrid does)
-        importlib.import_module(w["target"].partition(":")[0])
-    make: dict[str, Any] = dict(spec.get("kwargs") or {})
-    if spec.get("max_episode_steps") is not None:
-        make["max_episode_steps"] = spec["max_episode_steps"]
-    if spec.get("id") is not None:
-        env = gymnasium.make(spec["id"], **make)
-    else:
-        entry = _named(spec["entry_point"])
-        registered = gymnasium.envs.registration.EnvSpec(id="hula-robot/env-v0", entry_point=entry)
-        env = gymnasium.make(registered, **make)
-    for w in wrappers:
-        env = _named(w["target"])(env, **(w.get("kwargs") or {}))
-    if spec.get("actions") is not None:
-        env = ActionSubset(env, spec["actions"])
-    if spec.get("slip") or spec.get("slip_actions") is not None:
-        env = SlipWrapper(env, float(spec.get("slip") or 0.0), spec.get("slip_actions"))
-    return env
-
-
 def run_env_episode(
     env: Any,
     client: HulaClient,
@@ -628,76 +517,41 @@ def _unreachable(exc: ServiceUnreachable, args: argparse.Namespace) -> str:
     )
 
 
-def _import_targets(args: argparse.Namespace, spec: dict[str, Any]) -> None:
-    """Import the modules the env spec names, so that one not found is an error naming its
-    option and what to check (:class:`hula_envs.targets.TargetError`)."""
-    from hula_envs.targets import import_module, import_target
-
-    def flag(name: str) -> str:
-        return f"--env-spec {args.env_spec} ({name})" if args.env_spec else f"--{name}"
-
-    if spec.get("entry_point") is not None:
-        import_target(str(spec["entry_point"]), what=flag("entry-point"))
-    for w in spec.get("wrappers") or []:
-        target = w.get("target") if isinstance(w, dict) else None
-        import_target(str(target), what=flag("wrapper"))
-    env_id = spec.get("id")
-    if isinstance(env_id, str) and ":" in env_id:
-        import_module(env_id.partition(":")[0], what=flag("env"), target=env_id)
-
-
-def _env_expert(mode: str, env: Any) -> Callable[[Any], int]:
-    """``--expert builtin`` (the env's shipped expert) or ``--expert MODULE:CALLABLE``;
-    ``ValueError`` naming ``--expert`` and what to do."""
-    from hula_envs.experts import NoShippedExpert, default_expert, load_expert
-    from hula_envs.targets import import_target
-
-    if mode == "builtin":
-        try:
-            return default_expert(env)
-        except NoShippedExpert as exc:
-            raise ValueError(
-                exc.message(
-                    "pass --expert MODULE:CALLABLE, your function of the env that returns the "
-                    "expert's action (MODULE may be a file MODULE.py in the current directory), "
-                    "or --expert service for people at the service's console"
-                )
-            ) from None
-    import_target(mode, what="--expert")
-    try:
-        return load_expert(mode)
-    except ValueError as exc:  # not callable
-        raise ValueError(f"--expert: {exc}") from None
-
-
-def _main_env(args: argparse.Namespace, spec: dict[str, Any]) -> int:
+def _main_env(args: argparse.Namespace, spec: Any, *, given_as: str | None = None) -> int:
+    """Episodes of the Gymnasium environment of ``spec`` (an ``EnvSpec``), from the options or
+    (``given_as``) from the served policy."""
     from tqdm import tqdm
+
+    from hula_envs.envargs import expert_for, import_targets
 
     policy = args.policy
     if policy is None:
         print(f"{PROG}: error: --env needs --policy NAME (the served policy)", file=sys.stderr)
         return EXIT_USAGE
-    try:
-        _import_targets(args, spec)
-    except ValueError as exc:  # a module not found: the option, and what to check
+    try:  # a module not found: the option, and what to check
+        import_targets(spec, given_as=given_as or (args.env_spec and f"--env-spec {args.env_spec}"))
+    except ValueError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     try:
-        env = build_env(spec)
+        env = spec.make_env()
     except Exception as exc:  # whatever the named code raises
         print(f"{PROG}: error: cannot build the environment: {exc}", file=sys.stderr)
         return EXIT_USAGE
     mode = "human" if args.human else args.expert
-    expert: Callable[[Any], int] | None
-    if mode == "service":
-        expert = None
-    elif mode == "human":
+    expert: Callable[[Any], int] | None = None
+    if mode == "human":
         print(f"{PROG}: error: --expert human needs --world", file=sys.stderr)
         env.close()
         return EXIT_USAGE
-    else:
+    if mode != "service":
+        how = (
+            "pass --expert MODULE:CALLABLE, your function of the env that returns the expert's "
+            "action (MODULE may be a file MODULE.py in the current directory), or --expert "
+            "service for people at the service's console"
+        )
         try:
-            expert = _env_expert(mode, env)
+            expert = expert_for(None if mode == "builtin" else mode, spec.make_env, how=how)
         except ValueError as exc:
             print(f"{PROG}: error: {exc}", file=sys.stderr)
             env.close()
@@ -708,10 +562,13 @@ def _main_env(args: argparse.Namespace, spec: dict[str, Any]) -> int:
             info = _fetch_policy(client, args.server, policy, map_file=False)
             if isinstance(info, int):
                 return info
-            if info.env != spec:
+            trained_on = _served_spec(info)
+            if trained_on != spec:
                 print(
-                    f"{PROG}: error: policy {policy!r} was trained on {json.dumps(info.env)}, "
-                    f"not on {json.dumps(spec)}",
+                    f"{PROG}: error: policy {policy!r} was trained on "
+                    f"{json.dumps(info.env) if info.env else info.world}, not on "
+                    f"{spec.dumps()}: give its env options, or leave out the env options to "
+                    "drive the env it was trained on",
                     file=sys.stderr,
                 )
                 return EXIT_USAGE
@@ -762,7 +619,7 @@ def _main_env(args: argparse.Namespace, spec: dict[str, Any]) -> int:
         args,
         episodes,
         policy=policy,
-        where=str(spec.get("id") or spec.get("entry_point")),
+        where=spec.name,
         mode=mode,
     )
 
@@ -772,28 +629,101 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _main(argv)
 
 
-def _main(argv: Sequence[str] | None) -> int:
-    args = _parser().parse_args(argv)
+def _served_spec(info: Any) -> Any:
+    """The ``EnvSpec`` of a served policy trained on an environment; ``None`` for a world's."""
+    from hula_envs.envspec import EnvSpec
+
+    return None if info.env is None else EnvSpec.from_json(info.env)
+
+
+def _policy_target(args: argparse.Namespace) -> Any:
+    """What ``--policy`` alone was trained on: an ``EnvSpec``, a world's name, or the exit
+    status once it has said why there is none."""
+    from hula_envs.envspec import EnvSpecError
+    from hula_envs.maps import BUILTIN_WORLDS
+
     try:
-        spec = env_spec(args)
-    except ValueError as exc:
+        with HulaClient(base_url=args.server, api_key=args.api_key, timeout=args.timeout) as client:
+            info = _fetch_policy(client, args.server, args.policy, map_file=False)
+    except ServiceUnreachable as exc:
+        print(f"{PROG}: error: {_unreachable(exc, args)}", file=sys.stderr)
+        return EXIT_FAILED
+    except HulaError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+        return EXIT_FAILED
+    if isinstance(info, int):
+        return info
+    try:
+        spec = _served_spec(info)
+    except EnvSpecError as exc:
+        print(f"{PROG}: error: policy {args.policy!r}'s env spec: {exc}", file=sys.stderr)
+        return EXIT_FAILED
     if spec is not None:
+        return spec
+    if info.world in BUILTIN_WORLDS:
+        return str(info.world)
+    print(
+        f"{PROG}: error: policy {args.policy!r} was trained on the map {info.world!r}: give its "
+        "map file with --world FILE",
+        file=sys.stderr,
+    )
+    return EXIT_USAGE
+
+
+def _main(argv: Sequence[str] | None) -> int:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    try:
+        from hula_envs import envargs
+    except ImportError as exc:
+        print(
+            f"{PROG}: error: the robot drives environments from the hula-envs distribution, "
+            f"which is not installed here ({exc.name or exc}): {INSTALL_ENVS}",
+            file=sys.stderr,
+        )
+        return EXIT_USAGE
+    if envargs.env_given(args):
+        if args.world is not None:
+            print(f"{PROG}: error: give --world or an env, not both", file=sys.stderr)
+            return EXIT_USAGE
+        try:
+            spec = envargs.env_spec(args)
+        except ValueError as exc:
+            print(f"{PROG}: error: {exc}", file=sys.stderr)
+            return EXIT_USAGE
         return _main_env(args, spec)
+    if args.env_options_given:
+        print(f"{PROG}: error: {args.env_options_given[0]} applies to --env", file=sys.stderr)
+        return EXIT_USAGE
+    if args.world is None and args.policy is not None:  # what the policy was trained on
+        target = _policy_target(args)
+        if isinstance(target, int):
+            return target
+        if not isinstance(target, str):
+            if args.slip is not None:
+                print(
+                    f"{PROG}: error: --slip with the policy's own env: give the env options "
+                    "(or --env-spec) in full",
+                    file=sys.stderr,
+                )
+                return EXIT_USAGE
+            return _main_env(args, target, given_as=f"policy {args.policy!r}'s env")
+        args.world = target
+    args.world = args.world or "trap"
+    if args.slip is not None:
+        print(
+            f"{PROG}: error: --slip applies to --env (a world slips as its map says)",
+            file=sys.stderr,
+        )
+        return EXIT_USAGE
     if ":" in args.expert:
         print(f"{PROG}: error: --expert MODULE:CALLABLE needs --env", file=sys.stderr)
         return EXIT_USAGE
-    try:
-        from tqdm import tqdm
+    from tqdm import tqdm
 
-        from hula_envs.gridworld import GridWorldEnv
-        from hula_envs.maps import BUILTIN_WORLDS
-    except ImportError as exc:
-        print(
-            f"{PROG}: error: the robot needs the hula distribution's envs: {exc}", file=sys.stderr
-        )
-        return EXIT_USAGE
+    from hula_envs.gridworld import GridWorldEnv
+    from hula_envs.maps import BUILTIN_WORLDS
+
     try:
         base = GridWorldEnv(args.world)
     except ValueError as exc:

@@ -240,7 +240,8 @@ def _minigrid_env(env: gymnasium.Env[Any, Any]) -> Any:
     try:
         from minigrid.minigrid_env import MiniGridEnv
     except ImportError as error:
-        raise ValueError("MiniGridPlanner needs minigrid: pip install 'hula[minigrid]'") from error
+        message = "MiniGridPlanner needs minigrid: pip install 'hula-envs[minigrid]'"
+        raise ValueError(message) from error
     base = env.unwrapped
     if not isinstance(base, MiniGridEnv):
         raise ValueError(

@@ -248,12 +248,21 @@ def cwd_importable() -> Iterator[None]:
             sys.path.remove(cwd)
 
 
+NO_TORCH = (
+    "this command trains, and training needs torch, which is not installed (serving needs none): "
+    "pip install 'hula-service[train]' (in a checkout, pip install torch==2.13.0 first for the "
+    "CPU build, then pip install -e '.[train]')"
+)
+
+
 def run(args: argparse.Namespace, *, prog: str, interrupted: str = "interrupted") -> int:
     """Run the parsed command ``args.func(args)`` and return its exit status.
 
     A ``ValueError`` or ``OSError`` (a user error) ends with one ``PROG: error: ...`` line on
-    stderr and status 2; Ctrl-C with ``PROG: INTERRUPTED`` and status 130; SIGTERM, after the
-    same clean-up as Ctrl-C's, with ``PROG: terminated`` and status 143.
+    stderr and status 2, as does a command that needs torch where it is not installed (serving
+    needs none: it is the ``train`` extra's, :data:`NO_TORCH` says how to get it); Ctrl-C with
+    ``PROG: INTERRUPTED`` and status 130; SIGTERM, after the same clean-up as Ctrl-C's, with
+    ``PROG: terminated`` and status 143.
     """
     try:
         with _sigterm_unwinds():
@@ -261,6 +270,11 @@ def run(args: argparse.Namespace, *, prog: str, interrupted: str = "interrupted"
     except Terminated:
         print(f"{prog}: terminated", file=sys.stderr)
         return EXIT_TERMINATED
+    except ModuleNotFoundError as exc:
+        if exc.name != "torch":
+            raise
+        print(f"{prog}: error: {NO_TORCH}", file=sys.stderr)
+        return EXIT_USAGE
     except (ValueError, OSError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -78,10 +78,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     path = Path(args.policy)
     policy = load_policy(path)
     if isinstance(policy, EnvDQNPolicy):
-        from hula_service.cli.envargs import cli_expert, import_targets
+        from hula_envs.envargs import expert_for, import_targets
 
         import_targets(policy.env_spec, given_as=f"the env of {args.policy}")
-        expert = cli_expert(args.expert, policy.make_env)  # named by --expert, or the shipped one
+        expert = expert_for(args.expert, policy.make_env)  # named by --expert, or the shipped one
         table = calibration.calibrate_env(
             policy,
             episodes=calibration.ENV_EPISODES if args.episodes is None else args.episodes,

@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from hula_envs.envargs import add_env_arguments
 from hula_envs.maps import BUILTIN_WORLDS
 from hula_envs.world import load_world
 from hula_service.cli.argtypes import (
@@ -24,7 +25,6 @@ from hula_service.cli.argtypes import (
     positive_int,
     run,
 )
-from hula_service.cli.envargs import add_env_arguments
 from hula_service.cli.envevaluate import (
     DEFAULT_EPISODES,
     add_env_evaluate_arguments,
@@ -133,7 +133,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def _train_env(args: argparse.Namespace) -> int:
     """``hula train --env``: DQN HULA on a Gymnasium environment (imports what it names)."""
-    from hula_service.cli.envargs import cli_expert, env_spec, import_targets
+    from hula_envs.envargs import env_spec, expert_for, import_targets
 
     if args.variance is not None:
         raise CLIError("--variance applies to tabular worlds; DQN learns the second moment")
@@ -149,7 +149,7 @@ def _train_env(args: argparse.Namespace) -> int:
         raise CLIError(f"cannot build the environment {spec.name!r}: {exc}") from None
     probe.close()
     if args.algo == "penalty":  # its expert, before training: the shipped one, or --expert
-        cli_expert(args.expert, spec.make_env)
+        expert_for(args.expert, spec.make_env)
     from hula_service.learn.dqn import DQNConfig, train_env
 
     overrides: dict[str, Any] = {"env": spec, "seed": args.seed, "algo": args.algo}

@@ -86,7 +86,7 @@ def _row(point: dict[str, Any]) -> str:
 
 
 def evaluate_env(args: argparse.Namespace, policy: Any) -> int:
-    from hula_service.cli.envargs import cli_expert, import_targets
+    from hula_envs.envargs import expert_for, import_targets
     from hula_service.evaluate.env_deployment import AskRule, EnvEvaluator
 
     if args.top_states is not None or args.exact:
@@ -97,7 +97,7 @@ def evaluate_env(args: argparse.Namespace, policy: Any) -> int:
     if args.threshold is not None and policy.algo == "penalty":
         raise ValueError("a penalty policy decides its own calls: --threshold applies to HULA")
     import_targets(policy.env_spec, given_as=f"the env of {args.policy}")
-    expert = cli_expert(args.expert, policy.make_env)  # named by --expert, or the shipped one
+    expert = expert_for(args.expert, policy.make_env)  # named by --expert, or the shipped one
     episodes = args.episodes or DEFAULT_EPISODES
     evaluator = EnvEvaluator(policy, expert=expert, max_steps=args.horizon)
     try:

@@ -23,9 +23,10 @@ report.md, timings.json and figures/ to --out; finished runs are kept in --out/r
 when the command is run again (an interrupted run loses nothing that had finished).
 
 --suite minigrid instead trains DQN HULA over seeds and the DQN penalty baseline on MiniGrid
-(LavaGap by default; pip install 'hula[minigrid]') and compares HULA with random asking and the
-Q-gap heuristic at matched calls: writes minigrid.json, minigrid.md and a figure to --out (and a
-MiniGrid section in --out/report.md when a paper run is there); runs are kept in --out/minigrid.
+(LavaGap by default; pip install 'hula-service[minigrid]') and compares HULA with random asking
+and the Q-gap heuristic at matched calls: writes minigrid.json, minigrid.md and a figure to --out
+(and a MiniGrid section in --out/report.md when a paper run is there); runs are kept in
+--out/minigrid.
 """
 
 PAPER_ONLY = {
@@ -89,7 +90,7 @@ def configure(p: argparse.ArgumentParser) -> None:
         "--backend",
         choices=["local", "ray"],
         default=None,
-        help="local process pool (default), or a Ray cluster (pip install 'hula[ray]'); "
+        help="local process pool (default), or a Ray cluster (pip install 'hula-service[ray]'); "
         "paper suite only",
     )
     p.add_argument(

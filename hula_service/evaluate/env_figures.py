@@ -74,7 +74,7 @@ def minigrid_variance_map(policy: EnvDQNPolicy, *, seed: int = 0) -> VarianceMap
         from minigrid.minigrid_env import MiniGridEnv
     except ImportError as error:
         raise ValueError(
-            "the MiniGrid variance map needs minigrid: pip install 'hula[minigrid]'"
+            "the MiniGrid variance map needs minigrid: pip install 'hula-service[minigrid]'"
         ) from error
     env = policy.make_env()
     try:

@@ -38,8 +38,8 @@ import scipy.sparse.linalg as spla
 from numpy.typing import NDArray
 from scipy import stats
 
+from hula_envs.envspec import EnvSpec
 from hula_service.evaluate.agreement import top_n_agreement
-from hula_service.policies.envspec import EnvSpec
 from hula_service.policies.policy import Algo, Decisions
 
 Horizon = Literal["auto", "infinite", "truncated"]

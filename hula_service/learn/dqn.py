@@ -1,6 +1,6 @@
 """DQN HULA and the DQN penalty baseline, for worlds seen through a window and for any Gymnasium
 environment with ``Discrete`` actions (``DQNConfig.env``: an
-:class:`~hula_service.policies.envspec.EnvSpec`, observations flattened). Read top to bottom.
+:class:`~hula_envs.envspec.EnvSpec`, observations flattened). Read top to bottom.
 
 Two networks (a world's default) or one trunk with two heads (an environment's) estimate Q and
 the second moment M of the return, in units of a fixed ``return_scale`` so that M (of the order
@@ -31,6 +31,7 @@ from gymnasium.wrappers.vector import RecordEpisodeStatistics
 from torch import nn
 from torch.optim.swa_utils import AveragedModel
 
+from hula_envs.envspec import EnvSpec
 from hula_envs.world import World
 from hula_service.learn.common import (
     TrainingSettings,
@@ -40,7 +41,6 @@ from hula_service.learn.common import (
 )
 from hula_service.learn.network import Network, env_policy_from_network, policy_from_network
 from hula_service.policies.envpolicy import EnvDQNPolicy
-from hula_service.policies.envspec import EnvSpec
 from hula_service.policies.mlp import DQNPolicy
 from hula_service.policies.policy import Algo
 from hula_service.progress import progress_bar

@@ -3,7 +3,7 @@
 :class:`ExpertCall` adds one action, the last, which makes the expert's move (through the slip
 wrapper's ``step_without_slip``: it never slips) and subtracts ``call_cost`` from that step's
 reward. The grid worlds have their own (``hula_envs.expert_wrapper``); this one is for training
-the DQN penalty baseline on an :class:`~hula_service.policies.envspec.EnvSpec`.
+the DQN penalty baseline on an :class:`~hula_envs.envspec.EnvSpec`.
 """
 
 from __future__ import annotations

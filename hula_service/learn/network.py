@@ -9,9 +9,9 @@ import numpy as np
 import torch
 from torch import nn
 
+from hula_envs.envspec import EnvSpec, action_names
 from hula_envs.world import World
 from hula_service.policies.envpolicy import CALL_NAME, EnvDQNPolicy
-from hula_service.policies.envspec import EnvSpec, action_names
 from hula_service.policies.mlp import DQNPolicy
 from hula_service.policies.policy import Algo
 from hula_service.policies.spaces import ObservationSpace

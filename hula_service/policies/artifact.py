@@ -13,9 +13,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from hula_envs.envspec import EnvSpec, EnvSpecError
 from hula_envs.world import World
 from hula_service.policies.envpolicy import CALL_NAME, KIND, EnvDQNPolicy, check_action_names
-from hula_service.policies.envspec import EnvSpec, EnvSpecError
 from hula_service.policies.mlp import DQNPolicy, check_architecture, check_network, tensor_shapes
 from hula_service.policies.policy import (
     FORMAT_VERSION,

@@ -1,6 +1,6 @@
 """DQN HULA on any Gymnasium environment: the Q/M networks over the flattened observation.
 
-The policy holds its environment as data (:class:`~hula_service.policies.envspec.EnvSpec`) and
+The policy holds its environment as data (:class:`~hula_envs.envspec.EnvSpec`) and
 its observation space as data (:class:`~hula_service.policies.spaces.ObservationSpace`):
 loading and serving it imports neither torch nor the environment's package.
 :meth:`EnvDQNPolicy.make_env` rebuilds the environment on an explicit call (it imports the
@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from hula_service.policies.envspec import EnvSpec
+from hula_envs.envspec import EnvSpec
 from hula_service.policies.mlp import FusedNetwork, check_network, tensor_shapes
 from hula_service.policies.policy import Algo, PolicyBase, PolicyError
 from hula_service.policies.spaces import ObservationSpace

@@ -20,7 +20,7 @@ paper reproduction's ``DIR/report.md`` is there, a MiniGrid section in it (betwe
 replaced on a rerun).
 
 Training and evaluating build the environments: they import minigrid (``pip install
-'hula[minigrid]'``).
+'hula-service[minigrid]'``).
 """
 
 from __future__ import annotations
@@ -44,6 +44,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from hula_envs.envspec import EnvSpec, WrapperSpec
 from hula_service import __version__
 from hula_service.evaluate.env_deployment import (
     DEFAULT_FRACTIONS,
@@ -53,7 +54,6 @@ from hula_service.evaluate.env_deployment import (
     pool_runs,
 )
 from hula_service.learn.dqn import DQNConfig
-from hula_service.policies.envspec import EnvSpec, WrapperSpec
 from hula_service.progress import progress_bar
 from hula_service.reproduce.minigrid import RULES as RULES
 from hula_service.reproduce.minigrid import (
@@ -94,7 +94,7 @@ RUN_FILE = "run.json"
 POLICY_DIR = "policy"
 RUN_FORMAT = 1
 """Bump when what a run stores changes: every stored run is then trained again."""
-INSTALL_HINT = "pip install 'hula[minigrid]'"
+INSTALL_HINT = "pip install 'hula-service[minigrid]'"
 
 
 def require_minigrid() -> None:

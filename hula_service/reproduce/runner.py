@@ -31,7 +31,7 @@ from hula_service.reproduce.worker import execute
 RECORD_FILE = "record.json"
 TIMING_FILE = "timing.json"
 POLICY_DIR = "policy"
-RAY_HINT = "install it with: pip install 'hula[ray]'"
+RAY_HINT = "install it with: pip install 'hula-service[ray]'"
 
 Outcome = tuple[Task, dict[str, Any] | None, BaseException | None]
 

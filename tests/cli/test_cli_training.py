@@ -9,11 +9,11 @@ from typing import Any, ClassVar
 
 import pytest
 
+from hula_envs.envspec import EnvSpec
 from hula_service.cli import main
 from hula_service.cli.commands import EXIT_UNLEARNED
 from hula_service.cli.learning import sparkline
 from hula_service.policies.envpolicy import EnvDQNPolicy
-from hula_service.policies.envspec import EnvSpec
 from tests.support.env_policies import LAVAGAP, env_policy
 
 LAKE_SPACE = {"type": "Discrete", "shape": [], "dtype": "int64", "low": 0, "high": 15}

@@ -166,3 +166,16 @@ def test_streamed_steps_give_the_same_episodes(
     code, streamed, err = run([*argv, "--stream"], capsys)
     assert code == 0, err
     assert json.loads(streamed) == json.loads(out)
+
+
+def test_the_policy_alone_names_its_world(
+    live_server: LiveServer, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["--server", live_server.url, "--policy", "shortcut", "--episodes", "2", "--json"]
+    code, out, err = run([*argv, "--quiet"], capsys)
+    assert code == 0, err
+    assert json.loads(out)["world"] == "shortcut"
+    code, _, err = run([*argv, "--slip", "0.1"], capsys)
+    assert code == 2 and "--slip applies to --env" in err
+    code, _, err = run([*argv, "--world", "trap", "--env", "FrozenLake-v1"], capsys)
+    assert code == 2 and "not both" in err

@@ -96,3 +96,18 @@ def test_a_calibrated_policy_takes_target_calls(
     assert code == 0, out.err
     summary = json.loads(out.out)
     assert summary["success_rate"] == 1.0 and summary["mean_calls"] == summary["mean_steps"]
+
+
+def test_the_policy_alone_names_its_env(
+    server: LiveServer, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # No env option: the robot drives the env the served policy was trained on.
+    argv = ["--server", server.url, "--policy", "lavagap", "--threshold", "0", "--budget", "40"]
+    assert main([*argv, "--episodes", "2", "--json", "--quiet"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["world"] == SPEC.name and summary["success_rate"] == 1.0
+    # Overriding part of it is refused, with what to do.
+    assert main([*argv, "--slip", "0.5"]) == 2
+    assert "give the env options" in capsys.readouterr().err
+    assert main([*argv, "--env-kwargs", "{}"]) == 2
+    assert "--env-kwargs applies to --env" in capsys.readouterr().err

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
+from hula_envs.envspec import EnvSpec
 from hula_service.evaluate.env_deployment import (
     AskRule,
     EnvEvaluator,
@@ -18,7 +19,6 @@ from hula_service.evaluate.env_deployment import (
     variance_agreement,
 )
 from hula_service.policies.envpolicy import EnvDQNPolicy
-from hula_service.policies.envspec import EnvSpec
 from hula_service.policies.spaces import ObservationSpace
 from tests.evaluate.toy_env import PROBS, true_variance
 from tests.support.env_policies import env_policy, lavagap

@@ -13,6 +13,7 @@ import pytest
 from gymnasium import spaces
 from numpy.typing import NDArray
 
+from hula_envs.envspec import EnvSpec, WrapperSpec
 from hula_service.cli import main
 from hula_service.evaluate.toytext import (
     TransitionTable,
@@ -23,7 +24,6 @@ from hula_service.evaluate.toytext import (
     transition_table,
     truncated_moments,
 )
-from hula_service.policies.envspec import EnvSpec, WrapperSpec
 from hula_service.policies.policy import PolicyBase
 from hula_service.policies.spaces import ObservationSpace
 from tests.evaluate.toytext_env import P_STAY

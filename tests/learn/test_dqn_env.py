@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hula_envs.envspec import EnvSpec
 from hula_service.learn.dqn import DQNConfig, train, train_env
 from hula_service.policies.artifact import load_policy
 from hula_service.policies.envpolicy import EnvDQNPolicy
-from hula_service.policies.envspec import EnvSpec
 from tests.support.env_policies import lavagap
 
 pytestmark = pytest.mark.slow  # trainings of a few seconds

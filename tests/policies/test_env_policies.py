@@ -13,9 +13,9 @@ import pytest
 from gymnasium import spaces
 from gymnasium.envs.toy_text.frozen_lake import FrozenLakeEnv
 
+from hula_envs.envspec import EnvSpec, EnvSpecError, WrapperSpec, action_names
 from hula_service.policies.artifact import load_policy, load_world_policy
 from hula_service.policies.envpolicy import EnvDQNPolicy
-from hula_service.policies.envspec import EnvSpec, EnvSpecError, WrapperSpec, action_names
 from hula_service.policies.policy import ObservationError, PolicyError
 from hula_service.policies.spaces import ObservationSpace
 from tests.support.env_policies import LAVAGAP, env_policy

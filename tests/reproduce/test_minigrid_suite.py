@@ -152,7 +152,7 @@ def test_missing_minigrid_is_one_line(
     monkeypatch.setitem(sys.modules, "minigrid", None)  # find_spec: not installed
     assert rcli.main(["--suite", "minigrid", "--out", str(tmp_path), "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "pip install 'hula[minigrid]'" in err[0]
+    assert len(err) == 1 and "pip install 'hula-service[minigrid]'" in err[0]
 
 
 def _same_run(a: Any, b: Any) -> None:

@@ -500,7 +500,8 @@ def test_main_cli_registers_reproduce() -> None:
 
 @pytest.mark.slow
 def test_ray_backend_gives_the_same_results(local_run: Path, tmp_path: Path) -> None:
-    ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'hula[ray]')")
+    reason = "Ray is not installed (pip install 'hula-service[ray]')"
+    ray = pytest.importorskip("ray", reason=reason)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         out = tmp_path / "ray"
@@ -525,7 +526,7 @@ def test_ray_missing_is_a_clear_error(monkeypatch: pytest.MonkeyPatch, tmp_path:
         return real(name, *args)
 
     monkeypatch.setattr(importlib, "import_module", no_ray)
-    with pytest.raises(ValueError, match=r"pip install 'hula\[ray\]'"):
+    with pytest.raises(ValueError, match=r"pip install 'hula-service\[ray\]'"):
         reproduce(SMALL, tmp_path, backend="ray", progress=False, log=lambda _: None)
 
 

@@ -6,8 +6,8 @@ from typing import Any
 
 import numpy as np
 
+from hula_envs.envspec import EnvSpec, WrapperSpec
 from hula_service.policies.envpolicy import EnvDQNPolicy
-from hula_service.policies.envspec import EnvSpec, WrapperSpec
 from hula_service.policies.mlp import tensor_shapes
 from hula_service.policies.spaces import ObservationSpace
 
