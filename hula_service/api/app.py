@@ -36,7 +36,7 @@ from hula_service.api.limits import DecideRateLimit, Limits
 from hula_service.api.metrics import Metrics
 from hula_service.api.notify import Changes
 from hula_service.api.problems import PROBLEM_JSON, install_problem_handlers, phrase
-from hula_service.api.registry import Registry, load_registry
+from hula_service.api.registry import PolicyFolder, Registry, load_registry, watching
 from hula_service.api.retention import purging
 from hula_service.api.routers import console, experts, health, policies, sessions, stream
 from hula_service.api.settings import Settings
@@ -80,8 +80,12 @@ def create_app(
     as :func:`app_from_env` does without keys.
     """
     settings = settings if settings is not None else Settings()
-    if registry is None:
-        registry = load_registry(settings.policies_dir, allow_unlearned=settings.allow_unlearned)
+    folder = None  # the policies folder, watched: only where this app loaded it
+    if registry is None and settings.policies_dir is not None:
+        folder = PolicyFolder.load(settings.policies_dir, allow_unlearned=settings.allow_unlearned)
+        registry = folder.registry
+    elif registry is None:
+        registry = load_registry(None, allow_unlearned=settings.allow_unlearned)
     keyring = settings.keyring()
     store = open_store(
         settings,
@@ -109,6 +113,7 @@ def create_app(
         async with (
             purging(store, older_than_days=settings.retention_days, every_s=settings.purge_every_s),
             settling(running.state.service),
+            watching(folder, every_s=settings.policies_check_s),
         ):
             yield
         await asyncio.to_thread(storage.close)
@@ -136,6 +141,7 @@ def create_app(
         keyring=keyring,
         help_changes=Changes(),
     )
+    app.state.policy_folder = folder  # None: the policies are not watched
     install_problem_handlers(app)
 
     # Matched in this order, and each router passed over costs a request tens of microseconds
@@ -305,7 +311,8 @@ def _tidy_openapi(app: FastAPI, *, keys: bool, loopback_hosts: bool) -> None:
     """Errors as ``application/problem+json`` with the Problem schema; API keys where needed.
 
     With keys, every /v1 operation can answer 401 (and so can /metrics, /docs unless public);
-    without, none declares a security scheme, and with ``loopback_hosts`` each can answer 400
+    without, the schema has no security scheme (``components.securitySchemes`` absent) and no
+    operation declares one, and with ``loopback_hosts`` each can answer 400
     (a Host that is not loopback). Every operation with a body can answer 400 (unreadable)
     and 413. The served policies' names are the ``enum`` of the policy parameters; the request
     bodies have examples, and the session operations OpenAPI links.
@@ -313,18 +320,21 @@ def _tidy_openapi(app: FastAPI, *, keys: bool, loopback_hosts: bool) -> None:
     build = app.openapi
     problem = {PROBLEM_JSON: {"schema": {"$ref": "#/components/schemas/Problem"}}}
     service: Service = app.state.service
-    registry = service.registry
     guarded = guarded_paths(service.settings) if keys else ()
-    names = list(registry)
-    example_policy = _examples(registry).get("SessionCreate", [{}])[0].get("policy")
+    built_for = [-1]  # the registry's version the cached schema describes
 
     def is_problem(response: dict[str, Any]) -> bool:
         refs = [c.get("schema", {}).get("$ref", "") for c in response.get("content", {}).values()]
         return any(r.endswith(("/Problem", "/HTTPValidationError")) for r in refs)
 
     def openapi() -> dict[str, Any]:
-        if app.openapi_schema is not None:
+        # Built again once the policies served change (a reload): their names, observations.
+        registry = service.registry.snapshot()
+        if app.openapi_schema is not None and built_for[0] == registry.version:
             return app.openapi_schema
+        app.openapi_schema = None  # else FastAPI's own build answers its cached one
+        names = list(registry)
+        example_policy = _examples(registry).get("SessionCreate", [{}])[0].get("policy")
         schema = build()
         for route, item in schema.get("paths", {}).items():
             secured = keys and (route.startswith("/v1/") or route in guarded)
@@ -356,7 +366,10 @@ def _tidy_openapi(app: FastAPI, *, keys: bool, loopback_hosts: bool) -> None:
                         parameter["schema"]["enum"] = names
                         parameter["example"] = example_policy
         components = schema.setdefault("components", {})
-        components["securitySchemes"] = SECURITY_SCHEMES
+        if keys:  # without keys no scheme at all: /docs then shows no Authorize button
+            components["securitySchemes"] = SECURITY_SCHEMES
+        else:
+            components.pop("securitySchemes", None)
         bodies = components.setdefault("schemas", {})
         for name, body in body_schemas().items():
             bodies.setdefault(name, body)
@@ -382,6 +395,7 @@ def _tidy_openapi(app: FastAPI, *, keys: bool, loopback_hosts: bool) -> None:
         for unused in ("HTTPValidationError", "ValidationError"):
             bodies.pop(unused, None)
         app.openapi_schema = schema
+        built_for[0] = registry.version
         return schema
 
     app.openapi = openapi  # type: ignore[method-assign]

@@ -71,6 +71,12 @@ class SessionExpired(ServiceError):
     status, code, title = 410, "session_expired", "Gone"
 
 
+class PolicyRemoved(SessionExpired):
+    """A session whose policy is no longer served (removed from the policies folder)."""
+
+    code = "policy_removed"
+
+
 class HelpExpired(SessionExpired):
     """A help request no expert answered before its deadline."""
 

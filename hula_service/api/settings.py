@@ -58,6 +58,11 @@ class Settings(BaseSettings):
     policies_dir: Path | None = None
     """Directory of policy artifacts (or one artifact) to serve; unset serves the bundled
     policies (trap, shortcut, partial)."""
+    policies_check_s: Annotated[float, Field(ge=0, le=3600, allow_inf_nan=False)] = 2.0
+    """Seconds between each worker's looks at `HULA_POLICIES_DIR` (a few `stat` calls): a
+    policy copied in is served once its files have stayed the same for one look, one changed is
+    reloaded, one removed is no longer served (its sessions' steps answer 410
+    `policy_removed`), with no restart; 0: only at start. Never for the bundled policies."""
     allow_unlearned: bool = False
     """Serve policies whose training did not learn (`hula train` listed why in their
     `policy.json`); off, the service refuses to start with one, unless its artifact allows it

@@ -25,6 +25,9 @@ if TYPE_CHECKING:
     from hula_service.api.settings import Settings
 
 APP_FACTORY = "hula_service.api.app:app_from_env"
+WS_PROTOCOL = "websockets-sansio"
+"""uvicorn's WebSocket implementation (``ws``): since uvicorn 0.35, and what its ``auto``
+picks since 0.50; named, so that it does not depend on which packages are installed."""
 
 
 class ServeError(ValueError):
@@ -172,10 +175,12 @@ def cmd_serve(args: argparse.Namespace) -> int:
             proxy_headers=False,  # app_from_env applies them, inside the deadline middleware
             timeout_keep_alive=settings.timeout_keep_alive_s,
             limit_concurrency=settings.limit_concurrency or None,
-            # Step streams (api/routers/stream.py): websockets' protocol, a message no larger
-            # than a request's body, and no per-message deflate: a step is a few hundred bytes,
-            # and zlib on each cost a stream a fifth to a quarter of its steps/s (measured A/B).
-            ws="websockets",
+            # Step streams (api/routers/stream.py): websockets' Sans-I/O protocol (uvicorn's
+            # current one; its legacy "websockets" warns UvicornDeprecationWarning at every
+            # start), a message no larger than a request's body, and no per-message deflate: a
+            # step is a few hundred bytes, and zlib on each cost a stream a fifth to a quarter
+            # of its steps/s (measured A/B).
+            ws=WS_PROTOCOL,
             ws_per_message_deflate=False,
             ws_max_size=settings.max_body_bytes,
         )

@@ -3,7 +3,8 @@ episodes against a live ``hula serve`` while headless chromium, signed in with a
 answers its help requests from ``/console``, by mouse and by the arrow keys. axe-core checks
 the page with a request shown; every request to another host is refused. A second test has
 another expert hold a request (the console shows the refusal) and the service restart (the
-console reconnects by itself and catches up).
+console reconnects by itself and catches up). A third: without keys the console asks for none
+and follows the requests at once; with keys it asks.
 
 Needs Debian's ``chromium`` (``apt-get install -y chromium``), the ``playwright`` package (dev
 extra) and, for axe-core, ``npm`` (it installs ``axe-core@4`` into ``build/npm`` once).
@@ -322,5 +323,49 @@ def test_console_shows_refusals_and_reconnects(
     finally:
         server.stop()
         robot.close()
+    assert not refused, refused
+    assert not errors, errors
+
+
+def test_console_without_keys_asks_for_none(
+    chromium_path: str, server: LiveServer, tmp_path: Path
+) -> None:
+    try:
+        from playwright.sync_api import expect, sync_playwright
+    except ImportError:
+        unavailable("the playwright package is not installed (pip install -e '.[dev]')")
+    refused: list[str] = []
+    errors: list[str] = []
+    with (
+        LiveServer(data_dir=tmp_path / "service") as keyless,
+        httpx.Client(base_url=keyless.url, timeout=10) as robot,
+        sync_playwright() as pw,
+    ):
+        browser, _, page = open_page(pw, chromium_path, refused, errors)
+        try:
+            # No keys: no sign-in, the requests at once, and no sign-out.
+            loaded = page.goto(keyless.url + "/console", wait_until="load")
+            assert loaded is not None and loaded.ok
+            expect(page.locator("#queue")).to_be_visible(timeout=10_000)
+            expect(page.locator("#connection")).to_have_text("Live", timeout=10_000)
+            expect(page.locator("#login")).to_be_hidden()
+            expect(page.locator("#sign-out")).to_be_hidden()
+            expect(page.locator("#keyless-help")).to_be_visible()
+            asked = _ask(robot, [0, 0])
+            card = page.locator(f'#requests .card[data-id="{asked}"]')
+            card.wait_for(timeout=10_000)
+            with page.expect_response(lambda r: r.url.endswith("/answer")) as reply:
+                card.locator(".answer-up").click()
+            assert reply.value.status == 200, reply.value.text()
+            expect(card).to_have_count(0, timeout=10_000)
+            assert reply.value.request.header_value("authorization") is None
+
+            # With keys (the module's server), it asks for one and shows nothing before.
+            page.goto(server.url + "/console", wait_until="load")
+            expect(page.get_by_label("Expert API key")).to_be_visible(timeout=10_000)
+            expect(page.locator("#queue")).to_be_hidden()
+            expect(page.locator("#keyless-help")).to_have_count(0)
+        finally:
+            browser.close()
     assert not refused, refused
     assert not errors, errors

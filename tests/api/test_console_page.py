@@ -155,3 +155,20 @@ def test_urls_follow_the_root_path(make: Make) -> None:
 def test_console_is_not_in_the_schema(make: Make) -> None:
     paths = make().get("/openapi.json").json()["paths"]
     assert not [p for p in paths if p.startswith("/console")]
+
+
+def test_without_keys_the_page_asks_for_none(make: Make) -> None:
+    """No keys: the script connects at once (``data-auth="none"``), the sign-in form is hidden
+    (shown only if the service answers 401 after all) and the page says why."""
+    parsed = _parse(make().get("/console").text)
+    assert parsed.find("body")[0]["data-auth"] == "none"
+    assert "hidden" in parsed.find("section", id="login")[0]
+    assert parsed.find("p", id="keyless-help")
+
+
+def test_with_keys_the_page_asks_for_one(make: Make) -> None:
+    parsed = _parse(make(api_keys=(SecretStr(KEY),)).get("/console").text)
+    assert parsed.find("body")[0]["data-auth"] == "key"
+    assert "hidden" not in parsed.find("section", id="login")[0]
+    assert not parsed.find("p", id="keyless-help")
+    assert parsed.find("input", id="api-key")

@@ -52,6 +52,7 @@ if deadlines._LOOP is not deadlines._AsyncioLoop:
     LOOPS.append(deadlines._AsyncioLoop)  # the fallback without uvloop too
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("new_loop", LOOPS)
 @pytest.mark.timeout(60)
 def test_the_loop_cuts_late_connections_but_not_upgraded_ones(

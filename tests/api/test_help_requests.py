@@ -154,6 +154,7 @@ def test_the_default_expert_is_the_robot_and_opens_no_request(client: TestClient
     assert client.get("/v1/help-requests", headers=auth(EXPERT)).json()["requests"] == []
 
 
+@pytest.mark.slow
 def test_a_lapsed_lease_goes_back_to_open(client: TestClient) -> None:
     rid = ask(client, session(client))
     claim = client.post(f"/v1/help-requests/{rid}/claim", json={"lease_s": 1}, headers=auth(EXPERT))
@@ -172,6 +173,7 @@ def test_a_lapsed_lease_goes_back_to_open(client: TestClient) -> None:
     assert released.json()["state"] == "open"
 
 
+@pytest.mark.slow
 def test_expiry_refunds_the_call_and_refuses_late_answers(client: TestClient) -> None:
     sid = session(client, budget=1, timeout_s=1)
     rid = ask(client, sid)
@@ -201,6 +203,7 @@ def test_expiry_refunds_the_call_and_refuses_late_answers(client: TestClient) ->
     )
 
 
+@pytest.mark.slow
 def test_the_background_settle_refunds_without_the_robot(client: TestClient) -> None:
     sid = session(client, budget=1, timeout_s=1)
     ask(client, sid)
@@ -457,6 +460,7 @@ def test_releasing_an_open_request_is_a_no_op(client: TestClient) -> None:
         assert r.status_code == 200 and r.json()["state"] == "open"
 
 
+@pytest.mark.slow
 def test_ending_after_the_deadline_leaves_the_request_expired(client: TestClient) -> None:
     sid = session(client, budget=1, timeout_s=1)
     rid = ask(client, sid)
@@ -466,6 +470,7 @@ def test_ending_after_the_deadline_leaves_the_request_expired(client: TestClient
     assert client.get(f"/v1/help-requests/{rid}", headers=auth(EXPERT)).json()["state"] == "expired"
 
 
+@pytest.mark.slow
 def test_a_request_keeps_its_session_alive(make: Make, keys_file: Path) -> None:
     client = make(keys_file=keys_file, session_ttl_s=1)
     sid = session(client, timeout_s=30)

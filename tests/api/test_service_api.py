@@ -476,7 +476,7 @@ def test_openapi_documents_problems_and_security(client: TestClient) -> None:
     schema = client.get("/openapi.json").json()
     assert "Problem" in schema["components"]["schemas"]
     assert "HTTPValidationError" not in schema["components"]["schemas"]
-    assert set(schema["components"]["securitySchemes"]) == {"bearer", "apiKey"}
+    assert "securitySchemes" not in schema["components"]  # no keys: no Authorize in /docs
     for path, item in schema["paths"].items():
         for op in item.values():
             for status, resp in op["responses"].items():

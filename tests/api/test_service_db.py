@@ -313,16 +313,17 @@ def test_the_writer_groups_concurrent_steps_and_never_overspends(new_store: NewS
 
 
 def test_the_event_loop_runs_while_a_write_waits_for_the_lock(tmp_path: Path) -> None:
-    store = SessionStore(tmp_path / "s.sqlite3", busy_timeout_ms=5000)
+    """Told by the order of events, not by the clock: the lock is released from the event loop
+    itself, once it has turned while the write waited; a write that held the loop would wait
+    for ever (here: the busy timeout, and fail)."""
+    store = SessionStore(tmp_path / "s.sqlite3", busy_timeout_ms=120_000)
     store.initialize()
     sid = session(store, 2)
     storage = Storage(store)
     blocker = sqlite3.connect(store.path, isolation_level=None, check_same_thread=False)
-    blocker.execute("BEGIN IMMEDIATE")  # another writer holds the lock for 1.5 s
-    release = threading.Timer(1.5, lambda: blocker.execute("ROLLBACK"))
+    blocker.execute("BEGIN IMMEDIATE")  # another writer holds the lock until the loop frees it
 
-    async def run() -> tuple[float, float]:
-        started = time.monotonic()
+    async def run() -> int:
         write = asyncio.ensure_future(
             storage.write(
                 store.step_op(
@@ -338,23 +339,22 @@ def test_the_event_loop_runs_while_a_write_waits_for_the_lock(tmp_path: Path) ->
                 )
             )
         )
-        worst = 0.0
-        while not write.done():  # the loop keeps turning: ~10 ms a tick
-            tick = time.monotonic()
+        turns = 0
+        while storage.writer.handed_off == 0:  # until the writer thread waits for the lock
             await asyncio.sleep(0.01)
-            worst = max(worst, time.monotonic() - tick)
-        assert (await write).decision == "ask"
-        return worst, time.monotonic() - started
+        while turns < 20:  # the loop keeps turning meanwhile
+            await asyncio.sleep(0.001)
+            turns += 1
+            assert not write.done()  # still waiting for the lock
+        blocker.execute("ROLLBACK")
+        assert (await asyncio.wait_for(write, 60)).decision == "ask"  # then it committed
+        return turns
 
-    release.start()
     try:
-        worst, waited = asyncio.run(run())
+        assert asyncio.run(asyncio.wait_for(run(), 60)) == 20
     finally:
-        release.join()
         blocker.close()
         storage.close()
-    assert waited > 1.0  # it did wait for the lock, and then committed
-    assert worst < 0.5, worst  # and nothing else did
 
 
 def test_a_deleted_database_is_lost_and_rescued(tmp_path: Path) -> None:

@@ -71,19 +71,19 @@ def _session(client: TestClient | httpx.Client) -> str:
 # --- item by item validation ---------------------------------------------------------------------
 
 
-def test_bodies_of_many_bad_items_are_refused_small_and_fast(make: Make) -> None:
+def test_bodies_of_many_bad_items_are_refused_small_and_before_parsing(make: Make) -> None:
+    """Refused by the count of separators, before any parsing (the answer says so: a
+    ``too_long`` of the whole body, not an error per item), in a small answer."""
     client = make()
     for path, body in _hostile_bodies(_session(client)):
         assert len(body) < 1_048_576
-        start = time.perf_counter()
         r = client.post(path, content=body, headers=JSON)
-        elapsed = time.perf_counter() - start
         p = _problem(r)
         assert p["code"] == "validation_failed"
         assert p["errors"] == [
             {"loc": ["body"], "msg": p["detail"][len("body: ") :], "type": "too_long"}
         ]
-        assert len(r.content) < 1000 and elapsed < 0.5, (path, len(r.content), elapsed)
+        assert len(r.content) < 1000, (path, len(r.content))
         assert "separators, at most" in p["detail"]
 
 

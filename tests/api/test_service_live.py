@@ -25,7 +25,7 @@ from hula_client import (
 )
 from tests.support.live_server import LiveServer
 
-pytestmark = pytest.mark.timeout(120)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]  # a live server
 KEY = "live-test-key-0123456789"
 
 

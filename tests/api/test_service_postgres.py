@@ -87,6 +87,7 @@ def test_two_hosts_racing_on_the_same_steps_store_each_once(
         h.close()
 
 
+@pytest.mark.slow
 def test_groups_that_deadlock_across_hosts_run_again(
     pg_url: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -50,6 +50,7 @@ app = create_app(Settings(data_dir=Path(_data.name), api_keys=(SecretStr(KEY),))
 schema = schemathesis.openapi.from_asgi("/openapi.json", app)
 
 
+@pytest.mark.slow  # about 40 operations, 40 examples each: seconds
 @pytest.mark.timeout(120)
 @schema.parametrize()
 @settings(

@@ -23,7 +23,7 @@ from starlette.testclient import WebSocketDenialResponse
 from starlette.types import Message, Receive, Scope, Send
 
 from hula_service.api.app import create_app
-from hula_service.api.auth import LoopbackHostMiddleware, host_name
+from hula_service.api.auth import SECURITY_SCHEMES, LoopbackHostMiddleware, host_name
 from hula_service.api.registry import Registry
 from hula_service.api.settings import Settings
 from hula_service.cli.serve import bind_address
@@ -110,6 +110,10 @@ def test_the_schema_rules_hold_on_the_server(make: Make) -> None:
 def test_security_is_declared_only_with_keys(make: Make) -> None:
     keyless = make().get("/openapi.json").json()
     keyed = make(api_keys=(SecretStr(KEY),)).get("/openapi.json").json()
+    # No scheme at all without keys (Swagger UI then shows no Authorize button); both with.
+    assert "securitySchemes" not in keyless["components"]
+    assert keyed["components"]["securitySchemes"] == SECURITY_SCHEMES
+    assert set(keyed["components"]["securitySchemes"]) == {"bearer", "apiKey"}
     for route, item in keyless["paths"].items():
         for method, op in item.items():
             assert "security" not in op, (method, route)

@@ -1,7 +1,9 @@
 """The experts' web console: ``GET /console`` and its script and stylesheet.
 
-The page loads without a key; everything it does afterwards goes through the /v1 API with the
-expert's key, which the script keeps in memory only (never in the URL, storage or a cookie).
+The page loads without a key; everything it does afterwards goes through the /v1 API. Where the
+service has keys, the page asks for the expert's key, which the script keeps in memory only
+(never in the URL, storage or a cookie); without keys (a single-user service on a loopback
+address) it asks for none and connects at once.
 It asks nothing of any other host: the template, the script and the stylesheet ship in the
 package (``hula_service/api/console/``) and the Content-Security-Policy allows this origin only.
 """
@@ -19,6 +21,7 @@ from fastapi import APIRouter, Path, Request, Response
 from fastapi.responses import HTMLResponse
 
 from hula_service import __version__
+from hula_service.api.deps import service_of
 from hula_service.api.errors import NotFound
 
 router = APIRouter(include_in_schema=False)
@@ -92,12 +95,14 @@ def asset(name: str) -> Asset:
     return Asset(body=body, etag=f'"{hashlib.sha256(body).hexdigest()}"')
 
 
-@lru_cache(maxsize=8)  # one page per root path, and a deployment has one
-def render_console(root_path: str = "") -> str:
-    """The console's HTML; ``root_path``: where the application is mounted (a proxy's prefix)."""
+@lru_cache(maxsize=8)  # one page per root path and keys or not, and a deployment has one
+def render_console(root_path: str = "", *, keys: bool = True) -> str:
+    """The console's HTML; ``root_path``: where the application is mounted (a proxy's prefix);
+    ``keys``: whether the service has keys (the page asks for one), else it connects at once."""
     template = _environment().get_template("console.html")
     return template.render(
         version=__version__,
+        keys=keys,
         api_root=root_path + "/v1",
         script_url=f"{root_path}{STATIC_URL}/console.js?v={asset('console.js').version}",
         style_url=f"{root_path}{STATIC_URL}/console.css?v={asset('console.css').version}",
@@ -106,8 +111,9 @@ def render_console(root_path: str = "") -> str:
 
 @router.get(CONSOLE_URL, response_class=HTMLResponse)
 async def console_page(request: Request) -> HTMLResponse:
-    """The console page; it needs no key (the key is asked for on the page)."""
-    html = render_console(str(request.scope.get("root_path", "")))
+    """The console page; it needs no key (where the service has keys, the page asks for one)."""
+    keys = bool(service_of(request).keyring)
+    html = render_console(str(request.scope.get("root_path", "")), keys=keys)
     # no-store: nothing of a signed-in session should outlive it in the cache.
     headers = {**SECURITY_HEADERS, "Cache-Control": "no-store"}
     return HTMLResponse(html, headers=headers)

@@ -23,9 +23,9 @@ from hula_service.api.bodies import json_body, read_json
 from hula_service.api.db import SessionConfig, SessionRow
 from hula_service.api.deps import Service, ServiceDep, caller, service_of
 from hula_service.api.errors import (
-    Conflict,
     HelpExpired,
     InvalidInput,
+    PolicyRemoved,
     SessionEnded,
     UnknownSession,
     UnknownStep,
@@ -109,10 +109,14 @@ def _check_sees(identity: Identity, owner: str | None, session_id: str) -> None:
         raise UnknownSession(f"no session {session_id!r}")
 
 
-def _served(registry: Registry, name: str) -> ServedPolicy:
+def session_policy(registry: Registry, name: str) -> ServedPolicy:
+    """The served policy of a session, by its name; 410 ``policy_removed`` where it is gone."""
     served = registry.get(name)
-    if served is None:
-        raise Conflict(f"this session's policy {name!r} is no longer served")
+    if served is None:  # removed from the policies folder since the session started
+        raise PolicyRemoved(
+            f"this session's policy {name!r} is no longer served (removed from the policies "
+            "folder): start a new session with a served policy"
+        )
     return served
 
 
@@ -141,6 +145,7 @@ def _session_change(
 async def post_step(session_id: IdPath, request: Request) -> Response:
     service = service_of(request)
     identity, config = await _session(request, service, session_id, "step")
+    session_policy(service.registry, config.policy)  # before the body, sized by those served
     body = await read_json(request, StepRequest)
     return json_response(await take_step(service, identity, config, body))
 
@@ -149,7 +154,7 @@ async def take_step(
     service: Service, identity: Identity, config: SessionConfig, body: StepRequest
 ) -> dict[str, Any]:
     """Decide and store one step of ``config``'s session (HTTP or stream): the answer."""
-    served = _served(service.registry, config.policy)
+    served = session_policy(service.registry, config.policy)
     decider = served.decider
     one = decider.one(body.observation)
     step = await service.storage.write(

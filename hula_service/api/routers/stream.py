@@ -30,7 +30,7 @@ from hula_service.api.deps import service_of
 from hula_service.api.errors import Forbidden, ServiceError, StepConflict, UnknownSession
 from hula_service.api.models import SessionId, StepRequest
 from hula_service.api.problems import problem_of, problem_response, validation_failed
-from hula_service.api.routers.sessions import take_step
+from hula_service.api.routers.sessions import session_policy, take_step
 
 router = APIRouter(prefix="/sessions", tags=["sessions"])
 log = logging.getLogger("hula.service")
@@ -67,6 +67,7 @@ async def stream_steps(websocket: WebSocket, session_id: SessionId) -> None:
         config = await service.storage.config(session_id)
         if not identity.sees(config.owner):
             raise UnknownSession(f"no session {session_id!r}")
+        session_policy(service.registry, config.policy)  # 410 where it is no longer served
     except ServiceError as exc:
         await _refuse(websocket, exc)
         return
@@ -76,6 +77,7 @@ async def stream_steps(websocket: WebSocket, session_id: SessionId) -> None:
         while True:
             raw = await _receive(websocket)
             try:
+                session_policy(service.registry, config.policy)  # removed meanwhile: 410
                 body = parse_json(raw, StepRequest, limits)
                 answer = await take_step(service, identity, config, body)
             except RequestValidationError as exc:

@@ -1,5 +1,7 @@
 // The HULA experts' console: sign in with an expert key, follow the help requests as they
 // come (a server-sent event stream read with fetch), draw what each robot sees, answer.
+// A service without keys (the page's data-auth="none") needs no sign-in: the console
+// connects at once, and shows the sign-in form only if the service answers 401 after all.
 //
 // The key lives in `state.key` only: never in the URL, localStorage or a cookie. EventSource
 // cannot send an Authorization header, hence fetch and a small parser of the SSE text.
@@ -37,6 +39,7 @@
   };
 
   const apiRoot = document.body.dataset.apiRoot || "/v1";
+  const KEYLESS = document.body.dataset.auth === "none"; // the service has no keys
   const $ = (id) => document.getElementById(id);
   const ui = {
     status: $("status"),
@@ -57,7 +60,8 @@
   };
 
   const state = {
-    key: null,
+    key: null, // the expert's key; null without one (a service without keys)
+    connected: false, // signed in (or, without keys, connected): following the requests
     me: null, // our key's name, learnt from a claim or an answer
     requests: new Map(), // id -> {req, seq}; finished ones stay, so a stale copy cannot revive them
     seq: 0, // bumped on every update, to tell which copy of a request is newer
@@ -147,8 +151,13 @@
     return detail || `${what} (HTTP ${result.status})`;
   }
 
+  function authorization(headers) {
+    if (state.key !== null) headers.Authorization = `Bearer ${state.key}`;
+    return headers;
+  }
+
   async function api(method, path, body) {
-    const headers = { Authorization: `Bearer ${state.key}`, Accept: "application/json" };
+    const headers = authorization({ Accept: "application/json" });
     const init = { method, headers, cache: "no-store", credentials: "omit" };
     if (body !== undefined) {
       headers["Content-Type"] = "application/json";
@@ -294,7 +303,8 @@
   }
 
   function onKey(event) {
-    if (!state.key || event.altKey || event.ctrlKey || event.metaKey || event.shiftKey) return;
+    if (!state.connected) return;
+    if (event.altKey || event.ctrlKey || event.metaKey || event.shiftKey) return;
     const action = KEYS[event.key];
     if (action === undefined) return;
     const target = event.target;
@@ -693,7 +703,7 @@
     };
     const started = Date.now();
     try {
-      const headers = { Authorization: `Bearer ${state.key}`, Accept: "text/event-stream" };
+      const headers = authorization({ Accept: "text/event-stream" });
       if (state.lastEventId) headers["Last-Event-ID"] = state.lastEventId;
       const response = await fetch(`${apiRoot}/help-requests/events`, {
         headers,
@@ -726,7 +736,7 @@
     } finally {
       window.clearTimeout(silence);
     }
-    if (state.stream !== controller || !state.key) return; // signed out, or replaced
+    if (state.stream !== controller || !state.connected) return; // signed out, or replaced
     if (Date.now() - started > STABLE_MS) state.backoffMs = BACKOFF_MIN_MS;
     const wait = Math.max(state.retryMs ?? 0, state.backoffMs); // the server's retry: is a floor
     const jittered = Math.round(wait * (0.8 + 0.4 * Math.random()));
@@ -736,11 +746,49 @@
     setConnection(`Reconnecting in ${Math.max(1, Math.round(jittered / 1000))} s…`);
     state.reconnectTimer = window.setTimeout(() => {
       state.reconnectTimer = null;
-      if (state.key && state.stream === controller) openStream();
+      if (state.connected && state.stream === controller) openStream();
     }, jittered);
   }
 
   // --- signing in and out ----------------------------------------------------------------
+
+  // Follows the requests with `key` (null: none, a service without keys), once a listing has
+  // accepted it; false (and said why) where it did not.
+  async function connect(key, { focus = true } = {}) {
+    state.key = key;
+    let result;
+    try {
+      result = await api("GET", LISTING);
+    } catch (err) {
+      state.key = null;
+      announce(`The service could not be reached: ${err.message}`);
+      return false;
+    }
+    if (!result.ok) {
+      state.key = null;
+      if (key === null && result.status === 401) {
+        showSignIn("The service now asks for a key: sign in with an expert API key.");
+      } else {
+        const what = key === null ? "The listing was refused" : "The key was refused";
+        announce(problemText(result, what));
+      }
+      return false;
+    }
+    ui.key.value = "";
+    ui.login.hidden = true;
+    ui.queue.hidden = false;
+    ui.bar.hidden = false;
+    ui.signOut.hidden = key === null; // nothing to sign out of without a key
+    state.connected = true;
+    merge(result.data && result.data.requests);
+    const n = pending().length;
+    const waitingText = `${n} request${n === 1 ? "" : "s"} waiting.`;
+    announce(`${key === null ? "Connected" : "Signed in"}. ${waitingText}`);
+    if (focus) ui.heading.focus();
+    state.tickTimer = window.setInterval(tick, 1000);
+    openStream();
+    return true;
+  }
 
   async function signIn(event) {
     event.preventDefault();
@@ -752,39 +800,39 @@
     }
     ui.signIn.disabled = true;
     announce("Checking the key…");
-    state.key = key;
-    let result;
+    let ok;
     try {
-      result = await api("GET", LISTING);
-    } catch (err) {
-      state.key = null;
-      announce(`The service could not be reached: ${err.message}`);
-      return;
+      ok = await connect(key);
     } finally {
       ui.signIn.disabled = false;
     }
-    if (!result.ok) {
-      state.key = null;
-      announce(problemText(result, "The key was refused"));
+    if (!ok) {
       ui.key.focus();
       ui.key.select();
-      return;
     }
-    ui.key.value = "";
-    ui.login.hidden = true;
-    ui.queue.hidden = false;
-    ui.bar.hidden = false;
-    merge(result.data && result.data.requests);
-    const n = pending().length;
-    announce(`Signed in. ${n} request${n === 1 ? "" : "s"} waiting.`);
-    ui.heading.focus();
-    state.tickTimer = window.setInterval(tick, 1000);
-    openStream();
+  }
+
+  // Without keys: connect at once, and again after a while if the service cannot be reached.
+  async function connectKeyless(waitMs = BACKOFF_MIN_MS) {
+    if (state.connected || !ui.login.hidden) return;
+    if (await connect(null, { focus: false })) return;
+    if (!ui.login.hidden) return; // it asks for a key now
+    const next = Math.min(BACKOFF_MAX_MS, waitMs * 2);
+    state.reconnectTimer = window.setTimeout(() => connectKeyless(next), waitMs);
+  }
+
+  function showSignIn(message) {
+    ui.queue.hidden = true;
+    ui.bar.hidden = true;
+    ui.login.hidden = false;
+    announce(message);
+    ui.key.focus();
   }
 
   function signOut(message) {
     const controller = state.stream;
     state.key = null;
+    state.connected = false;
     state.me = null;
     state.stream = null;
     if (controller) controller.abort();
@@ -800,15 +848,12 @@
     state.dropped = false;
     state.backoffMs = BACKOFF_MIN_MS;
     render();
-    ui.queue.hidden = true;
-    ui.bar.hidden = true;
-    ui.login.hidden = false;
     setConnection("Not connected");
-    announce(typeof message === "string" ? message : "Signed out.");
-    ui.key.focus();
+    showSignIn(typeof message === "string" ? message : "Signed out.");
   }
 
   ui.form.addEventListener("submit", signIn);
   ui.signOut.addEventListener("click", () => signOut());
   document.addEventListener("keydown", onKey);
+  if (KEYLESS) connectKeyless();
 })();
