@@ -838,11 +838,16 @@ class SessionStore:
             return SessionConfig(id=row[0], policy=row[1], threshold=row[2], owner=row[3])
 
         config = self.read(fetch)
+        self.remember_config(config)
+        return config
+
+    def remember_config(self, config: SessionConfig) -> None:
+        """Keep ``config`` (a session's, which never changes) for :meth:`cached_config`: the
+        service does so for each session it creates, whose steps then read nothing first."""
         with self._lock:
             if len(self._configs) >= self._config_cache:
                 self._configs.pop(next(iter(self._configs)))  # the oldest entry
-            self._configs[session_id] = config
-        return config
+            self._configs[config.id] = config
 
     @staticmethod
     def _check_open(session_id: str, status: str, expires_at: float, now: float) -> None:

@@ -52,6 +52,15 @@ class Answer:
     """The observation as stored and compared for retries (numbers as float64)."""
 
 
+@dataclass(frozen=True)
+class StepVerdict:
+    """A session step's decision: the observation's answer, and whether it wants the expert
+    under the session's threshold (granted only while budget is left)."""
+
+    answer: Answer
+    wants_ask: bool
+
+
 def _key(observation: Any) -> Any:
     """A hashable key of nested lists (``TypeError`` for anything else inside)."""
     if isinstance(observation, list):
@@ -110,6 +119,11 @@ class Decider:
     def wants_ask(self, answer: Answer, threshold: float | None) -> bool:
         call = self.policy.call_action
         return bool(asks(self.algo, answer.greedy, answer.variance, threshold, call_action=call))
+
+    def step(self, observation: Any, threshold: float | None) -> StepVerdict:
+        """A session step's decision, computed once: :meth:`one` under ``threshold``."""
+        answer = self.one(observation)
+        return StepVerdict(answer, self.wants_ask(answer, threshold))
 
     def one(self, observation: Any, *, field: str = "observation") -> Answer:
         """Answer one observation; a refused one raises :class:`InvalidInput` naming ``field``."""

@@ -53,6 +53,9 @@ def test_discrete_observations_train_and_reproduce(tmp_path: Path) -> None:
     assert isinstance(loaded, EnvDQNPolicy)
     assert np.array_equal(loaded.q_values(list(range(16))), a.q_values(list(range(16))))
     assert loaded.settings["env"] == LAKE.to_json()
+    # A world's settings never leak into an environment's (its episode limit is the spec's).
+    world_only = {"world", "window", "slip", "max_episode_steps", "lam"}
+    assert not world_only & set(loaded.settings), world_only & set(loaded.settings)
 
 
 def test_minigrid_image_observations_with_subset_and_slip() -> None:

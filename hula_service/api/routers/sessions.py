@@ -2,9 +2,11 @@
 
 Each session belongs to the key that created it (its name, the owner). A robot key sees only
 its own sessions: another's answer 404, as an unknown id does, so that a key cannot learn which
-ids exist. What a role may do at all is checked first (403). The handlers never call SQLite on
-the event loop: writes go to the worker's writer thread, which commits the steps waiting at a
-moment together; reads to a reader thread (:mod:`hula_service.api.writer`).
+ids exist (the refusal is logged). What a role may do at all is checked first (403). A step is
+:mod:`hula_service.api.steps`'s, which the step stream shares: this route only reads its body.
+The handlers never wait for the database on the event loop: writes go to the worker's writer,
+which commits the steps waiting at a moment together; reads to a reader thread
+(:mod:`hula_service.api.writer`).
 """
 
 from __future__ import annotations
@@ -19,17 +21,11 @@ from fastapi import APIRouter, Path, Query, Request, Response
 from pydantic import BaseModel
 
 from hula_service.api import help_requests as hr
+from hula_service.api import steps
 from hula_service.api.bodies import json_body, read_json
 from hula_service.api.db import SessionConfig, SessionRow
 from hula_service.api.deps import Service, ServiceDep, caller, service_of
-from hula_service.api.errors import (
-    HelpExpired,
-    InvalidInput,
-    PolicyRemoved,
-    SessionEnded,
-    UnknownSession,
-    UnknownStep,
-)
+from hula_service.api.errors import HelpExpired, InvalidInput, SessionEnded, UnknownStep
 from hula_service.api.helpdesk import counted
 from hula_service.api.keys import Action, Identity
 from hula_service.api.models import (
@@ -47,7 +43,6 @@ from hula_service.api.models import (
 )
 from hula_service.api.notify import POLL_S
 from hula_service.api.problems import problem_responses
-from hula_service.api.registry import Registry, ServedPolicy
 from hula_service.api.responses import json_response
 from hula_service.evaluate.calibration import for_target
 
@@ -99,25 +94,13 @@ async def _session(
     exist."""
     identity = caller(request, service, action)
     config = await service.storage.config(session_id)
-    _check_sees(identity, config.owner, session_id)
+    _check_sees(request, identity, config.owner, session_id)
     return identity, config
 
 
-def _check_sees(identity: Identity, owner: str | None, session_id: str) -> None:
-    """Another key's session is "no session" (404), like an id that does not exist."""
-    if not identity.sees(owner):
-        raise UnknownSession(f"no session {session_id!r}")
-
-
-def session_policy(registry: Registry, name: str) -> ServedPolicy:
-    """The served policy of a session, by its name; 410 ``policy_removed`` where it is gone."""
-    served = registry.get(name)
-    if served is None:  # removed from the policies folder since the session started
-        raise PolicyRemoved(
-            f"this session's policy {name!r} is no longer served (removed from the policies "
-            "folder): start a new session with a served policy"
-        )
-    return served
+def _check_sees(request: Request, identity: Identity, owner: str | None, session_id: str) -> None:
+    """Another key's session is "no session" (404), like an id that does not exist (logged)."""
+    steps.check_sees(steps.Caller(identity, request.scope), owner, session_id)
 
 
 def _session_change(
@@ -143,57 +126,11 @@ def _session_change(
     "Decide one step: act, or ask the expert while budget is left",
 )
 async def post_step(session_id: IdPath, request: Request) -> Response:
+    """An adapter of :mod:`hula_service.api.steps`, which the step stream shares."""
     service = service_of(request)
-    identity, config = await _session(request, service, session_id, "step")
-    session_policy(service.registry, config.policy)  # before the body, sized by those served
-    body = await read_json(request, StepRequest)
-    return json_response(await take_step(service, identity, config, body))
-
-
-async def take_step(
-    service: Service, identity: Identity, config: SessionConfig, body: StepRequest
-) -> dict[str, Any]:
-    """Decide and store one step of ``config``'s session (HTTP or stream): the answer."""
-    served = session_policy(service.registry, config.policy)
-    decider = served.decider
-    one = decider.one(body.observation)
-    step = await service.storage.write(
-        service.store.step_op(
-            config.id,
-            body.index,
-            observation=one.observation,
-            wants_ask=decider.wants_ask(one, config.threshold),
-            action=one.move,
-            variance=one.variance,
-            q_values=one.q_values,
-            now=time.time(),
-            ttl=service.settings.session_ttl_s,
-            key=identity.name,
-        )
-    )
-    metrics = service.metrics
-    if not step.replayed:
-        metrics.decided(served.name, "step", step.decision)
-        if step.decision == "ask":
-            metrics.asks.labels(served.name).inc()
-        if step.exhausted:
-            metrics.budget_exhausted.labels(served.name).inc()
-        if step.help_request is not None:
-            metrics.help_opened.labels(served.name).inc()
-            service.help_changes.changed()
-    return {
-        "session_id": config.id,
-        "index": step.index,
-        "decision": step.decision,
-        "action": step.action,
-        "action_name": decider.action_name(step.action),
-        "variance": step.variance,
-        "q_values": step.q_values,
-        "budget_left": step.budget_left,
-        "budget_exhausted": step.exhausted,
-        "replayed": step.replayed,
-        "help_request": step.help_request,
-    }
+    admitted = await steps.admit(service, steps.caller_of(request, service.keyring), session_id)
+    body = await read_json(request, StepRequest)  # after admit: sized by the policies served
+    return json_response(await steps.take(service, admitted, body))
 
 
 @router.post(
@@ -243,6 +180,10 @@ async def create_session(request: Request, response: Response, service: ServiceD
             expert_timeout_s=body.expert_timeout_s if body.expert == "service" else None,
         )
     )
+    # What never changes about it, kept: its steps on this worker read nothing before theirs.
+    service.store.remember_config(
+        SessionConfig(id=row.id, policy=row.policy, threshold=row.threshold, owner=row.owner)
+    )
     service.metrics.sessions_created.labels(served.name).inc()
     response.headers["Location"] = f"/v1/sessions/{row.id}"
     return _out(row)
@@ -259,7 +200,7 @@ async def get_session(session_id: IdPath, request: Request, service: ServiceDep)
     row = await service.storage.read(
         partial(service.store.get_session, session_id, now=time.time())
     )
-    _check_sees(identity, row.owner, session_id)
+    _check_sees(request, identity, row.owner, session_id)
     return _out(row)
 
 

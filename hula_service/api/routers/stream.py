@@ -4,38 +4,42 @@ For a robot that steps a session many times a second: one connection instead of 
 step. Each message is a step, ``{"index": i, "observation": [...]}`` as the body of ``POST
 .../steps``, answered by one message, the same answer that route gives, with the same budget,
 idempotency and errors: a retried index (after a dropped connection, say) gets the stored
-decision and spends nothing.
+decision and spends nothing. Both are adapters of :mod:`hula_service.api.steps`, which checks
+the caller and the session, decides, and stores each step; this module only carries them.
 
 - The key is checked at the handshake (the same headers as HTTP); a refusal is the HTTP answer
-  to the handshake (401, 403, 404 with problem details), where the server supports that.
+  to the handshake (401, 403, 404, 410 with problem details), where the server supports that,
+  and is logged as HTTP's refusals are (logger ``hula.auth``).
 - An error is a message holding problem details (``status``, ``code``, ``detail``). A step
   that can be sent again (422 a bad message, 409 a reused index with another observation, 429,
   503) leaves the stream open; one that ends the session's stepping (ended, expired, unknown,
-  full) is followed by closing with code 4000 + the status (4409, 4410, 4404).
+  full, its policy removed) is followed by closing with code 4000 + the status (4409, 4410).
 - Steps are answered in order, one at a time, each once it is committed: a client that sends
   faster than steps commit finds its messages waiting in the connection (back-pressure).
+- Each step counts in ``hula_key_requests_total`` with its answer's status; the stream's access
+  line, when it closes, has its steps and close code (:mod:`hula_service.api.access`).
 """
 
 from __future__ import annotations
-
-import logging
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from fastapi.exceptions import RequestValidationError
 from pydantic_core import to_json
 
-from hula_service.api.auth import authenticate
+from hula_service.api import steps
+from hula_service.api.access import key_requests, stream_tally
 from hula_service.api.bodies import parse_json, served_limits
 from hula_service.api.deps import service_of
-from hula_service.api.errors import Forbidden, ServiceError, StepConflict, UnknownSession
+from hula_service.api.errors import ServiceError, StepConflict
 from hula_service.api.models import SessionId, StepRequest
-from hula_service.api.problems import problem_of, problem_response, validation_failed
-from hula_service.api.routers.sessions import session_policy, take_step
+from hula_service.api.problems import (
+    WEBSOCKET_DENIAL,
+    problem_of,
+    problem_response,
+    validation_failed,
+)
 
 router = APIRouter(prefix="/sessions", tags=["sessions"])
-log = logging.getLogger("hula.service")
-DENIAL = "websocket.http.response"
-"""The ASGI extension that lets a handshake be refused with an HTTP answer."""
 CLOSE_BASE = 4000
 """A stream closed by an error closes with this plus the error's HTTP status."""
 
@@ -46,9 +50,9 @@ def _recoverable(exc: ServiceError) -> bool:
 
 
 async def _refuse(websocket: WebSocket, exc: ServiceError) -> None:
-    if DENIAL in websocket.scope.get("extensions", {}):
+    if WEBSOCKET_DENIAL in websocket.scope.get("extensions", {}):
         response = problem_response(
-            None, status=exc.status, code=exc.code, detail=exc.detail, headers=exc.headers
+            websocket, status=exc.status, code=exc.code, detail=exc.detail, headers=exc.headers
         )
         await websocket.send_denial_response(response)
     else:  # the server cannot answer the handshake with HTTP: close it with the status
@@ -59,39 +63,39 @@ async def _refuse(websocket: WebSocket, exc: ServiceError) -> None:
 async def stream_steps(websocket: WebSocket, session_id: SessionId) -> None:
     service = service_of(websocket)
     try:
-        identity = authenticate(websocket.headers, service.keyring)
-        if not identity.may("step"):
-            raise Forbidden(
-                f"key {identity.name!r} has the role {identity.role!r}, which may not step sessions"
-            )
-        config = await service.storage.config(session_id)
-        if not identity.sees(config.owner):
-            raise UnknownSession(f"no session {session_id!r}")
-        session_policy(service.registry, config.policy)  # 410 where it is no longer served
+        caller = steps.caller_of(websocket, service.keyring)
+        admitted = await steps.admit(service, caller, session_id)
     except ServiceError as exc:
         await _refuse(websocket, exc)
         return
     await websocket.accept()
     limits = served_limits(websocket)
+    tally = stream_tally(websocket.scope)
+    requests, key = key_requests(service.metrics), caller.identity.name
     try:
         while True:
             raw = await _receive(websocket)
             try:
-                session_policy(service.registry, config.policy)  # removed meanwhile: 410
                 body = parse_json(raw, StepRequest, limits)
-                answer = await take_step(service, identity, config, body)
+                answer = await steps.take(service, admitted, body)
             except RequestValidationError as exc:
                 error: ServiceError = validation_failed(exc)
             except ServiceError as exc:
                 error = exc
             else:
+                tally.steps += 1  # taken (and stored) even where its answer cannot be sent
+                requests.count(key, 200)
                 await websocket.send_text(to_json(answer).decode())
                 continue
+            tally.steps += 1
+            tally.problems += 1
+            requests.count(key, error.status)
             await websocket.send_text(to_json(problem_of(error)).decode())
             if not _recoverable(error):
                 await websocket.close(code=CLOSE_BASE + error.status, reason=error.code)
                 return
-    except WebSocketDisconnect:
+    except WebSocketDisconnect as exc:
+        tally.close_code = exc.code
         return
 
 
