@@ -160,7 +160,7 @@ Elsewhere SB3 gets no arguments but its buffer (see :func:`sb3_kwargs`)."""
 
 MINIGRID_WRAPPERS = (WrapperSpec("minigrid.wrappers:ImgObsWrapper"),)
 MINIGRID_ACTIONS = (0, 1, 2)
-"""The repo's MiniGrid setting (hula_service/reproduce/minigrid_suite.py, README.md): the
+"""The repo's MiniGrid setting (hula_service/reproduce/minigrid_suite.py, docs/reproduction.md): the
 agent's 7x7x3 image, left/right/forward, slip 0.2."""
 SLIP = 0.2
 

@@ -7,7 +7,7 @@ Starts a server pinned to one core (as ``bench/service.py`` does), sends it sess
 ``healthz`` / ``decide``) with wrk on the other core, and records every thread of the server
 with ``py-spy record`` at 250 Hz for ``--seconds``. Open the SVG in a browser: the width of a
 frame is its share of the samples. The saved profiles in ``docs/profiles/`` are read in
-README.md ("Benchmarks").
+docs/benchmarks.md.
 """
 
 from __future__ import annotations

@@ -20,7 +20,7 @@ turns over ``--rounds`` interleaved rounds (at least 5 by default), so that othe
 machine weighs on all of them alike; each figure is reported as the median over the rounds
 with its spread (min-max), and the load average is printed before and after. A spread above
 10% of the median is flagged: measure again on an idle machine. The last lines are a
-markdown table for README.md. Needs wrk: ``apt-get install -y wrk``.
+markdown table for docs/benchmarks.md. Needs wrk: ``apt-get install -y wrk``.
 """
 
 from __future__ import annotations
@@ -328,7 +328,7 @@ def positive_float(text: str) -> float:
 def markdown(
     rounds: dict[str, list[Result]], *, workers: int, connections: int, threads: int, cores: str
 ) -> list[str]:
-    """The README's table: medians over the rounds with their min-max spread."""
+    """The table of docs/benchmarks.md: medians over the rounds with their min-max spread."""
     health = rounds["healthz"]
     lines = [
         f"`bench/service.py`: median (min-max) over {len(health)} interleaved rounds; "

@@ -13,11 +13,12 @@ PYTEST_ARGS=()
 for arg in "$@"; do
   if [ "$arg" = --fast ]; then PYTEST_ARGS+=(-m "not slow"); else PYTEST_ARGS+=("$arg"); fi
 done
-bash scripts/setup.sh dev,ray
+bash scripts/setup.sh dev,ray,docs
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
 .venv/bin/mypy
 .venv/bin/lint-imports --no-cache  # the layers' contracts, [tool.importlinter] in pyproject.toml
+NO_MKDOCS_2_WARNING=1 .venv/bin/mkdocs build --strict  # the docs site (mkdocs.yml): build/site
 status=0
 .venv/bin/python -m pytest "${PYTEST_ARGS[@]}" || status=$?
 if [ "$status" = 5 ]; then

@@ -31,10 +31,12 @@ from hula_service.api.db import open_store
 from hula_service.api.deadlines import DeadlineMiddleware
 from hula_service.api.deadlines import configure as configure_deadline
 from hula_service.api.deps import Service
+from hula_service.api.headers import SecurityHeadersMiddleware
 from hula_service.api.helpdesk import settling
 from hula_service.api.limits import DecideRateLimit, Limits
 from hula_service.api.metrics import Metrics
 from hula_service.api.notify import Changes
+from hula_service.api.origins import OriginMiddleware
 from hula_service.api.problems import PROBLEM_JSON, install_problem_handlers, phrase
 from hula_service.api.registry import PolicyFolder, Registry, load_registry, watching
 from hula_service.api.retention import purging
@@ -167,8 +169,12 @@ def create_app(
         workers=settings.workers,
     )
     app.add_middleware(ApiKeyMiddleware, keyring=keyring, also=guarded_paths(settings))
+    # Streams opened by other sites' pages: refused at the handshake (no browser rule does).
+    app.add_middleware(OriginMiddleware, allowed=settings.allowed_origins)
     if loopback_hosts:
         app.add_middleware(LoopbackHostMiddleware)
+    # no-store and nosniff on every HTTP answer, the refusals of the middleware inside included
+    app.add_middleware(SecurityHeadersMiddleware, cacheable=(DOCS_STATIC_URL + "/",))
     app.add_middleware(AccessMiddleware, metrics=metrics)  # added last: outermost
     _tidy_openapi(app, keys=bool(keyring), loopback_hosts=loopback_hosts)
     return app

@@ -6,7 +6,9 @@ It puts the caller's :class:`~hula_service.api.keys.Identity` (the key's name an
 into the request's state, where the handlers check what the role may do and whose session it
 is, and the access log takes the name. The schemes are documented in the OpenAPI schema by
 :data:`SECURITY_SCHEMES`. ``/metrics`` (and ``/docs``, ``/openapi.json``) need a key too, unless
-``HULA_PUBLIC_METRICS`` (``HULA_PUBLIC_DOCS``) says otherwise.
+``HULA_PUBLIC_METRICS`` (``HULA_PUBLIC_DOCS``) says otherwise; ``/metrics`` then answers an admin
+key only (its handler refuses the other roles, 403). WebSocket scopes pass through: the stream
+checks the key of its handshake itself (:func:`authenticate`).
 
 Without keys, :class:`LoopbackHostMiddleware` answers only requests for a loopback host name.
 """

@@ -17,6 +17,10 @@ every worker runs about once a second (:mod:`hula_service.api.helpdesk`), and so
 that finds its request expired. Until then reads and changes already go by the state the clock
 gives (:func:`effective_state`): nobody sees a stale lease or answers an expired request.
 
+An expert key scoped to tenants passes ``owners`` (the robot keys in its tenants) to the reads
+and changes: a request of any other key's session is then :class:`UnknownHelpRequest` (404),
+as if it did not exist; ``None`` (an unscoped expert, an admin): every request.
+
 Each change stamps the requests it changes with the next ``seq`` (from a counter row, under
 SQLite's write lock: increasing across workers, never reused), so that a watcher that has read
 up to ``(seq, id)`` asks only for what came after (:func:`changes_since`).
@@ -251,17 +255,37 @@ def settle(c: Connection, now: float) -> Settled:
     return Settled(expired=[policy for _, policy in expired], released=released)
 
 
-def _get_for_update(c: Connection, request_id: str, now: float) -> HelpRow:
+Owners = frozenset[str] | None
+"""The session owners (robot keys) whose requests a caller sees; ``None``: every owner's."""
+
+
+def _owned(owners: Owners) -> tuple[str, tuple[str, ...]]:
+    """SQL that keeps the requests of ``owners``' sessions (``AND ...``), and its parameters."""
+    if owners is None:
+        return "", ()
+    if not owners:
+        return " AND 0 = 1", ()
+    marks = ", ".join("?" for _ in owners)
+    return (
+        f" AND session_id IN (SELECT id FROM sessions WHERE owner IN ({marks}))",
+        tuple(sorted(owners)),
+    )
+
+
+def _get_for_update(c: Connection, request_id: str, now: float, owners: Owners) -> HelpRow:
     # Lock the row first (an UPDATE that changes nothing): in PostgreSQL a second host's
     # transaction waits here until the first commits, then reads what it wrote (READ
     # COMMITTED reads anew each statement); SQLite's write lock already admits one writer.
     c.execute("UPDATE help_requests SET seq = seq WHERE id = ?", (request_id,))
-    return _read(c, request_id, now)
+    return _read(c, request_id, now, owners)
 
 
-def _read(c: Connection, request_id: str, now: float) -> HelpRow:
-    raw = c.execute(f"SELECT {_COLUMNS} FROM help_requests WHERE id = ?", (request_id,)).fetchone()
-    if raw is None:
+def _read(c: Connection, request_id: str, now: float, owners: Owners = None) -> HelpRow:
+    owned, parameters = _owned(owners)
+    raw = c.execute(
+        f"SELECT {_COLUMNS} FROM help_requests WHERE id = ?{owned}", (request_id, *parameters)
+    ).fetchone()
+    if raw is None:  # another tenant's is no request either
         raise UnknownHelpRequest(f"no help request {request_id!r}")
     return _row(raw, now)
 
@@ -274,11 +298,17 @@ def _check_pending(row: HelpRow, expert: str) -> None:
 
 
 def claim(
-    c: Connection, request_id: str, *, expert: str, lease_s: float, now: float
+    c: Connection,
+    request_id: str,
+    *,
+    expert: str,
+    lease_s: float,
+    now: float,
+    owners: Owners = None,
 ) -> tuple[HelpRow, bool]:
     """Hold the request for ``lease_s`` (again, for its holder: the lease is renewed); gives
     the request and whether this claim took it up (it was open)."""
-    row = _get_for_update(c, request_id, now)
+    row = _get_for_update(c, request_id, now, owners)
     _check_pending(row, expert)
     first = row.state == "open"
     c.execute(
@@ -287,12 +317,14 @@ def claim(
         "WHERE id = ?",
         (expert, first, now, min(now + lease_s, row.deadline), _next_seq(c), request_id),
     )
-    return _get_for_update(c, request_id, now), first
+    return _get_for_update(c, request_id, now, None), first
 
 
-def release(c: Connection, request_id: str, *, expert: str, now: float) -> HelpRow:
+def release(
+    c: Connection, request_id: str, *, expert: str, now: float, owners: Owners = None
+) -> HelpRow:
     """Give a claimed request back to the others."""
-    row = _get_for_update(c, request_id, now)
+    row = _get_for_update(c, request_id, now, owners)
     if row.state == "open":
         return row  # nobody holds it (a retry, or a lapsed lease): nothing to give back
     if row.state != "claimed" or row.claimed_by != expert:
@@ -303,7 +335,7 @@ def release(c: Connection, request_id: str, *, expert: str, now: float) -> HelpR
         "lease_until = NULL, seq = ? WHERE id = ?",
         (_next_seq(c), request_id),
     )
-    return _get_for_update(c, request_id, now)
+    return _get_for_update(c, request_id, now, None)
 
 
 def answer(
@@ -314,10 +346,11 @@ def answer(
     action: int,
     now: float,
     ttl: float,
+    owners: Owners = None,
 ) -> tuple[HelpRow, bool]:
     """Record ``expert``'s action; gives the request and whether it was answered so before
     (the same expert, the same action: a retry)."""
-    row = _get_for_update(c, request_id, now)
+    row = _get_for_update(c, request_id, now, owners)
     if row.state == "answered" and row.answered_by == expert and row.answer == action:
         return row, True
     _check_pending(row, expert)
@@ -342,15 +375,15 @@ def answer(
         f"expires_at = {_LATER} WHERE id = ?",
         (now, now + ttl, now + ttl, row.session_id),
     )
-    return _get_for_update(c, request_id, now), False
+    return _get_for_update(c, request_id, now, None), False
 
 
 # --- reads -------------------------------------------------------------------------------------
 
 
-def get(c: Connection, request_id: str, now: float) -> HelpRow:
+def get(c: Connection, request_id: str, now: float, owners: Owners = None) -> HelpRow:
     """A read: no lock (a reader thread runs it outside any write transaction)."""
-    return _read(c, request_id, now)
+    return _read(c, request_id, now, owners)
 
 
 def settle_step(
@@ -372,7 +405,14 @@ def for_step(c: Connection, session_id: str, index: int, now: float) -> HelpRow 
     return None if raw is None else _row(raw, now)
 
 
-def listing(c: Connection, states: tuple[State, ...], now: float, *, limit: int) -> list[HelpRow]:
+def listing(
+    c: Connection,
+    states: tuple[State, ...],
+    now: float,
+    *,
+    limit: int,
+    owners: Owners = None,
+) -> list[HelpRow]:
     """Requests in ``states`` as the clock shows them, the longest waiting first."""
     # A stored state may lag the clock by up to a settle interval: select on the states a
     # request may be stored as (the index), then on the state the clock gives.
@@ -381,11 +421,13 @@ def listing(c: Connection, states: tuple[State, ...], now: float, *, limit: int)
         stored |= set(PENDING)
     if "open" in stored:
         stored.add("claimed")
+    owned, parameters = _owned(owners)
     rows = c.execute(
         f"SELECT {_COLUMNS} FROM help_requests "
         f"WHERE state IN ({', '.join('?' for _ in stored)}) "
-        f"AND {_STATE_NOW} IN ({', '.join('?' for _ in states)}) ORDER BY created_at LIMIT ?",
-        (*sorted(stored), now, now, *states, limit),
+        f"AND {_STATE_NOW} IN ({', '.join('?' for _ in states)}){owned} "
+        "ORDER BY created_at LIMIT ?",
+        (*sorted(stored), now, now, *states, *parameters, limit),
     ).fetchall()
     return [_row(raw, now) for raw in rows]
 
@@ -395,13 +437,16 @@ Cursor = tuple[int, str]
 stamped alike, the request's id."""
 
 
-def changes_since(c: Connection, after: Cursor, now: float, *, limit: int) -> list[HelpRow]:
+def changes_since(
+    c: Connection, after: Cursor, now: float, *, limit: int, owners: Owners = None
+) -> list[HelpRow]:
     """Requests changed after ``after``, in the order of their changes."""
     seq, rid = after
+    owned, parameters = _owned(owners)
     rows = c.execute(
-        f"SELECT {_COLUMNS} FROM help_requests WHERE seq > ? OR (seq = ? AND id > ?) "
+        f"SELECT {_COLUMNS} FROM help_requests WHERE (seq > ? OR (seq = ? AND id > ?)){owned} "
         "ORDER BY seq, id LIMIT ?",
-        (seq, seq, rid, limit),
+        (seq, seq, rid, *parameters, limit),
     ).fetchall()
     return [_row(raw, now) for raw in rows]
 

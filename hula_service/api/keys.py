@@ -11,7 +11,10 @@ Roles:
   sessions answer 404, as if they did not exist.
 - ``expert``: answers help requests (lists, claims and answers those of every session, from the
   API or the console at /console), reads every session that has an owner and records expert
-  actions for any of them; it may not create, step or end sessions (403).
+  actions for any of them; it may not create, step or end sessions (403). An expert key may be
+  scoped to tenants (``tenants = ["a", "b"]``): it then sees only the sessions, and their help
+  requests, of the robot keys in those tenants (``tenant = "a"``); the others answer 404, as
+  if they did not exist. An expert key without ``tenants`` sees every tenant's.
 - ``admin``: everything, every session, including those of databases from before owners were
   kept (no owner).
 
@@ -61,6 +64,11 @@ class Identity:
 
     name: str
     role: Role
+    owners: frozenset[str] | None = None
+    """An expert key scoped to tenants: the names of the robot keys in them, whose sessions
+    (and help requests) alone it sees; ``None``: not scoped."""
+    tenants: tuple[str, ...] | None = None
+    """The tenants of a scoped expert key (for the logs); ``None``: not scoped."""
 
     def may(self, action: Action) -> bool:
         return action in ALLOWED[self.role]
@@ -70,7 +78,7 @@ class Identity:
         if self.role == "admin":
             return True
         if self.role == "expert":
-            return owner is not None
+            return owner is not None and (self.owners is None or owner in self.owners)
         return owner == self.name
 
 
@@ -84,6 +92,10 @@ class KeyEntry:
     role: Role
     sha256: bytes
     """The digest of the key (32 bytes)."""
+    tenant: str | None = None
+    """A robot key's tenant (``None``: none; only unscoped experts see its sessions)."""
+    tenants: tuple[str, ...] | None = None
+    """An expert key's tenants: it sees only theirs (``None``: every tenant's)."""
 
 
 def digest(token: str) -> bytes:
@@ -95,12 +107,40 @@ def new_token() -> str:
     return TOKEN_PREFIX + secrets.token_urlsafe(32)
 
 
-def entry_toml(name: str, role: Role, token: str) -> str:
+def entry_fields(
+    name: str,
+    role: Role,
+    token: str,
+    *,
+    tenant: str | None = None,
+    tenants: Sequence[str] | None = None,
+) -> dict[str, Any]:
+    """The keys-file entry for ``token``, as its fields (checked as the keys file is)."""
+    fields: dict[str, Any] = {
+        "name": name,
+        "role": role,
+        "sha256": hashlib.sha256(token.encode()).hexdigest(),
+    }
+    if tenant is not None:
+        fields["tenant"] = tenant
+    if tenants is not None:
+        fields["tenants"] = list(tenants)
+    _entry(fields, "the new key")
+    return fields
+
+
+def entry_toml(
+    name: str,
+    role: Role,
+    token: str,
+    *,
+    tenant: str | None = None,
+    tenants: Sequence[str] | None = None,
+) -> str:
     """The keys-file entry (TOML) for ``token``."""
-    return (
-        f'[[keys]]\nname = "{name}"\nrole = "{role}"\n'
-        f'sha256 = "{hashlib.sha256(token.encode()).hexdigest()}"\n'
-    )
+    fields = entry_fields(name, role, token, tenant=tenant, tenants=tenants)
+    lines = [f"{k} = {json.dumps(v)}" for k, v in fields.items()]  # JSON strings are TOML's
+    return "[[keys]]\n" + "\n".join(lines) + "\n"
 
 
 def check_name(name: str) -> str:
@@ -119,10 +159,46 @@ def check_role(role: object) -> Role:
     raise KeysError(f"role {role!r}: use one of {', '.join(ROLES)}")
 
 
+def check_tenant(tenant: object, where: str) -> str:
+    if not isinstance(tenant, str) or not NAME.match(tenant):
+        raise KeysError(
+            f"{where}: tenant {tenant!r}: use 1-64 letters, digits, '.', '_' or '-', starting "
+            "with a letter or digit"
+        )
+    return tenant
+
+
+def _scope(
+    raw: dict[str, Any], role: Role, where: str
+) -> tuple[str | None, tuple[str, ...] | None]:
+    """The entry's ``tenant`` (a robot's) and ``tenants`` (an expert's), checked."""
+    tenant, tenants = raw.get("tenant"), raw.get("tenants")
+    if tenant is not None and role != "robot":
+        hint = (
+            f' (an expert key names its tenants: tenants = ["{tenant}"])'
+            if role == "expert"
+            else ""
+        )
+        raise KeysError(f"{where}: only a robot key has a tenant{hint}")
+    if tenants is not None and role != "expert":
+        hint = ' (a robot key names its one tenant: tenant = "NAME")' if role == "robot" else ""
+        raise KeysError(f"{where}: only an expert key is scoped to tenants{hint}")
+    if tenant is not None:
+        return check_tenant(tenant, where), None
+    if tenants is None:
+        return None, None
+    if not isinstance(tenants, list) or not tenants:
+        raise KeysError(
+            f'{where}: tenants must be a list of tenant names (tenants = ["a", "b"]); leave it '
+            "out for an expert of every tenant"
+        )
+    return None, tuple(dict.fromkeys(check_tenant(t, where) for t in tenants))
+
+
 def _entry(raw: Any, where: str) -> KeyEntry:
     if not isinstance(raw, dict):
         raise KeysError(f"{where}: expected a table with name, role and sha256")
-    unknown = set(raw) - {"name", "role", "sha256"}
+    unknown = set(raw) - {"name", "role", "sha256", "tenant", "tenants"}
     if unknown:
         raise KeysError(f"{where}: unknown field(s) {', '.join(sorted(map(str, unknown)))}")
     missing = [k for k in ("name", "role", "sha256") if k not in raw]
@@ -141,7 +217,14 @@ def _entry(raw: Any, where: str) -> KeyEntry:
             f"{where} ({name}): sha256 must be the 64 hex digits of the key's SHA-256 "
             "(`hula keys new` prints it)"
         )
-    return KeyEntry(name=name, role=checked_role, sha256=bytes.fromhex(hexdigest))
+    tenant, tenants = _scope(raw, checked_role, f"{where} ({name})")
+    return KeyEntry(
+        name=name,
+        role=checked_role,
+        sha256=bytes.fromhex(hexdigest),
+        tenant=tenant,
+        tenants=tenants,
+    )
 
 
 def load_keys_file(path: Path) -> list[KeyEntry]:
@@ -179,7 +262,22 @@ class Keyring:
                 raise KeysError(f"key {e.name!r} is listed twice (the same digest)")
             names.add(e.name)
             digests.add(e.sha256)
-        self._identities = tuple(Identity(e.name, e.role) for e in self.entries)
+        self._identities = tuple(self._identity(e) for e in self.entries)
+
+    def _identity(self, entry: KeyEntry) -> Identity:
+        if entry.tenants is None:
+            return Identity(entry.name, entry.role)
+        known = {e.tenant for e in self.entries if e.role == "robot" and e.tenant is not None}
+        missing = [t for t in entry.tenants if t not in known]
+        if missing:
+            raise KeysError(
+                f"expert key {entry.name!r} is scoped to tenant(s) {', '.join(missing)}, which no "
+                'robot key names (tenant = "NAME" in its entry)'
+            )
+        owners = frozenset(
+            e.name for e in self.entries if e.role == "robot" and e.tenant in entry.tenants
+        )
+        return Identity(entry.name, entry.role, owners=owners, tenants=entry.tenants)
 
     @classmethod
     def build(cls, plain: Sequence[SecretStr] = (), keys_file: Path | None = None) -> Keyring:

@@ -1,21 +1,29 @@
 """Service settings: every field can be set by an ``HULA_``-prefixed environment variable.
 
 Each field's docstring is its documentation: ``python -m hula_service.api.settings
---markdown`` prints the table of every setting (name, default, meaning) that README.md carries,
-and a test checks that the two agree.
+--markdown`` prints the table of every setting (name, default, meaning) that docs/settings.md
+carries, and a test checks that the two agree.
+
+The settings fail closed: an environment variable starting with ``HULA_`` that is neither a
+setting nor one of :data:`NOT_SETTINGS` (the variables that other parts of the project read) is
+a start-up error naming the nearest setting (``HULA_KEY_FILE``: did you mean
+``HULA_KEYS_FILE``?), rather than a setting silently left at its default; so are a
+``HULA_API_KEYS`` that is set but lists no key, and a ``HULA_KEYS_FILE`` that does not exist.
 """
 
 from __future__ import annotations
 
 import argparse
+import difflib
 import ipaddress
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal
+from urllib.parse import urlsplit
 
-from pydantic import Field, SecretStr, field_validator
+from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_core import PydanticUndefined
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
@@ -23,6 +31,26 @@ from hula_service.api.keys import Keyring
 
 DATABASE_FILE = "sessions.sqlite3"
 ENV_PREFIX = "HULA_"
+ROBOT_KEY_VARIABLE = "HULA_API_KEY"
+NOT_SETTINGS: dict[str, str] = {
+    ROBOT_KEY_VARIABLE: "the robot client's API key (hula-robot, clients/hula_client/robot.py); "
+    "a service without keys refuses to start while it is set (exposure_error)",
+    "HULA_TEST_DATABASE_URL": "the tests' PostgreSQL server (tests/conftest.py)",
+    "HULA_TEST_ENOSPC_DIR": "the disk-full fault test's shim (tests/api/test_service_faults.py)",
+    "HULA_TEST_ENOSPC_FLAG": "the disk-full fault test's shim (tests/api/test_service_faults.py)",
+    "HULA_UPDATE_SCREENSHOT": "the console test rewrites docs/console.png "
+    "(tests/api/test_console_browser.py)",
+    "HULA_SETUP_FORCE": "scripts/setup.sh: make the virtual environment again",
+    "HULA_REBUILD_BASE": "scripts/container/build_base.sh: build the stand-in base image again",
+    "HULA_CHECK_IMAGE": "scripts/container_check.sh: the image to check",
+    "HULA_CHECK_PORT": "scripts/container_check.sh: the port to check it on",
+    "HULA_CHECK_KEEP_IMAGE": "scripts/container_check.sh: keep the built image",
+    "HULA_CHECK_HEALTH_WAIT_S": "scripts/container_check.sh: how long to wait for /healthz",
+    "HULA_CHECK_NO_BUILD": "scripts/container_check.sh: check the existing image",
+}
+"""The ``HULA_`` variables that are not settings, and what reads each: the service accepts
+them in its environment (any other ``HULA_`` variable that is not a setting stops it)."""
+WEB_SCHEMES = ("http", "https")
 
 
 def default_data_dir() -> Path:
@@ -39,6 +67,66 @@ def is_loopback(host: str) -> bool:
         return ipaddress.ip_address(host.strip("[]")).is_loopback
     except ValueError:
         return False
+
+
+def normal_origin(origin: str) -> str | None:
+    """``scheme://host[:port]`` in lower case, or ``None`` where ``origin`` is no web origin
+    (``null``, a path, another scheme)."""
+    try:
+        parts = urlsplit(origin.strip())
+        _ = parts.port  # a port that is not a number raises
+    except ValueError:
+        return None
+    if parts.scheme.lower() not in WEB_SCHEMES or not parts.netloc or parts.path not in ("", "/"):
+        return None
+    if parts.query or parts.fragment or "@" in parts.netloc:
+        return None
+    return f"{parts.scheme.lower()}://{parts.netloc.lower()}"
+
+
+def check_origins(origins: Sequence[str]) -> tuple[str, ...]:
+    """``origins`` in their normal form (raises ``ValueError`` naming one that is none)."""
+    normal: list[str] = []
+    for origin in origins:
+        found = normal_origin(origin)
+        if found is None:
+            raise ValueError(
+                f"{origin!r} is not a web origin: write scheme://host[:port], such as "
+                "https://console.example.org (no path)"
+            )
+        normal.append(found)
+    return tuple(dict.fromkeys(normal))
+
+
+def setting_variables() -> tuple[str, ...]:
+    """The variable of every setting: ``HULA_HOST``, ``HULA_PORT``, ..."""
+    return tuple(ENV_PREFIX + name.upper() for name in Settings.model_fields)
+
+
+def unknown_variables(environ: Mapping[str, str]) -> str | None:
+    """Why the ``HULA_`` variables of ``environ`` that are neither settings nor
+    :data:`NOT_SETTINGS` stop the service (each with the nearest setting), or ``None``."""
+    known = setting_variables()
+    unknown = sorted(
+        name
+        for name in environ
+        if name.upper().startswith(ENV_PREFIX)
+        and name.upper() not in known
+        and name.upper() not in NOT_SETTINGS
+    )
+    if not unknown:
+        return None
+    said = []
+    suffixes = {v[len(ENV_PREFIX) :]: v for v in known}  # HULA_ alike in all: compare the rest
+    for name in unknown:
+        near = difflib.get_close_matches(name.upper()[len(ENV_PREFIX) :], suffixes, n=1)
+        said.append(f"{name} (did you mean {suffixes[near[0]]}?)" if near else name)
+    which = (
+        "is not a setting: fix or unset it"
+        if len(said) == 1
+        else "are not settings: fix or unset them"
+    )
+    return f"{', '.join(said)} {which} (python -m hula_service.api.settings lists the settings)"
 
 
 class Settings(BaseSettings):
@@ -72,15 +160,21 @@ class Settings(BaseSettings):
     database_url: SecretStr | None = None
     """A PostgreSQL database for the sessions (`postgresql://user:password@host:5432/db`;
     libpq's URL), which several service hosts may share; unset: SQLite in `HULA_DATA_DIR`. See
-    Several hosts with PostgreSQL."""
+    the deployment page (several hosts with PostgreSQL)."""
     api_keys: Annotated[tuple[SecretStr, ...], NoDecode] = ()
     """Comma-separated keys accepted on /v1, sent as `Authorization: Bearer KEY` or
     `X-API-Key: KEY`, each a `robot` key named `key-1`, `key-2`, ... in order; with no keys
     here or in `HULA_KEYS_FILE`, no authentication (a single-user service), allowed on a
-    loopback address only."""
+    loopback address only. Set but listing no key (empty, or only commas and blanks): the
+    service refuses to start (unset it for no keys)."""
     keys_file: Path | None = None
     """A TOML or JSON file of named keys with roles (`robot`, `expert`, `admin`), each kept
-    as the SHA-256 of the key (`hula keys new` makes one); see Security."""
+    as the SHA-256 of the key (`hula keys new` makes one); expert keys may be scoped to
+    tenants. One that does not exist stops the start; see the security page."""
+    allowed_origins: Annotated[tuple[str, ...], NoDecode] = ()
+    """Comma-separated web origins (`https://host[:port]`) whose pages may open step streams,
+    besides the service's own: a WebSocket handshake with another `Origin` header answers 403
+    `forbidden_origin` (one with no `Origin`, as robots send, is never refused)."""
     session_ttl_s: Annotated[float, Field(gt=0, le=31_536_000, allow_inf_nan=False)] = 3600.0
     """Seconds after which a session with no step, report or end expires (answers 410); at
     most 31536000 (a year)."""
@@ -109,8 +203,8 @@ class Settings(BaseSettings):
     needs `pip install fastapi[opentelemetry]`); on, it looks up the providers on every
     request."""
     public_metrics: bool = False
-    """`/metrics` answers without a key even when there are keys (off: it needs a key, of any
-    role, like /v1; without keys it is open)."""
+    """`/metrics` answers without a key even when there are keys (off: it needs an admin key,
+    another role's answers 403; without keys it is open)."""
     public_docs: bool = True
     """`/docs` and `/openapi.json` answer without a key even when there are keys (off: they
     need a key, which a browser opening `/docs` does not send)."""
@@ -123,7 +217,7 @@ class Settings(BaseSettings):
     rate_limit_per_s: Annotated[float, Field(ge=0, le=1_000_000, allow_inf_nan=False)] = 200.0
     """Requests a second each key may send that create, step, report to or end sessions, and
     decide requests; beyond it they answer 429 `rate_limited` with `Retry-After` (0: no
-    limit). Reads are not limited; see Limits."""
+    limit). Reads are not limited; see the security page (limits)."""
     rate_limit_burst: Annotated[float, Field(ge=1, le=10_000_000, allow_inf_nan=False)] = 400.0
     """Requests a key may send at once above its rate (the token bucket's size)."""
     retention_days: Annotated[float, Field(ge=0, le=36_500, allow_inf_nan=False)] = 30.0
@@ -153,14 +247,46 @@ class Settings(BaseSettings):
     """Most connections and requests each worker takes at once; more answer 503 (0: no
     limit). Leave room for long-lived clients."""
 
+    @model_validator(mode="before")
+    @classmethod
+    def _no_unknown_variables(cls, data: Any) -> Any:
+        refusal = unknown_variables(os.environ)
+        if refusal is not None:
+            raise ValueError(refusal)
+        return data
+
     @field_validator("api_keys", mode="before")
     @classmethod
     def _split_keys(cls, value: Any) -> Any:
-        if isinstance(value, str):
+        given = isinstance(value, str)
+        if given:
             value = value.split(",")
         if isinstance(value, list | tuple):
             keys = [v.get_secret_value() if isinstance(v, SecretStr) else v for v in value]
-            return tuple(k.strip() for k in keys if isinstance(k, str) and k.strip())
+            found = tuple(k.strip() for k in keys if isinstance(k, str) and k.strip())
+            if given and not found:
+                raise ValueError(
+                    "it is set but lists no key (it is empty, or only commas and blanks): "
+                    "give the keys (HULA_API_KEYS=key1,key2), or unset it to serve without keys"
+                )
+            return found
+        return value
+
+    @field_validator("keys_file")
+    @classmethod
+    def _keys_file_exists(cls, value: Path | None) -> Path | None:
+        if value is not None and not value.is_file():
+            why = "is not a file" if value.exists() else "does not exist"
+            raise ValueError(f"cannot read the keys file {value}: it {why}")
+        return value
+
+    @field_validator("allowed_origins", mode="before")
+    @classmethod
+    def _split_origins(cls, value: Any) -> Any:
+        if isinstance(value, str):
+            value = [v for v in value.split(",") if v.strip()]
+        if isinstance(value, list | tuple):
+            return check_origins([str(v) for v in value])
         return value
 
     @property
@@ -181,8 +307,18 @@ class Settings(BaseSettings):
         return value
 
     def exposure_error(self) -> str | None:
-        """Why serving with these settings is refused, or ``None``."""
-        if self.api_keys or self.keys_file is not None or is_loopback(self.host):
+        """Why serving with these settings is refused, or ``None``: a non-loopback address
+        without keys, or no keys while the robot client's ``HULA_API_KEY`` is set (the
+        variable of the service's keys misspelled, most likely)."""
+        keys = bool(self.api_keys) or self.keys_file is not None
+        if not keys and ROBOT_KEY_VARIABLE in os.environ:
+            return (
+                f"refusing to serve without API keys while {ROBOT_KEY_VARIABLE} is set: that is "
+                "the robot client's key (hula-robot); the service reads HULA_API_KEYS (did you "
+                f"mean HULA_API_KEYS?) or HULA_KEYS_FILE; unset {ROBOT_KEY_VARIABLE} to serve "
+                "without keys"
+            )
+        if keys or is_loopback(self.host):
             return None
         return (
             f"refusing to serve on {self.host}, which is not a loopback address, without API "
@@ -231,7 +367,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         description="Print the service's HULA_ settings.",
     )
     parser.add_argument(
-        "--markdown", action="store_true", help="as the markdown table in README.md (the default)"
+        "--markdown",
+        action="store_true",
+        help="as the markdown table in docs/settings.md (the default)",
     )
     parser.parse_args(argv)
     sys.stdout.write(settings_table())

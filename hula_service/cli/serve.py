@@ -87,9 +87,24 @@ def load_settings(args: argparse.Namespace) -> Settings:
     try:
         return Settings(**{k: v for k, v in given.items() if v is not None})
     except ValidationError as exc:
-        first = exc.errors()[0]
-        name = ".".join(map(str, first["loc"]))
-        raise ServeError(f"setting {name} (HULA_{name.upper()}): {first['msg']}") from None
+        raise ServeError(settings_error(exc)) from None
+
+
+def settings_error(exc: Exception) -> str:
+    """A settings error as one line: the setting (its variable) and why; a refusal of the
+    settings as a whole (an unknown ``HULA_`` variable, say) says why alone."""
+    from pydantic import ValidationError
+
+    if not isinstance(exc, ValidationError) or not exc.errors():
+        return " ".join(str(exc).split())
+    first = exc.errors()[0]
+    why = str(first["msg"])
+    if first["type"] == "value_error":  # pydantic's prefix says nothing to a reader
+        why = why.removeprefix("Value error, ")
+    name = ".".join(map(str, first["loc"]))
+    if not name:
+        return why
+    return f"setting {name} (HULA_{name.upper()}): {why}"
 
 
 def _export(settings: Settings) -> None:
@@ -210,8 +225,19 @@ def add_keys_parser(subparsers: Any) -> argparse.ArgumentParser:
         "--role",
         required=True,
         choices=["robot", "expert", "admin"],
-        help="robot: its own sessions; expert: answers help requests of every session; "
-        "admin: everything",
+        help="robot: its own sessions; expert: answers help requests of every session (of "
+        "its tenants' robot keys, with --tenants); admin: everything",
+    )
+    new.add_argument(
+        "--tenant",
+        metavar="NAME",
+        help="a robot key's tenant: the experts scoped to it answer its help requests",
+    )
+    new.add_argument(
+        "--tenants",
+        metavar="A,B",
+        help="scope an expert key to these tenants (comma-separated): it sees and answers "
+        "only their robot keys' sessions and help requests (default: every tenant's)",
     )
     new.add_argument(
         "--json", action="store_true", help="print the key and entry as one JSON object"
@@ -221,23 +247,25 @@ def add_keys_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def cmd_keys_new(args: argparse.Namespace) -> int:
-    import hashlib
     import json
     import sys
 
-    from hula_service.api.keys import check_name, check_role, entry_toml, new_token
+    from hula_service.api.keys import check_name, check_role, entry_fields, entry_toml, new_token
 
     name, role = check_name(args.name), check_role(args.role)
+    tenant = getattr(args, "tenant", None)
+    given = getattr(args, "tenants", None)
+    tenants = None if given is None else [t.strip() for t in given.split(",") if t.strip()]
     token = new_token()
+    entry = entry_fields(name, role, token, tenant=tenant, tenants=tenants)  # checked
     if args.json:
-        entry = {"name": name, "role": role, "sha256": hashlib.sha256(token.encode()).hexdigest()}
         sys.stdout.write(json.dumps({"key": token, "entry": entry}) + "\n")
         return 0
     sys.stdout.write(
         f"key: {token}\n"
         "(shown once: give it to whoever uses it; the service keeps only its SHA-256)\n\n"
         "add to the keys file (HULA_KEYS_FILE, TOML):\n\n"
-        f"{entry_toml(name, role, token)}"
+        f"{entry_toml(name, role, token, tenant=tenant, tenants=tenants)}"
     )
     return 0
 

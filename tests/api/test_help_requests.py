@@ -26,6 +26,7 @@ from tests.support.live_server import LiveServer
 
 Make = Callable[..., TestClient]
 ROBOT, OTHER_ROBOT, EXPERT, SECOND_EXPERT = "robot-token", "robot-2-token", "expert-token", "e2-tok"
+ADMIN = "admin-token"  # /metrics
 pytestmark = [pytest.mark.timeout(120), pytest.mark.both_backends]
 
 
@@ -37,6 +38,7 @@ def keys_file(tmp_path: Path) -> Path:
         + key_entry("robot-2", "robot", OTHER_ROBOT)
         + key_entry("alice", "expert", EXPERT)
         + key_entry("bob", "expert", SECOND_EXPERT)
+        + key_entry("ops", "admin", ADMIN)
     )
     return path
 
@@ -127,7 +129,7 @@ def test_the_whole_flow(client: TestClient) -> None:
     done = client.get("/v1/help-requests?state=answered", headers=auth(EXPERT)).json()
     assert [r["id"] for r in done["requests"]] == [rid]
 
-    metrics = client.get("/metrics", headers=auth(EXPERT)).text
+    metrics = client.get("/metrics", headers=auth(ADMIN)).text
     assert 'hula_help_requests_opened_total{policy="trap"} 1.0' in metrics
     assert 'hula_help_requests_answered_total{policy="trap"} 1.0' in metrics
     assert "hula_help_request_answer_seconds_count" in metrics
@@ -199,7 +201,7 @@ def test_expiry_refunds_the_call_and_refuses_late_answers(client: TestClient) ->
     assert [r["id"] for r in expired["requests"]] == [rid]
     assert (
         'hula_help_requests_expired_total{policy="trap"} 1.0'
-        in client.get("/metrics", headers=auth(EXPERT)).text
+        in client.get("/metrics", headers=auth(ADMIN)).text
     )
 
 

@@ -439,7 +439,7 @@ def test_api_keys_guard_v1_only(make: Make) -> None:
     assert client.get("/healthz").status_code == 200
     assert client.get("/readyz").status_code == 200
     problem(client.get("/metrics"), 401, "unauthorized")  # unless HULA_PUBLIC_METRICS
-    assert client.get("/metrics", headers={"X-API-Key": "alpha-key"}).status_code == 200
+    problem(client.get("/metrics", headers={"X-API-Key": "alpha-key"}), 403, "forbidden")  # admin
     p = problem(client.get("/v1/policies"), 401, "unauthorized")
     assert "API key" in p["detail"]
     assert client.get("/v1/policies").headers["www-authenticate"] == "Bearer"

@@ -31,7 +31,7 @@ KEY = "live-test-key-0123456789"
 
 @pytest.fixture
 def server(tmp_path: Path) -> Iterator[LiveServer]:
-    env = {"HULA_API_KEYS": KEY, "HULA_MAX_BODY_BYTES": "4096"}
+    env = {"HULA_API_KEYS": KEY, "HULA_MAX_BODY_BYTES": "4096", "HULA_PUBLIC_METRICS": "true"}
     with LiveServer(data_dir=tmp_path / "data", env=env) as s:
         yield s
 
@@ -68,7 +68,7 @@ def test_every_endpoint_with_the_client(server: LiveServer) -> None:
         with pytest.raises(ValidationFailed) as bad:
             client.decide(policy="trap", observation=[0, 99])
         assert bad.value.errors[0]["loc"] == ["body", "observation"]
-        metrics = httpx.get(server.url + "/metrics", headers={"X-API-Key": KEY}).text
+        metrics = httpx.get(server.url + "/metrics").text  # public: robot keys alone here
         assert 'hula_asks_granted_total{policy="trap"} 1.0' in metrics
         assert 'hula_budget_exhausted_total{policy="trap"} 1.0' in metrics
     with HulaClient(base_url=server.url, timeout=10) as anonymous, pytest.raises(Unauthorized):

@@ -115,18 +115,18 @@ def test_hula_serve_is_wired_into_the_cli() -> None:
     assert args.port == 9 and args.workers == 2
 
 
-README = Path(__file__).resolve().parents[2] / "README.md"
+PAGE = Path(__file__).resolve().parents[2] / "docs" / "settings.md"
 TABLE_START = "<!-- settings table: generated from hula_service/api/settings.py -->\n"
 TABLE_END = "<!-- end of settings table -->"
 
 
-def test_readme_lists_every_setting_as_the_settings_class_documents_it() -> None:
-    text = README.read_text(encoding="utf-8")
+def test_the_docs_list_every_setting_as_the_settings_class_documents_it() -> None:
+    text = PAGE.read_text(encoding="utf-8")
     assert text.count(TABLE_START) == 1 and text.count(TABLE_END) == 1
-    in_readme = text.split(TABLE_START, 1)[1].split(TABLE_END, 1)[0]
+    in_docs = text.split(TABLE_START, 1)[1].split(TABLE_END, 1)[0]
     generated = settings_table()
-    assert in_readme == generated, (
-        "README.md's settings table is stale: replace it with the output of "
+    assert in_docs == generated, (
+        "docs/settings.md's settings table is stale: replace it with the output of "
         "`python -m hula_service.api.settings --markdown`"
     )
     rows = [line for line in generated.splitlines()[2:] if line.startswith("| `HULA_")]

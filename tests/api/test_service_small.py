@@ -217,7 +217,7 @@ def test_metrics_and_docs_exposure(make: Make) -> None:
     assert keyless.get("/metrics").status_code == 200
     keyed = make(api_keys=(SecretStr(KEY),))
     problem(keyed.get("/metrics"), 401, "unauthorized")
-    assert keyed.get("/metrics", headers=BEARER).status_code == 200
+    problem(keyed.get("/metrics", headers=BEARER), 403, "forbidden")  # a robot key: not admin
     assert keyed.get("/openapi.json").status_code == 200
     assert keyed.get("/docs").status_code == 200
     public = make(api_keys=(SecretStr(KEY),), public_metrics=True)

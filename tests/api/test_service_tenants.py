@@ -97,11 +97,11 @@ def test_another_robot_key_cannot_see_a_session(make: Make) -> None:
 
 def test_plain_keys_are_robots_named_in_order(make: Make, caplog: pytest.LogCaptureFixture) -> None:
     caplog.set_level("INFO", logger="hula.access")
-    client = make(api_keys=(SecretStr("k1"), SecretStr("k2")))
+    client = make(api_keys=(SecretStr("k1"), SecretStr("k2")), public_metrics=True)
     create(client, "k2")
     fields = [rec.fields for rec in caplog.records if rec.name == "hula.access"]  # type: ignore[attr-defined]
     assert fields[-1]["key"] == "key-2" and fields[-1]["status"] == 201
-    metrics = client.get("/metrics", headers=auth("k1")).text  # a key: HULA_PUBLIC_METRICS
+    metrics = client.get("/metrics").text  # robot keys alone: an admin's, or public
     assert 'hula_key_requests_total{key="key-2",status="201"} 1.0' in metrics
 
 

@@ -234,17 +234,18 @@ def test_no_expert_suggests_nothing_and_render_is_the_base() -> None:
     e.close()
 
 
-README = Path(__file__).resolve().parents[2] / "README.md"
+PAGE = Path(__file__).resolve().parents[2] / "docs" / "environments.md"
 
 
-def test_readme_example_runs() -> None:
-    """The Python block under README.md's "Any Gymnasium environment" runs an episode."""
+def test_the_docs_example_runs() -> None:
+    """The Python block under docs/environments.md's "Any Gymnasium environment" runs an
+    episode."""
     pytest.importorskip("minigrid")
-    text = README.read_text(encoding="utf-8")
-    section = text.split("#### Any Gymnasium environment", 1)[1]
+    text = PAGE.read_text(encoding="utf-8")
+    section = text.split("## Any Gymnasium environment", 1)[1]
     code = section.split("```python\n", 1)[1].split("```", 1)[0]
     namespace: dict[str, Any] = {}
-    exec(compile(code, str(README), "exec"), namespace)
+    exec(compile(code, str(PAGE), "exec"), namespace)
     aec = namespace["aec"]
     assert not aec.agents  # the episode ended
     assert aec.unwrapped.calls == 3

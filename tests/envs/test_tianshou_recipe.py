@@ -1,6 +1,6 @@
-"""The Tianshou recipe of README.md ("Training with Tianshou") trains a robot that beats chance.
+"""The Tianshou recipe of docs/environments.md ("Training with Tianshou") trains a robot that beats chance.
 
-The test runs the recipe's code block as it stands in the README (a 4x4 world, 3000 training
+The test runs the recipe's code block as it stands in docs/environments.md (a 4x4 world, 3000 training
 steps: well under a minute on one core), so that the two cannot drift apart.
 """
 
@@ -24,16 +24,16 @@ from tianshou.algorithm import (
 from tianshou.data import Collector, CollectStats
 from tianshou.env import DummyVectorEnv
 
-README = Path(__file__).resolve().parents[2] / "README.md"
+README = Path(__file__).resolve().parents[2] / "docs" / "environments.md"
 EPISODES = 100
 
 
 def recipe() -> str:
-    """The first Python code block after the README's "Training with Tianshou" heading."""
+    """The first Python code block after the page's "Training with Tianshou" heading."""
     text = README.read_text(encoding="utf-8")
-    match = re.search(r"#### Training with Tianshou\n.*?```python\n(.*?)```", text, re.DOTALL)
+    match = re.search(r"### Training with Tianshou\n.*?```python\n(.*?)```", text, re.DOTALL)
     if match is None:
-        raise ValueError(f"{README}: no Python block under '#### Training with Tianshou'")
+        raise ValueError(f"{README}: no Python block under '### Training with Tianshou'")
     return match[1]
 
 

@@ -1,6 +1,8 @@
 """Help requests: the expert's side of sessions created with ``expert: "service"``.
 
 Only keys whose role may ``help`` (expert and admin) use these routes; a robot key gets 403.
+An expert key scoped to tenants lists, watches, reads and answers only the requests of the
+sessions of its tenants' robot keys: any other request answers 404, as one that does not exist.
 Claims are atomic (one transaction under SQLite's write lock, across workers): of two experts
 claiming one request, one gets 200 and the other 409.
 """
@@ -63,7 +65,7 @@ def _states(state: StateFilter) -> tuple[hr.State, ...]:
     summary="Help requests, the longest waiting first",
 )
 async def list_help_requests(
-    _: ExpertDep,
+    who: ExpertDep,
     service: ServiceDep,
     state: Annotated[StateFilter, Query(description="pending: open or claimed")] = "pending",
     wait: Wait = 0.0,
@@ -74,7 +76,10 @@ async def list_help_requests(
     while True:
         now = time.time()
         rows = await service.storage.read(
-            partial(store.read, partial(hr.listing, states=states, now=now, limit=limit))
+            partial(
+                store.read,
+                partial(hr.listing, states=states, now=now, limit=limit, owners=who.owners),
+            )
         )
         left = give_up - time.monotonic()
         if rows or left <= 0:
@@ -89,13 +94,15 @@ async def list_help_requests(
     summary="Server-sent events: each pending request on connecting, then every change",
 )
 async def help_request_events(
-    _: ExpertDep, request: Request, service: ServiceDep
+    who: ExpertDep, request: Request, service: ServiceDep
 ) -> AsyncIterator[ServerSentEvent]:
-    store = service.store
+    store, owners = service.store, who.owners
     cursor = await service.storage.read(partial(store.read, hr.latest))
     now = time.time()
     pending = await service.storage.read(
-        partial(store.read, lambda c: hr.listing(c, hr.PENDING, now, limit=MAX_LISTED))
+        partial(
+            store.read, lambda c: hr.listing(c, hr.PENDING, now, limit=MAX_LISTED, owners=owners)
+        )
     )
     for row in pending:
         yield ServerSentEvent(
@@ -104,7 +111,9 @@ async def help_request_events(
     while not await request.is_disconnected():
         await service.help_changes.wait(POLL_S)
         while True:  # every change since the last look, a page at a time
-            changes = partial(hr.changes_since, after=cursor, now=time.time(), limit=MAX_LISTED)
+            changes = partial(
+                hr.changes_since, after=cursor, now=time.time(), limit=MAX_LISTED, owners=owners
+            )
             rows = await service.storage.read(partial(store.read, changes))
             for row in rows:
                 cursor = (row.seq, row.id)
@@ -122,11 +131,11 @@ async def help_request_events(
     summary="One help request",
 )
 async def get_help_request(
-    request_id: RequestId, _: ExpertDep, service: ServiceDep
+    request_id: RequestId, who: ExpertDep, service: ServiceDep
 ) -> HelpRequestOut:
     now = time.time()
     row = await service.storage.read(
-        partial(service.store.read, lambda c: hr.get(c, request_id, now))
+        partial(service.store.read, lambda c: hr.get(c, request_id, now, who.owners))
     )
     return help_out(row, service.registry)
 
@@ -162,7 +171,14 @@ async def claim_help_request(
 ) -> HelpRequestOut:
     body = await read_json(request, HelpClaim)
     row, took = await service.storage.write(  # the clock read in the transaction, not before
-        lambda c: hr.claim(c, request_id, expert=who.name, lease_s=body.lease_s, now=time.time())
+        lambda c: hr.claim(
+            c,
+            request_id,
+            expert=who.name,
+            lease_s=body.lease_s,
+            now=time.time(),
+            owners=who.owners,
+        )
     )
     if took:
         _claimed(service, row)
@@ -179,13 +195,19 @@ async def answer_help_request(
     body = await read_json(request, HelpAnswer)
     now = time.time()
     pending = await service.storage.read(
-        partial(service.store.read, lambda c: hr.get(c, request_id, now))
+        partial(service.store.read, lambda c: hr.get(c, request_id, now, who.owners))
     )
     service.registry.check_move(pending.policy, body.action)
     ttl = service.settings.session_ttl_s
     row, replayed = await service.storage.write(  # the clock read in the transaction
         lambda c: hr.answer(
-            c, request_id, expert=who.name, action=body.action, now=time.time(), ttl=ttl
+            c,
+            request_id,
+            expert=who.name,
+            action=body.action,
+            now=time.time(),
+            ttl=ttl,
+            owners=who.owners,
         )
     )
     if not replayed and row.answered_at is not None:
@@ -204,7 +226,7 @@ async def release_help_request(
     request_id: RequestId, who: ExpertDep, service: ServiceDep
 ) -> HelpRequestOut:
     row = await service.storage.write(
-        lambda c: hr.release(c, request_id, expert=who.name, now=time.time())
+        lambda c: hr.release(c, request_id, expert=who.name, now=time.time(), owners=who.owners)
     )
     service.help_changes.changed()
     return help_out(row, service.registry)

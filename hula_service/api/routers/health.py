@@ -1,5 +1,6 @@
 """Operations endpoints, open without a key: /healthz, /readyz (both also for ``HEAD``) and
-/metrics (which needs a key where there are keys, unless ``HULA_PUBLIC_METRICS``).
+/metrics, which needs an admin key where there are keys (another role's key answers 403),
+unless ``HULA_PUBLIC_METRICS``; without keys (a loopback-only service) it is open.
 
 ``/readyz`` is ready when a write would succeed: the database file is still the one opened,
 the disk has more than ``HULA_DB_MIN_FREE_BYTES`` free, and the latest write probe (every
@@ -9,12 +10,15 @@ the lock. It reads what the background check found, so it never waits for the da
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Response
+from fastapi import APIRouter, Request, Response
 from fastapi.responses import JSONResponse
 from pydantic import Field
 
+from hula_service.api.auth import identity_of, log_forbidden
 from hula_service.api.deps import Service, ServiceDep
+from hula_service.api.errors import Forbidden
 from hula_service.api.models import Health, Readiness
+from hula_service.api.problems import problem_responses
 
 router = APIRouter(tags=["operations"])
 
@@ -89,10 +93,20 @@ async def _readiness(service: Service) -> NotReady:
         200: {
             "content": {"text/plain": {"schema": {"type": "string"}}},
             "description": "Prometheus text format",
-        }
+        },
+        **problem_responses(401, 403),
     },
-    summary="Prometheus metrics",
+    summary="Prometheus metrics (an admin key, where there are keys)",
 )
-async def metrics(service: ServiceDep) -> Response:
+async def metrics(request: Request, service: ServiceDep) -> Response:
+    # The API key middleware identified the caller, unless /metrics is public
+    # (HULA_PUBLIC_METRICS) or there are no keys (the caller is the local admin).
+    identity = identity_of(request.scope)
+    if identity is not None and identity.role != "admin":
+        log_forbidden(request.scope, identity, "read /metrics")
+        raise Forbidden(
+            f"key {identity.name!r} has the role {identity.role!r}: /metrics needs an admin key "
+            "(a Prometheus scrape sends one as its bearer token)"
+        )
     m = service.metrics
     return Response(m.render(), media_type=m.content_type)
