@@ -22,6 +22,8 @@ services:
     environment: &hula-env
       HULA_DATABASE_URL: postgresql://hula:hula@postgres:5432/hula
       HULA_API_KEYS: ${HULA_API_KEYS:?set HULA_API_KEYS}
+      # Every client has nginx's address here: nginx caps connections per client (limit_conn).
+      HULA_MAX_CONNECTIONS_PER_CLIENT: "0"
     depends_on:
       postgres:
         condition: service_healthy

@@ -18,6 +18,7 @@ from uvicorn.middleware.proxy_headers import ProxyHeadersMiddleware
 
 from hula_envs.cells import OUTSIDE_CODE, WINDOW_CODES
 from hula_service import __version__
+from hula_service.api import connections
 from hula_service.api.access import AccessMiddleware
 from hula_service.api.auth import (
     SECURITY,
@@ -27,7 +28,6 @@ from hula_service.api.auth import (
 )
 from hula_service.api.bodies import body_schemas
 from hula_service.api.bodylimit import BodyLimitMiddleware
-from hula_service.api.db import open_store
 from hula_service.api.deadlines import DeadlineMiddleware
 from hula_service.api.deadlines import configure as configure_deadline
 from hula_service.api.deps import Service
@@ -42,7 +42,8 @@ from hula_service.api.registry import PolicyFolder, Registry, load_registry, wat
 from hula_service.api.retention import purging
 from hula_service.api.routers import console, experts, health, policies, sessions, stream
 from hula_service.api.settings import Settings
-from hula_service.api.writer import Storage
+from hula_service.api.store.factory import open_store
+from hula_service.api.store.writer import Storage
 from hula_service.policies.policy import Policy
 
 DESCRIPTION = """\
@@ -419,6 +420,9 @@ def app_from_env() -> FastAPI:
     if refusal is not None:
         raise RuntimeError(refusal)
     configure_deadline(settings.timeout_request_s)
+    connections.configure(
+        settings.max_connections_per_client, worker_limit=settings.limit_concurrency
+    )
     app = create_app(settings, loopback_hosts=not settings.keyring())
     trusted = os.environ.get("FORWARDED_ALLOW_IPS", "127.0.0.1,::1")
     app.add_middleware(ProxyHeadersMiddleware, trusted_hosts=trusted)

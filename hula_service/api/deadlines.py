@@ -13,8 +13,15 @@ such a connection would be held for ever. Two parts, both through public interfa
   more, and a step stream lives as long as its robot does.
 - :class:`DeadlineMiddleware`, the outermost ASGI middleware: it tells a connection's watch that
   its request has arrived (the head, and then the whole body), so that the time the application
-  takes to answer is never counted (long polls, server-sent events), and that a WebSocket
-  handshake has arrived, which ends the watch.
+  takes to answer is never counted (long polls, server-sent events), that it is answered,
+  and that a WebSocket handshake has arrived, which ends the deadline.
+
+The watch also keeps each connection's place in the book of :mod:`hula_service.api.connections`
+(the cap per client address, ``HULA_MAX_CONNECTIONS_PER_CLIENT``): it tells it when a connection
+opens (which may close another, idle one, or refuse this one: closed at once, and never passed
+to uvicorn's protocol), when a request's first bytes arrive and when it is answered, when it
+becomes a stream, and when it goes (for a stream, when its application call ends: its
+transport's callbacks go to uvicorn's WebSocket protocol from the upgrade on).
 
 Why there: the application is called only once the headers are in, so no ASGI middleware can
 time them; uvicorn's protocol classes and their constructor are its internals, while asyncio's
@@ -38,6 +45,8 @@ from collections.abc import Callable
 from typing import Any
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from hula_service.api import connections
 
 log = logging.getLogger("hula.deadlines")
 
@@ -66,9 +75,20 @@ def _address(info: Any) -> tuple[str, int] | None:
 
 
 class _Watch(asyncio.Protocol):
-    """A connection's protocol, passed every call, with a timer for the request on its way in."""
+    """A connection's protocol, passed every call, with a timer for the request on its way in
+    and the connection's place in the book of :mod:`hula_service.api.connections`."""
 
-    __slots__ = ("_between_requests", "_inner", "_key", "_loop", "_timer", "_transport")
+    __slots__ = (
+        "_inner",
+        "_key",
+        "_loop",
+        "_refused",
+        "_requests",
+        "_slot",
+        "_timed",
+        "_timer",
+        "_transport",
+    )
 
     def __init__(self, inner: asyncio.Protocol, loop: asyncio.AbstractEventLoop) -> None:
         self._inner = inner
@@ -76,12 +96,15 @@ class _Watch(asyncio.Protocol):
         self._transport: asyncio.BaseTransport | None = None
         self._key: Addresses | None = None
         self._timer: asyncio.TimerHandle | None = None
-        self._between_requests = True
+        self._timed = False  # a deadline applies (none once upgraded)
+        self._requests = 0  # in flight, as the middleware tells: 0 between requests
+        self._slot: connections.Slot | None = None
+        self._refused = False  # closed at once for its client's cap: passed to nobody
 
     # -- the timer, and what the middleware tells it ---------------------------------------
 
     def arm(self) -> None:
-        if self._timer is None and self._key is not None:
+        if self._timer is None and self._timed:
             self._timer = self._loop.call_later(_seconds, self._expire)
 
     def disarm(self) -> None:
@@ -90,26 +113,42 @@ class _Watch(asyncio.Protocol):
             self._timer = None
 
     def request_started(self) -> None:
-        self._between_requests = False
+        self._requests += 1
+        if self._slot is not None:
+            connections.busy(self._slot)
 
-    def request_answered(self) -> None:
-        self._between_requests = True
+    def request_done(self) -> None:
+        """A request is answered (or its application call is over), once per request."""
+        self._requests = max(self._requests - 1, 0)
+        if self._requests == 0 and self._slot is not None:
+            connections.idle(self._slot)
 
     def upgraded(self) -> None:
-        """The connection is a WebSocket now: no more requests, no more deadline."""
+        """The connection is a WebSocket now: no more requests, no more deadline; it stays
+        in the book (never closed for room) until :meth:`stream_ended`."""
         self.disarm()
+        self._timed = False
         self._forget()
+        if self._slot is not None:
+            connections.upgraded(self._slot)
+
+    def stream_ended(self) -> None:
+        if self._slot is not None:
+            connections.release(self._slot)
+            self._slot = None
 
     def _forget(self) -> None:
         if self._key is not None and _open.get(self._key) is self:
             del _open[self._key]
-        self._key = None  # and arm() does nothing from now on
 
     def _expire(self) -> None:
         self._timer = None
         transport = self._transport
-        if transport is None or transport.is_closing() or transport.get_protocol() is not self:
-            self._forget()  # closed, or handed to another protocol (upgraded): not ours to cut
+        if transport is None or transport.is_closing():
+            self._timed = False  # closed: connection_lost() is on its way
+            return
+        if transport.get_protocol() is not self:  # handed to another protocol: upgraded
+            self.upgraded()  # not ours to cut; the book forgets it once it is closed
             return
         client = self._key[0] if self._key else None
         log.info("closed a connection from %s: no whole request in %g s", client, _seconds)
@@ -118,35 +157,53 @@ class _Watch(asyncio.Protocol):
     # -- asyncio.Protocol, passed on ---------------------------------------------------------
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        if _seconds > 0:
+        counted = connections.active()
+        if _seconds > 0 or counted:
             client = _address(transport.get_extra_info("peername"))
             server = _address(transport.get_extra_info("sockname"))
             if client is not None and server is not None:
+                if counted:
+                    self._slot = connections.admit(client[0], transport, self, self._loop)
+                    if self._slot is None:
+                        self._refused = True
+                        transport.close()  # its client holds its cap, none of them idle
+                        return
                 self._transport = transport
                 self._key = (client, server)
                 _open[self._key] = self
+                self._timed = _seconds > 0
                 self.arm()
         self._inner.connection_made(transport)
 
     def data_received(self, data: bytes) -> None:
-        if self._between_requests:
-            self.arm()  # the first byte of a request: a no-op while the timer runs
+        if self._refused:
+            return
+        if self._requests == 0:  # the first bytes of a request (or more of them)
+            self.arm()  # a no-op while the timer runs
+            if self._slot is not None:
+                connections.busy(self._slot)  # on its way in: not to be closed for room
         self._inner.data_received(data)
 
     def eof_received(self) -> bool | None:
+        if self._refused:
+            return None
         return self._inner.eof_received()
 
     def connection_lost(self, exc: Exception | None) -> None:
         self.disarm()
         self._forget()
+        self.stream_ended()
         self._transport = None
-        self._inner.connection_lost(exc)
+        if not self._refused:
+            self._inner.connection_lost(exc)
 
     def pause_writing(self) -> None:
-        self._inner.pause_writing()
+        if not self._refused:
+            self._inner.pause_writing()
 
     def resume_writing(self) -> None:
-        self._inner.resume_writing()
+        if not self._refused:
+            self._inner.resume_writing()
 
 
 def _watching(
@@ -204,7 +261,8 @@ def _has_body(scope: Scope) -> bool:
 
 
 class DeadlineMiddleware:
-    """Stops a connection's request timer once the request is in (outermost middleware)."""
+    """Stops a connection's request timer once the request is in, and tells its watch when it
+    is answered and when a stream ends (outermost middleware)."""
 
     def __init__(self, app: ASGIApp) -> None:
         self.app = app
@@ -220,12 +278,22 @@ class DeadlineMiddleware:
             return
         if scope["type"] == "websocket":
             connection.upgraded()  # the handshake is in; the stream is the robot's business
-            await self.app(scope, receive, send)
+            try:
+                await self.app(scope, receive, send)
+            finally:
+                connection.stream_ended()
             return
         connection.request_started()
         if not _has_body(scope):
             connection.disarm()  # the head is all there is
         timed = connection
+        done = False
+
+        def answered() -> None:
+            nonlocal done
+            if not done:
+                done = True
+                timed.request_done()
 
         async def receive_body() -> Message:
             message = await receive()
@@ -236,8 +304,11 @@ class DeadlineMiddleware:
         async def send_answer(message: Message) -> None:
             if message["type"] == "http.response.start":
                 timed.disarm()  # an answer before the whole body (413, 401): the clock stops
-            elif message["type"] == "http.response.body" and not message.get("more_body", False):
-                timed.request_answered()
             await send(message)
+            if message["type"] == "http.response.body" and not message.get("more_body", False):
+                answered()
 
-        await self.app(scope, receive_body, send_answer)
+        try:
+            await self.app(scope, receive_body, send_answer)
+        finally:
+            answered()  # an answer uvicorn gave (a 500), or none: the request is over all the same

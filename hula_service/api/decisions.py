@@ -21,8 +21,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hula_service.api.errors import InvalidInput
+from hula_service.evaluate.asking import AskContext, rule_of
 from hula_service.policies.envpolicy import EnvDQNPolicy
-from hula_service.policies.policy import ObservationError, Policy, PolicyBase, asks
+from hula_service.policies.policy import ObservationError, Policy, PolicyBase
 
 MOVE_NAMES = ("up", "down", "left", "right")
 """The grid worlds' moves by index (a policy's own names: :attr:`Decider.action_names`)."""
@@ -75,6 +76,9 @@ class Decider:
     def __init__(self, policy: PolicyBase) -> None:
         self.policy = policy
         self.algo = policy.algo
+        self.rule = rule_of(policy.algo)
+        """Its asking rule (:mod:`hula_service.evaluate.asking`): HULA's variance threshold, or
+        the penalty baseline's call action."""
         self._answers: dict[Any, Answer] = {}
         if isinstance(policy, EnvDQNPolicy):
             self.shape: tuple[int, ...] = policy.space.shape
@@ -117,8 +121,14 @@ class Decider:
         return names[action] if 0 <= action < len(names) else str(action)
 
     def wants_ask(self, answer: Answer, threshold: float | None) -> bool:
-        call = self.policy.call_action
-        return bool(asks(self.algo, answer.greedy, answer.variance, threshold, call_action=call))
+        """Whether ``answer`` asks under ``threshold`` (:attr:`rule`)."""
+        context = AskContext(
+            greedy=answer.greedy,
+            q=answer.q_values,
+            variance=answer.variance,
+            call_action=self.policy.call_action,
+        )
+        return bool(self.rule.decide(context, threshold))
 
     def step(self, observation: Any, threshold: float | None) -> StepVerdict:
         """A session step's decision, computed once: :meth:`one` under ``threshold``."""
@@ -171,7 +181,10 @@ class Decider:
             if batch:
                 loc.append(self._first_refused(arr))
             raise InvalidInput.at(loc, str(exc)) from exc
-        wants = asks(self.algo, greedy, variance, threshold, call_action=self.policy.call_action)
+        context = AskContext(
+            greedy=greedy, q=q, variance=variance, call_action=self.policy.call_action
+        )
+        wants = self.rule.decide(context, threshold)
         verdicts = Verdicts(
             greedy=greedy, wants_ask=wants, moves=moves, variance=variance, q_values=q
         )

@@ -15,14 +15,14 @@ from fastapi import Depends, Request
 from starlette.requests import HTTPConnection
 
 from hula_service.api.auth import identity_of, log_forbidden
-from hula_service.api.db import SessionStore
 from hula_service.api.errors import Forbidden, Unauthorized
 from hula_service.api.keys import LOCAL, Action, Identity, Keyring
 from hula_service.api.metrics import Metrics
 from hula_service.api.notify import Changes
 from hula_service.api.registry import Registry
 from hula_service.api.settings import Settings
-from hula_service.api.writer import Storage
+from hula_service.api.store.sessions import Store as SessionStore
+from hula_service.api.store.writer import Storage
 
 
 @dataclass(frozen=True)

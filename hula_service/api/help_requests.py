@@ -1,7 +1,7 @@
 """Help requests: a session step that asked, waiting for a human expert's answer.
 
 A session created with ``expert: "service"`` opens a request in the same transaction as the
-step that spends its budget (:meth:`~hula_service.api.db.SessionStore.step_op`). From then on:
+step that spends its budget (:meth:`~hula_service.api.store.sessions.Store.step_op`). From then on:
 
 - ``open``: waiting for an expert. ``claimed``: one expert holds it for a lease
   (``lease_until``); when the lease runs out it is open again.
@@ -40,41 +40,6 @@ State = Literal["open", "claimed", "answered", "expired", "cancelled"]
 STATES: tuple[State, ...] = ("open", "claimed", "answered", "expired", "cancelled")
 PENDING: tuple[State, ...] = ("open", "claimed")
 
-TABLE = """
-CREATE TABLE IF NOT EXISTS help_requests (
-    id TEXT PRIMARY KEY,
-    session_id TEXT NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
-    idx INTEGER NOT NULL,
-    policy TEXT NOT NULL,
-    observation TEXT NOT NULL,
-    action INTEGER NOT NULL,
-    q_values TEXT NOT NULL,
-    variance REAL NOT NULL,
-    budget_left INTEGER NOT NULL,
-    state TEXT NOT NULL CHECK (state IN ('open', 'claimed', 'answered', 'expired', 'cancelled')),
-    created_at REAL NOT NULL,
-    deadline REAL NOT NULL,
-    claimed_by TEXT,
-    claimed_at REAL,
-    lease_until REAL,
-    answer INTEGER,
-    answered_by TEXT,
-    answered_at REAL,
-    seq INTEGER NOT NULL,
-    UNIQUE (session_id, idx)
-)"""
-SEQ_TABLE = (
-    "CREATE TABLE IF NOT EXISTS help_seq (id INTEGER PRIMARY KEY CHECK (id = 1), "
-    "value INTEGER NOT NULL)"
-)
-"""The latest change's number: a row of its own, so that deleting requests (retention) never
-makes a number come round again."""
-INDEXES = (
-    "CREATE INDEX IF NOT EXISTS help_by_state ON help_requests (state, created_at)",
-    "CREATE INDEX IF NOT EXISTS help_by_seq ON help_requests (seq, id)",
-    SEQ_TABLE,
-    "INSERT INTO help_seq (id, value) VALUES (1, 0) ON CONFLICT DO NOTHING",
-)
 DEFAULT_LEASE_S = 30.0
 
 _COLUMNS = (

@@ -20,7 +20,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from starlette.websockets import WebSocketClose
 
 from hula_service.api.errors import ServiceError, Unavailable, ValidationFailed
-from hula_service.api.storage import RETRY_AFTER_S, storage_kind
+from hula_service.api.store.health import RETRY_AFTER_S, storage_kind
 
 PROBLEM_JSON = "application/problem+json"
 MAX_LISTED_ERRORS = 20

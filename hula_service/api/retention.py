@@ -19,9 +19,9 @@ from collections.abc import AsyncIterator
 from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 
-from hula_service.api.db import SessionStore
 from hula_service.api.errors import Unavailable
 from hula_service.api.sql import Connection
+from hula_service.api.store.sessions import Store
 
 SECONDS_PER_DAY = 86_400.0
 SESSIONS_PER_BATCH = 200
@@ -31,7 +31,7 @@ BUCKETS_KEPT_S = SECONDS_PER_DAY
 log = logging.getLogger("hula.service")
 
 
-def _candidates(store: SessionStore, cutoff: float, now: float) -> list[str]:
+def _candidates(store: Store, cutoff: float, now: float) -> list[str]:
     def fetch(c: Connection) -> list[str]:
         rows = c.execute(
             "SELECT id FROM sessions WHERE updated_at < ? AND (status = 'ended' OR expires_at < ?) "
@@ -43,7 +43,7 @@ def _candidates(store: SessionStore, cutoff: float, now: float) -> list[str]:
     return store.read(fetch)  # a reader: the write lock is not taken for this
 
 
-def _delete_steps(store: SessionStore, session_id: str) -> int:
+def _delete_steps(store: Store, session_id: str) -> int:
     def op(c: Connection) -> int:
         return c.execute(
             "DELETE FROM steps WHERE session_id = ? AND idx IN "
@@ -54,7 +54,7 @@ def _delete_steps(store: SessionStore, session_id: str) -> int:
     return store.write(op)
 
 
-def _delete_sessions(store: SessionStore, ids: list[str], cutoff: float, now: float) -> int:
+def _delete_sessions(store: Store, ids: list[str], cutoff: float, now: float) -> int:
     def op(c: Connection) -> int:
         deleted = 0
         for sid in ids:  # checked again: a session could not have come back, but be sure
@@ -70,7 +70,7 @@ def _delete_sessions(store: SessionStore, ids: list[str], cutoff: float, now: fl
 
 
 def purge(
-    store: SessionStore,
+    store: Store,
     *,
     older_than_days: float,
     now: float | None = None,
@@ -94,7 +94,7 @@ def purge(
 
 
 async def purge_forever(
-    store: SessionStore,
+    store: Store,
     *,
     older_than_days: float,
     every_s: float,
@@ -123,9 +123,7 @@ async def purge_forever(
 
 
 @contextlib.asynccontextmanager
-async def purging(
-    store: SessionStore, *, older_than_days: float, every_s: float
-) -> AsyncIterator[None]:
+async def purging(store: Store, *, older_than_days: float, every_s: float) -> AsyncIterator[None]:
     """Run :func:`purge_forever` for the body's duration (nothing if ``older_than_days`` is 0).
 
     On the way out it waits for a purge under way to stop (after its batch): the store's

@@ -245,7 +245,14 @@ class Settings(BaseSettings):
     headers, such as nginx)."""
     limit_concurrency: Annotated[int, Field(ge=0, le=1_000_000)] = 1024
     """Most connections and requests each worker takes at once; more answer 503 (0: no
-    limit). Leave room for long-lived clients."""
+    limit). Leave room for long-lived clients. Idle connections never fill it: a worker closes
+    its longest-idle connection first."""
+    max_connections_per_client: Annotated[int, Field(ge=0, le=1_000_000)] = 256
+    """Most connections one client address holds open in each worker (0: no cap): one more
+    closes the address's longest-idle connection (no request on its way in or in flight, not a
+    step stream), or is refused (closed at once) where none is idle. Keep it under
+    `HULA_LIMIT_CONCURRENCY`; behind a proxy every client has the proxy's address: set 0 there
+    and cap at the proxy (`limit_conn`)."""
 
     @model_validator(mode="before")
     @classmethod

@@ -38,13 +38,13 @@ from hula_service.api.auth import (
     log_forbidden,
     presented_key,
 )
-from hula_service.api.db import SessionConfig
 from hula_service.api.deps import Service
 from hula_service.api.errors import Forbidden, PolicyRemoved, Unauthorized, UnknownSession
 from hula_service.api.keys import Identity, Keyring
 from hula_service.api.logs import emit_at
 from hula_service.api.models import StepRequest
 from hula_service.api.registry import Registry, ServedPolicy
+from hula_service.api.store.rows import SessionConfig
 
 log = logging.getLogger(AUTH_LOGGER)
 

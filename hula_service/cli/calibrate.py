@@ -14,6 +14,7 @@ import argparse
 from typing import Any
 
 from hula_service.cli.argtypes import non_negative_int, positive_int, whole
+from hula_service.cli.envevaluate import add_expert_argument
 
 DEFAULT_POINTS = 20
 
@@ -50,13 +51,7 @@ def add_calibrate_parser(subparsers: Any) -> argparse.ArgumentParser:
         help=f"env policies: the first episode's seed (default {ENV_SEED}, apart from the "
         "seeds an evaluation scores)",
     )
-    p.add_argument(
-        "--expert",
-        metavar="MODULE:CALLABLE",
-        help="env policies: the expert, a function of the env that returns its action; imported, "
-        "and MODULE may be a file MODULE.py in the current directory (default: the shipped "
-        "one for the env, MiniGrid's planner for MiniGrid)",
-    )
+    add_expert_argument(p)
     p.add_argument(
         "--horizon",
         type=positive_int,

@@ -31,7 +31,7 @@ def add_db_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def cmd_db(args: argparse.Namespace) -> int:
-    from hula_service.api.db import SCHEMA_VERSION
+    from hula_service.api.store.schema import SCHEMA_VERSION
     from hula_service.cli.serve import load_settings, open_database
 
     upgrade = args.db_command == "upgrade"

@@ -13,15 +13,15 @@ from pathlib import Path
 from typing import Any
 
 from hula_service.cli.argtypes import non_negative_int, positive_int
+from hula_service.evaluate.curves import interval_text
 
 DEFAULT_EPISODES = 500
 DEFAULT_SHOW_FILE = "variance.png"
 DEFAULT_CURVE_FILE = "learning-curve.png"
 
 
-def add_env_evaluate_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", metavar="FILE", help="env policies: write the result as JSON to FILE")
-    p.add_argument("--plot", metavar="PNG", help="env policies: draw the deployment curve to PNG")
+def add_expert_argument(p: argparse.ArgumentParser) -> None:
+    """``--expert MODULE:CALLABLE``, of the env evaluation and of calibration."""
     p.add_argument(
         "--expert",
         metavar="MODULE:CALLABLE",
@@ -29,6 +29,12 @@ def add_env_evaluate_arguments(p: argparse.ArgumentParser) -> None:
         "and MODULE may be a file MODULE.py in the current directory (default: the shipped "
         "one for the env, MiniGrid's planner for MiniGrid)",
     )
+
+
+def add_env_evaluate_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", metavar="FILE", help="env policies: write the result as JSON to FILE")
+    p.add_argument("--plot", metavar="PNG", help="env policies: draw the deployment curve to PNG")
+    add_expert_argument(p)
     p.add_argument(
         "--min-visits",
         type=positive_int,
@@ -74,15 +80,10 @@ def add_env_show_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _fmt(e: dict[str, Any]) -> str:
-    return f"{e['mean']:.3f} [{e['low']:.3f}, {e['high']:.3f}]"
-
-
 def _row(point: dict[str, Any]) -> str:
-    return (
-        f"  {point['name']:<28} calls {_fmt(point['mean_calls']):<24} "
-        f"return {_fmt(point['mean_return']):<24} success {_fmt(point['success_rate'])}"
-    )
+    calls, ret = interval_text(point["mean_calls"]), interval_text(point["mean_return"])
+    success = interval_text(point["success_rate"])
+    return f"  {point['name']:<28} calls {calls:<24} return {ret:<24} success {success}"
 
 
 def evaluate_env(args: argparse.Namespace, policy: Any) -> int:
@@ -150,10 +151,7 @@ def evaluate_env(args: argparse.Namespace, policy: Any) -> int:
         for kind in ("hula", "qgap", "random"):
             print("  " + _row(row[kind]))
         d = row["hula_minus_qgap"]["mean_return"]
-        print(
-            f"    hula - qgap return {d['mean']:+.4f} [{d['low']:+.4f}, {d['high']:+.4f}] "
-            "(paired by episode)"
-        )
+        print(f"    hula - qgap return {interval_text(d, '+.4f')} (paired by episode)")
     a = result.get("agreement")
     if a:
         print(

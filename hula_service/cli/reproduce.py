@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from hula_service.cli.argtypes import OneLineParser, positive_int, run
+from hula_service.evaluate.curves import interval_text
 
 EXIT_FAILED_RUNS = 1
 
@@ -268,10 +269,7 @@ def _num(x: float | None, fmt: str = ".3f") -> str:
 
 def _ci(stat: dict[str, Any], fmt: str = ".2f") -> str:
     """``mean [low, high]``, or the mean alone where there is no interval."""
-    mean = _num(stat.get("mean"), fmt)
-    if stat.get("low") is None or stat.get("high") is None:
-        return mean
-    return f"{mean} [{format(stat['low'], fmt)}, {format(stat['high'], fmt)}]"
+    return interval_text(stat, fmt, missing="n/a")
 
 
 def build_parser() -> argparse.ArgumentParser:

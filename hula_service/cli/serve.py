@@ -21,8 +21,8 @@ from typing import TYPE_CHECKING, Any
 from hula_service.cli.argtypes import whole
 
 if TYPE_CHECKING:
-    from hula_service.api.db import SessionStore
     from hula_service.api.settings import Settings
+    from hula_service.api.store.sessions import Store as SessionStore
 
 APP_FACTORY = "hula_service.api.app:app_from_env"
 WS_PROTOCOL = "websockets-sansio"
@@ -337,8 +337,9 @@ def open_database(
 ) -> Iterator[SessionStore]:
     """The settings' session store, its schema upgraded (unless not ``upgrade``); its errors
     as :class:`ServeError` ("cannot ``doing`` the session database ...")."""
-    from hula_service.api.db import SchemaError, open_store
     from hula_service.api.errors import Unavailable
+    from hula_service.api.store.factory import open_store
+    from hula_service.api.store.schema import SchemaError
 
     store = open_store(settings, check_free_space=False)
     failed: tuple[type[Exception], ...] = (OSError, *store.db_errors)

@@ -2,7 +2,9 @@
 
 A rule is what both the exact analysis and Monte Carlo evaluate, so every way of calling the
 expert (HULA's variance threshold or top-N states, the penalty agent's call action, heuristics)
-is compared on the same footing.
+is compared on the same footing. The per-step rules are those of
+:mod:`hula_service.evaluate.asking`, applied to every state at once; top-N states ranks a
+rule's scores over the free states (:func:`ask_in_top`).
 """
 
 from __future__ import annotations
@@ -13,7 +15,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hula_service.evaluate.agreement import top_n
-from hula_service.policies.policy import Algo, Policy, asks
+from hula_service.evaluate.asking import RULES, AskContext
+from hula_service.policies.policy import Algo, Policy
 
 
 @dataclass(frozen=True)
@@ -51,7 +54,7 @@ def hula_rule(
     if threshold is not None:
         if not np.isfinite(threshold):
             raise ValueError("threshold must be a finite number")
-        ask[free] = asks(Algo.HULA, None, var[free], threshold).astype(np.float64)
+        ask[free] = RULES["hula"].decide(AskContext(variance=var[free]), threshold)
         name = f"threshold {threshold:g}"
     elif top_states is not None:
         if not isinstance(top_states, int) or isinstance(top_states, bool) or top_states < 0:
@@ -65,8 +68,8 @@ def hula_rule(
 
 def penalty_rule(policy: Policy) -> Rule:
     """The penalty agent calls where its greedy action is the call action."""
-    greedy, move, var = policy.per_state()
-    ask = asks(Algo.PENALTY, greedy, var, None).astype(np.float64)
+    greedy, move, _ = policy.per_state()
+    ask = RULES["penalty"].decide(AskContext(greedy=greedy), None).astype(np.float64)
     return Rule(name="penalty", moves=move, ask=ask)
 
 

@@ -11,17 +11,12 @@ expert's action is taken without slip (:func:`hula_envs.wrappers.unslipped_step`
 the robot's best move, with slip (``env.step``). An expert with no move (``NO_ACTION``) makes no
 call: the robot moves.
 
-Rules (:class:`AskRule`):
-
-- ``hula``: ask where the learned variance is above a threshold; ``-inf`` asks always. Strictly
-  above (the grid worlds' :func:`~hula_service.policies.policy.asks` takes "at or above"): the
-  swept thresholds are quantiles of observed values, often the clipped variance 0, and ``>=``
-  would then ask at every step.
-- ``random``: ask with probability ``p`` at each step (one uniform draw per step).
-- ``qgap``: ask where ``max Q - min Q`` over the moves is above a threshold (the grid
-  worlds' ``q_gap`` of :mod:`hula_service.reproduce.worker`, budgeted action advising).
-- ``penalty``: a penalty policy asks where its greedy action is its ``call`` action.
-- ``never``: the greedy robot alone.
+Rules (:class:`~hula_service.evaluate.asking.AskRule`, a rule of
+:data:`~hula_service.evaluate.asking.RULES` by name with its value): ``hula`` (the variance at
+or above a threshold; ``-inf`` asks always), ``random`` (probability ``p`` at each step, one
+uniform draw per step), ``qgap`` (``max Q - min Q`` over the moves at or above a threshold),
+``penalty`` (a penalty policy's call action) and ``never`` (the greedy robot alone). Calls
+last one step.
 
 An episode's return is the undiscounted sum of its rewards; it is a success when the
 environment reports one (a boolean ``info["is_success"]`` or ``info["success"]`` at the last
@@ -42,7 +37,6 @@ evaluate only artifacts you trust.
 
 from __future__ import annotations
 
-import hashlib
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -52,16 +46,40 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from hula_service.evaluate.agreement import spearman, top_n_agreement
+from hula_service.evaluate.asking import RULES, AskContext, AskRule
+from hula_service.evaluate.env_agreement import (
+    DEFAULT_MIN_VISITS,
+    PooledObservations,
+    Trace,
+    observation_key,
+    pool_by_observation,
+    positive_int,
+    variance_agreement,
+)
 from hula_service.evaluate.montecarlo import Estimate, mean_interval, wilson_interval
 from hula_service.policies.envpolicy import EnvDQNPolicy
-from hula_service.policies.policy import Algo, asks
+from hula_service.policies.policy import Algo
 from hula_service.progress import progress_bar
 
-RULE_KINDS = ("never", "hula", "random", "qgap", "penalty")
+__all__ = [
+    "DEFAULT_MIN_VISITS",
+    "RULE_KINDS",
+    "AskRule",
+    "EnvEvaluator",
+    "PooledObservations",
+    "Run",
+    "Trace",
+    "observation_key",
+    "paired_difference",
+    "pool_by_observation",
+    "pool_runs",
+    "variance_agreement",
+]
+
+RULE_KINDS = tuple(RULES)
+"""The rules' names: ``never``, ``hula``, ``random``, ``qgap``, ``penalty``."""
 DEFAULT_FRACTIONS = (0.02, 0.05, 0.1, 0.2, 0.35, 0.5, 0.75)
 """Shares of greedy steps above each swept threshold (the ``1 - f`` quantiles)."""
-DEFAULT_MIN_VISITS = 30
 DEFAULT_PARALLEL = 16
 NO_ACTION = -1
 """``hula_envs.experts.NO_ACTION``, not imported here: that module needs gymnasium."""
@@ -69,63 +87,6 @@ _ASK_STREAM = 0xA5C
 MAX_EPISODES = 10_000_000
 
 Expert = Callable[[Any], int]
-
-
-def _positive_int(value: Any, name: str, *, zero: bool = False) -> int:
-    low = 0 if zero else 1
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
-        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
-    return int(value)
-
-
-@dataclass(frozen=True)
-class AskRule:
-    """When the robot asks: ``kind`` (one of :data:`RULE_KINDS`) and its ``value`` (the
-    threshold of ``hula`` and ``qgap``, the probability of ``random``; none for the others)."""
-
-    kind: str
-    value: float | None = None
-
-    def __post_init__(self) -> None:
-        if self.kind not in RULE_KINDS:
-            raise ValueError(f"rule kind must be one of {list(RULE_KINDS)}, got {self.kind!r}")
-        needs = self.kind in ("hula", "random", "qgap")
-        if not needs:
-            if self.value is not None:
-                raise ValueError(f"a {self.kind!r} rule takes no value, got {self.value!r}")
-            return
-        v = self.value
-        if isinstance(v, bool) or not isinstance(v, int | float) or math.isnan(v):
-            raise ValueError(f"a {self.kind!r} rule needs a number, got {v!r}")
-        if self.kind == "random" and not 0.0 <= v <= 1.0:
-            raise ValueError(f"random asking's probability must be in [0, 1], got {v!r}")
-        object.__setattr__(self, "value", float(v))
-
-    @property
-    def name(self) -> str:
-        if self.kind == "random":
-            return f"random p={self.value:.4g}"
-        if self.kind in ("hula", "qgap"):
-            return f"{self.kind} threshold {self.value:.4g}"
-        return self.kind
-
-    def as_dict(self) -> dict[str, Any]:
-        key = {"hula": "threshold", "qgap": "threshold", "random": "p"}.get(self.kind)
-        out: dict[str, Any] = {"rule": self.kind, "name": self.name}
-        if key is not None:
-            out[key] = self.value if self.value is not None and math.isfinite(self.value) else None
-        return out
-
-
-@dataclass
-class Trace:
-    """Per step of the recorded episodes: the observation's key, the learned variance, the
-    Q-gap, and the discounted return-to-go from there."""
-
-    keys: list[bytes] = field(default_factory=list)
-    variance: list[float] = field(default_factory=list)
-    gap: list[float] = field(default_factory=list)
-    return_to_go: list[float] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -168,21 +129,6 @@ class Run:
             "mean_steps": float(self.steps.mean()),
             "seconds_per_episode": self.seconds / self.episodes,
         }
-
-
-def observation_key(obs: Any) -> bytes:
-    """A key of an observation's bytes (with its shape and dtype); a ``Dict`` one member by
-    member, in key order."""
-    h = hashlib.blake2b(digest_size=16)
-    if isinstance(obs, dict):
-        for k in sorted(obs):
-            h.update(str(k).encode())
-            h.update(observation_key(obs[k]))
-        return h.digest()
-    arr = np.ascontiguousarray(obs)
-    h.update(f"{arr.dtype.str}{arr.shape}".encode())
-    h.update(arr.tobytes())
-    return h.digest()
 
 
 def _success(terminated: bool, reward: float, info: dict[str, Any]) -> bool:
@@ -261,8 +207,8 @@ class EnvEvaluator:
                 f"EnvEvaluator needs an environment policy, got {type(policy).__name__}"
             )
         self.policy = policy
-        self.parallel = _positive_int(parallel, "parallel")
-        self.max_steps = None if max_steps is None else _positive_int(max_steps, "max_steps")
+        self.parallel = positive_int(parallel, "parallel")
+        self.max_steps = None if max_steps is None else positive_int(max_steps, "max_steps")
         build = make_env or policy.make_env
         envs = [build() for _ in range(self.parallel)]
         n = int(envs[0].action_space.n)
@@ -297,13 +243,15 @@ class EnvEvaluator:
     ) -> Run:
         """``episodes`` episodes (episode ``i`` reset with ``seed + i``) under ``rule`` with at
         most ``budget`` calls each (``None``: unlimited); ``record`` keeps a :class:`Trace`."""
-        episodes = _positive_int(episodes, "episodes")
+        episodes = positive_int(episodes, "episodes")
         if episodes > MAX_EPISODES:
             raise ValueError(f"at most {MAX_EPISODES} episodes, got {episodes}")
-        seed = _positive_int(seed, "seed", zero=True)
-        limit = math.inf if budget is None else _positive_int(budget, "budget", zero=True)
+        seed = positive_int(seed, "seed", zero=True)
+        limit = math.inf if budget is None else positive_int(budget, "budget", zero=True)
         if rule.kind == "penalty" and self.policy.algo != Algo.PENALTY:
             raise ValueError("the 'penalty' rule needs a penalty policy (its call action)")
+        if rule.rule.call_steps != 1:
+            raise ValueError(f"calls here last one step, the {rule.kind!r} rule's do not")
         policy, n_moves = self.policy, self.policy.n_moves
         returns = np.zeros(episodes)
         calls = np.zeros(episodes, dtype=np.int64)
@@ -313,7 +261,6 @@ class EnvEvaluator:
         step_keys: dict[int, list[bytes]] = {}
         step_var: dict[int, list[float]] = {}
         step_gap: dict[int, list[float]] = {}
-        value = 0.0 if rule.value is None else rule.value
         start = time.perf_counter()
         next_episode = 0
 
@@ -337,18 +284,17 @@ class EnvEvaluator:
                 decided = policy.decide_checked(self._flat([s.obs for s in active]))
                 moves = decided.move
                 q = decided.q[:, :n_moves]
-                gap = q.max(axis=1) - q.min(axis=1)
-                if rule.kind == "hula":  # the service's rule: at or above the threshold
-                    ask = asks(Algo.HULA, decided.greedy, decided.variance, value)
-                elif rule.kind == "qgap":
-                    ask = gap >= value
-                elif rule.kind == "random":
-                    draws = np.array([s.rng.random() for s in active])  # type: ignore[union-attr]
-                    ask = draws < value
-                elif rule.kind == "penalty":
-                    ask = decided.greedy == policy.call_action
-                else:
-                    ask = np.zeros(len(active), dtype=np.bool_)
+                gap = RULES["qgap"].score(AskContext(q=q))
+                context = AskContext(
+                    greedy=decided.greedy,
+                    q=q,
+                    variance=decided.variance,
+                    step=np.array([s.steps for s in active]),
+                    calls_left=np.array([limit - s.calls for s in active]),
+                    rng=[s.rng for s in active if s.rng is not None],
+                    call_action=policy.call_action,
+                )
+                ask = rule.decide(context)
                 still: list[_Slot] = []
                 for j, slot in enumerate(active):
                     i = slot.episode
@@ -412,7 +358,7 @@ class EnvEvaluator:
         ``episodes`` episodes: from ``start_p``, each of ``rounds`` runs rescales ``p`` by
         target / measured calls, kept inside the bracket of the runs so far (else bisects);
         the ``p`` of the run closest to the target."""
-        rounds = _positive_int(rounds, "rounds")
+        rounds = positive_int(rounds, "rounds")
         if target_calls <= 0:
             return 0.0
         lo, hi = 0.0, 1.0
@@ -449,7 +395,7 @@ class EnvEvaluator:
         above it (the ``1 - f`` quantile), ``rounds`` runs; the closest run's threshold."""
         if kind not in ("hula", "qgap"):
             raise ValueError(f"kind must be 'hula' or 'qgap', got {kind!r}")
-        rounds = _positive_int(rounds, "rounds")
+        rounds = positive_int(rounds, "rounds")
         lo, hi = 0.0, 1.0
         best, best_gap = math.inf, math.inf
         for _ in range(rounds):
@@ -492,7 +438,7 @@ class EnvEvaluator:
         then each rule is run over the same ``episodes`` seeds. A penalty policy has one point,
         its own calls (``rules`` other than ``random`` are left out for it).
         """
-        episodes = _positive_int(episodes, "episodes")
+        episodes = positive_int(episodes, "episodes")
         fr = [float(f) for f in fractions]
         if not fr or any(not 0.0 < f <= 1.0 for f in fr):
             raise ValueError(f"fractions must be numbers in (0, 1], got {list(fractions)!r}")
@@ -500,7 +446,7 @@ class EnvEvaluator:
         if unknown:
             raise ValueError(f"rules must be among hula, random and qgap, got {sorted(unknown)}")
         cal = min(episodes, 300) if calibration_episodes is None else calibration_episodes
-        cal = _positive_int(cal, "calibration_episodes")
+        cal = positive_int(cal, "calibration_episodes")
         started = time.perf_counter()
         run = self.run
         kw: dict[str, Any] = {"episodes": episodes, "seed": seed, "budget": budget}
@@ -629,74 +575,3 @@ def paired_difference(first: Sequence[Run], second: Sequence[Run]) -> dict[str, 
         diffs.append(a.returns - b.returns)
     d = np.concatenate(diffs)
     return {"episodes": int(d.size), "mean_return": mean_interval(d).as_dict()}
-
-
-# --- agreement with the pooled Monte Carlo variance ---------------------------------------------
-
-
-@dataclass(frozen=True)
-class PooledObservations:
-    """Per observation seen (first-seen order): its key, visits, the learned variance and the
-    Monte Carlo variance (``ddof=1``) of the discounted return-to-go over its visits."""
-
-    keys: list[bytes]
-    visits: NDArray[np.int64]
-    learned: NDArray[np.float64]
-    mc_variance: NDArray[np.float64]
-
-
-def pool_by_observation(trace: Trace) -> PooledObservations:
-    """The steps of ``trace`` pooled by observation key."""
-    index: dict[bytes, int] = {}
-    for k in trace.keys:
-        index.setdefault(k, len(index))
-    ids = np.fromiter((index[k] for k in trace.keys), dtype=np.int64, count=len(trace.keys))
-    m = len(index)
-    g = np.asarray(trace.return_to_go, dtype=np.float64)
-    visits = np.bincount(ids, minlength=m).astype(np.int64)
-    sums = np.bincount(ids, weights=g, minlength=m)
-    squares = np.bincount(ids, weights=g * g, minlength=m)
-    mean = np.divide(sums, visits, out=np.zeros(m), where=visits > 0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        var = (squares - visits * mean * mean) / (visits - 1)
-    var = np.where(visits > 1, np.maximum(var, 0.0), np.nan)
-    learned = np.zeros(m)
-    learned[ids] = np.asarray(trace.variance, dtype=np.float64)  # same obs, same variance
-    return PooledObservations(list(index), visits, learned, var)
-
-
-def variance_agreement(
-    trace: Trace,
-    *,
-    min_visits: int = DEFAULT_MIN_VISITS,
-    ns: tuple[int, ...] = (5, 10),
-    learned: NDArray[np.float64] | None = None,
-) -> dict[str, Any]:
-    """Top-N agreement (row-major in first-seen order, and tie-aware) and Spearman between the
-    learned variance and the pooled Monte Carlo variance, over observations seen at least
-    ``min_visits`` times; ``learned`` (per pooled observation) replaces the policy's.
-
-    Also the counts: observations seen, used, and the visits of those used. A top-N with more
-    than the observations used is left out.
-    """
-    min_visits = _positive_int(min_visits, "min_visits")
-    if min_visits < 2:
-        raise ValueError("min_visits must be at least 2 (a variance needs two visits)")
-    pooled = pool_by_observation(trace)
-    est = pooled.learned if learned is None else np.asarray(learned, dtype=np.float64)
-    if est.shape != pooled.learned.shape:
-        raise ValueError(f"learned must hold {len(pooled.keys)} values, got {est.shape}")
-    used = np.flatnonzero(pooled.visits >= min_visits)
-    out: dict[str, Any] = {
-        "min_visits": min_visits,
-        "observations_seen": len(pooled.keys),
-        "observations_used": len(used),
-        "visits_used": int(pooled.visits[used].sum()),
-        "steps": len(trace.keys),
-    }
-    for n in ns:
-        if 0 < n <= len(used):
-            out[f"top{n}"] = top_n_agreement(est, pooled.mc_variance, used, n).as_dict()
-    rho = spearman(est[used], pooled.mc_variance[used]) if len(used) >= 2 else math.nan
-    out["spearman"] = None if math.isnan(rho) else rho  # None: JSON has no NaN
-    return out

@@ -18,14 +18,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from hula_service.evaluate.curves import CURVE_STYLE, plot_deployment, pyplot
 from hula_service.policies.envpolicy import EnvDQNPolicy
 
-CURVE_STYLE: dict[str, dict[str, Any]] = {
-    "hula": {"color": "tab:blue", "marker": "o", "label": "HULA (variance threshold)"},
-    "random": {"color": "tab:olive", "marker": ".", "ls": ":", "label": "random asking"},
-    "qgap": {"color": "tab:purple", "marker": "v", "ls": "-.", "label": "Q-gap heuristic"},
-    "penalty": {"color": "tab:red", "marker": "s", "lw": 0, "label": "penalty"},
-}
+__all__ = [
+    "CURVE_STYLE",
+    "VarianceMap",
+    "draw_curve",
+    "draw_variance_map",
+    "minigrid_variance_map",
+    "pyplot",
+]
 
 
 @dataclass(frozen=True)
@@ -121,16 +124,6 @@ def minigrid_variance_map(policy: EnvDQNPolicy, *, seed: int = 0) -> VarianceMap
         env.close()
 
 
-def pyplot() -> Any:
-    """matplotlib.pyplot on the Agg backend (no display needed)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def draw_variance_map(vmap: VarianceMap, path: str | Path, *, title: str = "") -> Path:
     """A PNG of ``vmap``: the variance in colour, walls grey, lava orange, the goal green."""
     plt = pyplot()
@@ -157,28 +150,9 @@ def draw_variance_map(vmap: VarianceMap, path: str | Path, *, title: str = "") -
 
 def draw_curve(result: dict[str, Any], path: str | Path, *, what: str = "mean_return") -> Path:
     """A PNG of a deployment curve (:meth:`EnvEvaluator.curve`'s result): ``what`` (with its
-    95% interval) against mean calls per episode, one line per rule."""
-    plt = pyplot()
-    fig, ax = plt.subplots(figsize=(6, 4), dpi=110)
-    try:
-        base = result["no_expert"]
-        ax.axhline(base[what]["mean"], color="black", lw=0.8, ls="--", label="no expert")
-        for rule, points in result["curves"].items():
-            pts = sorted(points, key=lambda p: p["mean_calls"]["mean"])
-            xs = [p["mean_calls"]["mean"] for p in pts]
-            ys = [p[what]["mean"] for p in pts]
-            err = [
-                [p[what]["mean"] - p[what]["low"] for p in pts],
-                [p[what]["high"] - p[what]["mean"] for p in pts],
-            ]
-            style = {"lw": 1.5, "ms": 5, **CURVE_STYLE.get(rule, {"label": rule})}
-            ax.errorbar(xs, ys, yerr=err, capsize=2, **style)
-        ax.set_xlabel("mean expert calls per episode")
-        ax.set_ylabel(what.replace("_", " "))
-        ax.set_title(f"{result['env']}: {result['episodes']} episodes, 95% intervals", fontsize=9)
-        ax.legend(fontsize=8)
-        out = Path(path)
-        fig.savefig(out, bbox_inches="tight")
-    finally:
-        plt.close(fig)
-    return out
+    95% interval) against mean calls per episode, one line per rule
+    (:func:`~hula_service.evaluate.curves.plot_deployment`)."""
+    title = f"{result['env']}: {result['episodes']} episodes, 95% intervals"
+    return plot_deployment(
+        result["curves"], path, title=title, what=what, baseline=result["no_expert"][what]
+    )

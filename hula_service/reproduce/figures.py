@@ -18,6 +18,7 @@ from matplotlib.patches import Rectangle
 
 from hula_envs.cells import GOAL, OBSTACLE, TRAP
 from hula_envs.world import World, load_world
+from hula_service.evaluate.curves import means_and_errors
 from hula_service.reproduce.aggregate import MIN_SEEDS, RULE_LABELS
 from hula_service.reproduce.reference import (
     AUTHORS_HULA,
@@ -184,16 +185,6 @@ def _num(x: Any, fmt: str = ".2f") -> str:
     return "n/a" if x is None else format(x, fmt)
 
 
-def _err(stats: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray | None]:
-    """The means of ``stats`` and their error bars (``None`` where one has no interval)."""
-    mean = np.array([s["mean"] for s in stats], dtype=np.float64)
-    if any(s["low"] is None for s in stats):
-        return mean, None
-    low = np.array([s["low"] for s in stats], dtype=np.float64)
-    high = np.array([s["high"] for s in stats], dtype=np.float64)
-    return mean, np.vstack([mean - low, high - mean])
-
-
 Curve = tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray | None]
 
 
@@ -202,8 +193,8 @@ def _curve(points: list[dict[str, Any]], seen_x: list[float], seen_y: list[float
 
     The means are added to ``seen_x`` and ``seen_y``, from which the plot's limits are drawn.
     """
-    x, xerr = _err([p["calls"] for p in points])
-    y, yerr = _err([p["return"] for p in points])
+    x, xerr = means_and_errors([p["calls"] for p in points])
+    y, yerr = means_and_errors([p["return"] for p in points])
     seen_x += x.tolist()
     seen_y += y.tolist()
     return x, xerr, y, yerr

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from hula_service.evaluate.curves import interval_text
 from hula_service.evaluate.env_deployment import (
     AskRule,
     EnvEvaluator,
@@ -163,16 +164,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             r = row[kind]
             m = r["mean_return"]
             cells.append(
-                f"{kind} {m['mean']:.3f} [{m['low']:.3f}, {m['high']:.3f}] "
+                f"{kind} {interval_text(m)} "
                 f"({r['mean_calls']['mean']:.2f} calls, {r['episodes']} episodes)"
             )
         d = row["hula_minus_qgap"]["mean_return"]
-        cells.append(f"hula - qgap {d['mean']:+.4f} [{d['low']:+.4f}, {d['high']:+.4f}] (paired)")
+        cells.append(f"hula - qgap {interval_text(d, '+.4f')} (paired)")
         print(f"at {row['target_calls']:g} calls: " + "; ".join(cells))
     for r in result["penalty"]:
         m = r["mean_return"]
         print(
-            f"penalty c={r['call_cost']}: {m['mean']:.3f} [{m['low']:.3f}, {m['high']:.3f}] at "
+            f"penalty c={r['call_cost']}: {interval_text(m)} at "
             f"{r['mean_calls']['mean']:.2f} calls ({r['training_calls']} calls in training)"
         )
     return 0

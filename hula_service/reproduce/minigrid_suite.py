@@ -28,16 +28,14 @@ from __future__ import annotations
 import hashlib
 import importlib.util
 import json
-import multiprocessing
 import os
 import re
 import shutil
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from contextlib import contextmanager
+from collections.abc import Callable, Generator, Sequence
+from contextlib import closing
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
@@ -46,6 +44,7 @@ import numpy as np
 
 from hula_envs.envspec import EnvSpec, WrapperSpec
 from hula_service import __version__
+from hula_service.evaluate.curves import interval_text
 from hula_service.evaluate.env_deployment import (
     DEFAULT_FRACTIONS,
     AskRule,
@@ -64,7 +63,16 @@ from hula_service.reproduce.minigrid import (
     pool_matched,
 )
 from hula_service.reproduce.report import SECTION_BEGIN, SECTION_END, added_section
-from hula_service.reproduce.runner import atomic_write, clean_json, dumps
+from hula_service.reproduce.runner import (
+    RunSummary,
+    atomic_write,
+    cache_or_run,
+    clean_json,
+    dumps,
+    pooled,
+    serially,
+)
+from hula_service.reproduce.runner import worker_pool as worker_pool
 
 ENVS: tuple[str, ...] = ("MiniGrid-LavaGapS7-v0", "MiniGrid-LavaCrossingS9N1-v0")
 """The environments the suite knows."""
@@ -297,47 +305,9 @@ def train_one(run: TrainRun, root: str) -> dict[str, Any]:
     return dict(record)
 
 
-_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-
-
-@contextmanager
-def worker_pool(workers: int) -> Iterator[ProcessPoolExecutor]:
-    """A pool of ``workers`` spawned processes, each with one BLAS thread (the thread
-    variables, unless set, while the pool lives). Left by an error (or Ctrl-C), its queued
-    tasks are cancelled and its running workers terminated."""
-    saved = {k: os.environ.get(k) for k in _THREAD_VARS}
-    for k in _THREAD_VARS:
-        os.environ.setdefault(k, "1")
-    others = set(multiprocessing.active_children())  # not the pool's
-    ctx = multiprocessing.get_context("spawn")
-    completed = False
-    try:
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
-        try:
-            yield pool
-            completed = True
-        finally:
-            pool.shutdown(wait=completed, cancel_futures=not completed)
-            if not completed:  # stop what is running (a training's temp folder is dropped)
-                workers_left = [p for p in multiprocessing.active_children() if p not in others]
-                for proc in workers_left:
-                    proc.terminate()
-                for proc in workers_left:
-                    proc.join(timeout=5)
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
-@dataclass
-class Trained:
-    records: dict[str, dict[str, Any]] = field(default_factory=dict)
-    computed: list[str] = field(default_factory=list)
-    cached: list[str] = field(default_factory=list)
-    failed: dict[str, str] = field(default_factory=dict)
+Trained = RunSummary
+"""The training runs' records by key, and which were computed, cached or failed."""
+Trainings = tuple[TrainRun, dict[str, Any] | None, BaseException | None]
 
 
 def train_all(
@@ -348,49 +318,25 @@ def train_all(
     progress: bool = True,
     log: Callable[[str], None] | None = None,
 ) -> Trained:
-    """Train every run not yet stored under ``root``; failures are collected, not raised."""
-    say = log or (lambda msg: print(msg, file=sys.stderr))
-    done = Trained()
-    todo: list[TrainRun] = []
-    for run in runs:
-        record = load_run(root, run)
-        if record is None:
-            todo.append(run)
-        else:
-            done.records[run.key], done.cached = record, [*done.cached, run.key]
-    say(
-        f"reproduce minigrid: {len(runs)} runs, {len(done.cached)} already done, {len(todo)} to run"
-    )
-    with progress_bar(total=len(runs), desc="runs", enabled=progress, unit="run") as bar:
-        bar.update(len(done.cached))
+    """Train every run not yet stored under ``root``; failures are collected, not raised
+    (:func:`~hula_service.reproduce.runner.cache_or_run`)."""
 
-        def finish(run: TrainRun, record: dict[str, Any] | None, exc: BaseException | None) -> None:
-            bar.update(1)
-            if exc is not None or record is None:
-                done.failed[run.key] = f"{type(exc).__name__}: {exc}"
-                say(f"reproduce minigrid: run {run.label} failed: {type(exc).__name__}: {exc}")
-            else:
-                done.records[run.key] = record
-                done.computed.append(run.key)
+    def execute_all(todo: list[TrainRun]) -> Generator[Trainings, None, None]:
+        def args(run: TrainRun) -> tuple[TrainRun, str]:
+            return run, str(root)
 
         if jobs <= 1 or len(todo) <= 1:
-            for run in todo:
-                try:
-                    finish(run, train_one(run, str(root)), None)
-                except Exception as exc:
-                    finish(run, None, exc)
-            return done
-        with worker_pool(min(jobs, len(todo))) as pool:
-            futures: dict[Future[dict[str, Any]], TrainRun] = {
-                pool.submit(train_one, run, str(root)): run for run in todo
-            }
-            pending = set(futures)
-            while pending:
-                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in finished:
-                    error = fut.exception()
-                    finish(futures[fut], None if error else fut.result(), error)
-    return done
+            return serially(train_one, todo, args)
+        return pooled(train_one, todo, args, min(jobs, len(todo)))
+
+    return cache_or_run(
+        runs,
+        lambda run: load_run(root, run),
+        execute_all,
+        name="reproduce minigrid",
+        progress=progress,
+        say=log or (lambda msg: print(msg, file=sys.stderr)),
+    )
 
 
 # --- evaluation ----------------------------------------------------------------------------
@@ -532,14 +478,14 @@ def evaluate_all(
                 results[i] = evaluate_one(task)
                 bar.update(1)
         else:
-            with worker_pool(min(jobs, len(tasks))) as pool:
-                futures = {pool.submit(_evaluate_in_worker, t): i for i, t in enumerate(tasks)}
-                pending = set(futures)
-                while pending:
-                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                    for fut in finished:
-                        results[futures[fut]] = fut.result()  # raises the worker's error
-                        bar.update(1)
+            jobs = min(jobs, len(tasks))
+            indexed = list(enumerate(tasks))
+            with closing(pooled(_evaluate_in_worker, indexed, lambda it: (it[1],), jobs)) as ran:
+                for (i, _), result, error in ran:
+                    if error is not None:
+                        raise error  # the worker's error; closing the pool stops the others
+                    results[i] = result
+                    bar.update(1)
     return [r for r in results if r is not None]
 
 
@@ -591,7 +537,7 @@ def verdict(row: dict[str, Any]) -> dict[str, str]:
     else:
         vs_random = "HULA and random asking not separated (intervals overlap)"
     d = row["hula_minus_qgap"]["mean_return"]
-    said = f"HULA - Q-gap {_ci(d, '+.4f')}, paired by episode"
+    said = f"HULA - Q-gap {interval_text(d, '+.4f')}, paired by episode"
     if d["low"] > 0:
         vs_qgap = f"HULA above the Q-gap ({said})"
     elif d["high"] < 0:
@@ -607,68 +553,19 @@ def verdict(row: dict[str, Any]) -> dict[str, str]:
 def draw_figure(env_result: dict[str, Any], path: Path, *, seeds: int) -> Path:
     """Mean return against mean calls: HULA, random and Q-gap curves (95% intervals), the
     penalty agents labelled with their cost, the greedy point at 0 calls."""
-    from hula_service.evaluate.env_figures import CURVE_STYLE, pyplot
+    from hula_service.evaluate.curves import plot_deployment
 
-    plt = pyplot()
-    fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=110)
-    try:
-        curve = env_result["curve"]
-        g = curve["no_expert"]["mean_return"]
-        ax.errorbar(
-            [0.0],
-            [g["mean"]],
-            yerr=[[g["mean"] - g["low"]], [g["high"] - g["mean"]]],
-            color="black",
-            marker="D",
-            capsize=2,
-            lw=0,
-            elinewidth=1,
-            label="greedy (no expert)",
-        )
-        for rule in RULES:
-            pts = sorted(curve["curves"][rule], key=lambda p: p["mean_calls"]["mean"])
-            xs = [p["mean_calls"]["mean"] for p in pts]
-            ys = [p["mean_return"]["mean"] for p in pts]
-            err = [
-                [p["mean_return"]["mean"] - p["mean_return"]["low"] for p in pts],
-                [p["mean_return"]["high"] - p["mean_return"]["mean"] for p in pts],
-            ]
-            style = {"lw": 1.5, "ms": 5, **CURVE_STYLE[rule]}
-            ax.errorbar(xs, ys, yerr=err, capsize=2, **style)
-        pen_style = dict(CURVE_STYLE["penalty"])
-        for i, p in enumerate(env_result["penalty"]):
-            m = p["mean_return"]
-            x = p["mean_calls"]["mean"]
-            ax.errorbar(
-                [x],
-                [m["mean"]],
-                yerr=[[m["mean"] - m["low"]], [m["high"] - m["mean"]]],
-                capsize=2,
-                elinewidth=1,
-                ms=6,
-                **{**pen_style, "label": "penalty agent (seed 0)" if i == 0 else None},
-            )
-            # above and below by turns: neighbouring points' labels would collide
-            ax.annotate(
-                f"c={p['call_cost']:g}", (x, m["mean"]), textcoords="offset points",
-                xytext=(5, 4 + 9 * (i // 2) if i % 2 == 0 else -11 - 9 * (i // 2)),
-                fontsize=7, color=pen_style["color"],
-            )  # fmt: skip
-        ax.set_xlabel("mean expert calls per episode")
-        ax.set_ylabel("mean return")
-        ax.set_title(f"{env_result['env']}: {seeds} seeds pooled, 95% intervals", fontsize=9)
-        ax.legend(fontsize=8)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, bbox_inches="tight")
-    finally:
-        plt.close(fig)
-    return path
-
-
-def _ci(stat: dict[str, Any], fmt: str = ".3f") -> str:
-    if stat.get("low") is None or stat.get("high") is None:
-        return format(stat["mean"], fmt)
-    return f"{stat['mean']:{fmt}} [{stat['low']:{fmt}}, {stat['high']:{fmt}}]"
+    curve = env_result["curve"]
+    return plot_deployment(
+        {rule: curve["curves"][rule] for rule in RULES},
+        path,
+        title=f"{env_result['env']}: {seeds} seeds pooled, 95% intervals",
+        baseline=curve["no_expert"]["mean_return"],
+        baseline_at_zero=True,
+        labelled=[(p, f"c={p['call_cost']:g}") for p in env_result["penalty"]],
+        labelled_name="penalty agent (seed 0)",
+        figsize=(6.4, 4.4),
+    )
 
 
 def markdown(result: dict[str, Any]) -> str:
@@ -698,9 +595,10 @@ def markdown(result: dict[str, Any]) -> str:
         ]
         for row in r["matched"]:
             cells = [
-                f"{_ci(row[k]['mean_return'])} ({row[k]['mean_calls']['mean']:.2f})" for k in RULES
+                f"{interval_text(row[k]['mean_return'])} ({row[k]['mean_calls']['mean']:.2f})"
+                for k in RULES
             ]
-            cells.append(_ci(row["hula_minus_qgap"]["mean_return"], "+.4f"))
+            cells.append(interval_text(row["hula_minus_qgap"]["mean_return"], "+.4f"))
             lines.append(f"| {row['target_calls']:g} | " + " | ".join(cells) + " |")
         lines += [
             "",
@@ -725,7 +623,7 @@ def markdown(result: dict[str, Any]) -> str:
         ]
         for p in r["penalty"]:
             lines.append(
-                f"| {p['call_cost']:g} | {_ci(p['mean_return'])} | "
+                f"| {p['call_cost']:g} | {interval_text(p['mean_return'])} | "
                 f"{p['mean_calls']['mean']:.2f} | {p['training_calls']} |"
             )
         lines.append("")

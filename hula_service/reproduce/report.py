@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from hula_service.evaluate.curves import interval_text
 from hula_service.reproduce.aggregate import AT_CALLS, MIN_SEEDS, RULE_LABELS, too_few_seeds
 from hula_service.reproduce.runner import atomic_write
 
@@ -45,22 +45,12 @@ def _f(x: Any, fmt: str = ".2f") -> str:
 
 def _stat(s: dict[str, Any] | None, fmt: str = ".2f") -> str:
     """``mean ± half-width`` of a 95% t-interval (just the mean with too few seeds for one)."""
-    return _summary(s, fmt, lambda low, high: f"± {format((high - low) / 2, fmt)}")
+    return interval_text(s, fmt, half_width=True)
 
 
 def _ci(s: dict[str, Any] | None, fmt: str = ".2f") -> str:
     """``mean [low, high]``: for intervals that need not be symmetric (Wilson, clipped)."""
-    return _summary(s, fmt, lambda low, high: f"[{format(low, fmt)}, {format(high, fmt)}]")
-
-
-def _summary(s: dict[str, Any] | None, fmt: str, interval: Callable[[float, float], str]) -> str:
-    """The mean of ``s`` and, where it has one, its interval, as ``interval(low, high)`` puts it."""
-    if s is None or s.get("mean") is None:
-        return "–"
-    mean = format(s["mean"], fmt)
-    if s.get("low") is None:
-        return mean
-    return f"{mean} {interval(s['low'], s['high'])}"
+    return interval_text(s, fmt)
 
 
 def too_few_note(seeds: int) -> str:

@@ -17,16 +17,19 @@ import multiprocessing
 import os
 import sys
 import tempfile
-from collections.abc import Callable, Generator
+from collections.abc import Callable, Generator, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from contextlib import closing
+from contextlib import closing, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, TypeVar
 
 from hula_service.progress import progress_bar
 from hula_service.reproduce.plan import RECORD_FORMAT, Backend, Task
 from hula_service.reproduce.worker import execute
+
+T = TypeVar("T")
+R = TypeVar("R")
 
 RECORD_FILE = "record.json"
 TIMING_FILE = "timing.json"
@@ -124,51 +127,62 @@ def _by_cost(tasks: list[Task]) -> list[Task]:
 
 
 def _serial(tasks: list[Task]) -> Generator[Outcome, None, None]:
-    for task in tasks:
-        try:
-            yield task, execute(task.spec()), None
-        except Exception as exc:
-            yield task, None, exc
+    yield from serially(execute, tasks, lambda t: (t.spec(),))
 
 
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
-def _pool(tasks: list[Task], jobs: int) -> Generator[Outcome, None, None]:
-    # One BLAS thread per worker: the workers are the parallelism. Children read the environment
-    # when they start, so it is set around the pool's lifetime and restored after.
+@contextmanager
+def worker_pool(workers: int) -> Iterator[ProcessPoolExecutor]:
+    """A pool of ``workers`` spawned processes, each with one BLAS thread (the thread
+    variables, unless set, while the pool lives: children read them when they start). Left by
+    an error (or Ctrl-C), its queued tasks are cancelled and its running workers terminated."""
     saved = {k: os.environ.get(k) for k in _THREAD_VARS}
     for k in _THREAD_VARS:
         os.environ.setdefault(k, "1")
     others = set(multiprocessing.active_children())  # whatever ran before: not the pool's
-    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
+    ctx = multiprocessing.get_context("spawn")
     completed = False
     try:
-        futures: dict[Future[dict[str, Any]], Task] = {
-            pool.submit(execute, t.spec()): t for t in tasks
-        }
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+        try:
+            yield pool
+            completed = True
+        finally:
+            pool.shutdown(wait=completed, cancel_futures=not completed)
+            if not completed:  # stop what is running (a training's temp folder is dropped)
+                left = [p for p in multiprocessing.active_children() if p not in others]
+                for proc in left:
+                    proc.terminate()
+                for proc in left:
+                    proc.join(timeout=5)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def pooled(
+    fn: Callable[..., R], items: Sequence[T], args: Callable[[T], tuple[Any, ...]], jobs: int
+) -> Generator[tuple[T, R | None, BaseException | None], None, None]:
+    """``(item, fn(*args(item)), None)``, or ``(item, None, error)``, for each item as it
+    finishes in a :func:`worker_pool` of ``jobs`` workers. Closing the generator early (or an
+    error in the consumer with :func:`contextlib.closing`) stops the pool's workers."""
+    with worker_pool(jobs) as pool:
+        futures: dict[Future[R], T] = {pool.submit(fn, *args(item)): item for item in items}
         pending = set(futures)
         while pending:
             finished, pending = wait(pending, return_when=FIRST_COMPLETED)
             for fut in finished:
                 exc = fut.exception()
                 yield futures[fut], None if exc else fut.result(), exc
-        completed = True
-    finally:
-        if completed:
-            pool.shutdown(wait=True)
-        else:  # interrupted: drop what has not started, stop what is running
-            pool.shutdown(wait=False, cancel_futures=True)
-            workers = [p for p in multiprocessing.active_children() if p not in others]
-            for proc in workers:
-                proc.terminate()
-            for proc in workers:
-                proc.join(timeout=5)
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+
+
+def _pool(tasks: list[Task], jobs: int) -> Generator[Outcome, None, None]:
+    yield from pooled(execute, tasks, lambda t: (t.spec(),), jobs)
 
 
 def import_ray() -> Any:
@@ -215,6 +229,19 @@ def _ray(
 # --- the loop ------------------------------------------------------------------------------
 
 
+class Keyed(Protocol):
+    """A run of a plan: its cache key and its name in messages."""
+
+    @property
+    def key(self) -> str: ...
+
+    @property
+    def label(self) -> str: ...
+
+
+K = TypeVar("K", bound=Keyed)
+
+
 @dataclass
 class RunSummary:
     records: dict[str, dict[str, Any]] = field(default_factory=dict)
@@ -222,6 +249,58 @@ class RunSummary:
     cached: list[str] = field(default_factory=list)
     failed: dict[str, str] = field(default_factory=dict)
     timings: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+
+def serially(
+    fn: Callable[..., R], items: Sequence[T], args: Callable[[T], tuple[Any, ...]]
+) -> Generator[tuple[T, R | None, BaseException | None], None, None]:
+    """:func:`pooled`'s outcomes, computed one after the other in this process."""
+    for item in items:
+        try:
+            yield item, fn(*args(item)), None
+        except Exception as exc:
+            yield item, None, exc
+
+
+def cache_or_run(
+    runs: Sequence[K],
+    load: Callable[[K], dict[str, Any] | None],
+    execute_all: Callable[[list[K]], Generator[tuple[K, Any, BaseException | None], None, None]],
+    *,
+    name: str,
+    note: str = "",
+    keep: Callable[[K, Any], dict[str, Any]] | None = None,
+    progress: bool = True,
+    say: Callable[[str], None],
+) -> RunSummary:
+    """The one cache-or-run loop: the record ``load`` finds of each run (cached), and the rest
+    through ``execute_all`` (:func:`serially`, :func:`pooled`, Ray), each result kept as
+    ``keep`` stores it (as it comes, where ``None``); failures are collected, not raised."""
+    summary = RunSummary()
+    todo: list[K] = []
+    for run in runs:
+        record = load(run)
+        if record is None:
+            todo.append(run)
+        else:
+            summary.records[run.key] = record
+            summary.cached.append(run.key)
+    say(f"{name}: {len(runs)} runs, {len(summary.cached)} already done, {len(todo)} to run{note}")
+    stream = execute_all(todo)
+    with (
+        closing(stream),
+        progress_bar(total=len(runs), desc="runs", enabled=progress, unit="run") as bar,
+    ):
+        bar.update(len(summary.cached))
+        for run, result, exc in stream:
+            bar.update(1)
+            if exc is not None or result is None:
+                summary.failed[run.key] = f"{type(exc).__name__}: {exc}"
+                say(f"{name}: run {run.label} failed: {type(exc).__name__}: {exc}")
+                continue
+            summary.records[run.key] = result if keep is None else keep(run, result)
+            summary.computed.append(run.key)
+    return summary
 
 
 def run_tasks(
@@ -236,44 +315,35 @@ def run_tasks(
 ) -> RunSummary:
     """Execute every task not yet stored in ``out``; failures are collected, not raised."""
     say = log or (lambda msg: print(msg, file=sys.stderr))
-    summary = RunSummary()
-    todo: list[Task] = []
-    for task in tasks:
-        record = load_record(out, task)
-        if record is None:
-            todo.append(task)
-        else:
-            summary.records[task.key] = record
-            summary.cached.append(task.key)
-            summary.timings[task.key] = {**load_timing(out, task), "cached": True}
-    say(
-        f"reproduce: {len(tasks)} runs, {len(summary.cached)} already done, {len(todo)} to run "
-        f"({backend} backend)"
-    )
-    if backend == "ray":
-        if todo:
-            import_ray()  # fail before anything starts, with the way to install it
-        stream = _ray(_by_cost(todo), jobs, ray_address) if todo else _serial([])
-    elif backend == "local":
-        n = jobs or 1
-        if n == 1 or len(todo) <= 1:
-            stream = _serial(todo)
-        else:
-            stream = _pool(_by_cost(todo), min(n, len(todo)))
-    else:
+    timings: dict[str, dict[str, Any]] = {}
+
+    def execute_all(todo: list[Task]) -> Generator[Outcome, None, None]:
+        if backend == "ray":
+            if todo:
+                import_ray()  # fail before anything starts, with the way to install it
+            return _ray(_by_cost(todo), jobs, ray_address) if todo else _serial([])
+        if backend == "local":
+            n = jobs or 1
+            if n == 1 or len(todo) <= 1:
+                return _serial(todo)
+            return _pool(_by_cost(todo), min(n, len(todo)))
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
-    with (
-        closing(stream),
-        progress_bar(total=len(tasks), desc="runs", enabled=progress, unit="run") as bar,
-    ):
-        bar.update(len(summary.cached))
-        for task, result, exc in stream:
-            bar.update(1)
-            if exc is not None or result is None:
-                summary.failed[task.key] = f"{type(exc).__name__}: {exc}"
-                say(f"reproduce: run {task.label} failed: {type(exc).__name__}: {exc}")
-                continue
-            summary.records[task.key] = store(out, task, result)
-            summary.computed.append(task.key)
-            summary.timings[task.key] = {**result["timing"], "cached": False}
+
+    def keep(task: Task, result: dict[str, Any]) -> dict[str, Any]:
+        timings[task.key] = {**result["timing"], "cached": False}
+        return store(out, task, result)
+
+    summary = cache_or_run(
+        tasks,
+        lambda task: load_record(out, task),
+        execute_all,
+        name="reproduce",
+        note=f" ({backend} backend)",
+        keep=keep,
+        progress=progress,
+        say=say,
+    )
+    for key, task in ((t.key, t) for t in tasks if t.key in summary.cached):
+        summary.timings[key] = {**load_timing(out, task), "cached": True}
+    summary.timings.update(timings)
     return summary

@@ -23,6 +23,7 @@ from threadpoolctl import threadpool_limits  # type: ignore[import-untyped]
 from hula_service import __version__
 from hula_service.evaluate import analysis, montecarlo
 from hula_service.evaluate.agreement import agreement_of
+from hula_service.evaluate.asking import RULES, AskContext
 from hula_service.evaluate.deployment import Rule, ask_in_top, hula_rule, penalty_rule
 from hula_service.evaluate.exact import deploy_many
 from hula_service.policies.policy import POLICY_FILE, WEIGHTS_FILE, Policy
@@ -61,7 +62,7 @@ def mc_seed(task: Task, index: int) -> int:
 def q_gap(policy: Policy) -> NDArray[np.float64]:
     """``max Q - min Q`` over the four moves in every state (budgeted action advising)."""
     q = policy.q_values(policy.world.observation_table)[:, :4]
-    gap: NDArray[np.float64] = q.max(axis=1) - q.min(axis=1)
+    gap: NDArray[np.float64] = RULES["qgap"].score(AskContext(q=q))
     return gap
 
 

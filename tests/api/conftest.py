@@ -8,9 +8,9 @@ import pytest
 from fastapi.testclient import TestClient
 
 from hula_service.api.app import create_app
-from hula_service.api.db import SessionStore
 from hula_service.api.registry import Registry, load_registry
 from hula_service.api.settings import Settings
+from hula_service.api.store.sqlite import SessionStore
 from tests.support.browser import find_chromium
 
 
@@ -59,7 +59,7 @@ def new_store(tmp_path: Path, database_url: str | None) -> Iterator[Callable[...
         if database_url is None:
             store = SessionStore(path, **kwargs)
         else:
-            from hula_service.api.pg import PgSessionStore
+            from hula_service.api.store.postgres import PgSessionStore
 
             kwargs.pop("min_free_bytes", None)
             store = PgSessionStore(database_url, **kwargs)

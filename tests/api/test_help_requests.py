@@ -18,9 +18,10 @@ from fastapi.testclient import TestClient
 
 from hula_service.api import help_requests as hr
 from hula_service.api.app import create_app
-from hula_service.api.db import SCHEMA_VERSION, SessionStore
 from hula_service.api.registry import Registry
 from hula_service.api.settings import Settings
+from hula_service.api.store.schema import SCHEMA_VERSION
+from hula_service.api.store.sqlite import SessionStore
 from tests.support.http import auth, key_entry, problem
 from tests.support.live_server import LiveServer
 

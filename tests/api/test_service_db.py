@@ -13,8 +13,6 @@ from pathlib import Path
 
 import pytest
 
-from hula_service.api import storage
-from hula_service.api.db import SCHEMA_VERSION, SchemaError, SessionStore
 from hula_service.api.errors import (
     Conflict,
     SessionEnded,
@@ -25,7 +23,10 @@ from hula_service.api.errors import (
     UnknownStep,
 )
 from hula_service.api.sql import Connection
-from hula_service.api.writer import Storage
+from hula_service.api.store import health as storage
+from hula_service.api.store.schema import SCHEMA_VERSION, SchemaError
+from hula_service.api.store.sqlite import SessionStore
+from hula_service.api.store.writer import Storage
 
 pytestmark = pytest.mark.both_backends
 

@@ -16,10 +16,11 @@ import httpx
 import pytest
 from fastapi.testclient import TestClient
 
-from hula_service.api.db import SCHEMA_VERSION, SessionStore
 from hula_service.api.limits import MemoryBuckets
 from hula_service.api.retention import SECONDS_PER_DAY, purge
 from hula_service.api.sql import Connection
+from hula_service.api.store.schema import SCHEMA_VERSION
+from hula_service.api.store.sqlite import SessionStore
 from hula_service.cli import main as hula_main
 from tests.support.http import PROBLEM, problem
 from tests.support.live_server import LiveServer

@@ -21,11 +21,11 @@ from fastapi.testclient import TestClient
 from pydantic import SecretStr
 
 from hula_service.api.app import create_app
-from hula_service.api.db import SCHEMA_VERSION, SchemaError
 from hula_service.api.errors import Unavailable
-from hula_service.api.pg import PgSessionStore, placeholders
 from hula_service.api.registry import Registry
 from hula_service.api.settings import Settings
+from hula_service.api.store.postgres import PgSessionStore, placeholders
+from hula_service.api.store.schema import SCHEMA_VERSION, SchemaError
 from hula_service.cli import main as hula_main
 from tests.api.test_service_db import session, step
 from tests.conftest import _unavailable

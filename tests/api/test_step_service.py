@@ -32,7 +32,7 @@ Trace = list[tuple[str, str]]
 def trace(monkeypatch: pytest.MonkeyPatch, backend: str) -> Trace:
     """Every SQL statement the session store sends from now on, with its thread's name: through
     SQLite's trace callback on each connection it opens, or each statement of
-    :class:`~hula_service.api.pg.PgConnection`."""
+    :class:`~hula_service.api.store.postgres.PgConnection`."""
     seen: Trace = []
 
     def note(sql: str) -> None:
@@ -48,7 +48,7 @@ def trace(monkeypatch: pytest.MonkeyPatch, backend: str) -> Trace:
 
         monkeypatch.setattr(sqlite3, "connect", traced_connect)
     else:
-        from hula_service.api.pg import PgConnection
+        from hula_service.api.store.postgres import PgConnection
 
         real_execute = PgConnection.execute
 

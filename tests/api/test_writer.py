@@ -9,8 +9,10 @@ import threading
 import time
 from pathlib import Path
 
-from hula_service.api.db import SessionStore, StepRow, WriteOp
-from hula_service.api.writer import Storage
+from hula_service.api.store.connections import WriteOp
+from hula_service.api.store.rows import StepRow
+from hula_service.api.store.sqlite import SessionStore
+from hula_service.api.store.writer import Storage
 from tests.api.test_service_db import session
 
 TTL = 3600.0

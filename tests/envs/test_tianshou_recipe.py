@@ -1,7 +1,8 @@
-"""The Tianshou recipe of docs/environments.md ("Training with Tianshou") trains a robot that beats chance.
+"""The Tianshou recipe of docs/environments.md ("Training with Tianshou") trains a robot that
+beats chance.
 
-The test runs the recipe's code block as it stands in docs/environments.md (a 4x4 world, 3000 training
-steps: well under a minute on one core), so that the two cannot drift apart.
+The test runs the recipe's code block as it stands in docs/environments.md (a 4x4 world, 3000
+training steps: well under a minute on one core), so that the two cannot drift apart.
 """
 
 from __future__ import annotations

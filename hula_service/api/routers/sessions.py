@@ -6,7 +6,7 @@ ids exist (the refusal is logged). What a role may do at all is checked first (4
 :mod:`hula_service.api.steps`'s, which the step stream shares: this route only reads its body.
 The handlers never wait for the database on the event loop: writes go to the worker's writer,
 which commits the steps waiting at a moment together; reads to a reader thread
-(:mod:`hula_service.api.writer`).
+(:mod:`hula_service.api.store.writer`).
 """
 
 from __future__ import annotations
@@ -23,7 +23,6 @@ from pydantic import BaseModel
 from hula_service.api import help_requests as hr
 from hula_service.api import steps
 from hula_service.api.bodies import json_body, read_json
-from hula_service.api.db import SessionConfig, SessionRow
 from hula_service.api.deps import Service, ServiceDep, caller, service_of
 from hula_service.api.errors import HelpExpired, InvalidInput, SessionEnded, UnknownStep
 from hula_service.api.helpdesk import counted
@@ -44,6 +43,7 @@ from hula_service.api.models import (
 from hula_service.api.notify import POLL_S
 from hula_service.api.problems import problem_responses
 from hula_service.api.responses import json_response
+from hula_service.api.store.rows import SessionConfig, SessionRow
 from hula_service.evaluate.calibration import for_target
 
 router = APIRouter(prefix="/sessions", tags=["sessions"])

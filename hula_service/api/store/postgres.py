@@ -1,9 +1,10 @@
 """The session store in PostgreSQL: several service hosts spend the same sessions' budgets.
 
-:class:`PgSessionStore` is :class:`~hula_service.api.db.SessionStore` with its connections,
-schema and storage check swapped: every operation (steps, asks, experts' reports, help
-requests, rate buckets, retention) is the SQLite store's own, run through
-:class:`PgConnection`, which turns its ``?`` placeholders into psycopg's ``%s``.
+:class:`PgSessionStore` is :class:`~hula_service.api.store.sessions.Store` with PostgreSQL's
+connections, schema and storage check: every operation (steps, asks, experts' reports, help
+requests, rate buckets, retention) is the same as SQLite's, run through :class:`PgConnection`,
+which turns its ``?`` placeholders into psycopg's ``%s``; the schema is
+:mod:`~hula_service.api.store.schema`'s PostgreSQL text.
 
 Why it is exact across hosts, at READ COMMITTED:
 
@@ -18,7 +19,7 @@ Why it is exact across hosts, at READ COMMITTED:
   acknowledged.
 
 Why a sync pool, used from threads: the writer thread's group commit (one transaction, a
-savepoint per write) is the design, for both backends (:mod:`hula_service.api.writer`); it
+savepoint per write) is the design, for both backends (:mod:`hula_service.api.store.writer`); it
 takes one connection for each group from a ``psycopg_pool.ConnectionPool``, as the reader
 threads and the storage check do, and an unreachable server answers 503 with ``Retry-After``
 (kind ``unreachable``) until connections succeed again; the pool checks each connection as it
@@ -29,7 +30,6 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import re
 import time
 from collections.abc import Iterator, Sequence
 from typing import Any
@@ -40,10 +40,11 @@ from psycopg import conninfo as pg_conninfo
 from psycopg.pq import TransactionStatus
 from psycopg_pool import ConnectionPool
 
-from hula_service.api import db
 from hula_service.api.limits import OFF, Limits
 from hula_service.api.sql import Connection
-from hula_service.api.storage import Kind, StorageHealth
+from hula_service.api.store import schema
+from hula_service.api.store.health import Kind, StorageHealth
+from hula_service.api.store.sessions import Store
 
 POOL_SIZE = 8
 """Connections a worker keeps at most: its writer, readers, storage check and purge."""
@@ -58,14 +59,6 @@ CONNECTION_OPTIONS: dict[str, Any] = {
     "tcp_user_timeout": 10_000,
 }
 """libpq's connection parameters where the URL does not set them."""
-VERSION_TABLE = (
-    "CREATE TABLE IF NOT EXISTS schema_version (id INTEGER PRIMARY KEY CHECK (id = 1), "
-    "version INTEGER NOT NULL, upgraded_at DOUBLE PRECISION NOT NULL)"
-)
-MIGRATIONS: dict[int, tuple[str, ...]] = {}
-"""From a version to the next, in PostgreSQL's SQL (the first PostgreSQL schema is version
-4, :data:`~hula_service.api.db.SCHEMA_VERSION` now): a change of schema adds an entry here
-and one to :data:`hula_service.api.db.MIGRATIONS`."""
 MIGRATION_LOCK = 0x48554C41
 """The advisory lock that hosts starting together take to create or upgrade the schema."""
 BUSY = (
@@ -80,14 +73,6 @@ BUSY = (
 def placeholders(sql: str) -> str:
     """``sql`` with psycopg's placeholders (``%s``) for SQLite's (``?``)."""
     return sql.replace("%", "%%").replace("?", "%s")
-
-
-def ddl(sql: str) -> str:
-    """The SQLite schema's statement ``sql`` in PostgreSQL's types (SQLite's REAL is 8 bytes)."""
-    sql = re.sub(r"\bREAL\b", "DOUBLE PRECISION", sql)
-    sql = re.sub(r"\bINTEGER\b", "BIGINT", sql)
-    sql = re.sub(r"\bBLOB\b", "BYTEA", sql)
-    return sql.replace("WITHOUT ROWID", "")
 
 
 def pg_kind(exc: Exception) -> Kind | None:
@@ -130,7 +115,7 @@ class PgConnection:
         return self.raw.info.transaction_status != TransactionStatus.IDLE
 
 
-class PgSessionStore(db.SessionStore):
+class PgSessionStore(Store):
     """Sessions, their steps and the expert's answers in a PostgreSQL database."""
 
     BEGIN = "BEGIN ISOLATION LEVEL READ COMMITTED"
@@ -213,35 +198,31 @@ class PgSessionStore(db.SessionStore):
             return 0 if row is None else int(row[0])
 
     def initialize(self) -> None:
-        """Create the schema or upgrade it to :data:`~hula_service.api.db.SCHEMA_VERSION`
+        """Create the schema or upgrade it to :data:`~hula_service.api.store.schema.SCHEMA_VERSION`
         (safe from every host at once: one advisory lock); refuse a newer one."""
         with self._connection() as c:
             c.execute("BEGIN")
             try:
                 c.execute("SELECT pg_advisory_xact_lock(?)", (MIGRATION_LOCK,))
-                c.execute(VERSION_TABLE)
+                c.execute(schema.POSTGRES_VERSION_TABLE)
                 row = c.execute("SELECT version FROM schema_version WHERE id = 1").fetchone()
                 version = 0 if row is None else int(row[0])
-                db.check_schema_version(self.where, version, MIGRATIONS)
+                schema.check_schema_version(self.where, version)
                 if version == 0:
-                    for statement in db.SCHEMA.split(";"):
-                        if statement.strip():
-                            c.execute(ddl(statement))
-                    c.execute(ddl(db.PROBE_TABLE))
-                    c.execute(
-                        "INSERT INTO probe (id, writes, at) VALUES (1, 0, ?) "
-                        "ON CONFLICT DO NOTHING",
-                        (time.time(),),
-                    )
-                while 0 < version < db.SCHEMA_VERSION:
-                    for statement in MIGRATIONS[version]:
-                        c.execute(statement)
-                    version += 1
+                    statements = [ddl.postgres for ddl in schema.TABLES]
+                else:
+                    statements = [
+                        d.postgres for m in schema.upgrades(version) for d in m.statements
+                    ]
+                for statement in statements:
+                    c.execute(statement)
+                c.execute(schema.PROBE.postgres)  # every version has it
+                c.execute(schema.PROBE_ROW, (time.time(),))
                 c.execute(
                     "INSERT INTO schema_version (id, version, upgraded_at) VALUES (1, ?, ?) "
                     "ON CONFLICT (id) DO UPDATE SET version = excluded.version, "
                     "upgraded_at = excluded.upgraded_at",
-                    (db.SCHEMA_VERSION, time.time()),
+                    (schema.SCHEMA_VERSION, time.time()),
                 )
                 c.execute("COMMIT")
             except BaseException:
@@ -273,7 +254,7 @@ class PgSessionStore(db.SessionStore):
         return self.health.not_ready(background=False)
 
     def close(self) -> None:
-        self._stop_background()
+        super().close()  # the background check first
         with self._lock:
             pool, self._pool = self._pool, None
         if pool is not None:

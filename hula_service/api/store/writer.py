@@ -10,7 +10,7 @@ then waits to be scheduled again (profiled: 0.3 ms a log line, a third of a step
   committed together in one transaction at the end of the next turn (group commit; each
   write in a savepoint of its own, so that a refused step does not undo the others), on the
   event loop itself, when
-  the store can do so without waiting (:meth:`SessionStore.try_group`: SQLite's
+  the store can do so without waiting (:meth:`Store.try_group`: SQLite's
   write lock free at once, on a connection whose busy timeout is 0). Where it cannot
   (the lock is held by another worker process or by the background check; PostgreSQL, whose
   every statement is a network round trip), the group goes to this worker's writer thread,
@@ -32,8 +32,10 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
-from hula_service.api.db import Outcome, SessionConfig, SessionStore, WriteOp
 from hula_service.api.errors import Unavailable
+from hula_service.api.store.connections import Outcome, WriteOp
+from hula_service.api.store.rows import SessionConfig
+from hula_service.api.store.sessions import Store
 
 T = TypeVar("T")
 MAX_GROUP = 256
@@ -61,7 +63,7 @@ def _settle(future: asyncio.Future[Any], outcome: Outcome[Any]) -> None:
 class Writer:
     """This worker's one writing thread; started on the first write, stopped by :meth:`close`."""
 
-    def __init__(self, store: SessionStore, *, max_group: int = MAX_GROUP) -> None:
+    def __init__(self, store: Store, *, max_group: int = MAX_GROUP) -> None:
         self.store = store
         self.max_group = max_group
         self._jobs: deque[_Job] = deque()
@@ -170,7 +172,7 @@ class Writer:
 class Storage:
     """How the handlers use the session store without blocking the event loop."""
 
-    def __init__(self, store: SessionStore, *, readers: int = READERS) -> None:
+    def __init__(self, store: Store, *, readers: int = READERS) -> None:
         self.store = store
         self.writer = Writer(store)
         self._reader_count = readers

@@ -15,6 +15,10 @@ Every storage error answers 503 with ``Retry-After``, never 500:
 
 The last two are final: nothing more is acknowledged until the service is restarted (logged
 as CRITICAL once). The others pass once a write probe or a write succeeds again.
+
+:class:`StorageHealth` keeps what is known (each store has one); :class:`Monitor` runs a
+store's ``check`` (its write probe; SQLite's also checks the file, rescues a lost one and
+checkpoints the WAL: :mod:`hula_service.api.store.sqlite`) in a background thread.
 """
 
 from __future__ import annotations
@@ -317,3 +321,56 @@ class StorageHealth:
         if background and (checked is None or now - checked > stale):
             return "the storage check has not completed lately"
         return None
+
+
+class Monitor:
+    """The background storage check: ``check(integrity)`` every ``every_s`` seconds in a
+    daemon thread (with the integrity check every ``integrity_every_s``), until :meth:`stop`."""
+
+    def __init__(self, check: Callable[[bool], object], *, wait_s: float) -> None:
+        self._check = check
+        self._wait_s = wait_s
+        """How long starting waits for the first round, and stopping for the last."""
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None
+
+    def start(
+        self, every_s: float, *, integrity_every_s: float, first_timeout_s: float | None
+    ) -> None:
+        """Start the thread; returns once the first round is done (or timed out)."""
+        if self._thread is not None:
+            return
+        self._stop.clear()
+        first = threading.Event()
+
+        def one(integrity: bool) -> None:
+            try:
+                self._check(integrity)
+            except Exception:  # a bug: readiness goes stale (not ready); keep checking
+                log.exception("the storage check failed")
+
+        def run() -> None:
+            last_integrity = time.monotonic()
+            one(False)
+            first.set()
+            while not self._stop.wait(every_s):
+                due = (
+                    integrity_every_s > 0 and time.monotonic() - last_integrity >= integrity_every_s
+                )
+                if due:
+                    last_integrity = time.monotonic()
+                one(due)
+
+        self._thread = threading.Thread(target=run, name="hula-db-check", daemon=True)
+        self._thread.start()
+        first.wait(first_timeout_s if first_timeout_s is not None else self._wait_s)
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=self._wait_s + 3)
+            self._thread = None

@@ -1,0 +1,189 @@
+"""What the store gives (:class:`SessionRow`, :class:`StepRow`, ...) and the reads of the
+session operations, each a :class:`Select` whose row is read by column name, never by position
+(both backends' cursors give tuples: the names come from the query).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from hula_service.api.errors import UnknownSession
+from hula_service.api.sql import Connection
+
+Status = Literal["active", "ended", "expired"]
+Decision = Literal["act", "ask"]
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """What never changes about a session."""
+
+    id: str
+    policy: str
+    threshold: float | None
+    owner: str | None
+
+
+@dataclass(frozen=True)
+class SessionRow:
+    id: str
+    policy: str
+    status: Status
+    budget: int
+    budget_left: int
+    threshold: float | None
+    target_calls: float | None
+    expected_calls: float | None
+    steps: int
+    asks: int
+    expert_reports: int
+    created_at: float
+    updated_at: float
+    expires_at: float
+    outcome: tuple[float, bool, int] | None
+    owner: str | None = None
+    expert: Literal["robot", "service"] = "robot"
+    expert_timeout_s: float | None = None
+    refunds: int = 0
+    """Calls given back because no expert answered in time."""
+
+
+@dataclass(frozen=True)
+class StepRow:
+    index: int
+    decision: Decision
+    action: int
+    variance: float
+    q_values: list[float]
+    budget_left: int
+    exhausted: bool
+    replayed: bool
+    help_request: str | None = None
+    """The help request the step opened (a session whose expert is the service's)."""
+
+
+@dataclass(frozen=True)
+class ExpertRow:
+    index: int
+    action: int
+    recorded_at: float
+    replayed: bool
+
+
+class Select:
+    """A ``SELECT`` of named columns (``expr`` or ``expr AS name``) whose row is a dict."""
+
+    def __init__(self, columns: Sequence[str], rest: str) -> None:
+        self.names = tuple(
+            c.rsplit(" AS ", 1)[1] if " AS " in c else c.rsplit(".", 1)[-1] for c in columns
+        )
+        self.sql = f"SELECT {', '.join(columns)} {rest}"
+
+    def one(self, c: Connection, params: Sequence[Any]) -> dict[str, Any] | None:
+        row = c.execute(self.sql, params).fetchone()
+        return None if row is None else dict(zip(self.names, row, strict=True))
+
+    def session(
+        self, c: Connection, session_id: str, params: Sequence[Any] | None = None
+    ) -> dict[str, Any]:
+        """The row of session ``session_id`` (the one parameter, unless ``params`` are given);
+        :class:`UnknownSession` where there is none."""
+        row = self.one(c, (session_id,) if params is None else params)
+        if row is None:
+            raise UnknownSession(f"no session {session_id!r}")
+        return row
+
+
+SESSION = Select(
+    (
+        "id",
+        "policy",
+        "status",
+        "budget",
+        "budget_left",
+        "threshold",
+        "target_calls",
+        "expected_calls",
+        "steps",
+        "asks",
+        "expert_reports",
+        "created_at",
+        "updated_at",
+        "expires_at",
+        "outcome_return",
+        "outcome_success",
+        "outcome_steps",
+        "owner",
+        "expert",
+        "expert_timeout_s",
+        "refunds",
+    ),
+    "FROM sessions WHERE id = ?",
+)
+CONFIG = Select(("id", "policy", "threshold", "owner"), "FROM sessions WHERE id = ?")
+OPEN = Select(("status", "expires_at"), "FROM sessions WHERE id = ?")
+STEP = Select(
+    (
+        "s.status",
+        "s.expires_at",
+        "s.budget_left",
+        "s.steps",
+        "s.policy",
+        "s.expert",
+        "s.expert_timeout_s",
+        "st.observation AS old_observation",
+        "st.decision AS old_decision",
+        "st.action AS old_action",
+        "st.variance AS old_variance",
+        "st.q_values AS old_q_values",
+        "st.budget_left AS old_budget_left",
+        "st.exhausted AS old_exhausted",
+        "h.id AS help_request",
+    ),
+    "FROM sessions AS s LEFT JOIN steps AS st ON st.session_id = s.id AND st.idx = ? "
+    "LEFT JOIN help_requests AS h ON h.session_id = s.id AND h.idx = st.idx WHERE s.id = ?",
+)
+EXPERT = Select(
+    ("st.decision", "st.expert_action", "st.expert_at", "s.expert"),
+    "FROM steps AS st JOIN sessions AS s ON s.id = st.session_id "
+    "WHERE st.session_id = ? AND st.idx = ?",
+)
+ENDING = Select(
+    ("status", "expires_at", "outcome_return", "outcome_success", "outcome_steps"),
+    "FROM sessions WHERE id = ?",
+)
+
+
+def session_row(row: dict[str, Any], now: float) -> SessionRow:
+    """:data:`SESSION`'s row as the clock shows it ``now`` (expired once idle too long)."""
+    status: Status = (
+        "expired" if row["status"] == "active" and row["expires_at"] < now else row["status"]
+    )
+    outcome = (
+        None
+        if row["outcome_return"] is None
+        else (float(row["outcome_return"]), bool(row["outcome_success"]), int(row["outcome_steps"]))
+    )
+    return SessionRow(
+        id=row["id"],
+        policy=row["policy"],
+        status=status,
+        budget=int(row["budget"]),
+        budget_left=int(row["budget_left"]),
+        threshold=row["threshold"],
+        target_calls=row["target_calls"],
+        expected_calls=row["expected_calls"],
+        steps=int(row["steps"]),
+        asks=int(row["asks"]),
+        expert_reports=int(row["expert_reports"]),
+        created_at=float(row["created_at"]),
+        updated_at=float(row["updated_at"]),
+        expires_at=float(row["expires_at"]),
+        outcome=outcome,
+        owner=row["owner"],
+        expert=row["expert"],
+        expert_timeout_s=row["expert_timeout_s"],
+        refunds=int(row["refunds"]),
+    )
