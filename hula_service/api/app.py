@@ -18,29 +18,29 @@ from uvicorn.middleware.proxy_headers import ProxyHeadersMiddleware
 
 from hula_envs.cells import OUTSIDE_CODE, WINDOW_CODES
 from hula_service import __version__
-from hula_service.api import connections
-from hula_service.api.access import AccessMiddleware
-from hula_service.api.auth import (
+from hula_service.api.deps import Service
+from hula_service.api.experts.helpdesk import settling
+from hula_service.api.experts.notify import Changes
+from hula_service.api.http import connections
+from hula_service.api.http.access import AccessMiddleware
+from hula_service.api.http.bodies import body_schemas
+from hula_service.api.http.bodylimit import BodyLimitMiddleware
+from hula_service.api.http.deadlines import DeadlineMiddleware
+from hula_service.api.http.deadlines import configure as configure_deadline
+from hula_service.api.http.headers import SecurityHeadersMiddleware
+from hula_service.api.http.problems import PROBLEM_JSON, install_problem_handlers, phrase
+from hula_service.api.metrics import Metrics
+from hula_service.api.registry import PolicyFolder, Registry, load_registry, watching
+from hula_service.api.retention import purging
+from hula_service.api.routers import console, experts, health, policies, sessions, stream
+from hula_service.api.security.auth import (
     SECURITY,
     SECURITY_SCHEMES,
     ApiKeyMiddleware,
     LoopbackHostMiddleware,
 )
-from hula_service.api.bodies import body_schemas
-from hula_service.api.bodylimit import BodyLimitMiddleware
-from hula_service.api.deadlines import DeadlineMiddleware
-from hula_service.api.deadlines import configure as configure_deadline
-from hula_service.api.deps import Service
-from hula_service.api.headers import SecurityHeadersMiddleware
-from hula_service.api.helpdesk import settling
-from hula_service.api.limits import DecideRateLimit, Limits
-from hula_service.api.metrics import Metrics
-from hula_service.api.notify import Changes
-from hula_service.api.origins import OriginMiddleware
-from hula_service.api.problems import PROBLEM_JSON, install_problem_handlers, phrase
-from hula_service.api.registry import PolicyFolder, Registry, load_registry, watching
-from hula_service.api.retention import purging
-from hula_service.api.routers import console, experts, health, policies, sessions, stream
+from hula_service.api.security.limits import DecideRateLimit, Limits
+from hula_service.api.security.origins import OriginMiddleware
 from hula_service.api.settings import Settings
 from hula_service.api.store.factory import open_store
 from hula_service.api.store.writer import Storage
@@ -411,7 +411,7 @@ def _tidy_openapi(app: FastAPI, *, keys: bool, loopback_hosts: bool) -> None:
 def app_from_env() -> FastAPI:
     """The factory ``hula serve`` gives uvicorn: settings from ``HULA_`` variables.
 
-    Outermost, the request deadline (:mod:`hula_service.api.deadlines`), which finds a
+    Outermost, the request deadline (:mod:`hula_service.api.http.deadlines`), which finds a
     connection by the addresses uvicorn gives; inside it uvicorn's proxy headers (trusting
     ``FORWARDED_ALLOW_IPS``, by default loopback, as uvicorn does), which may rewrite them.
     """

@@ -14,12 +14,12 @@ from typing import Annotated, cast
 from fastapi import Depends, Request
 from starlette.requests import HTTPConnection
 
-from hula_service.api.auth import identity_of, log_forbidden
 from hula_service.api.errors import Forbidden, Unauthorized
-from hula_service.api.keys import LOCAL, Action, Identity, Keyring
+from hula_service.api.experts.notify import Changes
 from hula_service.api.metrics import Metrics
-from hula_service.api.notify import Changes
 from hula_service.api.registry import Registry
+from hula_service.api.security.auth import identity_of, log_forbidden
+from hula_service.api.security.keys import LOCAL, Action, Identity, Keyring
 from hula_service.api.settings import Settings
 from hula_service.api.store.sessions import Store as SessionStore
 from hula_service.api.store.writer import Storage

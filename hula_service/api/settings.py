@@ -27,7 +27,7 @@ from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_core import PydanticUndefined
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-from hula_service.api.keys import Keyring
+from hula_service.api.security.keys import Keyring
 
 DATABASE_FILE = "sessions.sqlite3"
 ENV_PREFIX = "HULA_"
@@ -333,7 +333,7 @@ class Settings(BaseSettings):
         )
 
     def keyring(self) -> Keyring:
-        """The accepted keys (raises :class:`~hula_service.api.keys.KeysError`)."""
+        """The accepted keys (raises :class:`~hula_service.api.security.keys.KeysError`)."""
         return Keyring.build(self.api_keys, self.keys_file)
 
 

@@ -30,7 +30,12 @@ from typing import Any
 from starlette.requests import HTTPConnection
 from starlette.types import Scope
 
-from hula_service.api.auth import (
+from hula_service.api.deps import Service
+from hula_service.api.errors import Forbidden, PolicyRemoved, Unauthorized, UnknownSession
+from hula_service.api.http.logs import emit_at
+from hula_service.api.models import StepRequest
+from hula_service.api.registry import Registry, ServedPolicy
+from hula_service.api.security.auth import (
     AUTH_LOGGER,
     IDENTITY,
     authenticate,
@@ -38,12 +43,7 @@ from hula_service.api.auth import (
     log_forbidden,
     presented_key,
 )
-from hula_service.api.deps import Service
-from hula_service.api.errors import Forbidden, PolicyRemoved, Unauthorized, UnknownSession
-from hula_service.api.keys import Identity, Keyring
-from hula_service.api.logs import emit_at
-from hula_service.api.models import StepRequest
-from hula_service.api.registry import Registry, ServedPolicy
+from hula_service.api.security.keys import Identity, Keyring
 from hula_service.api.store.rows import SessionConfig
 
 log = logging.getLogger(AUTH_LOGGER)

@@ -127,8 +127,8 @@ def check(settings: Settings) -> None:
     refusal = settings.exposure_error()
     if refusal is not None:
         raise ServeError(refusal)
-    from hula_service.api.keys import KeysError
     from hula_service.api.registry import load_registry
+    from hula_service.api.security.keys import KeysError
     from hula_service.policies.policy import PolicyError
 
     try:
@@ -154,8 +154,8 @@ def bind_address(host: str) -> str:
 def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
-    from hula_service.api.deadlines import LOOP
-    from hula_service.api.logs import logging_config
+    from hula_service.api.http.deadlines import LOOP
+    from hula_service.api.http.logs import logging_config
     from hula_service.api.metrics import MULTIPROC_ENV
     from hula_service.cli.ports import check_port_free
 
@@ -184,7 +184,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
             # 50 MB header whole).
             http=settings.http,
             # uvloop's event loop, whose servers give each request a deadline to arrive whole
-            # (api/deadlines.py: uvicorn has no header-read timeout of its own)
+            # (api/http/deadlines.py: uvicorn has no header-read timeout of its own)
             loop=LOOP,
             h11_max_incomplete_event_size=settings.max_header_bytes,
             proxy_headers=False,  # app_from_env applies them, inside the deadline middleware
@@ -250,7 +250,13 @@ def cmd_keys_new(args: argparse.Namespace) -> int:
     import json
     import sys
 
-    from hula_service.api.keys import check_name, check_role, entry_fields, entry_toml, new_token
+    from hula_service.api.security.keys import (
+        check_name,
+        check_role,
+        entry_fields,
+        entry_toml,
+        new_token,
+    )
 
     name, role = check_name(args.name), check_role(args.role)
     tenant = getattr(args, "tenant", None)

@@ -1,4 +1,4 @@
-"""The cap on connections per client address (issue 28, ``api/connections.py``): a flood of
+"""The cap on connections per client address (issue 28, ``api/http/connections.py``): a flood of
 idle connections from one address closes its own longest-idle ones, never a stream or a request
 on its way, and ``/healthz`` keeps answering 200, to that address too."""
 
@@ -21,7 +21,7 @@ import httpx
 import pytest
 from websockets.sync.client import connect
 
-from hula_service.api import connections, deadlines
+from hula_service.api.http import connections, deadlines
 from tests.support.live_server import LiveServer
 
 Streams = tuple[asyncio.StreamReader, asyncio.StreamWriter]

@@ -29,7 +29,7 @@ from urllib.parse import urlsplit
 import httpx
 import pytest
 
-from hula_service.api.keys import entry_toml, new_token
+from hula_service.api.security.keys import entry_toml, new_token
 from tests.support.browser import open_page, unavailable
 from tests.support.live_server import LiveServer, free_port
 

@@ -1,6 +1,6 @@
-"""The request deadline (``HULA_TIMEOUT_REQUEST_S``, ``api/deadlines.py``): a connection that does
-not deliver its request in time is cut, while a WebSocket stream, a long poll and server-sent
-events live past it."""
+"""The request deadline (``HULA_TIMEOUT_REQUEST_S``, ``api/http/deadlines.py``): a connection
+that does not deliver its request in time is cut, while a WebSocket stream, a long poll and
+server-sent events live past it."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ import httpx
 import pytest
 from websockets.sync.client import connect
 
-from hula_service.api import deadlines
+from hula_service.api.http import deadlines
 from tests.support.live_server import LiveServer
 
 DEADLINE_S = 1.0

@@ -16,8 +16,8 @@ import httpx
 import pytest
 from fastapi.testclient import TestClient
 
-from hula_service.api import help_requests as hr
 from hula_service.api.app import create_app
+from hula_service.api.experts import help_requests as hr
 from hula_service.api.registry import Registry
 from hula_service.api.settings import Settings
 from hula_service.api.store.schema import SCHEMA_VERSION

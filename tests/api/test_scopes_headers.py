@@ -17,7 +17,7 @@ from starlette.middleware.base import BaseHTTPMiddleware
 from starlette.types import Message, Receive, Scope, Send
 
 from hula_service.api.app import DOCS_STATIC_URL
-from hula_service.api.headers import SecurityHeadersMiddleware
+from hula_service.api.http.headers import SecurityHeadersMiddleware
 from tests.support.http import auth
 from tests.support.live_server import LiveServer
 

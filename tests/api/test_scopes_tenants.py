@@ -14,7 +14,7 @@ import httpx
 import pytest
 from fastapi.testclient import TestClient
 
-from hula_service.api.keys import Keyring, KeysError, entry_toml, load_keys_file
+from hula_service.api.security.keys import Keyring, KeysError, entry_toml, load_keys_file
 from hula_service.cli import main as service_main
 from tests.support.http import auth, problem
 from tests.support.live_server import LiveServer

@@ -76,7 +76,7 @@ def test_request_id_and_access_log(client: TestClient, caplog: pytest.LogCapture
 def test_json_log_lines() -> None:
     import logging
 
-    from hula_service.api.logs import JsonFormatter
+    from hula_service.api.http.logs import JsonFormatter
 
     record = logging.LogRecord("hula.access", logging.INFO, "", 0, "request", (), None)
     record.fields = {"status": 200, "duration_ms": 1.5}

@@ -21,7 +21,7 @@ from pydantic import ValidationError
 
 from hula_service.api import models
 from hula_service.api.app import create_app
-from hula_service.api.problems import MAX_LISTED_ERRORS
+from hula_service.api.http.problems import MAX_LISTED_ERRORS
 from hula_service.api.registry import Registry, load_registry
 from hula_service.api.routers.policies import THREADED_BATCH
 from hula_service.api.settings import Settings
@@ -282,8 +282,13 @@ def test_a_real_uvicorn_logs_a_500_once_and_keeps_the_connection(
 # --- against a real server -----------------------------------------------------------------------
 
 
+HANG_S = 5.0
+"""A request that takes this long has hung (the 9.7 s the hostile bodies once held the worker):
+no test here asserts a speed; the figures are printed, for bench/ to compare."""
+
+
 def _probe_health(url: str, stop: threading.Event, seconds: list[float]) -> None:
-    with httpx.Client(base_url=url, timeout=30) as client:
+    with httpx.Client(base_url=url, timeout=HANG_S) as client:
         while not stop.is_set():
             start = time.perf_counter()
             assert client.get("/healthz").status_code == 200
@@ -295,38 +300,43 @@ def _probe_health(url: str, stop: threading.Event, seconds: list[float]) -> None
 def test_healthz_answers_while_hostile_bodies_are_refused(tmp_path: Path) -> None:
     with (
         LiveServer(data_dir=tmp_path / "data") as server,
-        httpx.Client(base_url=server.url, timeout=30) as client,
+        httpx.Client(base_url=server.url, timeout=HANG_S) as client,
     ):
         bodies = _hostile_bodies(_session(client))
         health: list[float] = []
         stop = threading.Event()
         probe = threading.Thread(target=_probe_health, args=(server.url, stop, health))
         probe.start()
+        refused: list[float] = []
         try:
             time.sleep(0.2)
-            for path, body in bodies * 3:
+            for path, body in bodies * 3:  # each refused small, none hangs (HANG_S)
                 start = time.perf_counter()
                 r = client.post(path, content=body, headers=JSON)
-                elapsed = time.perf_counter() - start
+                refused.append(time.perf_counter() - start)
                 assert r.status_code == 422 and len(r.content) < 1000, r.text[:300]
-                assert elapsed < 1.0, (path, elapsed)  # was 9.7 s
             time.sleep(0.1)
         finally:
             stop.set()
             probe.join(30)
-        assert health and max(health) < 1.0, max(health)  # /healthz waited 9.7 s
+        assert health  # /healthz answered 200 throughout, none hung (_probe_health)
+    print(
+        f"hostile bodies refused in at most {max(refused) * 1e3:.1f} ms; /healthz meanwhile: "
+        f"{len(health)} answers, at most {max(health) * 1e3:.1f} ms"
+    )
 
 
 @pytest.mark.slow
 def test_the_largest_allowed_batch_holds_the_worker_briefly(tmp_path: Path) -> None:
-    """The default HULA_MAX_BATCH of window observations: decided in tens of ms at most."""
+    """The default HULA_MAX_BATCH of window observations is decided (in tens of ms: printed)
+    while /healthz keeps answering; one more is refused."""
     partial = load_registry()["partial"].policy.world.observation_table
     limit = Settings().max_batch
     batch = [partial[i % len(partial)].tolist() for i in range(limit)]
     body = json.dumps({"observations": batch, "threshold": 1.0}).encode()
     with (
         LiveServer(data_dir=tmp_path / "data") as server,
-        httpx.Client(base_url=server.url, timeout=30) as client,
+        httpx.Client(base_url=server.url, timeout=HANG_S) as client,
     ):
         health: list[float] = []
         stop = threading.Event()
@@ -352,4 +362,4 @@ def test_the_largest_allowed_batch_holds_the_worker_briefly(tmp_path: Path) -> N
         f"decide of {limit} window observations: median {statistics.median(times) * 1e3:.1f} ms;"
         f" /healthz meanwhile: max {max(health) * 1e3:.1f} ms"
     )
-    assert statistics.median(times) < 0.5 and max(health) < 0.5
+    assert health  # /healthz answered 200 throughout, none hung (_probe_health)

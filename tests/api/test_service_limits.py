@@ -16,8 +16,8 @@ import httpx
 import pytest
 from fastapi.testclient import TestClient
 
-from hula_service.api.limits import MemoryBuckets
 from hula_service.api.retention import SECONDS_PER_DAY, purge
+from hula_service.api.security.limits import MemoryBuckets
 from hula_service.api.sql import Connection
 from hula_service.api.store.schema import SCHEMA_VERSION
 from hula_service.api.store.sqlite import SessionStore

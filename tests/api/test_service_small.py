@@ -23,8 +23,8 @@ from starlette.testclient import WebSocketDenialResponse
 from starlette.types import Message, Receive, Scope, Send
 
 from hula_service.api.app import create_app
-from hula_service.api.auth import SECURITY_SCHEMES, LoopbackHostMiddleware, host_name
 from hula_service.api.registry import Registry
+from hula_service.api.security.auth import SECURITY_SCHEMES, LoopbackHostMiddleware, host_name
 from hula_service.api.settings import Settings
 from hula_service.cli.serve import bind_address
 from tests.support.http import problem

@@ -16,8 +16,8 @@ from fastapi.testclient import TestClient
 from pydantic import SecretStr
 
 from hula_service.api.app import create_app
-from hula_service.api.keys import Keyring, KeysError, load_keys_file
 from hula_service.api.registry import Registry
+from hula_service.api.security.keys import Keyring, KeysError, load_keys_file
 from hula_service.api.settings import Settings
 from hula_service.api.store.schema import SCHEMA_VERSION
 from hula_service.api.store.sqlite import SessionStore

@@ -18,14 +18,14 @@ from fastapi import APIRouter, Depends, Path, Query, Request
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 from pydantic import BaseModel
 
-from hula_service.api import help_requests as hr
-from hula_service.api.bodies import json_body, read_json
 from hula_service.api.deps import Service, ServiceDep, caller
-from hula_service.api.helpdesk import help_out
-from hula_service.api.keys import Identity
+from hula_service.api.experts import help_requests as hr
+from hula_service.api.experts.helpdesk import help_out
+from hula_service.api.experts.notify import POLL_S
+from hula_service.api.http.bodies import json_body, read_json
+from hula_service.api.http.problems import problem_responses
 from hula_service.api.models import HelpAnswer, HelpClaim, HelpRequestList, HelpRequestOut
-from hula_service.api.notify import POLL_S
-from hula_service.api.problems import problem_responses
+from hula_service.api.security.keys import Identity
 
 router = APIRouter(prefix="/help-requests", tags=["experts"])
 MAX_WAIT_S = 30.0

@@ -14,11 +14,11 @@ from fastapi import APIRouter, Request, Response
 from fastapi.responses import JSONResponse
 from pydantic import Field
 
-from hula_service.api.auth import identity_of, log_forbidden
 from hula_service.api.deps import Service, ServiceDep
 from hula_service.api.errors import Forbidden
+from hula_service.api.http.problems import problem_responses
 from hula_service.api.models import Health, Readiness
-from hula_service.api.problems import problem_responses
+from hula_service.api.security.auth import identity_of, log_forbidden
 
 router = APIRouter(tags=["operations"])
 

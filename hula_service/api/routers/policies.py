@@ -7,9 +7,11 @@ from typing import Annotated
 from fastapi import APIRouter, Path, Request, Response
 from starlette.concurrency import run_in_threadpool
 
-from hula_service.api.bodies import json_body, read_json
 from hula_service.api.deps import ServiceDep, service_of
 from hula_service.api.errors import InvalidInput
+from hula_service.api.http.bodies import json_body, read_json
+from hula_service.api.http.problems import problem_responses
+from hula_service.api.http.responses import json_response
 from hula_service.api.models import (
     BodyLimits,
     CalibrationPoint,
@@ -22,9 +24,7 @@ from hula_service.api.models import (
     PolicySummary,
     WorldInfo,
 )
-from hula_service.api.problems import problem_responses
 from hula_service.api.registry import ServedPolicy
-from hula_service.api.responses import json_response
 from hula_service.policies.envpolicy import EnvDQNPolicy
 from hula_service.policies.policy import Policy
 

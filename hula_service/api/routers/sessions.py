@@ -20,13 +20,15 @@ from typing import Annotated, Any, TypeVar
 from fastapi import APIRouter, Path, Query, Request, Response
 from pydantic import BaseModel
 
-from hula_service.api import help_requests as hr
 from hula_service.api import steps
-from hula_service.api.bodies import json_body, read_json
 from hula_service.api.deps import Service, ServiceDep, caller, service_of
 from hula_service.api.errors import HelpExpired, InvalidInput, SessionEnded, UnknownStep
-from hula_service.api.helpdesk import counted
-from hula_service.api.keys import Action, Identity
+from hula_service.api.experts import help_requests as hr
+from hula_service.api.experts.helpdesk import counted
+from hula_service.api.experts.notify import POLL_S
+from hula_service.api.http.bodies import json_body, read_json
+from hula_service.api.http.problems import problem_responses
+from hula_service.api.http.responses import json_response
 from hula_service.api.models import (
     ExpertRecord,
     ExpertReport,
@@ -40,9 +42,7 @@ from hula_service.api.models import (
     StepRequest,
     StepResponse,
 )
-from hula_service.api.notify import POLL_S
-from hula_service.api.problems import problem_responses
-from hula_service.api.responses import json_response
+from hula_service.api.security.keys import Action, Identity
 from hula_service.api.store.rows import SessionConfig, SessionRow
 from hula_service.evaluate.calibration import for_target
 

@@ -17,7 +17,7 @@ the caller and the session, decides, and stores each step; this module only carr
 - Steps are answered in order, one at a time, each once it is committed: a client that sends
   faster than steps commit finds its messages waiting in the connection (back-pressure).
 - Each step counts in ``hula_key_requests_total`` with its answer's status; the stream's access
-  line, when it closes, has its steps and close code (:mod:`hula_service.api.access`).
+  line, when it closes, has its steps and close code (:mod:`hula_service.api.http.access`).
 """
 
 from __future__ import annotations
@@ -27,17 +27,17 @@ from fastapi.exceptions import RequestValidationError
 from pydantic_core import to_json
 
 from hula_service.api import steps
-from hula_service.api.access import key_requests, stream_tally
-from hula_service.api.bodies import parse_json, served_limits
 from hula_service.api.deps import service_of
 from hula_service.api.errors import ServiceError, StepConflict
-from hula_service.api.models import SessionId, StepRequest
-from hula_service.api.problems import (
+from hula_service.api.http.access import key_requests, stream_tally
+from hula_service.api.http.bodies import parse_json, served_limits
+from hula_service.api.http.problems import (
     WEBSOCKET_DENIAL,
     problem_of,
     problem_response,
     validation_failed,
 )
+from hula_service.api.models import SessionId, StepRequest
 
 router = APIRouter(prefix="/sessions", tags=["sessions"])
 CLOSE_BASE = 4000

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from typing import Any, Generic, TypeVar, cast
 
 from hula_service.api.errors import Unavailable
-from hula_service.api.limits import Limits
+from hula_service.api.security.limits import Limits
 from hula_service.api.sql import Connection
 from hula_service.api.store.health import Kind, Monitor, StorageHealth
 

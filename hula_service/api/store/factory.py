@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from hula_service.api.limits import OFF, Limits
+from hula_service.api.security.limits import OFF, Limits
 from hula_service.api.settings import Settings
 from hula_service.api.store.sessions import Store
 from hula_service.api.store.sqlite import SqliteStore

@@ -40,7 +40,7 @@ from psycopg import conninfo as pg_conninfo
 from psycopg.pq import TransactionStatus
 from psycopg_pool import ConnectionPool
 
-from hula_service.api.limits import OFF, Limits
+from hula_service.api.security.limits import OFF, Limits
 from hula_service.api.sql import Connection
 from hula_service.api.store import schema
 from hula_service.api.store.health import Kind, StorageHealth

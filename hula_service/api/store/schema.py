@@ -49,7 +49,7 @@ class Migration:
 SCHEMA_VERSION = 4
 """1: sessions and steps; 2: the sessions' owner (the key name) and the probe row; 3: the
 keys' rate buckets, and an index of the open sessions by owner (for the per-key cap); 4: help
-requests (:mod:`hula_service.api.help_requests`) and who the sessions' expert is."""
+requests (:mod:`hula_service.api.experts.help_requests`) and who the sessions' expert is."""
 
 # --- the tables, as this release creates them -------------------------------------------------
 

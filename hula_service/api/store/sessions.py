@@ -15,7 +15,6 @@ import uuid
 from collections.abc import Callable
 from typing import Concatenate, Literal, ParamSpec, TypeVar
 
-from hula_service.api import help_requests
 from hula_service.api.errors import (
     Conflict,
     SessionEnded,
@@ -23,7 +22,8 @@ from hula_service.api.errors import (
     StepConflict,
     UnknownStep,
 )
-from hula_service.api.limits import Limits, check_open_sessions, check_steps, take_token
+from hula_service.api.experts import help_requests
+from hula_service.api.security.limits import Limits, check_open_sessions, check_steps, take_token
 from hula_service.api.sql import Connection
 from hula_service.api.store.connections import Transactions, WriteOp
 from hula_service.api.store.health import StorageHealth

@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from hula_service.api.errors import Unavailable
-from hula_service.api.limits import OFF, Limits
+from hula_service.api.security.limits import OFF, Limits
 from hula_service.api.sql import Connection
 from hula_service.api.store import schema
 from hula_service.api.store.connections import Outcome, WriteOp, copies

@@ -13,8 +13,8 @@ step that spends its budget (:meth:`~hula_service.api.store.sessions.Store.step_
 - ``cancelled``: the session ended while the request was open or claimed.
 
 Time-driven changes (a lease or a deadline passing) are stored by :func:`settle`, which
-every worker runs about once a second (:mod:`hula_service.api.helpdesk`), and so does a robot
-that finds its request expired. Until then reads and changes already go by the state the clock
+every worker runs about once a second (:mod:`hula_service.api.experts.helpdesk`), and so does a
+robot that finds its request expired. Until then reads and changes already go by the state the clock
 gives (:func:`effective_state`): nobody sees a stale lease or answers an expired request.
 
 An expert key scoped to tenants passes ``owners`` (the robot keys in its tenants) to the reads

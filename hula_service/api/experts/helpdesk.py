@@ -1,6 +1,6 @@
 """The help requests' side of a worker: settling them on the clock, and what handlers share.
 
-Every worker settles (:func:`~hula_service.api.help_requests.settle`) about once a second,
+Every worker settles (:func:`~hula_service.api.experts.help_requests.settle`) about once a second,
 and only when a read finds something due, so an idle service writes nothing.
 """
 
@@ -14,9 +14,9 @@ from collections.abc import AsyncIterator
 from datetime import UTC, datetime
 from functools import partial
 
-from hula_service.api import help_requests as hr
 from hula_service.api.deps import Service
 from hula_service.api.errors import ServiceError
+from hula_service.api.experts import help_requests as hr
 from hula_service.api.models import HelpRequestOut
 from hula_service.api.registry import Registry
 from hula_service.api.sql import Connection

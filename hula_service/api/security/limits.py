@@ -21,10 +21,10 @@ from dataclasses import dataclass
 from starlette.requests import Request
 from starlette.types import ASGIApp, Receive, Scope, Send
 
-from hula_service.api.auth import identity_of
 from hula_service.api.errors import ServiceError
-from hula_service.api.keys import LOCAL
-from hula_service.api.problems import problem_response
+from hula_service.api.http.problems import problem_response
+from hula_service.api.security.auth import identity_of
+from hula_service.api.security.keys import LOCAL
 from hula_service.api.sql import Connection
 
 

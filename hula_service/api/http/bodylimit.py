@@ -6,7 +6,7 @@ from starlette.exceptions import HTTPException
 from starlette.requests import Request
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from hula_service.api.problems import problem_response
+from hula_service.api.http.problems import problem_response
 
 
 class BodyTooLarge(HTTPException):

@@ -2,7 +2,7 @@
 
 An ASGI middleware rather than a route dependency: it answers before routing (an unknown /v1
 path without a key is 401, not 404) and costs a fraction of a FastAPI dependency per request.
-It puts the caller's :class:`~hula_service.api.keys.Identity` (the key's name and role)
+It puts the caller's :class:`~hula_service.api.security.keys.Identity` (the key's name and role)
 into the request's state, where the handlers check what the role may do and whose session it
 is, and the access log takes the name. The schemes are documented in the OpenAPI schema by
 :data:`SECURITY_SCHEMES`. ``/metrics`` (and ``/docs``, ``/openapi.json``) need a key too, unless
@@ -25,9 +25,9 @@ from starlette.requests import HTTPConnection, Request
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from hula_service.api.errors import ServiceError, Unauthorized
-from hula_service.api.keys import LOCAL, Identity, Keyring
-from hula_service.api.logs import emit_at
-from hula_service.api.problems import problem_response, refuse
+from hula_service.api.http.logs import emit_at
+from hula_service.api.http.problems import problem_response, refuse
+from hula_service.api.security.keys import LOCAL, Identity, Keyring
 
 SECURITY_SCHEMES: dict[str, Any] = {
     "bearer": {"type": "http", "scheme": "bearer", "description": "Authorization: Bearer KEY"},

@@ -3,7 +3,7 @@
 uvicorn's ``limit_concurrency`` counts every open connection, idle ones too, and has no share
 per client: one address holding a couple of thousand idle connections makes every request
 answer 503, ``/healthz`` included, and an orchestrator would restart a healthy service. This
-module keeps the book of a worker's connections for :mod:`hula_service.api.deadlines`, whose
+module keeps the book of a worker's connections for :mod:`hula_service.api.http.deadlines`, whose
 connection watch tells it when a connection opens, when a request starts and ends on it, when
 it becomes a WebSocket stream, and when it goes:
 
@@ -26,7 +26,7 @@ from __future__ import annotations
 import asyncio
 import logging
 
-from hula_service.api.logs import emit_at
+from hula_service.api.http.logs import emit_at
 
 log = logging.getLogger("hula.connections")
 

@@ -27,9 +27,9 @@ from typing import Any
 from prometheus_client import Counter
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from hula_service.api.auth import identity_of
-from hula_service.api.logs import ACCESS_LOGGER, emit
+from hula_service.api.http.logs import ACCESS_LOGGER, emit
 from hula_service.api.metrics import Metrics
+from hula_service.api.security.auth import identity_of
 
 REQUEST_ID_HEADER = b"x-request-id"
 _GOOD_ID = re.compile(rb"^[A-Za-z0-9._-]{1,128}$")

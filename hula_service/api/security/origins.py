@@ -18,10 +18,10 @@ from starlette.datastructures import Headers
 from starlette.requests import HTTPConnection
 from starlette.types import ASGIApp, Receive, Scope, Send
 
-from hula_service.api.auth import AUTH_LOGGER
 from hula_service.api.errors import ServiceError
-from hula_service.api.logs import emit_at
-from hula_service.api.problems import problem_response, refuse
+from hula_service.api.http.logs import emit_at
+from hula_service.api.http.problems import problem_response, refuse
+from hula_service.api.security.auth import AUTH_LOGGER
 from hula_service.api.settings import check_origins, normal_origin
 
 log = logging.getLogger(AUTH_LOGGER)

@@ -16,7 +16,7 @@ such a connection would be held for ever. Two parts, both through public interfa
   takes to answer is never counted (long polls, server-sent events), that it is answered,
   and that a WebSocket handshake has arrived, which ends the deadline.
 
-The watch also keeps each connection's place in the book of :mod:`hula_service.api.connections`
+The watch also keeps each connection's place in the book of :mod:`hula_service.api.http.connections`
 (the cap per client address, ``HULA_MAX_CONNECTIONS_PER_CLIENT``): it tells it when a connection
 opens (which may close another, idle one, or refuse this one: closed at once, and never passed
 to uvicorn's protocol), when a request's first bytes arrive and when it is answered, when it
@@ -46,11 +46,11 @@ from typing import Any
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from hula_service.api import connections
+from hula_service.api.http import connections
 
 log = logging.getLogger("hula.deadlines")
 
-LOOP = "hula_service.api.deadlines:new_event_loop"
+LOOP = "hula_service.api.http.deadlines:new_event_loop"
 """uvicorn's ``loop`` setting for :func:`new_event_loop`."""
 
 Addresses = tuple[tuple[str, int], tuple[str, int]]
@@ -76,7 +76,7 @@ def _address(info: Any) -> tuple[str, int] | None:
 
 class _Watch(asyncio.Protocol):
     """A connection's protocol, passed every call, with a timer for the request on its way in
-    and the connection's place in the book of :mod:`hula_service.api.connections`."""
+    and the connection's place in the book of :mod:`hula_service.api.http.connections`."""
 
     __slots__ = (
         "_inner",
