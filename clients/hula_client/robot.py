@@ -32,20 +32,16 @@ imports the modules named: name only code you trust.
 from __future__ import annotations
 
 import argparse
-import contextlib
-import difflib
 import json
-import math
 import os
 import sys
-import time
-from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass
-from typing import Any, NoReturn
+from collections.abc import Callable, Sequence
+from typing import Any
 
-from hula_client._calls import MAX_WAIT_S
-from hula_client.client import HulaClient, Session
+from hula_client.client import HulaClient
+from hula_client.episodes import Episode, ask_person, run_env_episode, run_episode
 from hula_client.errors import HulaError, NotFound, RequestTimedOut, ServiceUnreachable
+from hula_client.robot_args import HelpFormatter, Parser, cwd_importable, expert, number, whole
 
 PROG = "hula-robot"
 DESCRIPTION = (
@@ -62,156 +58,10 @@ EPILOG = (
 EXIT_FAILED, EXIT_USAGE = 1, 2
 INSTALL_ENVS = "pip install 'hula-client[envs]'"
 """What brings the environments the robot drives (the hula-envs distribution and tqdm)."""
-KEYS = {
-    **{"w": 0, "up": 0, "s": 1, "down": 1, "a": 2, "left": 2, "d": 3, "right": 3},
-    **{"0": 0, "1": 1, "2": 2, "3": 3},
-}
-MOVES_HELP = "w/a/s/d, up/down/left/right or 0-3"
-EXPERTS = ("builtin", "human", "service")
-MIN_POLL_S = 1.0
-"""The robot asks for an expert's answer at most this often."""
-GRACE_S = 30.0
-"""How long past a help request's deadline the robot waits for the service to say it expired."""
-
-
-class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
-    """Adds ``(default: X)`` to an option's help, as ``hula``'s help does, unless the help says
-    what the default is already or there is none to show (unset, off)."""
-
-    def _get_help_string(self, action: argparse.Action) -> str | None:
-        text, default = action.help or "", action.default
-        if "default" in text.lower() or default is None or default is False:
-            return action.help
-        return super()._get_help_string(action)
-
-
-def _close(word: str, choices: Sequence[str]) -> str | None:
-    found = difflib.get_close_matches(word, list(choices), n=1)
-    return found[0] if found else None
-
-
-class _Parser(argparse.ArgumentParser):
-    """Reports a bad argument in one line, as ``hula`` does (argparse would print the usage);
-    an unknown option after the usage, with the option it most likely meant."""
-
-    _given: Sequence[str] = ()
-
-    def error(self, message: str) -> NoReturn:
-        # A mistyped option is the likelier cause of whatever else went wrong: report it.
-        known = [flag for a in self._actions for flag in a.option_strings]
-        unknown = []
-        for arg in self._given:
-            if arg == "--":
-                break
-            flag = arg.partition("=")[0]
-            if (
-                len(flag) > 2
-                and flag.startswith("--")
-                and not any(k.startswith(flag) for k in known)
-            ):
-                unknown.append(flag)
-        if unknown:
-            self.unrecognized(unknown)
-        self._fail(message)
-
-    def _fail(self, message: str) -> NoReturn:
-        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
-
-    def unrecognized(self, extras: Sequence[str]) -> NoReturn:
-        """The usage, then one error line with ``did you mean `--episodes`?``."""
-        options = [flag for a in self._actions for flag in a.option_strings]
-        flags = [arg.partition("=")[0] for arg in extras if arg.startswith("-")]
-        meant = [(flag, _close(flag, options)) for flag in flags]
-        hints = [f"`{c}`" + (f" for {f}" if len(flags) > 1 else "") for f, c in meant if c]
-        message = f"unrecognized arguments: {' '.join(extras)}"
-        if hints:
-            message += f": did you mean {', '.join(hints)}?"
-        self.print_usage(sys.stderr)
-        self._fail(message)
-
-    def parse_args(  # type: ignore[override]
-        self, args: Sequence[str] | None = None, namespace: argparse.Namespace | None = None
-    ) -> argparse.Namespace:
-        self._given = list(sys.argv[1:] if args is None else args)
-        parsed, extras = self.parse_known_args(args, namespace)
-        if extras:
-            self.unrecognized(extras)
-        return parsed
-
-
-@contextlib.contextmanager
-def _cwd_importable() -> Iterator[None]:
-    """The current directory on ``sys.path`` while the program runs, as ``python -m`` puts it,
-    so that ``--expert mymod:fn`` finds ``mymod.py`` there (the console script's path starts
-    with its own folder instead); last, so that a file there never shadows a package."""
-    try:
-        cwd = os.getcwd()
-    except OSError:
-        cwd = ""
-    if not cwd or cwd in sys.path or "" in sys.path:
-        yield
-        return
-    sys.path.append(cwd)
-    try:
-        yield
-    finally:
-        with contextlib.suppress(ValueError):
-            sys.path.remove(cwd)
-
-
-def _whole(low: int) -> Callable[[str], int]:
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-        if value < low:
-            raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
-        return value
-
-    return parse
-
-
-def _number(*, positive: bool = False, low: float | None = None) -> Callable[[str], float]:
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-        if not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
-        if positive and value <= 0:
-            raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-        if low is not None and value < low:
-            raise argparse.ArgumentTypeError(f"must be >= {low:g}, got {text}")
-        return value
-
-    return parse
-
-
-def _expert(text: str) -> str:
-    if text in EXPERTS or ":" in text:
-        return text
-    close = _close(text, EXPERTS)
-    raise argparse.ArgumentTypeError(
-        f"invalid choice: {text!r} (choose from {', '.join(EXPERTS)}, or MODULE:CALLABLE with "
-        "--env)" + (f": did you mean `{close}`?" if close else "")
-    )
-
-
-@dataclass(frozen=True)
-class Episode:
-    episode_return: float
-    calls: int
-    """Expert moves made."""
-    success: bool
-    steps: int
-    expired: int = 0
-    """Help requests no expert answered in time (the robot moved on its own)."""
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = _Parser(prog=PROG, description=DESCRIPTION, epilog=EPILOG, formatter_class=_HelpFormatter)
+    p = Parser(prog=PROG, description=DESCRIPTION, epilog=EPILOG, formatter_class=HelpFormatter)
     p.add_argument("--server", default="http://127.0.0.1:8000", help="the service's URL")
     p.add_argument(
         "--world",
@@ -220,13 +70,13 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--episodes",
-        type=_whole(1),
+        type=whole(1),
         default=20,
         metavar="N",
         help="episodes to run, each in a session of its own",
     )
     p.add_argument(
-        "--budget", type=_whole(0), default=3, metavar="N", help="expert calls per episode"
+        "--budget", type=whole(0), default=3, metavar="N", help="expert calls per episode"
     )
     p.add_argument(
         "--policy",
@@ -237,13 +87,13 @@ def _parser() -> argparse.ArgumentParser:
     how = p.add_mutually_exclusive_group()
     how.add_argument(
         "--threshold",
-        type=_number(),
+        type=number(),
         help="ask where the variance is at least this (default: the threshold the service "
         "calibrates for --target-calls)",
     )
     how.add_argument(
         "--target-calls",
-        type=_number(),
+        type=number(),
         metavar="N",
         help="expected calls per episode (default: the budget)",
     )
@@ -254,7 +104,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--expert",
-        type=_expert,
+        type=expert,
         default="builtin",
         help="who answers an ask: builtin (the world's shortest safe move; with --env the "
         "shipped expert of the env), human (you, at the terminal), or service (people at the "
@@ -265,7 +115,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--human", action="store_true", help="the same as --expert human")
     p.add_argument(
         "--expert-timeout",
-        type=_number(low=1.0),
+        type=number(low=1.0),
         default=60.0,
         metavar="S",
         help="with --expert service: seconds a help request waits for an answer (then the "
@@ -295,48 +145,17 @@ def _parser() -> argparse.ArgumentParser:
         )
     p.add_argument(
         "--seed",
-        type=_whole(0),
+        type=whole(0),
         default=0,
         help="seed of the first episode (a world's later episodes are unseeded; an env's "
         "episode i has seed + i)",
     )
     p.add_argument(
-        "--timeout", type=_number(positive=True), default=10.0, help="seconds per request"
+        "--timeout", type=number(positive=True), default=10.0, help="seconds per request"
     )
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
-
-
-def refusal(answer: str, *, suggested: int) -> str | None:
-    """Why a person's answer is not a move, or ``None`` where it is one."""
-    if answer in KEYS or (not answer and suggested >= 0):
-        return None
-    if not answer:
-        return f"type a move: one of {MOVES_HELP} (there is no suggested move here)"
-    return f"{answer!r} is not a move: type one of {MOVES_HELP}"
-
-
-def _ask_person(world: Any, state: int, suggested: int) -> int:
-    marks = {state: "R"}
-    print(world.draw(marks), file=sys.stderr)
-    default = "" if suggested < 0 else ", Enter for the suggested one"
-    while True:
-        print(
-            f"the robot asks for help: move [{MOVES_HELP}{default}]? ",
-            end="",
-            file=sys.stderr,
-            flush=True,
-        )
-        line = sys.stdin.readline()
-        if not line:
-            raise EOFError("no answer from the terminal")
-        answer = line.strip().lower()
-        why = refusal(answer, suggested=suggested)
-        if why is not None:
-            print(why, file=sys.stderr)
-            continue
-        return KEYS[answer] if answer else suggested
 
 
 def _no_such_policy(client: HulaClient, server: str, policy: str, *, map_file: bool) -> str:
@@ -362,145 +181,6 @@ def _fetch_policy(client: HulaClient, server: str, policy: str, *, map_file: boo
         message = _no_such_policy(client, server, policy, map_file=map_file)
         print(f"{PROG}: error: {message}", file=sys.stderr)
         return EXIT_USAGE if map_file else EXIT_FAILED
-
-
-def run_episode(
-    env: Any,
-    client: HulaClient,
-    *,
-    policy: str,
-    budget: int,
-    threshold: float | None,
-    target_calls: float | None,
-    expert: Callable[[int, int], int] | None,
-    seed: int | None,
-    max_steps: int,
-    expert_timeout_s: float = 60.0,
-    stream: bool = False,
-) -> Episode:
-    """One episode in its own session; ``expert(state, robot_move)`` gives the expert's move,
-    or, with ``expert=None``, people answer through the service (help requests).
-
-    ``env`` is a ``GridWorldEnv``. The robot's own move is an ordinary (slippery) step; the
-    expert's move, the built-in one or a person's, never slips (``apply_move``). The episode is
-    cut off after ``max_steps`` steps of either kind. With ``stream``, the steps go over the
-    session's WebSocket.
-    """
-    from hula_envs.cells import GOAL
-
-    world = env.unwrapped.world
-    obs, info = env.reset(seed=seed)
-    via_service = expert is None
-    session = client.create_session(
-        policy,
-        budget=budget,
-        threshold=threshold,
-        target_calls=target_calls,
-        expert="service" if via_service else "robot",
-        expert_timeout_s=expert_timeout_s if via_service else None,
-    )
-    total, calls, steps, success, expired = 0.0, 0, 0, False, 0
-    with contextlib.ExitStack() as open_stream:
-        step = open_stream.enter_context(session.stream()).step if stream else session.step
-        while True:
-            result = step(obs)
-            move: int | None = None
-            if result.ask:
-                if expert is None:
-                    move = _wait_for_expert(session, expert_timeout_s)
-                    expired += move is None
-                else:
-                    move = expert(int(info["state"]), result.action)
-                    session.report_expert(move)
-            if move is not None:
-                calls += 1
-                obs, reward, terminated, _, info = env.unwrapped.apply_move(move)
-            else:
-                obs, reward, terminated, _, info = env.step(result.action)
-            total += float(reward)
-            steps += 1
-            if terminated or steps >= max_steps:
-                success = bool(terminated and world.grid.reshape(-1)[int(info["state"])] == GOAL)
-                break
-    session.end(episode_return=total, success=success, steps=steps)
-    return Episode(episode_return=total, calls=calls, success=success, steps=steps, expired=expired)
-
-
-def _wait_for_expert(session: Session, timeout_s: float) -> int | None:
-    """The move a person gave at the console, or ``None`` if none came in time."""
-    give_up = time.monotonic() + timeout_s + GRACE_S  # the service expires it before this
-    while time.monotonic() < give_up:
-        asked = time.monotonic()
-        answer = session.wait_for_expert(timeout=MAX_WAIT_S)
-        if not answer.pending:
-            return answer.action  # None: expired, the call refunded
-        # A service that holds long polls for less (HULA_LONG_POLL_MAX_S) is not asked again
-        # and again at once.
-        time.sleep(max(0.0, MIN_POLL_S - (time.monotonic() - asked)))
-    raise RequestTimedOut(
-        f"the service kept step {session.last_ask}'s help request open past its deadline"
-    )
-
-
-# --- a Gymnasium environment (--env) ---------------------------------------------------------
-
-
-def run_env_episode(
-    env: Any,
-    client: HulaClient,
-    *,
-    policy: str,
-    budget: int,
-    threshold: float | None,
-    expert: Callable[[Any], int] | None,
-    seed: int | None,
-    expert_timeout_s: float = 60.0,
-    stream: bool = False,
-    target_calls: float | None = None,
-) -> Episode:
-    """One episode of a Gymnasium environment in its own session; ``expert(env)`` gives the
-    expert's move (``-1``: none, the robot moves), or, with ``expert=None``, people answer
-    through the service. The expert's move does not slip."""
-    from hula_envs.wrappers import unslipped_step
-
-    obs, _ = env.reset(seed=seed)
-    without_slip = unslipped_step(env)
-    via_service = expert is None
-    session = client.create_session(
-        policy,
-        budget=budget,
-        threshold=threshold,
-        target_calls=target_calls,
-        expert="service" if via_service else "robot",
-        expert_timeout_s=expert_timeout_s if via_service else None,
-    )
-    total, calls, steps, expired = 0.0, 0, 0, 0
-    with contextlib.ExitStack() as open_stream:
-        step = open_stream.enter_context(session.stream()).step if stream else session.step
-        while True:
-            result = step(obs)
-            move: int | None = None
-            if result.ask and expert is None:
-                move = _wait_for_expert(session, expert_timeout_s)
-                expired += move is None
-            elif result.ask and expert is not None:
-                move = int(expert(env))
-                if move < 0:  # no move (no safe path): the robot's own
-                    move = None
-                else:
-                    session.report_expert(move)
-            if move is not None:
-                calls += 1
-                obs, reward, terminated, truncated, _ = without_slip(move)
-            else:
-                obs, reward, terminated, truncated, _ = env.step(result.action)
-            total += float(reward)
-            steps += 1
-            if terminated or truncated:
-                break
-    success = bool(terminated and float(reward) > 0)
-    session.end(episode_return=total, success=success, steps=steps)
-    return Episode(episode_return=total, calls=calls, success=success, steps=steps, expired=expired)
 
 
 def _unreachable(exc: ServiceUnreachable, args: argparse.Namespace) -> str:
@@ -625,7 +305,7 @@ def _main_env(args: argparse.Namespace, spec: Any, *, given_as: str | None = Non
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    with _cwd_importable():  # --expert mymod:fn finds mymod.py here, as with python -m
+    with cwd_importable():  # --expert mymod:fn finds mymod.py here, as with python -m
         return _main(argv)
 
 
@@ -741,7 +421,7 @@ def _main(argv: Sequence[str] | None) -> int:
         return move if move >= 0 else robot_move  # no safe path: nothing better to do
 
     def person(state: int, robot_move: int) -> int:
-        return _ask_person(world, state, int(world.expert_action[state]))
+        return ask_person(world, state, int(world.expert_action[state]))
 
     mode = "human" if args.human else args.expert
     experts = {"builtin": builtin_expert, "human": person, "service": None}

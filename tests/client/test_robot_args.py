@@ -11,7 +11,8 @@ from pathlib import Path
 import pytest
 
 from hula_client import robot
-from hula_client.robot import KEYS, _ask_person, main, refusal
+from hula_client.episodes import KEYS, ask_person, refusal
+from hula_client.robot import main
 from hula_envs.world import load_world
 from tests.support.live_server import free_port
 
@@ -166,10 +167,10 @@ def test_the_prompt_repeats_with_the_reason(
 ) -> None:
     monkeypatch.setattr(sys, "stdin", io.StringIO("x\n9\nleft\n"))
     world = load_world("trap")
-    assert _ask_person(world, 0, 3) == 2
+    assert ask_person(world, 0, 3) == 2
     err = capsys.readouterr().err
     assert "'x' is not a move: type one of w/a/s/d, up/down/left/right or 0-3" in err
     assert "'9' is not a move" in err
     assert err.count("the robot asks for help") == 3
     monkeypatch.setattr(sys, "stdin", io.StringIO("\n"))
-    assert _ask_person(world, 0, 3) == 3
+    assert ask_person(world, 0, 3) == 3
