@@ -5,14 +5,14 @@ from __future__ import annotations
 
 import asyncio
 from collections.abc import Awaitable, Callable
-from types import TracebackType
-from typing import Self, TypeVar, Unpack
+from typing import TypeVar, Unpack
 
 import httpx
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 
 from hula_client._calls import Call, ObservationLike
+from hula_client._closing import AsyncClosing
 from hula_client._core import Answer, ClientOptions, Core
 from hula_client._operations import AsyncShell, ClientOperations, SessionOperations
 from hula_client._session import SessionState
@@ -23,7 +23,7 @@ from hula_client.models import SessionInfo, StepResult
 T = TypeVar("T")
 
 
-class AsyncHulaClient(ClientOperations, AsyncShell):
+class AsyncHulaClient(ClientOperations, AsyncShell, AsyncClosing):
     """:class:`~hula_client.HulaClient`'s operations, each returning a coroutine.
 
     Use it as ``async with AsyncHulaClient(...) as client``, or call :meth:`aclose`.
@@ -59,14 +59,6 @@ class AsyncHulaClient(ClientOperations, AsyncShell):
     async def aclose(self) -> None:
         await self._http.aclose()
 
-    async def __aenter__(self) -> Self:
-        return self
-
-    async def __aexit__(
-        self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        await self.aclose()
-
 
 class AsyncSession(SessionOperations, AsyncShell):
     """:class:`~hula_client.Session` for the asyncio client: its methods return coroutines."""
@@ -86,7 +78,7 @@ class AsyncSession(SessionOperations, AsyncShell):
         return AsyncStepStream(self)
 
 
-class AsyncStepStream:
+class AsyncStepStream(AsyncClosing):
     """:class:`~hula_client.client.StepStream` for the asyncio client."""
 
     def __init__(self, session: AsyncSession) -> None:
@@ -131,11 +123,3 @@ class AsyncStepStream:
         if self._ws is not None:
             ws, self._ws = self._ws, None
             await ws.close()
-
-    async def __aenter__(self) -> Self:
-        return self
-
-    async def __aexit__(
-        self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        await self.aclose()

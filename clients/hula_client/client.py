@@ -6,14 +6,14 @@ from __future__ import annotations
 import contextlib
 import time
 from collections.abc import Callable
-from types import TracebackType
-from typing import Self, TypeVar, Unpack
+from typing import TypeVar, Unpack
 
 import httpx
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import ClientConnection, connect
 
 from hula_client._calls import Call, ObservationLike
+from hula_client._closing import Closing
 from hula_client._core import Answer, ClientOptions, Core
 from hula_client._operations import ClientOperations, SessionOperations, SyncShell
 from hula_client._session import SessionState
@@ -24,7 +24,7 @@ from hula_client.models import SessionInfo, StepResult
 T = TypeVar("T")
 
 
-class HulaClient(ClientOperations, SyncShell):
+class HulaClient(ClientOperations, SyncShell, Closing):
     """A client of the HULA service (options: :class:`~hula_client._core.ClientOptions`).
 
     ``transport`` replaces the network (``httpx.MockTransport`` in tests) and ``sleep`` the
@@ -59,14 +59,6 @@ class HulaClient(ClientOperations, SyncShell):
     def close(self) -> None:
         self._http.close()
 
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        self.close()
-
 
 class Session(SessionOperations, SyncShell):
     """One episode's session; it numbers the steps itself, so each can be retried safely."""
@@ -86,7 +78,7 @@ class Session(SessionOperations, SyncShell):
         return StepStream(self)
 
 
-class StepStream:
+class StepStream(Closing):
     """A session's step stream; a dropped connection is opened again and the step resent."""
 
     def __init__(self, session: Session) -> None:
@@ -132,11 +124,3 @@ class StepStream:
     def close(self) -> None:
         self._ws = None
         self._open_ws.close()
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        self.close()

@@ -183,6 +183,53 @@ def _fetch_policy(client: HulaClient, server: str, policy: str, *, map_file: boo
         return EXIT_USAGE if map_file else EXIT_FAILED
 
 
+def _client(args: argparse.Namespace) -> HulaClient:
+    """A client of the service the options name."""
+    return HulaClient(base_url=args.server, api_key=args.api_key, timeout=args.timeout)
+
+
+def _failed(exc: HulaError, args: argparse.Namespace) -> int:
+    """Say what went wrong with the service; the exit status."""
+    message = _unreachable(exc, args) if isinstance(exc, ServiceUnreachable) else str(exc)
+    print(f"{PROG}: error: {message}", file=sys.stderr)
+    return EXIT_FAILED
+
+
+def _rule(
+    args: argparse.Namespace, info: Any, policy: str, *, calibrated: bool = False
+) -> tuple[float | None, float | None] | int:
+    """The threshold and target calls the policy's episodes ask with, from the options (none
+    for the penalty baseline, else ``--budget`` calls by default); with ``calibrated``, the exit
+    status once it has said that a target needs a calibration the policy has not."""
+    threshold, target = args.threshold, args.target_calls
+    if info.algorithm == "penalty":
+        return None, None
+    if calibrated and threshold is None and not info.calibration:
+        print(
+            f"{PROG}: error: policy {policy!r} has no calibration: give --threshold "
+            "(or make its table with `hula calibrate DIR` where it is served from, "
+            "then restart the service)",
+            file=sys.stderr,
+        )
+        return EXIT_USAGE
+    if threshold is None and target is None:
+        target = float(args.budget)
+    return threshold, target
+
+
+def _bar(args: argparse.Namespace, policy: str, *, quiet: bool) -> Any:
+    """The episodes' progress bar on stderr (none when ``quiet`` or stderr is no terminal)."""
+    from tqdm import tqdm
+
+    return tqdm(
+        range(args.episodes),
+        desc=f"{policy} episodes",
+        unit="ep",
+        file=sys.stderr,
+        disable=quiet or not sys.stderr.isatty(),
+    )
+
+
 def _unreachable(exc: ServiceUnreachable, args: argparse.Namespace) -> str:
     """The error for a service that did not answer, with what to do."""
     if isinstance(exc, RequestTimedOut):
@@ -200,8 +247,6 @@ def _unreachable(exc: ServiceUnreachable, args: argparse.Namespace) -> str:
 def _main_env(args: argparse.Namespace, spec: Any, *, given_as: str | None = None) -> int:
     """Episodes of the Gymnasium environment of ``spec`` (an ``EnvSpec``), from the options or
     (``given_as``) from the served policy."""
-    from tqdm import tqdm
-
     from hula_envs.envargs import expert_for, import_targets
 
     policy = args.policy
@@ -238,7 +283,7 @@ def _main_env(args: argparse.Namespace, spec: Any, *, given_as: str | None = Non
             return EXIT_USAGE
     episodes: list[Episode] = []
     try:
-        with HulaClient(base_url=args.server, api_key=args.api_key, timeout=args.timeout) as client:
+        with _client(args) as client:
             info = _fetch_policy(client, args.server, policy, map_file=False)
             if isinstance(info, int):
                 return info
@@ -252,27 +297,11 @@ def _main_env(args: argparse.Namespace, spec: Any, *, given_as: str | None = Non
                     file=sys.stderr,
                 )
                 return EXIT_USAGE
-            threshold, target = args.threshold, args.target_calls
-            if info.algorithm == "penalty":
-                threshold = target = None
-            elif threshold is None and not info.calibration:
-                print(
-                    f"{PROG}: error: policy {policy!r} has no calibration: give --threshold "
-                    "(or make its table with `hula calibrate DIR` where it is served from, "
-                    "then restart the service)",
-                    file=sys.stderr,
-                )
-                return EXIT_USAGE
-            elif threshold is None and target is None:
-                target = float(args.budget)
-            bar = tqdm(
-                range(args.episodes),
-                desc=f"{policy} episodes",
-                unit="ep",
-                file=sys.stderr,
-                disable=args.quiet or not sys.stderr.isatty(),
-            )
-            for i in bar:
+            rule = _rule(args, info, policy, calibrated=True)
+            if isinstance(rule, int):
+                return rule
+            threshold, target = rule
+            for i in _bar(args, policy, quiet=args.quiet):
                 episodes.append(
                     run_env_episode(
                         env,
@@ -287,12 +316,8 @@ def _main_env(args: argparse.Namespace, spec: Any, *, given_as: str | None = Non
                         stream=args.stream,
                     )
                 )
-    except ServiceUnreachable as exc:
-        print(f"{PROG}: error: {_unreachable(exc, args)}", file=sys.stderr)
-        return EXIT_FAILED
     except HulaError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return EXIT_FAILED
+        return _failed(exc, args)
     finally:
         env.close()
     return _summary(
@@ -323,14 +348,10 @@ def _policy_target(args: argparse.Namespace) -> Any:
     from hula_envs.maps import BUILTIN_WORLDS
 
     try:
-        with HulaClient(base_url=args.server, api_key=args.api_key, timeout=args.timeout) as client:
+        with _client(args) as client:
             info = _fetch_policy(client, args.server, args.policy, map_file=False)
-    except ServiceUnreachable as exc:
-        print(f"{PROG}: error: {_unreachable(exc, args)}", file=sys.stderr)
-        return EXIT_FAILED
     except HulaError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return EXIT_FAILED
+        return _failed(exc, args)
     if isinstance(info, int):
         return info
     try:
@@ -399,8 +420,6 @@ def _main(argv: Sequence[str] | None) -> int:
     if ":" in args.expert:
         print(f"{PROG}: error: --expert MODULE:CALLABLE needs --env", file=sys.stderr)
         return EXIT_USAGE
-    from tqdm import tqdm
-
     from hula_envs.gridworld import GridWorldEnv
     from hula_envs.maps import BUILTIN_WORLDS
 
@@ -427,7 +446,7 @@ def _main(argv: Sequence[str] | None) -> int:
     experts = {"builtin": builtin_expert, "human": person, "service": None}
     episodes: list[Episode] = []
     try:
-        with HulaClient(base_url=args.server, api_key=args.api_key, timeout=args.timeout) as client:
+        with _client(args) as client:
             info = _fetch_policy(client, args.server, policy, map_file=guessed_for_map)
             if isinstance(info, int):
                 return info
@@ -445,18 +464,11 @@ def _main(argv: Sequence[str] | None) -> int:
                     file=sys.stderr,
                 )
                 return EXIT_USAGE
-            threshold, target = args.threshold, args.target_calls
-            if info.algorithm == "penalty":
-                threshold = target = None
-            elif threshold is None and target is None:
-                target = float(args.budget)
-            bar = tqdm(
-                range(args.episodes),
-                desc=f"{policy} episodes",
-                unit="ep",
-                file=sys.stderr,
-                disable=args.quiet or mode == "human" or not sys.stderr.isatty(),
-            )
+            rule = _rule(args, info, policy)
+            if isinstance(rule, int):
+                return rule
+            threshold, target = rule
+            bar = _bar(args, policy, quiet=args.quiet or mode == "human")
             for i in bar:
                 episodes.append(
                     run_episode(
@@ -478,12 +490,8 @@ def _main(argv: Sequence[str] | None) -> int:
                     ret=f"{sum(e.episode_return for e in episodes) / n:.1f}",
                     calls=f"{sum(e.calls for e in episodes) / n:.2f}",
                 )
-    except ServiceUnreachable as exc:
-        print(f"{PROG}: error: {_unreachable(exc, args)}", file=sys.stderr)
-        return EXIT_FAILED
     except HulaError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return EXIT_FAILED
+        return _failed(exc, args)
     except (EOFError, KeyboardInterrupt) as exc:
         print(f"{PROG}: stopped: {exc or 'interrupted'}", file=sys.stderr)
         return EXIT_FAILED

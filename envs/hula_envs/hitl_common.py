@@ -193,16 +193,15 @@ class HitlBase(AECEnv):  # type: ignore[misc]  # PettingZoo's AECEnv is untyped
     # --- PettingZoo API ------------------------------------------------------------------------
 
     def observation_space(self, agent: str) -> spaces.Space[Any]:
-        try:
-            return self.observation_spaces[agent]
-        except KeyError:
-            raise ValueError(
-                f"unknown agent {agent!r}; agents are {self.possible_agents}"
-            ) from None
+        return self._agents(self.observation_spaces, agent)
 
     def action_space(self, agent: str) -> spaces.Space[Any]:
+        return self._agents(self.action_spaces, agent)
+
+    def _agents(self, by_agent: dict[str, spaces.Space[Any]], agent: str) -> spaces.Space[Any]:
+        """``agent``'s space of ``by_agent``; ``ValueError`` for an unknown agent."""
         try:
-            return self.action_spaces[agent]
+            return by_agent[agent]
         except KeyError:
             raise ValueError(
                 f"unknown agent {agent!r}; agents are {self.possible_agents}"

@@ -38,6 +38,13 @@ class Metrics:
         self._request_children: dict[tuple[str, str, int], tuple[Any, Any]] = {}
         self._decision_children: dict[tuple[str, str, str], Any] = {}
         r = self.registry = CollectorRegistry()
+
+        def per_policy(name: str, doc: str) -> Counter:
+            return Counter(name, doc, ["policy"], registry=r)
+
+        def wait(name: str, doc: str) -> Histogram:
+            return Histogram(name, doc, ["policy"], buckets=HELP_BUCKETS, registry=r)
+
         self.requests = Counter(
             "hula_http_requests",
             "HTTP requests answered",
@@ -57,58 +64,33 @@ class Metrics:
             ["policy", "endpoint", "decision"],
             registry=r,
         )
-        self.asks = Counter(
-            "hula_asks_granted",
-            "Expert calls granted in sessions (budget spent)",
-            ["policy"],
-            registry=r,
+        # Labelled by policy alone: (name, help) each.
+        self.asks = per_policy(
+            "hula_asks_granted", "Expert calls granted in sessions (budget spent)"
         )
-        self.budget_exhausted = Counter(
+        self.budget_exhausted = per_policy(
             "hula_budget_exhausted",
             "Steps that would have asked the expert but found no budget left",
-            ["policy"],
-            registry=r,
         )
-        self.sessions_created = Counter(
-            "hula_sessions_created", "Sessions created", ["policy"], registry=r
+        self.sessions_created = per_policy("hula_sessions_created", "Sessions created")
+        self.sessions_ended = per_policy("hula_sessions_ended", "Sessions ended with an outcome")
+        self.expert_reports = per_policy("hula_expert_reports", "Expert actions recorded")
+        self.help_opened = per_policy(
+            "hula_help_requests_opened", "Help requests opened for human experts"
         )
-        self.sessions_ended = Counter(
-            "hula_sessions_ended", "Sessions ended with an outcome", ["policy"], registry=r
+        self.help_answered = per_policy(
+            "hula_help_requests_answered", "Help requests answered by an expert"
         )
-        self.expert_reports = Counter(
-            "hula_expert_reports", "Expert actions recorded", ["policy"], registry=r
-        )
-        self.help_opened = Counter(
-            "hula_help_requests_opened",
-            "Help requests opened for human experts",
-            ["policy"],
-            registry=r,
-        )
-        self.help_answered = Counter(
-            "hula_help_requests_answered",
-            "Help requests answered by an expert",
-            ["policy"],
-            registry=r,
-        )
-        self.help_expired = Counter(
+        self.help_expired = per_policy(
             "hula_help_requests_expired",
             "Help requests no expert answered in time (the call was refunded)",
-            ["policy"],
-            registry=r,
         )
-        self.help_claim_seconds = Histogram(
+        self.help_claim_seconds = wait(
             "hula_help_request_claim_seconds",
             "Time from a help request's opening to its first claim",
-            ["policy"],
-            buckets=HELP_BUCKETS,
-            registry=r,
         )
-        self.help_answer_seconds = Histogram(
-            "hula_help_request_answer_seconds",
-            "Time from a help request's opening to its answer",
-            ["policy"],
-            buckets=HELP_BUCKETS,
-            registry=r,
+        self.help_answer_seconds = wait(
+            "hula_help_request_answer_seconds", "Time from a help request's opening to its answer"
         )
         self.help_open = Gauge(
             "hula_help_requests_open",

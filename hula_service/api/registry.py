@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+from hula_service.api.background import running
 from hula_service.api.decisions import Decider
 from hula_service.api.errors import InvalidInput, UnknownPolicy
 from hula_service.api.models import MAX_OBSERVATION_DIMS, MAX_SIDE
@@ -417,11 +418,8 @@ async def watching(folder: PolicyFolder | None, *, every_s: float) -> AsyncItera
             except Exception:  # a bug: logged, and the next look tries again
                 log.exception("looking at the policies folder %s failed", folder.root)
 
-    task = asyncio.create_task(look_forever())
     try:
-        yield
+        async with running(look_forever()):
+            yield
     finally:
-        task.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await task
         thread.shutdown(wait=False)

@@ -19,6 +19,7 @@ from collections.abc import AsyncIterator
 from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 
+from hula_service.api.background import running
 from hula_service.api.errors import Unavailable
 from hula_service.api.sql import Connection
 from hula_service.api.store.sessions import Store
@@ -134,16 +135,14 @@ async def purging(store: Store, *, older_than_days: float, every_s: float) -> As
         return
     stop = threading.Event()
     thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="hula-purge")
-    task = asyncio.create_task(
-        purge_forever(
-            store, older_than_days=older_than_days, every_s=every_s, thread=thread, stop=stop
-        )
+    purges = purge_forever(
+        store, older_than_days=older_than_days, every_s=every_s, thread=thread, stop=stop
     )
     try:
-        yield
+        async with running(purges):
+            try:
+                yield
+            finally:
+                stop.set()
     finally:
-        stop.set()
-        task.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await task
         await asyncio.to_thread(thread.shutdown, wait=True)

@@ -6,16 +6,18 @@ import argparse
 import sys
 from typing import Any
 
+from hula_service.cli.serve import add_group
+
 
 def add_db_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Add the ``db`` command to an ``add_subparsers()`` object."""
-    p: argparse.ArgumentParser = subparsers.add_parser(
+    p, sub = add_group(
+        subparsers,
         "db",
-        help="the session database's schema",
+        about="the session database's schema",
         description="The session database of HULA_DATABASE_URL (PostgreSQL), else of "
         "HULA_DATA_DIR (SQLite). The service also upgrades it as it starts.",
     )
-    sub = p.add_subparsers(dest="db_command", required=True)
     for name, about in (
         ("upgrade", "create the schema, or upgrade it to this release's version"),
         ("version", "print the schema's version and this release's"),

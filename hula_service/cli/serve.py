@@ -205,15 +205,24 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_group(
+    subparsers: Any, name: str, *, about: str, description: str
+) -> tuple[argparse.ArgumentParser, Any]:
+    """Add the command ``name``, whose subcommands (one of them required, its name in
+    ``args.<name>_command``) go in the ``add_subparsers()`` object returned with it."""
+    p: argparse.ArgumentParser = subparsers.add_parser(name, help=about, description=description)
+    return p, p.add_subparsers(dest=f"{name}_command", required=True)
+
+
 def add_keys_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Add the ``keys`` command (``keys new``) to an ``add_subparsers()`` object."""
-    p: argparse.ArgumentParser = subparsers.add_parser(
+    p, sub = add_group(
+        subparsers,
         "keys",
-        help="make API keys for the service",
+        about="make API keys for the service",
         description="Make API keys. The service keeps only each key's SHA-256, in the keys "
         "file named by HULA_KEYS_FILE.",
     )
-    sub = p.add_subparsers(dest="keys_command", required=True)
     new = sub.add_parser(
         "new",
         help="print a fresh random key and its keys-file entry",
@@ -278,12 +287,12 @@ def cmd_keys_new(args: argparse.Namespace) -> int:
 
 def add_sessions_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Add the ``sessions`` command (``sessions purge``) to an ``add_subparsers()`` object."""
-    p: argparse.ArgumentParser = subparsers.add_parser(
+    p, sub = add_group(
+        subparsers,
         "sessions",
-        help="manage the session database",
+        about="manage the session database",
         description="Manage the session database of the service (it may be running).",
     )
-    sub = p.add_subparsers(dest="sessions_command", required=True)
     purge = sub.add_parser(
         "purge",
         help="delete ended and expired sessions older than the retention",

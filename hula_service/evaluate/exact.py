@@ -9,7 +9,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 import scipy.sparse as sp
@@ -89,11 +89,7 @@ class DeploymentResult:
     success_rate: float
 
     def as_dict(self) -> dict[str, float]:
-        return {
-            "mean_return": self.mean_return,
-            "mean_calls": self.mean_calls,
-            "success_rate": self.success_rate,
-        }
+        return asdict(self)
 
 
 def _check_rule(

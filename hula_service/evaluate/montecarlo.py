@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -31,7 +31,7 @@ class Estimate:
     high: float
 
     def as_dict(self) -> dict[str, float]:
-        return {"mean": self.mean, "low": self.low, "high": self.high}
+        return asdict(self)
 
 
 def mean_interval(x: NDArray[np.float64]) -> Estimate:
@@ -56,12 +56,7 @@ class MCDeploymentResult:
     success_rate: Estimate
 
     def as_dict(self) -> dict[str, Any]:
-        return {
-            "episodes": self.episodes,
-            "mean_return": self.mean_return.as_dict(),
-            "mean_calls": self.mean_calls.as_dict(),
-            "success_rate": self.success_rate.as_dict(),
-        }
+        return asdict(self)  # each estimate as its own dict
 
 
 StepHook = Callable[[NDArray[np.int64], NDArray[np.bool_], NDArray[np.int64]], None]

@@ -22,8 +22,9 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import Any, Literal, cast
+from typing import Any, Generic, Literal, TypeVar, cast, overload
 
 import numpy as np
 import torch
@@ -90,6 +91,26 @@ unless ``steps`` or ``episodes`` says otherwise."""
 
 ENV_STEPS = 200_000
 """An environment's budget in env steps when neither ``steps`` nor ``episodes`` is given."""
+
+
+_T = TypeVar("_T")
+
+
+class _Resolved(Generic[_T]):
+    """A read-only attribute of :class:`DQNConfig`: its optional ``field``, resolved in
+    ``__post_init__``, as a ``kind``."""
+
+    def __init__(self, field: str, kind: Callable[[Any], _T]) -> None:
+        self.field, self.kind = field, kind
+
+    @overload
+    def __get__(self, config: None, owner: type[DQNConfig]) -> _Resolved[_T]: ...
+    @overload
+    def __get__(self, config: DQNConfig, owner: type[DQNConfig] | None = None) -> _T: ...
+    def __get__(
+        self, config: DQNConfig | None, owner: type[DQNConfig] | None = None
+    ) -> _T | _Resolved[_T]:
+        return self if config is None else self.kind(config._resolved(self.field))
 
 
 @dataclass(frozen=True)
@@ -242,40 +263,15 @@ class DQNConfig:
         """This config as the trainers' common settings (every default resolved)."""
         return cast(TrainingSettings, self)
 
-    @property
-    def layers(self) -> tuple[int, ...]:
-        """:attr:`hidden`, resolved."""
-        return tuple(self._resolved("hidden"))
-
-    @property
-    def one_trunk(self) -> bool:
-        """:attr:`shared_trunk`, resolved."""
-        return bool(self._resolved("shared_trunk"))
-
-    @property
-    def scale(self) -> float:
-        """:attr:`return_scale`, resolved (a world's; an environment's is picked in training)."""
-        return float(self._resolved("return_scale"))
-
-    @property
-    def discount(self) -> float:
-        """:attr:`gamma`, resolved."""
-        return float(self._resolved("gamma"))
-
-    @property
-    def step_size_final(self) -> float:
-        """:attr:`lr_final`, resolved."""
-        return float(self._resolved("lr_final"))
-
-    @property
-    def average_share(self) -> float:
-        """:attr:`average`, resolved."""
-        return float(self._resolved("average"))
-
-    @property
-    def n_episodes(self) -> int:
-        """:attr:`episodes`, resolved."""
-        return int(self._resolved("episodes"))
+    # The resolved fields, converted (``ValueError`` before ``__post_init__`` resolves them).
+    layers = _Resolved[tuple[int, ...]]("hidden", tuple)
+    one_trunk = _Resolved("shared_trunk", bool)
+    scale = _Resolved("return_scale", float)
+    """:attr:`return_scale`, resolved (a world's; an environment's is picked in training)."""
+    discount = _Resolved("gamma", float)
+    step_size_final = _Resolved("lr_final", float)
+    average_share = _Resolved("average", float)
+    n_episodes = _Resolved("episodes", int)
 
     def epsilon(self, episode: int) -> float:
         """A world's exploration rate at ``episode``: falling exponentially to its floor."""

@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hula_envs.envspec import EnvSpec
-from hula_service.policies.mlp import FusedNetwork, check_network, tensor_shapes
+from hula_service.policies.mlp import FusedNetwork, check_network, network_tensors
 from hula_service.policies.policy import Algo, PolicyBase, PolicyError
 from hula_service.policies.spaces import ObservationSpace
 
@@ -66,12 +66,7 @@ class EnvDQNPolicy(PolicyBase):
             inputs=f"the flattened observation ({space.flat_size} numbers)",
             actions=f"(the {len(actions)} actions)",
         )
-        self._tensors = {k: np.asarray(v, dtype=np.float32) for k, v in tensors.items()}
-        expected = tensor_shapes(self.architecture)
-        if set(expected) != set(self._tensors) or any(
-            self._tensors[k].shape != v for k, v in expected.items()
-        ):
-            raise PolicyError("the weights do not match the network's architecture")
+        self._tensors = network_tensors(tensors, self.architecture)
         self._net = FusedNetwork(self._tensors, self.architecture)
 
     @property

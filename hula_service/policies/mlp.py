@@ -161,6 +161,26 @@ def tensor_shapes(arch: dict[str, Any]) -> dict[str, tuple[int, ...]]:
     return {**mlp("q_net.", [*sizes, n]), **mlp("m_net.", [*sizes, n])}
 
 
+def network_tensors(
+    tensors: dict[str, NDArray[Any]], arch: dict[str, Any]
+) -> dict[str, NDArray[np.float32]]:
+    """``tensors`` as float32 arrays, once their names and shapes are :func:`tensor_shapes`'s
+    of ``arch`` (else :class:`PolicyError`)."""
+    arrays = {k: np.asarray(v, dtype=np.float32) for k, v in tensors.items()}
+    expected = tensor_shapes(arch)
+    if set(expected) != set(arrays):
+        raise PolicyError(
+            f"weights do not match the architecture: expected tensors {sorted(expected)}, "
+            f"got {sorted(arrays)}"
+        )
+    for name, shape in expected.items():
+        if shape != arrays[name].shape:
+            raise PolicyError(
+                f"tensor {name!r} has shape {list(arrays[name].shape)}, expected {list(shape)}"
+            )
+    return arrays
+
+
 class FusedNetwork:
     """The Q and M networks of a weights dict as one numpy stack (:func:`_fuse`)."""
 
@@ -208,25 +228,13 @@ class DQNPolicy(Policy):
         if world.observation != "window":
             raise PolicyError("a DQN policy needs a world with window observations")
         self.architecture = architecture
-        self._tensors = {k: np.asarray(v, dtype=np.float32) for k, v in tensors.items()}
+        self._tensors = network_tensors(tensors, architecture)
         self.scale = float(architecture["return_scale"])
         self._check_shapes()
         self._net = FusedNetwork(self._tensors, architecture)
 
     def _check_shapes(self) -> None:
         arch = self.architecture
-        expected = tensor_shapes(arch)
-        if set(expected) != set(self._tensors):
-            raise PolicyError(
-                f"weights do not match the architecture: expected tensors {sorted(expected)}, "
-                f"got {sorted(self._tensors)}"
-            )
-        for name, shape in expected.items():
-            if shape != self._tensors[name].shape:
-                raise PolicyError(
-                    f"tensor {name!r} has shape {list(self._tensors[name].shape)}, "
-                    f"expected {list(shape)}"
-                )
         if arch["n_actions"] != self.n_actions:
             raise PolicyError(
                 f"{self.algo} needs {self.n_actions} actions, weights have {arch['n_actions']}"

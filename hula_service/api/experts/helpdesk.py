@@ -14,6 +14,7 @@ from collections.abc import AsyncIterator
 from datetime import UTC, datetime
 from functools import partial
 
+from hula_service.api.background import running
 from hula_service.api.deps import Service
 from hula_service.api.errors import ServiceError
 from hula_service.api.experts import help_requests as hr
@@ -105,10 +106,5 @@ async def settling(service: Service, every_s: float = SETTLE_EVERY_S) -> AsyncIt
             except Exception:  # a bug must not end settling in this worker for good
                 log.exception("help requests not settled")
 
-    task = asyncio.create_task(loop(), name="hula-help-settle")
-    try:
+    async with running(loop(), name="hula-help-settle"):
         yield
-    finally:
-        task.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await task
