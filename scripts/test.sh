@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # Lint, type-check and run the tests, setting .venv up first (once: see scripts/setup.sh).
 #
-#   bash scripts/test.sh            everything: what CI runs (about 3 minutes on 2 cores)
+#   bash scripts/test.sh            everything: what CI runs (about 15 minutes on 2 cores)
 #   bash scripts/test.sh --fast     the same without the tests marked slow (pytest -m "not slow"):
-#                                   the edit-test loop (under a minute)
+#                                   the edit-test loop (about 2 minutes)
 #
 # Other arguments go to pytest: bash scripts/test.sh --fast tests/envs -x -k seed
 # pytest's exit status is this script's; 5 (no tests collected) is a failure, said as such.
