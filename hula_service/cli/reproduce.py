@@ -26,8 +26,8 @@ when the command is run again (an interrupted run loses nothing that had finishe
 --suite minigrid instead trains DQN HULA over seeds and the DQN penalty baseline on MiniGrid
 (LavaGap by default; pip install 'hula-service[minigrid]') and compares HULA with random asking
 and the Q-gap heuristic at matched calls: writes minigrid.json, minigrid.md and a figure to --out
-(and a MiniGrid section in --out/report.md when a paper run is there); runs are kept in
---out/minigrid.
+(and a MiniGrid section in --out/report.md when a paper run is there); its training runs and
+evaluations are kept in --out/minigrid and skipped when the command is run again.
 """
 
 PAPER_ONLY = {

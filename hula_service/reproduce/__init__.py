@@ -2,7 +2,10 @@
 
 Plan (:mod:`.plan`) -> independent runs, cached in ``DIR/runs`` (:mod:`.runner`, executed by
 :mod:`.worker` in a process pool or on Ray) -> aggregation over seeds (:mod:`.aggregate`) ->
-``results.json``, figures (:mod:`.figures`) and ``report.md`` (:mod:`.report`).
+``results.json``, figures (:mod:`.figures`) and ``report.md`` (:mod:`.report`). The MiniGrid
+suite (:mod:`.minigrid_suite`) goes through the same runner: its plan (:mod:`.minigrid_plan`:
+trainings and evaluations, keyed), work (:mod:`.minigrid_work`), aggregation
+(:mod:`.minigrid_aggregate`) and report (:mod:`.minigrid_report`).
 
 The names below load on first use, so that registering the CLI subcommand stays cheap.
 """

@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict
-from typing import Any
+from collections.abc import Callable, Iterable
+from typing import Any, TypeVar
 
 import numpy as np
 from scipy import stats as st
@@ -41,6 +42,8 @@ AT_CALLS = (0.5, 1.0, 2.0, 4.0, 8.0)
 MIN_SEEDS = 3
 """The fewest seeds an interval is computed from; with fewer, means only and no claims."""
 CONFIDENCE = 0.95
+
+T = TypeVar("T")
 
 
 def too_few_seeds(stat: dict[str, Any] | None) -> bool:
@@ -100,11 +103,26 @@ def interp(xs: list[float], ys: list[float], x: float) -> float | None:
     return float(np.interp(x, xa, ya))
 
 
-def _group(records: list[dict[str, Any]]) -> dict[str, dict[str, list[dict[str, Any]]]]:
-    out: dict[str, dict[str, list[dict[str, Any]]]] = defaultdict(lambda: defaultdict(list))
-    for r in sorted(records, key=lambda r: (r["spec"]["seed"], r["key"])):
-        out[r["spec"]["world"]][r["spec"]["algo"]].append(r)
+def grouped(
+    items: Iterable[T],
+    by: Callable[[T], tuple[str, str]],
+    order: Callable[[T], Any] | None = None,
+) -> dict[str, dict[str, list[T]]]:
+    """The runs of a plan by world (or environment) and algorithm, each group in ``order``
+    (the plan's where ``None``): what every suite aggregates over."""
+    out: dict[str, dict[str, list[T]]] = defaultdict(lambda: defaultdict(list))
+    for item in items if order is None else sorted(items, key=order):
+        world, algo = by(item)
+        out[world][algo].append(item)
     return out
+
+
+def _group(records: list[dict[str, Any]]) -> dict[str, dict[str, list[dict[str, Any]]]]:
+    return grouped(
+        records,
+        lambda r: (r["spec"]["world"], r["spec"]["algo"]),
+        lambda r: (r["spec"]["seed"], r["key"]),
+    )
 
 
 def _table1(hula: list[dict[str, Any]], world: str) -> dict[str, Any]:

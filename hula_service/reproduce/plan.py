@@ -108,6 +108,17 @@ class ReproductionSettings:
         return out
 
 
+def spec_digest(content: dict[str, Any], fmt: int) -> str:
+    """A run's key's hash: the first 12 hex digits of the SHA-256 of ``content`` (what its
+    outcome depends on), the package version and its record's format ``fmt``, as JSON."""
+    blob = json.dumps(
+        {**content, "package_version": __version__, "format": fmt},
+        sort_keys=True,
+        allow_nan=False,
+    )
+    return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+
 @dataclass(frozen=True)
 class Task:
     """One training run and its analysis, as a JSON-ready spec."""
@@ -133,12 +144,7 @@ class Task:
 
     @property
     def key(self) -> str:
-        blob = json.dumps(
-            {"spec": self.spec(), "package_version": __version__, "format": RECORD_FORMAT},
-            sort_keys=True,
-            allow_nan=False,
-        )
-        digest = hashlib.sha256(blob.encode()).hexdigest()[:12]
+        digest = spec_digest({"spec": self.spec()}, RECORD_FORMAT)
         cost = "" if self.penalty is None else f"{self.penalty:+g}"
         return f"{self.world}-{self.algo}{cost}-s{self.seed}-{digest}"
 

@@ -82,18 +82,24 @@ def run_dir(out: Path, task: Task) -> Path:
     return out / "runs" / task.key
 
 
-def load_record(out: Path, task: Task) -> dict[str, Any] | None:
-    """The stored record of ``task``, or ``None`` if it has not finished (or is unreadable)."""
-    path = run_dir(out, task) / RECORD_FILE
+def read_record(path: Path, key: str, fmt: int, spec: dict[str, Any]) -> dict[str, Any] | None:
+    """The record stored at ``path`` if it is that of run ``key`` (its format and spec the
+    same), else ``None`` (none there, unreadable, or another's)."""
     try:
         record = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
-    if not isinstance(record, dict) or record.get("key") != task.key:
+    if not isinstance(record, dict) or record.get("key") != key:
         return None
-    if record.get("format") != RECORD_FORMAT or record.get("spec") != task.spec():
+    if record.get("format") != fmt or record.get("spec") != spec:
         return None
-    if not (run_dir(out, task) / POLICY_DIR).is_dir():
+    return record
+
+
+def load_record(out: Path, task: Task) -> dict[str, Any] | None:
+    """The stored record of ``task``, or ``None`` if it has not finished (or is unreadable)."""
+    record = read_record(run_dir(out, task) / RECORD_FILE, task.key, RECORD_FORMAT, task.spec())
+    if record is None or not (run_dir(out, task) / POLICY_DIR).is_dir():
         return None
     return record
 
@@ -181,8 +187,14 @@ def pooled(
                 yield futures[fut], None if exc else fut.result(), exc
 
 
-def _pool(tasks: list[Task], jobs: int) -> Generator[Outcome, None, None]:
-    yield from pooled(execute, tasks, lambda t: (t.spec(),), jobs)
+def locally(
+    fn: Callable[..., R], items: Sequence[T], args: Callable[[T], tuple[Any, ...]], jobs: int
+) -> Generator[tuple[T, R | None, BaseException | None], None, None]:
+    """The local backend of every plan: :func:`serially` in this process (``jobs`` 1, or one
+    item), else :func:`pooled` in a pool of at most ``jobs`` workers (no more than items)."""
+    if jobs <= 1 or len(items) <= 1:
+        return serially(fn, items, args)
+    return pooled(fn, items, args, min(jobs, len(items)))
 
 
 def import_ray() -> Any:
@@ -271,11 +283,13 @@ def cache_or_run(
     note: str = "",
     keep: Callable[[K, Any], dict[str, Any]] | None = None,
     progress: bool = True,
+    unit: str = "run",
     say: Callable[[str], None],
 ) -> RunSummary:
     """The one cache-or-run loop: the record ``load`` finds of each run (cached), and the rest
     through ``execute_all`` (:func:`serially`, :func:`pooled`, Ray), each result kept as
-    ``keep`` stores it (as it comes, where ``None``); failures are collected, not raised."""
+    ``keep`` stores it (as it comes, where ``None``); failures are collected, not raised
+    (unless ``execute_all`` raises them). ``unit``: what a run is called in messages."""
     summary = RunSummary()
     todo: list[K] = []
     for run in runs:
@@ -285,11 +299,12 @@ def cache_or_run(
         else:
             summary.records[run.key] = record
             summary.cached.append(run.key)
-    say(f"{name}: {len(runs)} runs, {len(summary.cached)} already done, {len(todo)} to run{note}")
+    done, left = len(summary.cached), len(todo)
+    say(f"{name}: {len(runs)} {unit}s, {done} already done, {left} to run{note}")
     stream = execute_all(todo)
     with (
         closing(stream),
-        progress_bar(total=len(runs), desc="runs", enabled=progress, unit="run") as bar,
+        progress_bar(total=len(runs), desc=f"{unit}s", enabled=progress, unit=unit) as bar,
     ):
         bar.update(len(summary.cached))
         for run, result, exc in stream:
@@ -323,10 +338,9 @@ def run_tasks(
                 import_ray()  # fail before anything starts, with the way to install it
             return _ray(_by_cost(todo), jobs, ray_address) if todo else _serial([])
         if backend == "local":
-            n = jobs or 1
-            if n == 1 or len(todo) <= 1:
-                return _serial(todo)
-            return _pool(_by_cost(todo), min(n, len(todo)))
+            n = jobs or 1  # a pool runs the longest first; this process, in the plan's order
+            order = todo if n == 1 else _by_cost(todo)
+            return locally(execute, order, lambda t: (t.spec(),), n)
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
 
     def keep(task: Task, result: dict[str, Any]) -> dict[str, Any]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -75,11 +76,26 @@ def test_tiny_suite_writes_everything_and_reuses_its_runs(
     def no_training(*_: object) -> dict[str, object]:
         raise AssertionError("a stored run was trained again")
 
+    def no_evaluation(*_: object) -> dict[str, object]:
+        raise AssertionError("a stored evaluation was run again")
+
     monkeypatch.setattr(ms, "train_one", no_training)
+    evals = sorted(ms.evals_root(tmp_path).glob("*.json"))
+    assert len(evals) == len(runs)  # one evaluation per trained policy, stored
+    monkeypatch.setattr(ms, "evaluate_in_worker", no_evaluation)
     capsys.readouterr()
+    assert rcli.main(argv) == 0
+    out, err = capsys.readouterr()
+    assert "0 runs trained, 5 reused" in out and "5 evaluations, 5 already done, 0 to run" in err
+    assert json.loads((tmp_path / "minigrid.json").read_text())["envs"] == result["envs"]
+    monkeypatch.undo()
+
+    for path in evals[:2]:  # as if killed during the evaluations: two are done again
+        path.unlink()
     pooled = [*argv[:-3], "--jobs", "2", "--quiet"]  # evaluated in a pool of 2 this time
     assert rcli.main(pooled) == 0
-    assert "0 runs trained, 5 reused" in capsys.readouterr().out
+    out, err = capsys.readouterr()
+    assert "0 runs trained, 5 reused" in out and "5 evaluations, 3 already done, 2 to run" in err
     assert [p.stat().st_mtime_ns for p in stored] == mtimes
     again = json.loads((tmp_path / "minigrid.json").read_text())
     assert all(x["cached"] for x in again["runs"])
@@ -248,3 +264,58 @@ def test_the_verdict_reads_the_paired_difference_against_the_q_gap() -> None:
     v = ms.verdict(row((0.15, 0.16, 0.17), (-0.03, -0.02, -0.01)))
     assert v["vs_qgap"].startswith("HULA below the Q-gap")
     assert v["vs_random"] == "HULA and random asking not separated (intervals overlap)"
+
+
+def test_an_evaluation_is_keyed_by_what_it_depends_on(tmp_path: Path) -> None:
+    suite = ms.MiniGridSuite.make(seeds=2, train_episodes=5)
+    runs = ms.build_runs(suite)
+    tasks = ms.plan_evaluations(suite, runs, tmp_path)
+    assert [t.run_key for t in tasks] == [r.key for r in runs]
+    assert len({t.key for t in tasks}) == len(tasks)
+    assert all(t.key.startswith(f"{t.run_key}-eval-") for t in tasks)
+    moved = ms.plan_evaluations(suite, runs, tmp_path / "elsewhere")
+    assert [t.key for t in moved] == [t.key for t in tasks]  # not where the policy lies
+    for other in (
+        replace(suite, eval_episodes=7),
+        replace(suite, calibration_episodes=3),
+        replace(suite, at_calls=(1.0,)),
+        replace(suite, fractions=(0.1,)),
+    ):
+        assert ms.plan_evaluations(other, runs, tmp_path)[0].key != tasks[0].key
+    retrained = ms.build_runs(replace(suite, train_episodes=6))
+    assert ms.plan_evaluations(suite, retrained, tmp_path)[0].key != tasks[0].key
+    assert ms.load_eval(tmp_path, tasks[0]) is None
+
+
+def test_a_stored_evaluation_reads_back_every_episode(tmp_path: Path) -> None:
+    from hula_service.evaluate.env_deployment import AskRule, Run
+
+    def run(kind: str, value: float | None, seed: int = 0) -> Run:
+        rng = np.random.default_rng(seed)
+        return Run(
+            rule=AskRule(kind, value),
+            budget=None,
+            seed=0,
+            returns=rng.random(5) / 3,
+            calls=rng.integers(0, 4, 5),
+            steps=rng.integers(1, 9, 5),
+            success=rng.random(5) > 0.5,
+            seconds=0.1 + seed,
+        )
+
+    row = {"hula": run("hula", -np.inf), "random": run("random", 0.3, 1), "qgap": run("qgap", 0.2)}
+    result = ms.HulaEval(matched=[row], curve=(run("never", None, 2), [row, row]))
+    task = ms.EvalTask("MiniGrid-LavaGapS7-v0", "hula", "p", 5, 2, (1.0,), (0.1, 1.0), "k")
+    stored = ms.store_eval(tmp_path, task, result)
+    assert ms.load_eval(tmp_path, task) == stored
+    back = ms.eval_result(task, stored)
+    assert isinstance(back, ms.HulaEval)
+    _same_run(back.curve[0], result.curve[0])
+    for got, want in zip([*back.matched, *back.curve[1]], [row, row, row], strict=True):
+        for kind in ms.RULES:
+            _same_run(got[kind], want[kind])
+            assert got[kind].rule == want[kind].rule and got[kind].seconds == want[kind].seconds
+    point = {"policy": "old/place", "call_cost": 0.05, "mean_return": {"mean": 0.5}}
+    pen = ms.EvalTask("MiniGrid-LavaGapS7-v0", "penalty", "new/place", 10, run_key="k2")
+    assert ms.eval_result(pen, ms.store_eval(None, pen, point)) == {**point, "policy": "new/place"}
+    assert not (tmp_path / f"{pen.key}.json").exists()  # no root: not stored
