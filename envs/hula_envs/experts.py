@@ -16,6 +16,9 @@ Shipped experts:
   ``LavaCrossing``, ``SimpleCrossing``, ``Empty``, ...) by breadth-first search over position and
   direction with turn left, turn right and forward, never entering lava or a cell it cannot
   walk on; plans are cached per grid layout.
+- :class:`TransitionTablePlanner` (:mod:`hula_envs.table_planner`): the optimal move by value
+  iteration on the transition table that Gymnasium's toy-text environments publish
+  (``env.unwrapped.P``: FrozenLake, CliffWalking, Taxi).
 
 :func:`load_expert` resolves a user's expert from ``"module:callable"``: it imports that module,
 so it runs its code; call it only on names you trust.
@@ -44,6 +47,7 @@ from typing import Any, Protocol, runtime_checkable
 import gymnasium
 
 from hula_envs.checks import is_int
+from hula_envs.table_planner import TransitionTablePlanner, has_table
 from hula_envs.wrappers import ActionSubset
 
 __all__ = [
@@ -52,6 +56,7 @@ __all__ = [
     "Expert",
     "MiniGridPlanner",
     "NoShippedExpert",
+    "TransitionTablePlanner",
     "default_expert",
     "env_action",
     "gridworld_expert",
@@ -64,6 +69,9 @@ NO_ACTION = -1
 SHIPPED_EXPERTS = {
     "hula_envs.experts:gridworld_expert": "the HULA grid worlds",
     "hula_envs.experts:MiniGridPlanner": "MiniGrid's navigation worlds",
+    "hula_envs.experts:TransitionTablePlanner": (
+        "environments with a transition table P: FrozenLake, CliffWalking, Taxi"
+    ),
 }
 """The shipped experts, as :func:`load_expert` names them, and the environments they know."""
 
@@ -311,8 +319,9 @@ def _plan(grid: Any) -> tuple[dict[Any, int], dict[Any, int]]:
 
 def default_expert(env: gymnasium.Env[Any, Any]) -> Expert:
     """The shipped expert for ``env``: :func:`gridworld_expert` for the HULA grid worlds,
-    a :class:`MiniGridPlanner` for MiniGrid; :class:`NoShippedExpert` (a ``ValueError``) for
-    other environments."""
+    a :class:`MiniGridPlanner` for MiniGrid, a :class:`TransitionTablePlanner` for an env that
+    publishes its transition table (Gymnasium's toy text); :class:`NoShippedExpert` (a
+    ``ValueError``) for other environments."""
     from hula_envs.gridworld import GridWorldEnv
 
     base = env.unwrapped
@@ -325,4 +334,6 @@ def default_expert(env: gymnasium.Env[Any, Any]) -> Expert:
     else:
         if isinstance(base, MiniGridEnv):
             return MiniGridPlanner()
+    if has_table(env):
+        return TransitionTablePlanner()
     raise NoShippedExpert(type(base).__name__)

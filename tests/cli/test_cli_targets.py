@@ -27,6 +27,10 @@ def make_env(**kwargs):
     return gym.make("FrozenLake-v1", is_slippery=False, max_episode_steps=8, **kwargs)
 
 
+def make_cartpole(**kwargs):  # no shipped expert for it
+    return gym.make("CartPole-v1", **kwargs)
+
+
 def expert(env):
     return 2  # right
 """
@@ -93,10 +97,10 @@ def test_a_module_that_is_not_there_names_the_option_and_what_to_check(
 def test_an_env_without_a_shipped_expert_names_the_flag_and_the_shipped_ones(
     here: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    argv = ["train", "--entry-point", f"{MODULE}:make_env", "--algo", "penalty", "--out", "out"]
-    err = _err(argv, capsys)
+    argv = ["train", "--entry-point", f"{MODULE}:make_cartpole", "--algo", "penalty"]
+    err = _err([*argv, "--out", "out"], capsys)
     assert err.startswith(
-        "hula: error: no shipped expert for FrozenLakeEnv: pass --expert MODULE:CALLABLE"
+        "hula: error: no shipped expert for CartPoleEnv: pass --expert MODULE:CALLABLE"
     )
     assert "load_expert" not in err
     assert all(name in err for name in SHIPPED_EXPERTS)

@@ -97,6 +97,8 @@ def here(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
         "import gymnasium as gym\n\n"
         "def make_env(**kwargs):\n"
         "    return gym.make('FrozenLake-v1', max_episode_steps=8, **kwargs)\n\n"
+        "def make_cartpole(**kwargs):\n"
+        "    return gym.make('CartPole-v1', **kwargs)\n\n"
         "def expert(env):\n"
         "    return 2\n"
     )
@@ -125,10 +127,11 @@ def test_env_and_expert_from_the_current_directory(
         "hula-robot: error: --entry-point hula_nowhere_mod:make: no module named "
         f"'hula_nowhere_mod' in the current directory ({here})"
     )
-    assert main(argv) == 2  # --expert builtin: FrozenLake has no shipped expert
+    cartpole = ["--server", dead_server, "--entry-point", f"{MODULE}:make_cartpole"]
+    assert main([*cartpole, "--policy", "pole"]) == 2  # --expert builtin: none for CartPole
     err = capsys.readouterr().err.strip()
     assert err.startswith(
-        "hula-robot: error: no shipped expert for FrozenLakeEnv: pass --expert MODULE:CALLABLE"
+        "hula-robot: error: no shipped expert for CartPoleEnv: pass --expert MODULE:CALLABLE"
     )
     assert "--expert service" in err and "hula_envs.experts:MiniGridPlanner" in err
     assert "load_expert" not in err

@@ -80,9 +80,10 @@ def test_an_env_spec_file_is_the_whole_spec(tmp_path: Path) -> None:
 
 
 def test_the_expert_named_or_shipped() -> None:
-    lake = EnvSpec(id="FrozenLake-v1")
+    lake, pole = EnvSpec(id="FrozenLake-v1"), EnvSpec(id="CartPole-v1")
+    assert type(expert_for(None, lake.make_env)).__name__ == "TransitionTablePlanner"
     with pytest.raises(ValueError, match="--expert MODULE:CALLABLE"):
-        expert_for(None, lake.make_env)  # FrozenLake has no shipped expert
+        expert_for(None, pole.make_env)  # CartPole has no shipped expert
     with pytest.raises(ValueError, match="--expert"):
         expert_for("no_such_module_here:fn", lake.make_env)
     assert callable(expert_for("hula_envs.experts:default_expert", lake.make_env))
