@@ -23,33 +23,9 @@ from websockets.sync.client import connect
 
 from hula_service.api.http import connections, deadlines
 from tests.support.live_server import LiveServer
+from tests.support.loops import LOOPS, Upgrading
 
 Streams = tuple[asyncio.StreamReader, asyncio.StreamWriter]
-
-
-class _Upgrading(asyncio.Protocol):
-    """Hands its transport to an echoing protocol once told ``UPGRADE``, as uvicorn does to its
-    WebSocket protocol."""
-
-    def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        self.transport = cast(asyncio.Transport, transport)
-
-    def data_received(self, data: bytes) -> None:
-        if data.startswith(b"UPGRADE"):
-            self.transport.set_protocol(_Echo(self.transport))
-
-
-class _Echo(asyncio.Protocol):
-    def __init__(self, transport: asyncio.Transport) -> None:
-        self.transport = transport
-
-    def data_received(self, data: bytes) -> None:
-        self.transport.write(data)
-
-
-LOOPS: list[Callable[[], asyncio.AbstractEventLoop]] = [deadlines.new_event_loop]
-if deadlines._LOOP is not deadlines._AsyncioLoop:
-    LOOPS.append(deadlines._AsyncioLoop)  # the fallback without uvloop too
 
 
 @pytest.fixture(autouse=True)
@@ -65,7 +41,7 @@ def _fresh_book(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
 
 def _run(new_loop: Callable[[], asyncio.AbstractEventLoop], main: Callable[[int], object]) -> None:
     async def serving() -> None:
-        server = await asyncio.get_running_loop().create_server(_Upgrading, "127.0.0.1", 0)
+        server = await asyncio.get_running_loop().create_server(Upgrading, "127.0.0.1", 0)
         try:
             await cast(asyncio.Future[None], main(server.sockets[0].getsockname()[1]))
         finally:

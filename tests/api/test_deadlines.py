@@ -11,7 +11,6 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import cast
 
 import httpx
 import pytest
@@ -19,37 +18,13 @@ from websockets.sync.client import connect
 
 from hula_service.api.http import deadlines
 from tests.support.live_server import LiveServer
+from tests.support.loops import LOOPS, Upgrading
 
 DEADLINE_S = 1.0
 STREAM_S = 4 * DEADLINE_S + 0.5
 """How long the stream is kept open: several times the deadline."""
 BOUND_S = 6.0
 """A generous bound on how long a late request's connection stays open (the deadline is 1 s)."""
-
-
-class _Upgrading(asyncio.Protocol):
-    """Hands its transport to an echoing protocol once told ``UPGRADE``, as uvicorn does to its
-    WebSocket protocol."""
-
-    def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        self.transport = cast(asyncio.Transport, transport)  # uvloop's is none by class
-
-    def data_received(self, data: bytes) -> None:
-        if data.startswith(b"UPGRADE"):
-            self.transport.set_protocol(_Echo(self.transport))
-
-
-class _Echo(asyncio.Protocol):
-    def __init__(self, transport: asyncio.Transport) -> None:
-        self.transport = transport
-
-    def data_received(self, data: bytes) -> None:
-        self.transport.write(data)
-
-
-LOOPS: list[Callable[[], asyncio.AbstractEventLoop]] = [deadlines.new_event_loop]
-if deadlines._LOOP is not deadlines._AsyncioLoop:
-    LOOPS.append(deadlines._AsyncioLoop)  # the fallback without uvloop too
 
 
 @pytest.mark.slow
@@ -61,7 +36,7 @@ def test_the_loop_cuts_late_connections_but_not_upgraded_ones(
     monkeypatch.setattr(deadlines, "_seconds", 0.2)
 
     async def main() -> None:
-        server = await asyncio.get_running_loop().create_server(_Upgrading, "127.0.0.1", 0)
+        server = await asyncio.get_running_loop().create_server(Upgrading, "127.0.0.1", 0)
         port = server.sockets[0].getsockname()[1]
         try:
             silent_r, _silent_w = await asyncio.open_connection("127.0.0.1", port)

@@ -18,7 +18,7 @@ from fastapi.testclient import TestClient
 from websockets.sync.client import connect
 
 from hula_service.api.decisions import Decider
-from tests.support.http import auth, key_entry
+from tests.support.http import auth, key_entry, new_session
 from tests.support.live_server import LiveServer
 
 Make = Callable[..., TestClient]
@@ -98,14 +98,7 @@ def client(make: Make, tmp_path: Path) -> TestClient:
 
 
 def session(client: TestClient, budget: int = 2) -> str:
-    r = client.post(
-        "/v1/sessions",
-        json={"policy": "trap", "budget": budget, "threshold": 0.0},
-        headers=auth(ROBOT),
-    )
-    assert r.status_code == 201, r.text
-    sid: str = r.json()["id"]
-    return sid
+    return new_session(client, ROBOT, budget=budget)
 
 
 def http_step(client: TestClient, sid: str, index: int, obs: list[int]) -> dict[str, Any]:

@@ -12,7 +12,7 @@ from fastapi.testclient import TestClient
 from starlette.testclient import WebSocketDenialResponse
 from starlette.websockets import WebSocketDisconnect
 
-from tests.support.http import auth, key_entry
+from tests.support.http import auth, key_entry, new_session
 
 pytestmark = pytest.mark.both_backends
 
@@ -32,14 +32,7 @@ def client(make: Make, tmp_path: Path) -> TestClient:
 
 
 def session(client: TestClient, budget: int = 1) -> str:
-    r = client.post(
-        "/v1/sessions",
-        json={"policy": "trap", "budget": budget, "threshold": 0.0},
-        headers=auth(ROBOT),
-    )
-    assert r.status_code == 201, r.text
-    sid: str = r.json()["id"]
-    return sid
+    return new_session(client, ROBOT, budget=budget)
 
 
 def exchange(ws: Any, message: Any) -> dict[str, Any]:

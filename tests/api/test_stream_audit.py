@@ -17,7 +17,7 @@ from starlette.websockets import WebSocketDisconnect
 
 from hula_service.api.app import create_app
 from hula_service.api.settings import Settings
-from tests.support.http import auth, key_entry
+from tests.support.http import auth, key_entry, new_session
 
 Make = Callable[..., TestClient]
 ROBOT, OTHER, EXPERT, ADMIN = "robot-audit-key", "other-audit-key", "expert-audit-key", "adm-key"
@@ -37,14 +37,7 @@ def client(make: Make, tmp_path: Path, caplog: pytest.LogCaptureFixture) -> Test
 
 
 def session(client: TestClient, budget: int = 1) -> str:
-    r = client.post(
-        "/v1/sessions",
-        json={"policy": "trap", "budget": budget, "threshold": 0.0},
-        headers=auth(ROBOT),
-    )
-    assert r.status_code == 201, r.text
-    sid: str = r.json()["id"]
-    return sid
+    return new_session(client, ROBOT, budget=budget)
 
 
 def lines(caplog: pytest.LogCaptureFixture, logger: str) -> list[dict[str, Any]]:

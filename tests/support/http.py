@@ -28,3 +28,16 @@ def problem(response: Any, status: int, code: str | None = None) -> dict[str, An
     if code is not None:
         assert body["code"] == code, body
     return body
+
+
+def new_session(client: Any, token: str, *, budget: int, policy: str = "trap") -> str:
+    """A session of ``policy`` created with ``token``'s key, asking at every step (threshold 0)
+    while ``budget`` lasts; its id."""
+    r = client.post(
+        "/v1/sessions",
+        json={"policy": policy, "budget": budget, "threshold": 0.0},
+        headers=auth(token),
+    )
+    assert r.status_code == 201, r.text
+    sid: str = r.json()["id"]
+    return sid
