@@ -8,14 +8,16 @@ from __future__ import annotations
 import argparse
 import contextlib
 import difflib
-import math
 import os
 import signal
 import sys
 import threading
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from types import FrameType
 from typing import Any, NoReturn
+
+from hula_client.robot_args import number
+from hula_client.robot_args import whole as whole  # re-exported: the commands import it here
 
 EXIT_USAGE = 2
 """Exit status of a user error: a bad argument, or a ``ValueError`` (or ``OSError``) it led to."""
@@ -55,40 +57,12 @@ def _sigterm_unwinds() -> Iterator[None]:
         signal.signal(signal.SIGTERM, previous)
 
 
-def whole(low: int) -> Callable[[str], int]:
-    """An integer ``>= low``."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-        if value < low:
-            raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
-        return value
-
-    return parse
-
-
+# The option types of hula-robot's command line, which hula-service depends on: one parser of
+# each kind for both programs.
 non_negative_int = whole(0)
 positive_int = whole(1)
-
-
-def finite_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
-    return value
-
-
-def positive_float(text: str) -> float:
-    value = finite_float(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-    return value
+finite_float = number()
+positive_float = number(positive=True)
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
