@@ -440,8 +440,26 @@ def run_job(job: dict[str, Any], keep: Path | None = None) -> dict[str, Any]:
     }
     if eval_env is not None:
         result["eval"] = evaluate(act, eval_env, int(job["eval_episodes"]), env.success)
+        if job["learner"] == "ours":
+            result["variance_spearman"] = exact_spearman(policy)
     result["job_wall_s"] = round(time.perf_counter() - start, 3)
     return result
+
+
+def exact_spearman(policy: Any) -> float | None:
+    """The Spearman correlation of the learned variance with the exact variance of the greedy
+    policy's return over the states it reaches, where the env publishes its transition table
+    (Gymnasium's toy text: ``hula evaluate``'s figure); ``None`` elsewhere or where undefined."""
+    from hula_service.evaluate.toytext import has_transition_table, toytext_agreement
+
+    env = policy.make_env()
+    try:
+        if not has_transition_table(env):
+            return None
+        value = toytext_agreement(policy, env=env).get("spearman")
+        return None if value is None else float(value)
+    finally:
+        env.close()
 
 
 def _jsonable(value: Any) -> Any:
@@ -617,6 +635,7 @@ def summarize(results: list[dict[str, Any]], envs: list[str]) -> dict[str, Any]:
                 "success": [r["eval"]["success_rate"] for r in rs],
                 "steps_per_s": [r["steps_per_s"] for r in rs],
                 "env_steps": [r["train"]["env_steps"] for r in rs],
+                "variance_spearman": [r.get("variance_spearman") for r in rs],
             }
             for metric in ("return", "success", "steps_per_s"):
                 m, lo, hi = t_interval(rows[learner][metric])
@@ -628,6 +647,16 @@ def summarize(results: list[dict[str, Any]], envs: list[str]) -> dict[str, Any]:
         rows["faster"] = rows["ours"]["steps_per_s_mean"] >= rows["sb3"]["steps_per_s_mean"]
         out[key] = rows
     return out
+
+
+def _spearman_text(values: list[float | None]) -> str:
+    """The seeds' Spearman correlations, lowest first; ``n/a`` without an exact answer (no
+    transition table) or where the learned variance is constant."""
+    known = sorted(v for v in values if v is not None)
+    missing = len(values) - len(known)
+    if not known:
+        return "n/a"
+    return ", ".join(f"{v:.3f}" for v in known) + (f" ({missing} n/a)" if missing else "")
 
 
 def table(summary: dict[str, Any], budgets: dict[str, int], speed: dict[str, Any] | None) -> str:
@@ -643,6 +672,7 @@ def table(summary: dict[str, Any], budgets: dict[str, int], speed: dict[str, Any
         "SB3 steps/s",
         "ours/SB3 speed",
         "verdict (return)",
+        "ours variance: Spearman with exact",
     ]
     rows = [head]
     for key, s in summary.items():
@@ -659,6 +689,7 @@ def table(summary: dict[str, Any], budgets: dict[str, int], speed: dict[str, Any
                 f"{b['steps_per_s_mean']:,.0f}",
                 f"{o['steps_per_s_mean'] / b['steps_per_s_mean']:.2f}x",
                 s["verdict"],
+                _spearman_text(o["variance_spearman"]),
             ]
         )
     widths = [max(len(r[i]) for r in rows) for i in range(len(head))]

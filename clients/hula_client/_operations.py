@@ -28,6 +28,7 @@ if TYPE_CHECKING:
 
 P = ParamSpec("P")
 T = TypeVar("T")
+C = TypeVar("C")
 
 
 class SyncShell:
@@ -150,6 +151,9 @@ class ClientOperations:
 
     _core: Core
 
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(base_url={self._core.base_url!r})"
+
     create_session = opening(_session.create)
     resume_session = opening(_session.resume)
     health = operation(calls.health)
@@ -167,14 +171,13 @@ class ClientOperations:
     answer_help_request = operation(calls.answer_help_request)
     release_help_request = operation(calls.release_help_request)
 
-    def __repr__(self) -> str:
-        return f"{type(self).__name__}(base_url={self._core.base_url!r})"
 
+class SessionOperations(Generic[C]):
+    """What both kinds of session do and show; ``client`` is the client that opened it."""
 
-class SessionOperations:
-    """What both kinds of session do and show."""
-
-    _state: SessionState
+    def __init__(self, client: C, info: SessionInfo, *, next_index: int | None = None) -> None:
+        self.client = client
+        self._state = SessionState(info, next_index=next_index)
 
     step = session_operation(SessionState.step)
     report_expert = session_operation(SessionState.report_expert)
@@ -183,13 +186,13 @@ class SessionOperations:
     refresh = session_operation(SessionState.refresh)
 
     @property
-    def id(self) -> str:
-        return self._state.info.id
-
-    @property
     def info(self) -> SessionInfo:
         """The session as the service last described it (created, refreshed or ended)."""
         return self._state.info
+
+    @property
+    def id(self) -> str:
+        return self._state.info.id
 
     @property
     def next_index(self) -> int:

@@ -8,10 +8,16 @@ step that asked, for the expert's report.
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
+from typing import ParamSpec
+
 from hula_client import _calls as calls
 from hula_client._calls import Call, ObservationLike
 from hula_client.errors import InvalidArgument
 from hula_client.models import ExpertAnswer, ExpertRecord, SessionInfo, StepResult
+
+P = ParamSpec("P")
 
 
 class SessionState:
@@ -89,29 +95,18 @@ class SessionState:
         return info
 
 
-def create(
-    policy: str,
-    *,
-    budget: int,
-    threshold: float | None = None,
-    target_calls: float | None = None,
-    expert: str = "robot",
-    expert_timeout_s: float | None = None,
-) -> Call[SessionState]:
-    """Start a session with ``budget`` expert calls (HULA: give threshold or target_calls).
+def _opening(build: Callable[P, Call[SessionInfo]]) -> Callable[P, Call[SessionState]]:
+    """``build``, its answer read into a new session's state."""
 
-    ``expert="service"``: each ask opens a help request that people with expert keys answer
-    (:meth:`wait_for_expert`), expiring unanswered after ``expert_timeout_s``.
-    """
-    call = calls.create_session(
-        policy,
-        budget=budget,
-        threshold=threshold,
-        target_calls=target_calls,
-        expert=expert,
-        expert_timeout_s=expert_timeout_s,
-    )
-    return call.then(SessionState)
+    @functools.wraps(build)
+    def open_session(*args: P.args, **kwargs: P.kwargs) -> Call[SessionState]:
+        return build(*args, **kwargs).then(SessionState)
+
+    return open_session
+
+
+create = _opening(calls.create_session)
+"""A new session (:func:`~hula_client._calls.create_session`)."""
 
 
 def resume(session_id: str, *, next_index: int | None = None) -> Call[SessionState]:

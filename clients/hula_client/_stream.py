@@ -12,9 +12,10 @@ nothing is spent twice.
 from __future__ import annotations
 
 import json
-from typing import Any
+from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
 import httpx
+from websockets.exceptions import ConnectionClosed
 
 from hula_client import _calls as calls
 from hula_client._calls import Call, ObservationLike
@@ -23,7 +24,14 @@ from hula_client._session import SessionState
 from hula_client.errors import APIError, HulaError, RequestTimedOut, ServiceUnreachable
 from hula_client.models import StepResult
 
+if TYPE_CHECKING:
+    from hula_client._operations import SessionOperations
+
+S = TypeVar("S", bound="SessionOperations[Any]")
+
 PROBLEM_JSON = "application/problem+json"
+DROPPED = (ConnectionClosed, OSError, TimeoutError)
+"""What a connection that failed (or an answer that did not come in time) raises."""
 
 
 class StreamCore:
@@ -54,6 +62,14 @@ class StreamCore:
             status, headers=headers, content=bytes(body), request=httpx.Request("GET", self.url)
         )
         return calls.api_error(response)
+
+
+class StreamShell(Generic[S]):
+    """What both shells of a step stream start from: the session, and its :class:`StreamCore`."""
+
+    def __init__(self, session: S) -> None:
+        self.session = session
+        self._stream = StreamCore(session.client._core, session._state)
 
 
 class StreamAttempt:
@@ -98,6 +114,16 @@ class StreamAttempt:
         ):
             return None
         return retry.delay(self.tries, self._core.rng)
+
+    def retry_after(self, error: BaseException) -> float:
+        """:meth:`wait_after`'s seconds; where the step is not sent again, raises: an error
+        answer as it is, a failed connection as the client's error."""
+        wait = self.wait_after(error)
+        if wait is not None:
+            return wait
+        if isinstance(error, APIError):
+            raise error
+        raise self.failure(error) from error
 
     def failure(self, error: BaseException) -> HulaError:
         kind = RequestTimedOut if isinstance(error, TimeoutError) else ServiceUnreachable

@@ -9,16 +9,15 @@ from typing import TypeVar, Unpack
 
 import httpx
 from websockets.asyncio.client import ClientConnection, connect
-from websockets.exceptions import ConnectionClosed, InvalidStatus
+from websockets.exceptions import InvalidStatus
 
 from hula_client._calls import Call, ObservationLike
 from hula_client._closing import AsyncClosing
 from hula_client._core import Answer, ClientOptions, Core
 from hula_client._operations import AsyncShell, ClientOperations, SessionOperations
-from hula_client._session import SessionState
-from hula_client._stream import StreamCore
+from hula_client._stream import DROPPED, StreamShell
 from hula_client.errors import APIError
-from hula_client.models import SessionInfo, StepResult
+from hula_client.models import StepResult
 
 T = TypeVar("T")
 
@@ -60,14 +59,8 @@ class AsyncHulaClient(ClientOperations, AsyncShell, AsyncClosing):
         await self._http.aclose()
 
 
-class AsyncSession(SessionOperations, AsyncShell):
+class AsyncSession(SessionOperations[AsyncHulaClient], AsyncShell):
     """:class:`~hula_client.Session` for the asyncio client: its methods return coroutines."""
-
-    def __init__(
-        self, client: AsyncHulaClient, info: SessionInfo, *, next_index: int | None = None
-    ) -> None:
-        self.client = client
-        self._state = SessionState(info, next_index=next_index)
 
     async def _run(self, call: Call[T]) -> T:
         return await self.client._run(call)
@@ -78,14 +71,10 @@ class AsyncSession(SessionOperations, AsyncShell):
         return AsyncStepStream(self)
 
 
-class AsyncStepStream(AsyncClosing):
+class AsyncStepStream(StreamShell[AsyncSession], AsyncClosing):
     """:class:`~hula_client.client.StepStream` for the asyncio client."""
 
-    def __init__(self, session: AsyncSession) -> None:
-        self.session = session
-        self._stream = StreamCore(session.client._core, session._state)
-        self._pause = session.client._pause
-        self._ws: ClientConnection | None = None
+    _ws: ClientConnection | None = None
 
     async def step(self, observation: ObservationLike, *, index: int | None = None) -> StepResult:
         """Decide the next step (or step ``index``), as :meth:`AsyncSession.step` does."""
@@ -97,14 +86,10 @@ class AsyncStepStream(AsyncClosing):
                 reply = await asyncio.wait_for(ws.recv(), self._stream.read_timeout_s)
                 return attempt.result(reply)
             except APIError as exc:  # an error answer: the stream may still be open
-                if (wait := attempt.wait_after(exc)) is None:
-                    raise
-                await self._pause(wait)
-            except (ConnectionClosed, OSError, TimeoutError) as exc:
+                await self.session.client._pause(attempt.retry_after(exc))
+            except DROPPED as exc:
                 await self.aclose()
-                if (wait := attempt.wait_after(exc)) is None:
-                    raise attempt.failure(exc) from exc
-                await self._pause(wait)
+                await self.session.client._pause(attempt.retry_after(exc))
 
     async def _open(self) -> ClientConnection:
         try:

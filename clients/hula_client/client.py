@@ -9,17 +9,16 @@ from collections.abc import Callable
 from typing import TypeVar, Unpack
 
 import httpx
-from websockets.exceptions import ConnectionClosed, InvalidStatus
+from websockets.exceptions import InvalidStatus
 from websockets.sync.client import ClientConnection, connect
 
 from hula_client._calls import Call, ObservationLike
 from hula_client._closing import Closing
 from hula_client._core import Answer, ClientOptions, Core
 from hula_client._operations import ClientOperations, SessionOperations, SyncShell
-from hula_client._session import SessionState
-from hula_client._stream import StreamCore
+from hula_client._stream import DROPPED, StreamShell
 from hula_client.errors import APIError
-from hula_client.models import SessionInfo, StepResult
+from hula_client.models import StepResult
 
 T = TypeVar("T")
 
@@ -60,14 +59,8 @@ class HulaClient(ClientOperations, SyncShell, Closing):
         self._http.close()
 
 
-class Session(SessionOperations, SyncShell):
+class Session(SessionOperations[HulaClient], SyncShell):
     """One episode's session; it numbers the steps itself, so each can be retried safely."""
-
-    def __init__(
-        self, client: HulaClient, info: SessionInfo, *, next_index: int | None = None
-    ) -> None:
-        self.client = client
-        self._state = SessionState(info, next_index=next_index)
 
     def _run(self, call: Call[T]) -> T:
         return self.client._run(call)
@@ -78,14 +71,13 @@ class Session(SessionOperations, SyncShell):
         return StepStream(self)
 
 
-class StepStream(Closing):
+class StepStream(StreamShell[Session], Closing):
     """A session's step stream; a dropped connection is opened again and the step resent."""
 
+    _ws: ClientConnection | None = None
+
     def __init__(self, session: Session) -> None:
-        self.session = session
-        self._stream = StreamCore(session.client._core, session._state)
-        self._sleep = session.client._sleep
-        self._ws: ClientConnection | None = None
+        super().__init__(session)
         self._open_ws = contextlib.ExitStack()  # websockets' connect() is a context manager
 
     def step(self, observation: ObservationLike, *, index: int | None = None) -> StepResult:
@@ -97,14 +89,10 @@ class StepStream(Closing):
                 ws.send(attempt.message)
                 return attempt.result(ws.recv(timeout=self._stream.read_timeout_s))
             except APIError as exc:  # an error answer: the stream may still be open
-                if (wait := attempt.wait_after(exc)) is None:
-                    raise
-                self._sleep(wait)
-            except (ConnectionClosed, OSError, TimeoutError) as exc:
+                self.session.client._sleep(attempt.retry_after(exc))
+            except DROPPED as exc:
                 self.close()
-                if (wait := attempt.wait_after(exc)) is None:
-                    raise attempt.failure(exc) from exc
-                self._sleep(wait)
+                self.session.client._sleep(attempt.retry_after(exc))
 
     def _open(self) -> ClientConnection:
         try:

@@ -37,6 +37,32 @@ class Episode:
     """Help requests no expert answered in time (the robot moved on its own)."""
 
 
+@dataclass(frozen=True)
+class SessionTerms:
+    """What each episode's session is created with, and how its steps travel."""
+
+    policy: str
+    budget: int
+    """Expert calls per episode."""
+    threshold: float | None
+    target_calls: float | None
+    expert_timeout_s: float = 60.0
+    """Where people answer through the service: how long a help request waits for them."""
+    stream: bool = False
+    """Send the steps over the session's WebSocket."""
+
+    def open(self, client: HulaClient, *, via_service: bool) -> Session:
+        """A session for one episode; ``via_service``: people answer its asks."""
+        return client.create_session(
+            self.policy,
+            budget=self.budget,
+            threshold=self.threshold,
+            target_calls=self.target_calls,
+            expert="service" if via_service else "robot",
+            expert_timeout_s=self.expert_timeout_s if via_service else None,
+        )
+
+
 def refusal(answer: str, *, suggested: int) -> str | None:
     """Why a person's answer is not a move, or ``None`` where it is one."""
     if answer in KEYS or (not answer and suggested >= 0):
@@ -72,47 +98,33 @@ def ask_person(world: Any, state: int, suggested: int) -> int:
 def run_episode(
     env: Any,
     client: HulaClient,
+    terms: SessionTerms,
     *,
-    policy: str,
-    budget: int,
-    threshold: float | None,
-    target_calls: float | None,
     expert: Callable[[int, int], int] | None,
     seed: int | None,
     max_steps: int,
-    expert_timeout_s: float = 60.0,
-    stream: bool = False,
 ) -> Episode:
     """One episode in its own session; ``expert(state, robot_move)`` gives the expert's move,
     or, with ``expert=None``, people answer through the service (help requests).
 
     ``env`` is a ``GridWorldEnv``. The robot's own move is an ordinary (slippery) step; the
     expert's move, the built-in one or a person's, never slips (``apply_move``). The episode is
-    cut off after ``max_steps`` steps of either kind. With ``stream``, the steps go over the
-    session's WebSocket.
+    cut off after ``max_steps`` steps of either kind.
     """
     from hula_envs.cells import GOAL
 
     world = env.unwrapped.world
     obs, info = env.reset(seed=seed)
-    via_service = expert is None
-    session = client.create_session(
-        policy,
-        budget=budget,
-        threshold=threshold,
-        target_calls=target_calls,
-        expert="service" if via_service else "robot",
-        expert_timeout_s=expert_timeout_s if via_service else None,
-    )
+    session = terms.open(client, via_service=expert is None)
     total, calls, steps, success, expired = 0.0, 0, 0, False, 0
     with contextlib.ExitStack() as open_stream:
-        step = open_stream.enter_context(session.stream()).step if stream else session.step
+        step = open_stream.enter_context(session.stream()).step if terms.stream else session.step
         while True:
             result = step(obs)
             move: int | None = None
             if result.ask:
                 if expert is None:
-                    move = _wait_for_expert(session, expert_timeout_s)
+                    move = _wait_for_expert(session, terms.expert_timeout_s)
                     expired += move is None
                 else:
                     move = expert(int(info["state"]), result.action)
@@ -153,15 +165,10 @@ def _wait_for_expert(session: Session, timeout_s: float) -> int | None:
 def run_env_episode(
     env: Any,
     client: HulaClient,
+    terms: SessionTerms,
     *,
-    policy: str,
-    budget: int,
-    threshold: float | None,
     expert: Callable[[Any], int] | None,
     seed: int | None,
-    expert_timeout_s: float = 60.0,
-    stream: bool = False,
-    target_calls: float | None = None,
 ) -> Episode:
     """One episode of a Gymnasium environment in its own session; ``expert(env)`` gives the
     expert's move (``-1``: none, the robot moves), or, with ``expert=None``, people answer
@@ -170,23 +177,15 @@ def run_env_episode(
 
     obs, _ = env.reset(seed=seed)
     without_slip = unslipped_step(env)
-    via_service = expert is None
-    session = client.create_session(
-        policy,
-        budget=budget,
-        threshold=threshold,
-        target_calls=target_calls,
-        expert="service" if via_service else "robot",
-        expert_timeout_s=expert_timeout_s if via_service else None,
-    )
+    session = terms.open(client, via_service=expert is None)
     total, calls, steps, expired = 0.0, 0, 0, 0
     with contextlib.ExitStack() as open_stream:
-        step = open_stream.enter_context(session.stream()).step if stream else session.step
+        step = open_stream.enter_context(session.stream()).step if terms.stream else session.step
         while True:
             result = step(obs)
             move: int | None = None
             if result.ask and expert is None:
-                move = _wait_for_expert(session, expert_timeout_s)
+                move = _wait_for_expert(session, terms.expert_timeout_s)
                 expired += move is None
             elif result.ask and expert is not None:
                 move = int(expert(env))

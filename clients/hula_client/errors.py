@@ -80,6 +80,11 @@ class APIError(HulaError):
         self.status_code = status_code
         self.headers = headers
         self.problem = problem
+        # The problem's members, at hand (a Problem is frozen: they never change).
+        self.code = problem.code
+        self.title = problem.title
+        self.detail = problem.detail
+        self.errors = problem.errors
         self.request_id: str | None = headers.get("x-request-id") or problem.request_id
         """The service's id of the request, as its logs name it."""
 
@@ -87,22 +92,6 @@ class APIError(HulaError):
     def status(self) -> int:
         """The same as ``status_code``."""
         return self.status_code
-
-    @property
-    def code(self) -> str:
-        return self.problem.code
-
-    @property
-    def title(self) -> str:
-        return self.problem.title
-
-    @property
-    def detail(self) -> str:
-        return self.problem.detail
-
-    @property
-    def errors(self) -> list[dict[str, Any]]:
-        return self.problem.errors
 
     @property
     def retry_after(self) -> str | None:

@@ -39,7 +39,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from hula_client.client import HulaClient
-from hula_client.episodes import Episode, ask_person, run_env_episode, run_episode
+from hula_client.episodes import Episode, SessionTerms, ask_person, run_env_episode, run_episode
 from hula_client.errors import HulaError, NotFound, RequestTimedOut, ServiceUnreachable
 from hula_client.robot_args import HelpFormatter, Parser, cwd_importable, expert, number, whole
 
@@ -195,16 +195,17 @@ def _failed(exc: HulaError, args: argparse.Namespace) -> int:
     return EXIT_FAILED
 
 
-def _rule(
+def _terms(
     args: argparse.Namespace, info: Any, policy: str, *, calibrated: bool = False
-) -> tuple[float | None, float | None] | int:
-    """The threshold and target calls the policy's episodes ask with, from the options (none
-    for the penalty baseline, else ``--budget`` calls by default); with ``calibrated``, the exit
-    status once it has said that a target needs a calibration the policy has not."""
+) -> SessionTerms | int:
+    """The terms of the policy's episodes' sessions, from the options: its threshold or target
+    calls (none for the penalty baseline, else ``--budget`` calls by default); with
+    ``calibrated``, the exit status once it has said that a target needs a calibration the
+    policy has not."""
     threshold, target = args.threshold, args.target_calls
     if info.algorithm == "penalty":
-        return None, None
-    if calibrated and threshold is None and not info.calibration:
+        threshold, target = None, None
+    elif calibrated and threshold is None and not info.calibration:
         print(
             f"{PROG}: error: policy {policy!r} has no calibration: give --threshold "
             "(or make its table with `hula calibrate DIR` where it is served from, "
@@ -212,9 +213,32 @@ def _rule(
             file=sys.stderr,
         )
         return EXIT_USAGE
-    if threshold is None and target is None:
+    elif threshold is None and target is None:
         target = float(args.budget)
-    return threshold, target
+    return SessionTerms(
+        policy=policy,
+        budget=args.budget,
+        threshold=threshold,
+        target_calls=target,
+        expert_timeout_s=args.expert_timeout,
+        stream=args.stream,
+    )
+
+
+def _episodes(
+    args: argparse.Namespace, policy: str, run: Callable[[int], Episode], *, quiet: bool
+) -> list[Episode]:
+    """``run(i)`` for each episode ``i``, behind a progress bar of the running means."""
+    episodes: list[Episode] = []
+    bar = _bar(args, policy, quiet=quiet)
+    for i in bar:
+        episodes.append(run(i))
+        n = len(episodes)
+        bar.set_postfix(
+            ret=f"{sum(e.episode_return for e in episodes) / n:.1f}",
+            calls=f"{sum(e.calls for e in episodes) / n:.2f}",
+        )
+    return episodes
 
 
 def _bar(args: argparse.Namespace, policy: str, *, quiet: bool) -> Any:
@@ -281,7 +305,6 @@ def _main_env(args: argparse.Namespace, spec: Any, *, given_as: str | None = Non
             print(f"{PROG}: error: {exc}", file=sys.stderr)
             env.close()
             return EXIT_USAGE
-    episodes: list[Episode] = []
     try:
         with _client(args) as client:
             info = _fetch_policy(client, args.server, policy, map_file=False)
@@ -297,25 +320,15 @@ def _main_env(args: argparse.Namespace, spec: Any, *, given_as: str | None = Non
                     file=sys.stderr,
                 )
                 return EXIT_USAGE
-            rule = _rule(args, info, policy, calibrated=True)
-            if isinstance(rule, int):
-                return rule
-            threshold, target = rule
-            for i in _bar(args, policy, quiet=args.quiet):
-                episodes.append(
-                    run_env_episode(
-                        env,
-                        client,
-                        policy=policy,
-                        budget=args.budget,
-                        threshold=threshold,
-                        target_calls=target,
-                        expert=expert,
-                        seed=args.seed + i,
-                        expert_timeout_s=args.expert_timeout,
-                        stream=args.stream,
-                    )
-                )
+            terms = _terms(args, info, policy, calibrated=True)
+            if isinstance(terms, int):
+                return terms
+            episodes = _episodes(
+                args,
+                policy,
+                lambda i: run_env_episode(env, client, terms, expert=expert, seed=args.seed + i),
+                quiet=args.quiet,
+            )
     except HulaError as exc:
         return _failed(exc, args)
     finally:
@@ -444,7 +457,6 @@ def _main(argv: Sequence[str] | None) -> int:
 
     mode = "human" if args.human else args.expert
     experts = {"builtin": builtin_expert, "human": person, "service": None}
-    episodes: list[Episode] = []
     try:
         with _client(args) as client:
             info = _fetch_policy(client, args.server, policy, map_file=guessed_for_map)
@@ -464,32 +476,22 @@ def _main(argv: Sequence[str] | None) -> int:
                     file=sys.stderr,
                 )
                 return EXIT_USAGE
-            rule = _rule(args, info, policy)
-            if isinstance(rule, int):
-                return rule
-            threshold, target = rule
-            bar = _bar(args, policy, quiet=args.quiet or mode == "human")
-            for i in bar:
-                episodes.append(
-                    run_episode(
-                        env,
-                        client,
-                        policy=policy,
-                        budget=args.budget,
-                        threshold=threshold,
-                        target_calls=target,
-                        expert=experts[mode],
-                        seed=args.seed if i == 0 else None,
-                        max_steps=world.max_episode_steps,
-                        expert_timeout_s=args.expert_timeout,
-                        stream=args.stream,
-                    )
-                )
-                n = len(episodes)
-                bar.set_postfix(
-                    ret=f"{sum(e.episode_return for e in episodes) / n:.1f}",
-                    calls=f"{sum(e.calls for e in episodes) / n:.2f}",
-                )
+            terms = _terms(args, info, policy)
+            if isinstance(terms, int):
+                return terms
+            episodes = _episodes(
+                args,
+                policy,
+                lambda i: run_episode(
+                    env,
+                    client,
+                    terms,
+                    expert=experts[mode],
+                    seed=args.seed if i == 0 else None,
+                    max_steps=world.max_episode_steps,
+                ),
+                quiet=args.quiet or mode == "human",
+            )
     except HulaError as exc:
         return _failed(exc, args)
     except (EOFError, KeyboardInterrupt) as exc:

@@ -13,9 +13,11 @@ import argparse
 import json
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import Any, TypeVar
 
 from hula_envs.envspec import EnvSpec, EnvSpecError, WrapperSpec
+
+_T = TypeVar("_T")
 
 ENV_OPTIONS = (
     "--env-kwargs",
@@ -37,14 +39,21 @@ SLIP_HELP = (
 )
 
 
+def _converted(text: str, convert: Callable[[str], _T], expected: str) -> _T:
+    """``convert(text)``, or the option's error: ``expected ..., got 'text'``."""
+    try:
+        return convert(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
+
+
 def indices(text: str) -> list[int]:
     """Comma-separated non-negative action indices, such as ``0,1,2``."""
-    try:
-        values = [int(x) for x in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected comma-separated action indices like 0,1,2, got {text!r}"
-        ) from None
+    values = _converted(
+        text,
+        lambda t: [int(x) for x in t.split(",")],
+        "comma-separated action indices like 0,1,2",
+    )
     if not values or min(values) < 0:
         raise argparse.ArgumentTypeError(f"expected non-negative action indices, got {text!r}")
     return values
@@ -63,10 +72,7 @@ def json_object(text: str) -> dict[str, Any]:
 
 def probability(text: str) -> float:
     """A number in [0, 1]."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    value = _converted(text, float, "a number")
     if not math.isfinite(value) or not 0.0 <= value <= 1.0:
         raise argparse.ArgumentTypeError(f"expected a probability in [0, 1], got {text!r}")
     return value
@@ -74,10 +80,7 @@ def probability(text: str) -> float:
 
 def positive_int(text: str) -> int:
     """An integer ``>= 1``."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    value = _converted(text, int, "a whole number")
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
     return value

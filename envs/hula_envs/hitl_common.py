@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 from pettingzoo import AECEnv
 from pettingzoo.utils import wrappers
 
-from hula_envs.checks import is_number
+from hula_envs.checks import check_budget, check_call_cost, is_number
 
 __all__ = ["EXPERT", "ILLEGAL_MODES", "ROBOT", "HitlBase", "IllegalMode", "check_illegal", "wrap"]
 
@@ -79,18 +79,29 @@ class HitlBase(AECEnv):  # type: ignore[misc]  # PettingZoo's AECEnv is untyped
     render_each_step = True
     """Whether ``render_mode="human"`` renders after each step (not where the world does)."""
 
+    def __init__(self, budget: Any, call_cost: Any, shared_observation_space: Any) -> None:
+        """Check and keep the arguments both environments take; ``ValueError`` naming a bad
+        one."""
+        super().__init__()
+        self.budget = check_budget(budget, allow_none=False)
+        self.call_cost = check_call_cost(call_cost)
+        if not isinstance(shared_observation_space, bool | np.bool_):
+            raise ValueError(
+                f"shared_observation_space must be a bool, got {shared_observation_space!r}"
+            )
+        self.shared_observation_space = bool(shared_observation_space)
+
     def _setup(
         self,
         n_moves: int,
         move_names: tuple[str, ...] | None,
         robot_view: spaces.Space[Any],
         expert_view: spaces.Space[Any],
-        shared: bool,
     ) -> None:
         """Spaces and masks for ``n_moves`` moves (ask is action ``n_moves``)."""
         self.n_moves = n_moves
         self.ask_action = n_moves
-        self.shared_observation_space = shared
+        shared = self.shared_observation_space
         self._move_names = move_names
         n_expert = n_moves + 1 if shared else n_moves
         self.possible_agents: list[str] = [ROBOT, EXPERT]

@@ -51,15 +51,17 @@ PARTIAL_MAP = """\
 
 @dataclass(frozen=True)
 class BuiltinWorld:
-    """How to build one of the paper's worlds."""
+    """How to build one of the paper's worlds; what it leaves out is a :class:`World`'s
+    default (the 10x10 worlds')."""
 
     name: str
     description: str
     map_text: str
-    slip: float
-    goal_reward: float
-    observation: str
-    max_episode_steps: int
+    slip: float = 0.45
+    goal_reward: float = 98.0
+    observation: str = "position"
+    max_episode_steps: int = 200
+    """The authors' episode limit."""
     start_rows: tuple[int, ...] | None = None
     """Rows whose free cells are the start set; ``None``: every free cell."""
 
@@ -69,19 +71,11 @@ BUILTIN_WORLDS: dict[str, BuiltinWorld] = {
         name="trap",
         description="10x10, slippery; the agent must go around two blocks of traps",
         map_text=TRAP_MAP,
-        slip=0.45,
-        goal_reward=98.0,
-        observation="position",
-        max_episode_steps=200,
     ),
     "shortcut": BuiltinWorld(
         name="shortcut",
         description="10x10, slippery; a narrow alley between traps is the short way to the goal",
         map_text=SHORTCUT_MAP,
-        slip=0.45,
-        goal_reward=98.0,
-        observation="position",
-        max_episode_steps=200,
         start_rows=(0, 1, 2),
     ),
     "partial": BuiltinWorld(

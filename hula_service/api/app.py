@@ -19,6 +19,7 @@ from uvicorn.middleware.proxy_headers import ProxyHeadersMiddleware
 from hula_envs.cells import OUTSIDE_CODE, WINDOW_CODES
 from hula_service import __version__
 from hula_service.api.deps import Service
+from hula_service.api.errors import phrase
 from hula_service.api.experts.helpdesk import settling
 from hula_service.api.experts.notify import Changes
 from hula_service.api.http import connections
@@ -28,7 +29,7 @@ from hula_service.api.http.bodylimit import BodyLimitMiddleware
 from hula_service.api.http.deadlines import DeadlineMiddleware
 from hula_service.api.http.deadlines import configure as configure_deadline
 from hula_service.api.http.headers import SecurityHeadersMiddleware
-from hula_service.api.http.problems import PROBLEM_JSON, install_problem_handlers, phrase
+from hula_service.api.http.problems import PROBLEM_JSON, install_problem_handlers
 from hula_service.api.metrics import Metrics
 from hula_service.api.registry import PolicyFolder, Registry, load_registry, watching
 from hula_service.api.retention import purging
@@ -101,8 +102,15 @@ def create_app(
         ),
     )
     store.initialize()
-    storage = Storage(store)
-    metrics = Metrics()
+    service = Service(
+        settings=settings,
+        registry=registry,
+        store=store,
+        metrics=Metrics(),
+        storage=Storage(store),
+        keyring=keyring,
+        help_changes=Changes(),
+    )
 
     @asynccontextmanager
     async def lifespan(running: FastAPI) -> AsyncIterator[None]:
@@ -112,14 +120,14 @@ def create_app(
             settings.db_check_every_s,
             integrity_every_s=settings.db_integrity_check_s,
         )
-        storage.start()
+        service.storage.start()
         async with (
             purging(store, older_than_days=settings.retention_days, every_s=settings.purge_every_s),
-            settling(running.state.service),
+            settling(service),
             watching(folder, every_s=settings.policies_check_s),
         ):
             yield
-        await asyncio.to_thread(storage.close)
+        await asyncio.to_thread(service.storage.close)
         store.close()
 
     # FastAPI with its documented self-hosted docs: get_swagger_ui_html on /docs with the
@@ -135,15 +143,7 @@ def create_app(
         swagger_ui_parameters=SWAGGER_UI_PARAMETERS,
         telemetry=None if settings.opentelemetry else _NO_TELEMETRY,
     )
-    app.state.service = Service(
-        settings=settings,
-        registry=registry,
-        store=store,
-        metrics=metrics,
-        storage=storage,
-        keyring=keyring,
-        help_changes=Changes(),
-    )
+    app.state.service = service
     app.state.policy_folder = folder  # None: the policies are not watched
     install_problem_handlers(app)
 
@@ -176,7 +176,7 @@ def create_app(
         app.add_middleware(LoopbackHostMiddleware)
     # no-store and nosniff on every HTTP answer, the refusals of the middleware inside included
     app.add_middleware(SecurityHeadersMiddleware, cacheable=(DOCS_STATIC_URL + "/",))
-    app.add_middleware(AccessMiddleware, metrics=metrics)  # added last: outermost
+    app.add_middleware(AccessMiddleware, metrics=service.metrics)  # added last: outermost
     _tidy_openapi(app, keys=bool(keyring), loopback_hosts=loopback_hosts)
     return app
 

@@ -27,17 +27,19 @@ from hula_service.policies.policy import ObservationError, Policy, PolicyBase
 
 MOVE_NAMES = ("up", "down", "left", "right")
 """The grid worlds' moves by index (a policy's own names: :attr:`Decider.action_names`)."""
+IntArray = NDArray[np.int64]
+FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
 class Verdicts:
     """A batch's answers: whether each wants to ask, its move, variance and Q-values."""
 
-    greedy: NDArray[np.int64]
+    greedy: IntArray
     wants_ask: NDArray[np.bool_]
-    moves: NDArray[np.int64]
-    variance: NDArray[np.float64]
-    q_values: NDArray[np.float64]
+    moves: IntArray
+    variance: FloatArray
+    q_values: FloatArray
 
 
 @dataclass(frozen=True)
@@ -154,7 +156,7 @@ class Decider:
             observation=json.dumps(stored.tolist()),
         )
 
-    def as_batch(self, observations: Any, *, field: str, batch: bool) -> NDArray[np.float64]:
+    def as_batch(self, observations: Any, *, field: str, batch: bool) -> FloatArray:
         """The observations as a float64 batch of the policy's observation shape
         (:func:`~hula_service.policies.policy.check_observations`, refusals naming ``field``)."""
         try:
@@ -164,7 +166,7 @@ class Decider:
 
     def many(
         self, observations: Any, *, threshold: float | None, field: str, batch: bool = True
-    ) -> tuple[NDArray[np.float64], Verdicts]:
+    ) -> tuple[FloatArray, Verdicts]:
         """Check and run a batch (or one observation) through the policy.
 
         A refused observation raises :class:`InvalidInput` naming the field (and batch index).
@@ -190,7 +192,7 @@ class Decider:
         )
         return arr, verdicts
 
-    def _first_refused(self, batch: NDArray[np.float64]) -> int:
+    def _first_refused(self, batch: FloatArray) -> int:
         """Index of the first observation the policy refuses (error path only)."""
         for i in range(len(batch)):
             try:

@@ -3,15 +3,40 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from http import HTTPStatus
 from typing import Any, ClassVar
+
+_PHRASES = {413: "Content Too Large", 422: "Unprocessable Content"}  # RFC 9110 names
+
+
+def phrase(status: int) -> str:
+    """The reason phrase of an HTTP status (RFC 9110's, where Python's older one differs)."""
+    if status in _PHRASES:
+        return _PHRASES[status]
+    try:
+        return HTTPStatus(status).phrase
+    except ValueError:
+        return "Error"
 
 
 class ServiceError(Exception):
-    """An error answered as ``application/problem+json``."""
+    """An error answered as ``application/problem+json``.
+
+    A subclass names its status and code in its header, ``class Gone(ServiceError,
+    status=410, code="gone")``; its title is the status's phrase, and what it leaves out it
+    inherits.
+    """
 
     status: ClassVar[int] = 500
     code: ClassVar[str] = "internal_error"
     title: ClassVar[str] = "Internal Server Error"
+
+    def __init_subclass__(cls, *, status: int | None = None, code: str | None = None) -> None:
+        super().__init_subclass__()
+        if status is not None:
+            cls.status, cls.title = status, phrase(status)
+        if code is not None:
+            cls.code = code
 
     def __init__(
         self,
@@ -29,66 +54,60 @@ class ServiceError(Exception):
         """More members of the problem details (RFC 9457 extension members)."""
 
 
-class Unauthorized(ServiceError):
-    status, code, title = 401, "unauthorized", "Unauthorized"
+class Unauthorized(ServiceError, status=401, code="unauthorized"):
+    """No API key, or one the service does not know."""
 
 
-class Forbidden(ServiceError):
+class Forbidden(ServiceError, status=403, code="forbidden"):
     """The key is valid, but its role may not do this (whatever the session)."""
 
-    status, code, title = 403, "forbidden", "Forbidden"
+
+class NotFound(ServiceError, status=404, code="not_found"):
+    """What the request names does not exist."""
 
 
-class NotFound(ServiceError):
-    status, code, title = 404, "not_found", "Not Found"
+class UnknownPolicy(NotFound, code="unknown_policy"):
+    """No served policy has this name."""
 
 
-class UnknownPolicy(NotFound):
-    code = "unknown_policy"
+class UnknownSession(NotFound, code="unknown_session"):
+    """No session has this id, or none the caller may see."""
 
 
-class UnknownSession(NotFound):
-    code = "unknown_session"
+class UnknownStep(NotFound, code="unknown_step"):
+    """The session has no step of this index."""
 
 
-class UnknownStep(NotFound):
-    code = "unknown_step"
+class Conflict(ServiceError, status=409, code="conflict"):
+    """The request conflicts with what the service holds."""
 
 
-class Conflict(ServiceError):
-    status, code, title = 409, "conflict", "Conflict"
+class SessionEnded(Conflict, code="session_ended"):
+    """The session has ended: it takes no more steps."""
 
 
-class SessionEnded(Conflict):
-    code = "session_ended"
+class StepConflict(Conflict, code="step_conflict"):
+    """A step index sent again with another observation."""
 
 
-class StepConflict(Conflict):
-    code = "step_conflict"
+class SessionExpired(ServiceError, status=410, code="session_expired"):
+    """The session was idle too long."""
 
 
-class SessionExpired(ServiceError):
-    status, code, title = 410, "session_expired", "Gone"
-
-
-class PolicyRemoved(SessionExpired):
+class PolicyRemoved(SessionExpired, code="policy_removed"):
     """A session whose policy is no longer served (removed from the policies folder)."""
 
-    code = "policy_removed"
 
-
-class HelpExpired(SessionExpired):
+class HelpExpired(SessionExpired, code="help_request_expired"):
     """A help request no expert answered before its deadline."""
 
-    code = "help_request_expired"
+
+class UnsupportedMediaType(ServiceError, status=415, code="unsupported_media_type"):
+    """A body that is not JSON."""
 
 
-class UnsupportedMediaType(ServiceError):
-    status, code, title = 415, "unsupported_media_type", "Unsupported Media Type"
-
-
-class InvalidInput(ServiceError):
-    status, code, title = 422, "invalid_input", "Unprocessable Content"
+class InvalidInput(ServiceError, status=422, code="invalid_input"):
+    """A request that fits its schema, but not what the service can do with it."""
 
     @classmethod
     def at(cls, loc: Sequence[str | int], msg: str, kind: str = "value_error") -> InvalidInput:
@@ -97,17 +116,13 @@ class InvalidInput(ServiceError):
         return cls(f"{where}: {msg}", errors=[{"loc": list(loc), "msg": msg, "type": kind}])
 
 
-class ValidationFailed(ServiceError):
+class ValidationFailed(ServiceError, status=422, code="validation_failed"):
     """A request (or a stream's message) that does not fit its schema."""
 
-    status, code, title = 422, "validation_failed", "Unprocessable Content"
 
-
-class Unavailable(ServiceError):
+class Unavailable(ServiceError, status=503, code="unavailable"):
     """Answered with ``Retry-After``: the storage is busy, full, lost or broken, or the service
     is shutting down."""
-
-    status, code, title = 503, "unavailable", "Service Unavailable"
 
     def __init__(self, detail: str, *, retry_after_s: int = 1) -> None:
         super().__init__(detail, headers={"Retry-After": str(retry_after_s)})

@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from typing import Any
 
 from prometheus_client import (
@@ -39,17 +40,14 @@ class Metrics:
         self._decision_children: dict[tuple[str, str, str], Any] = {}
         r = self.registry = CollectorRegistry()
 
-        def per_policy(name: str, doc: str) -> Counter:
-            return Counter(name, doc, ["policy"], registry=r)
+        def counter(name: str, doc: str, labels: Sequence[str] = ("policy",)) -> Counter:
+            return Counter(name, doc, labels, registry=r)
 
         def wait(name: str, doc: str) -> Histogram:
             return Histogram(name, doc, ["policy"], buckets=HELP_BUCKETS, registry=r)
 
-        self.requests = Counter(
-            "hula_http_requests",
-            "HTTP requests answered",
-            ["method", "route", "status"],
-            registry=r,
+        self.requests = counter(
+            "hula_http_requests", "HTTP requests answered", ("method", "route", "status")
         )
         self.latency = Histogram(
             "hula_http_request_duration_seconds",
@@ -58,30 +56,27 @@ class Metrics:
             buckets=LATENCY_BUCKETS,
             registry=r,
         )
-        self.decisions = Counter(
+        self.decisions = counter(
             "hula_decisions",
             "Decisions made, by policy, endpoint (decide or step) and decision (act or ask)",
-            ["policy", "endpoint", "decision"],
-            registry=r,
+            ("policy", "endpoint", "decision"),
         )
-        # Labelled by policy alone: (name, help) each.
-        self.asks = per_policy(
-            "hula_asks_granted", "Expert calls granted in sessions (budget spent)"
-        )
-        self.budget_exhausted = per_policy(
+        # Labelled by policy alone from here on.
+        self.asks = counter("hula_asks_granted", "Expert calls granted in sessions (budget spent)")
+        self.budget_exhausted = counter(
             "hula_budget_exhausted",
             "Steps that would have asked the expert but found no budget left",
         )
-        self.sessions_created = per_policy("hula_sessions_created", "Sessions created")
-        self.sessions_ended = per_policy("hula_sessions_ended", "Sessions ended with an outcome")
-        self.expert_reports = per_policy("hula_expert_reports", "Expert actions recorded")
-        self.help_opened = per_policy(
+        self.sessions_created = counter("hula_sessions_created", "Sessions created")
+        self.sessions_ended = counter("hula_sessions_ended", "Sessions ended with an outcome")
+        self.expert_reports = counter("hula_expert_reports", "Expert actions recorded")
+        self.help_opened = counter(
             "hula_help_requests_opened", "Help requests opened for human experts"
         )
-        self.help_answered = per_policy(
+        self.help_answered = counter(
             "hula_help_requests_answered", "Help requests answered by an expert"
         )
-        self.help_expired = per_policy(
+        self.help_expired = counter(
             "hula_help_requests_expired",
             "Help requests no expert answered in time (the call was refunded)",
         )

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from datetime import datetime
-from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, Union
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, TypeVar, Union
 
 from pydantic import (
     BaseModel,
@@ -27,6 +27,16 @@ MAX_INT = 2**31 - 1
 MAX_MOVES = 1024
 """The most actions a served policy's expert may choose from."""
 """The largest whole number a request may hold (budgets, indexes, steps)."""
+
+
+M = TypeVar("M", bound=BaseModel)
+
+
+def model_of(model: type[M], source: object, **given: Any) -> M:
+    """``model`` of ``source`` (a store's row, a world): each field the attribute of its name,
+    but for those ``given``."""
+    same = {name: getattr(source, name) for name in model.model_fields if name not in given}
+    return model.model_validate({**same, **given})
 
 
 def _whole(value: Any) -> Any:

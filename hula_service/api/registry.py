@@ -83,15 +83,15 @@ class Registry(Mapping[str, ServedPolicy]):
         """The most numbers in one observation of any served policy."""
         return self._served.observation_numbers
 
-    @property
-    def version(self) -> int:
-        """How many times what is served has been replaced (0: as loaded)."""
-        return self._served.version
-
     def replace(self, policies: Mapping[str, ServedPolicy]) -> None:
         """Serve ``policies`` from now on, instead of the current ones."""
         with self._swap:
             self._served = _Served.of(policies, self._served.version + 1)
+
+    @property
+    def version(self) -> int:
+        """How many times what is served has been replaced (0: as loaded)."""
+        return self._served.version
 
     def snapshot(self) -> Registry:
         """What is served now, as a registry that no reload changes."""

@@ -8,7 +8,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import difflib
-import os
 import signal
 import sys
 import threading
@@ -16,11 +15,14 @@ from collections.abc import Iterator, Sequence
 from types import FrameType
 from typing import Any, NoReturn
 
+# hula-robot's command-line pieces, which hula's extend: one behaviour for both programs. The
+# commands import EXIT_USAGE, cwd_importable and whole from here.
+from hula_client import robot_args
+from hula_client.robot_args import EXIT_USAGE as EXIT_USAGE
+from hula_client.robot_args import cwd_importable as cwd_importable
 from hula_client.robot_args import number
-from hula_client.robot_args import whole as whole  # re-exported: the commands import it here
+from hula_client.robot_args import whole as whole
 
-EXIT_USAGE = 2
-"""Exit status of a user error: a bad argument, or a ``ValueError`` (or ``OSError``) it led to."""
 EXIT_INTERRUPTED = 130
 """Exit status after Ctrl-C, as a shell reports SIGINT."""
 EXIT_TERMINATED = 128 + signal.SIGTERM
@@ -63,17 +65,15 @@ non_negative_int = whole(0)
 positive_int = whole(1)
 finite_float = number()
 positive_float = number(positive=True)
+non_negative_float = number(low=0.0)
 
 
-class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+class HelpFormatter(robot_args.HelpFormatter):
     """Adds ``(default: X)`` to an option's help, unless the help already says what the default
     is or there is none to show (an unset option, a flag that is off, an empty list)."""
 
     def _get_help_string(self, action: argparse.Action) -> str | None:
-        text = action.help or ""
-        default = action.default
-        unset = default is None or default is False or default == [] or default == ()
-        if "default" in text.lower() or unset or default is argparse.SUPPRESS:
+        if action.default is argparse.SUPPRESS or action.default in ([], ()):
             return action.help
         return super()._get_help_string(action)
 
@@ -137,7 +137,7 @@ class _Subcommands(argparse._SubParsersAction):  # type: ignore[type-arg]
         return parser
 
 
-class OneLineParser(argparse.ArgumentParser):
+class OneLineParser(robot_args.Parser):
     """Reports a bad argument in one line (argparse would also print the usage), exit status 2.
 
     An unknown option is reported first, after the usage of the (sub)command it was given to,
@@ -152,7 +152,6 @@ class OneLineParser(argparse.ArgumentParser):
         kwargs.setdefault("formatter_class", HelpFormatter)
         super().__init__(*args, **kwargs)
         self.register("action", "parsers", _Subcommands)
-        self._given: list[str] = []
 
     def error(self, message: str) -> NoReturn:
         # A mistyped option is the likelier cause of whatever else went wrong (its value taken
@@ -161,9 +160,6 @@ class OneLineParser(argparse.ArgumentParser):
         if unknown:
             self.unrecognized(unknown)
         self._fail(message)
-
-    def _fail(self, message: str) -> NoReturn:
-        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
 
     def unrecognized(self, extras: Sequence[str]) -> NoReturn:
         """Exit on arguments nothing took: this parser's usage, then one error line that
@@ -190,36 +186,6 @@ class OneLineParser(argparse.ArgumentParser):
         if extras and self.is_subcommand:
             self.unrecognized(extras)
         return parsed, extras
-
-    def parse_args(  # type: ignore[override]
-        self, args: Sequence[str] | None = None, namespace: argparse.Namespace | None = None
-    ) -> argparse.Namespace:
-        parsed, extras = self.parse_known_args(args, namespace)
-        if extras:
-            self.unrecognized(extras)
-        return parsed
-
-
-@contextlib.contextmanager
-def cwd_importable() -> Iterator[None]:
-    """The current directory on ``sys.path`` while a command runs, as ``python -m`` puts it
-    there, so that a ``MODULE:CALLABLE`` given on the command line (``--expert mymod:fn``) may
-    be ``mymod.py`` in that directory. A console script's path starts with its own folder
-    instead. Last on the path, unlike ``python -m``'s: a file there never shadows a package the
-    command imports later (a ``torch.py`` beside the user's experts)."""
-    try:
-        cwd = os.getcwd()
-    except OSError:  # the directory was deleted: nothing there to import
-        cwd = ""
-    if not cwd or cwd in sys.path or "" in sys.path:
-        yield
-        return
-    sys.path.append(cwd)
-    try:
-        yield
-    finally:
-        with contextlib.suppress(ValueError):  # the command took it off itself
-            sys.path.remove(cwd)
 
 
 NO_TORCH = (

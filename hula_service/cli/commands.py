@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +29,7 @@ from hula_service.cli.envevaluate import (
     DEFAULT_EPISODES,
     add_env_evaluate_arguments,
     add_env_show_arguments,
+    budget_text,
 )
 
 
@@ -40,33 +41,12 @@ EXIT_UNLEARNED = 3
 """Exit status of ``hula train`` when the run did not learn (its artifact is written all the
 same), unless ``--allow-unlearned``."""
 
-RENAMED = {"--calls": "--top-states"}
-"""Deprecated option names and the names that replace them."""
-
-
-class _Deprecated(argparse.Action):
-    """An old option name: works as its replacement, with a warning on stderr."""
-
-    def __call__(
-        self,
-        parser: argparse.ArgumentParser,
-        namespace: argparse.Namespace,
-        values: Any,
-        option_string: str | None = None,
-    ) -> None:
-        new = RENAMED.get(option_string or "", "another option")
-        print(
-            f"{parser.prog}: warning: {option_string} is deprecated and will be removed: "
-            f"use {new} (the same number of highest-variance states to call in)",
-            file=sys.stderr,
-        )
-        setattr(namespace, self.dest, values)
-
-
 # --- commands ------------------------------------------------------------------------------
 
 
 def cmd_worlds(args: argparse.Namespace) -> int:
+    """List the built-in worlds: size, slip, start states, what the robot observes, and what
+    each is for."""
     for name, b in BUILTIN_WORLDS.items():
         w = load_world(name)
         print(
@@ -107,8 +87,11 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise CLIError(f"{given[0]} applies to --env, not --world")
     window = load_world(args.world).observation == "window"  # seen through a window: DQN
     _check_out(args.out, force=args.force)
-    if window and args.variance is not None:
-        raise CLIError("--variance applies to tabular worlds; DQN learns the second moment")
+    if window and args.variance == "direct":
+        raise CLIError(
+            "--variance direct applies to tabular worlds and --env; a world seen "
+            "through a window learns the second moment"
+        )
     if args.call_cost is not None and args.algo != "penalty":
         raise CLIError("--call-cost applies to --algo penalty only")
     overrides: dict[str, Any] = {"world": args.world, "algo": args.algo, "seed": args.seed}
@@ -135,8 +118,6 @@ def _train_env(args: argparse.Namespace) -> int:
     """``hula train --env``: DQN HULA on a Gymnasium environment (imports what it names)."""
     from hula_envs.envargs import env_spec, expert_for, import_targets
 
-    if args.variance is not None:
-        raise CLIError("--variance applies to tabular worlds; DQN learns the second moment")
     if args.algo != "penalty" and (args.call_cost is not None or args.expert is not None):
         raise CLIError("--call-cost and --expert apply to --algo penalty only")
     spec = env_spec(args)
@@ -153,7 +134,8 @@ def _train_env(args: argparse.Namespace) -> int:
     from hula_service.learn.dqn import DQNConfig, train_env
 
     overrides: dict[str, Any] = {"env": spec, "seed": args.seed, "algo": args.algo}
-    for name in ("episodes", "steps", "num_envs", "return_scale", "call_cost", "expert"):
+    names = ("episodes", "steps", "num_envs", "return_scale", "call_cost", "expert", "variance")
+    for name in names:
         if getattr(args, name) is not None:
             overrides[name] = getattr(args, name)
     policy = train_env(DQNConfig(**overrides), progress=not args.quiet)
@@ -206,14 +188,36 @@ def _fmt(entry: Any) -> str:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
+    """The deployment return, expert calls per episode and success rate of a policy that asks by
+    a rule, within a budget of calls: exact (dynamic programming) or Monte Carlo for a grid
+    world's policy; Monte Carlo over a curve of variance thresholds for an environment's policy,
+    which rebuilds its environment (importing the modules its artifact names: trust it)."""
+    if args.calls is not None:  # the old name of --top-states, which read like a call count
+        print(
+            "hula evaluate: warning: --calls is deprecated and will be removed: use --top-states "
+            "(the same number of highest-variance states to call in)",
+            file=sys.stderr,
+        )
+        args.top_states = args.calls
+    policy = _load(args.policy)
+    if _is_env(policy):
+        from hula_service.cli.envevaluate import evaluate_env, print_env_summary
+
+        result, print_summary = evaluate_env(args, policy), print_env_summary
+    else:
+        result, print_summary = _evaluate_world(args, policy), _print_world_summary
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print_summary(args, policy, result)
+    return 0
+
+
+def _evaluate_world(args: argparse.Namespace, policy: Any) -> dict[str, Any]:
+    """``hula evaluate`` of a grid world's policy: exact, or Monte Carlo with ``--episodes``."""
     from hula_service.evaluate.analysis import agreement, evaluate_rule
     from hula_service.evaluate.deployment import policy_rule
 
-    policy = _load(args.policy)
-    if _is_env(policy):
-        from hula_service.cli.envevaluate import evaluate_env
-
-        return evaluate_env(args, policy)
     rule = policy_rule(policy, threshold=args.threshold, top_states=args.top_states)
     horizon = args.horizon or policy.world.max_episode_steps
     result: dict[str, Any] = {
@@ -234,13 +238,14 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     }
     if policy.algo == "hula":
         result["agreement"] = agreement(policy)
-    if args.json:
-        print(json.dumps(result, indent=2))
-        return 0
-    budget = "unlimited" if args.budget is None else str(args.budget)
+    return result
+
+
+def _print_world_summary(args: argparse.Namespace, policy: Any, result: dict[str, Any]) -> None:
     print(
-        f"{policy.algo} on {policy.world.name}: rule {rule.name}, budget {budget}, "
-        f"horizon {horizon}, {result['method'].replace('_', ' ')}"
+        f"{policy.algo} on {policy.world.name}: rule {result['rule']}, "
+        f"budget {budget_text(args.budget)}, "
+        f"horizon {result['horizon']}, {result['method'].replace('_', ' ')}"
     )
     print(f"  mean return        {_fmt(result['mean_return'])}")
     print(f"  calls per episode  {_fmt(result['mean_calls'])}")
@@ -254,10 +259,12 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                 )
                 print(f"  {key:<18} {a[key]['overlap']:.2f}{tie}")
         print(f"  spearman           {a['spearman']:.3f}")
-    return 0
 
 
 def cmd_show(args: argparse.Namespace) -> int:
+    """A grid world's policy: print its learned variance map beside the exact variance of its
+    greedy policy. An environment's policy: draw its learning curve and, for MiniGrid, its
+    variance map over a layout, as PNG files."""
     from hula_service.evaluate.analysis import true_variance, variance_map
 
     policy = _load(args.policy)
@@ -282,7 +289,9 @@ def cmd_show(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    """A short look at the environments: one episode of the robot/expert AEC world."""
+    """One episode of the PettingZoo robot/expert environment (hula_envs.hitl_gridworld_v0): a
+    robot moving at random that calls the expert now and then, drawn as text with its return and
+    calls."""
     import numpy as np
 
     from hula_envs import hitl_gridworld_v0
@@ -314,6 +323,18 @@ def cmd_demo(args: argparse.Namespace) -> int:
 # --- parser --------------------------------------------------------------------------------
 
 
+def _add_command(
+    sub: Any, run: Callable[[argparse.Namespace], int], about: str, description: str | None = None
+) -> argparse.ArgumentParser:
+    """Add the command that ``run`` runs, named after it (``cmd_show``: ``show``), with ``about``
+    for its help and ``run``'s docstring for its description unless one is given."""
+    p: argparse.ArgumentParser = sub.add_parser(
+        run.__name__.removeprefix("cmd_"), help=about, description=description or run.__doc__
+    )
+    p.set_defaults(func=run)
+    return p
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = OneLineParser(
         prog="hula",
@@ -324,18 +345,13 @@ def build_parser() -> argparse.ArgumentParser:
         dest="command", required=True, metavar="COMMAND", parser_class=OneLineParser
     )
 
-    p = sub.add_parser(
-        "worlds",
-        help="list the built-in worlds",
-        description="List the built-in worlds: size, slip, start states, what the robot "
-        "observes, and what each is for.",
-    )
+    p = _add_command(sub, cmd_worlds, "list the built-in worlds")
     p.add_argument("--maps", action="store_true", help="also draw each map")
-    p.set_defaults(func=cmd_worlds)
 
-    p = sub.add_parser(
-        "train",
-        help="train a policy and write its artifact directory",
+    p = _add_command(
+        sub,
+        cmd_train,
+        "train a policy and write its artifact directory",
         description="Train a policy and write its artifact directory. Exit status: 0 trained, "
         f"2 a bad argument, {EXIT_UNLEARNED} the run did not learn (the artifact is written "
         "all the same, and the reasons printed; see --allow-unlearned).",
@@ -355,8 +371,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--variance",
         choices=["moment", "direct"],
-        help="how HULA learns the variance in a tabular world: moment (the second moment M, "
-        "read as M - Q^2, as in the paper) or direct (by TD) (default: moment)",
+        help="how HULA learns the variance: moment (the second moment M, read as M - Q^2, as "
+        "in the paper) or direct (the variance itself, by TD; with --env by the law of total "
+        "variance) (default: moment for a world, the only one a world seen through a window "
+        "takes; direct for --env)",
     )
     p.add_argument(
         "--call-cost",
@@ -409,17 +427,8 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"if the run did not learn, exit 0 rather than {EXIT_UNLEARNED} and mark the "
         "artifact servable (default: off; the service refuses it)",
     )
-    p.set_defaults(func=cmd_train)
 
-    p = sub.add_parser(
-        "evaluate",
-        help="deployment return, calls and success of a policy",
-        description="The deployment return, expert calls per episode and success rate of a "
-        "policy that asks by a rule, within a budget of calls: exact (dynamic programming) or "
-        "Monte Carlo for a grid world's policy; Monte Carlo over a curve of variance "
-        "thresholds for an environment's policy, which rebuilds its environment (importing "
-        "the modules its artifact names: trust it).",
-    )
+    p = _add_command(sub, cmd_evaluate, "deployment return, calls and success of a policy")
     p.add_argument("policy", help="artifact directory")
     rule = p.add_mutually_exclusive_group()
     rule.add_argument(
@@ -429,14 +438,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="call the expert in the N states of highest estimated variance (grid worlds; "
         "default: a world's policy calls nowhere unless --threshold)",
     )
-    rule.add_argument(
-        "--calls",
-        dest="top_states",
-        type=non_negative_int,
-        metavar="N",
-        action=_Deprecated,
-        help=argparse.SUPPRESS,  # the old name of --top-states, which read like a call count
-    )
+    # The old name of --top-states, hidden: cmd_evaluate warns and takes it for --top-states.
+    rule.add_argument("--calls", type=non_negative_int, metavar="N", help=argparse.SUPPRESS)
     rule.add_argument(
         "--threshold",
         type=finite_float,
@@ -460,26 +463,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=non_negative_int, default=0, help="Monte Carlo seed")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     add_env_evaluate_arguments(p)
-    p.set_defaults(func=cmd_evaluate)
 
-    p = sub.add_parser(
-        "show",
-        help="draw the learned variance map next to the exact one; an env policy's learning curve",
-        description="A grid world's policy: print its learned variance map beside the exact "
-        "variance of its greedy policy. An environment's policy: draw its learning curve and, "
-        "for MiniGrid, its variance map over a layout, as PNG files.",
+    p = _add_command(
+        sub,
+        cmd_show,
+        "draw the learned variance map next to the exact one; an env policy's learning curve",
     )
     p.add_argument("policy", help="artifact directory")
     add_env_show_arguments(p)
-    p.set_defaults(func=cmd_show)
 
-    p = sub.add_parser(
-        "demo",
-        help="one episode of the robot/expert environment, drawn as text",
-        description="One episode of the PettingZoo robot/expert environment "
-        "(hula_envs.hitl_gridworld_v0): a robot moving at random that calls the expert now and "
-        "then, drawn as text with its return and calls.",
-    )
+    p = _add_command(sub, cmd_demo, "one episode of the robot/expert environment, drawn as text")
     p.add_argument(
         "--world", default="trap", help="a built-in world (trap, shortcut, partial) or a map file"
     )
@@ -492,7 +485,6 @@ def build_parser() -> argparse.ArgumentParser:
         default=0,
         help="seeds the world and the robot's random moves",
     )
-    p.set_defaults(func=cmd_demo)
 
     from hula_service.cli.calibrate import add_calibrate_parser
     from hula_service.cli.database import add_db_parser

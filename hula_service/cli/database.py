@@ -8,26 +8,27 @@ from typing import Any
 
 from hula_service.cli.serve import add_group
 
+ABOUT = "the session database's schema"
+"""What ``hula --help`` says ``hula db`` is for."""
+DESCRIPTION = (
+    "The session database of HULA_DATABASE_URL (PostgreSQL), else of HULA_DATA_DIR (SQLite). "
+    "The service also upgrades it as it starts."
+)
+"""``hula db --help``'s description."""
+COMMANDS = (
+    ("upgrade", "create the schema, or upgrade it to this release's version"),
+    ("version", "print the schema's version and this release's"),
+)
+"""``hula db``'s subcommands, and what each does."""
+DATA_DIR_HELP = "where the SQLite database lives (default HULA_DATA_DIR)"
+
 
 def add_db_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Add the ``db`` command to an ``add_subparsers()`` object."""
-    p, sub = add_group(
-        subparsers,
-        "db",
-        about="the session database's schema",
-        description="The session database of HULA_DATABASE_URL (PostgreSQL), else of "
-        "HULA_DATA_DIR (SQLite). The service also upgrades it as it starts.",
-    )
-    for name, about in (
-        ("upgrade", "create the schema, or upgrade it to this release's version"),
-        ("version", "print the schema's version and this release's"),
-    ):
+    p, sub = add_group(subparsers, "db", about=ABOUT, description=DESCRIPTION)
+    for name, about in COMMANDS:
         cmd = sub.add_parser(name, help=about, description=about[0].upper() + about[1:] + ".")
-        cmd.add_argument(
-            "--data-dir",
-            metavar="DIR",
-            help="where the SQLite database lives (default HULA_DATA_DIR)",
-        )
+        cmd.add_argument("--data-dir", metavar="DIR", help=DATA_DIR_HELP)
         cmd.set_defaults(func=cmd_db)
     return p
 

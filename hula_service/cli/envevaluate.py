@@ -80,13 +80,20 @@ def add_env_show_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
+def budget_text(budget: int | None) -> str:
+    """A budget of expert calls per episode, as a summary line says it."""
+    return "unlimited" if budget is None else str(budget)
+
+
 def _row(point: dict[str, Any]) -> str:
     calls, ret = interval_text(point["mean_calls"]), interval_text(point["mean_return"])
     success = interval_text(point["success_rate"])
     return f"  {point['name']:<28} calls {calls:<24} return {ret:<24} success {success}"
 
 
-def evaluate_env(args: argparse.Namespace, policy: Any) -> int:
+def evaluate_env(args: argparse.Namespace, policy: Any) -> dict[str, Any]:
+    """``hula evaluate`` of an env policy: its result, written to ``--out`` and drawn in
+    ``--plot`` where given."""
     from hula_envs.envargs import expert_for, import_targets
     from hula_service.evaluate.env_deployment import AskRule, EnvEvaluator
 
@@ -134,13 +141,15 @@ def evaluate_env(args: argparse.Namespace, policy: Any) -> int:
         from hula_service.evaluate.env_figures import draw_curve
 
         draw_curve(result, args.plot)
-    if args.json:
-        print(json.dumps(result, indent=2))
-        return 0
-    budget = "unlimited" if args.budget is None else str(args.budget)
+    return result
+
+
+def print_env_summary(args: argparse.Namespace, policy: Any, result: dict[str, Any]) -> None:
+    """:func:`evaluate_env`'s result as text: a line a rule, then what it wrote."""
+    episodes = args.episodes or DEFAULT_EPISODES
     print(
         f"{policy.algo} on {policy.name}: {episodes} episodes (seeds {args.seed}..."
-        f"{args.seed + episodes - 1}), budget {budget}, 95% intervals"
+        f"{args.seed + episodes - 1}), budget {budget_text(args.budget)}, 95% intervals"
     )
     print(_row(result["no_expert"]))
     for points in result["curves"].values():
@@ -171,7 +180,6 @@ def evaluate_env(args: argparse.Namespace, policy: Any) -> int:
     for path in (args.out, args.plot):
         if path:
             print(f"wrote {path}")
-    return 0
 
 
 EXACT_LABEL = "exact variance (toy-text P table)"

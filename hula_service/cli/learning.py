@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
@@ -163,6 +164,23 @@ def unlearned_warning(policy: Any, out: Path, *, allowed: bool, prog: str = "hul
     return "\n".join(lines)
 
 
+_LINES: dict[str, dict[str, Any]] = {
+    "mean_return": {"color": "tab:blue", "lw": 1.5, "label": "mean return (last 100 episodes)"},
+    "success_rate": {
+        "color": "tab:green",
+        "lw": 1.2,
+        "ls": "-.",
+        "label": "success rate (last 100 episodes)",
+    },
+}
+"""The learning curve's lines, by the curve's field."""
+
+
+def _gaps(values: Sequence[float | None]) -> list[float]:
+    """``values`` with ``nan`` for ``None`` (no episode ended yet): gaps in a plotted line."""
+    return [math.nan if v is None else v for v in values]
+
+
 def draw_learning_curve(
     curve: Curve, path: str | Path, *, title: str, random_return: float | None
 ) -> Path:
@@ -173,13 +191,7 @@ def draw_learning_curve(
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 4), dpi=110)
     try:
-        ax.plot(
-            curve.env_steps,
-            [math.nan if v is None else v for v in curve.mean_return],
-            color="tab:blue",
-            lw=1.5,
-            label="mean return (last 100 episodes)",
-        )
+        ax.plot(curve.env_steps, _gaps(curve.mean_return), **_LINES["mean_return"])
         if random_return is not None:
             ax.axhline(
                 random_return, color="black", lw=0.8, ls="--", label="random actions' return"
@@ -189,14 +201,7 @@ def draw_learning_curve(
         handles, labels = ax.get_legend_handles_labels()
         if curve.has_success:
             right = ax.twinx()
-            right.plot(
-                curve.env_steps,
-                [math.nan if v is None else v for v in curve.success_rate],
-                color="tab:green",
-                lw=1.2,
-                ls="-.",
-                label="success rate (last 100 episodes)",
-            )
+            right.plot(curve.env_steps, _gaps(curve.success_rate), **_LINES["success_rate"])
             right.set_ylabel("success rate")
             right.set_ylim(-0.02, 1.02)
             more, names = right.get_legend_handles_labels()

@@ -18,7 +18,7 @@ import tempfile
 from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any
 
-from hula_service.cli.argtypes import whole
+from hula_service.cli.argtypes import non_negative_float, whole
 
 if TYPE_CHECKING:
     from hula_service.api.settings import Settings
@@ -302,7 +302,7 @@ def add_sessions_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     purge.add_argument(
         "--older-than-days",
-        type=_days,
+        type=non_negative_float,
         metavar="N",
         help="days kept (default HULA_RETENTION_DAYS, 30); 0 deletes every ended or expired "
         "session",
@@ -314,18 +314,6 @@ def add_sessions_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     purge.set_defaults(func=cmd_sessions_purge)
     return p
-
-
-def _days(text: str) -> float:
-    import math
-
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number of days: {text!r}") from None
-    if not math.isfinite(value) or value < 0:
-        raise argparse.ArgumentTypeError(f"days must be 0 or more, got {text!r}")
-    return value
 
 
 def cmd_sessions_purge(args: argparse.Namespace) -> int:

@@ -2,26 +2,28 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 from scipy.stats import spearmanr
 
+from hula_service.evaluate.arrays import Bools, Floats, Ints
+from hula_service.evaluate.records import Record
 
-def top_n(values: NDArray[np.float64], candidates: NDArray[np.int64], n: int) -> NDArray[np.int64]:
+
+def top_n(values: Floats, candidates: Ints, n: int) -> Ints:
     """The ``n`` candidates of highest value; ties go to the earlier cell in row-major order."""
     cand = np.sort(np.asarray(candidates, dtype=np.int64))
     order = np.lexsort((cand, -values[cand]))
     return cand[order[:n]]
 
 
-def _close(a: NDArray[np.float64], b: float) -> NDArray[np.bool_]:
+def _close(a: Floats, b: float) -> Bools:
     return np.isclose(a, b, rtol=1e-9, atol=1e-12)
 
 
-def tied_at_cut(values: NDArray[np.float64], candidates: NDArray[np.int64], n: int) -> int:
+def tied_at_cut(values: Floats, candidates: Ints, n: int) -> int:
     """How many candidates share the value of the ``n``-th highest (1 means no tie)."""
     vals = np.sort(values[candidates])[::-1]
     if n > len(vals):
@@ -30,12 +32,7 @@ def tied_at_cut(values: NDArray[np.float64], candidates: NDArray[np.int64], n: i
     return int(_close(vals, cut).sum())
 
 
-def at_or_above_cut(
-    estimated: NDArray[np.float64],
-    true: NDArray[np.float64],
-    candidates: NDArray[np.int64],
-    n: int,
-) -> float:
+def at_or_above_cut(estimated: Floats, true: Floats, candidates: Ints, n: int) -> float:
     """Tie-aware top-``n`` agreement: the share of ``estimated``'s top ``n`` whose true value is
     at least the true ``n``-th largest.
 
@@ -50,7 +47,7 @@ def at_or_above_cut(
 
 
 @dataclass(frozen=True)
-class TopNAgreement:
+class TopNAgreement(Record):
     """Share of the ``n`` highest-variance states that both maps put in their top ``n``."""
 
     n: int
@@ -61,16 +58,8 @@ class TopNAgreement:
     tied_estimated: int
     tied_true: int
 
-    def as_dict(self) -> dict[str, Any]:
-        return asdict(self)
 
-
-def top_n_agreement(
-    estimated: NDArray[np.float64],
-    true: NDArray[np.float64],
-    candidates: NDArray[np.int64],
-    n: int,
-) -> TopNAgreement:
+def top_n_agreement(estimated: Floats, true: Floats, candidates: Ints, n: int) -> TopNAgreement:
     if not isinstance(n, int) or n < 1:
         raise ValueError(f"n must be a positive integer, got {n!r}")
     if n > len(candidates):
@@ -86,7 +75,7 @@ def top_n_agreement(
     )
 
 
-def spearman(estimated: NDArray[np.float64], true: NDArray[np.float64]) -> float:
+def spearman(estimated: Floats, true: Floats) -> float:
     """Spearman rank correlation (``nan`` if either side is constant)."""
     if np.ptp(estimated) == 0 or np.ptp(true) == 0:
         return float("nan")
@@ -94,9 +83,9 @@ def spearman(estimated: NDArray[np.float64], true: NDArray[np.float64]) -> float
 
 
 def agreement_of(
-    estimated: NDArray[np.float64],
-    true: NDArray[np.float64],
-    free: NDArray[np.int64],
+    estimated: Floats,
+    true: Floats,
+    free: Ints,
     ns: tuple[int, ...] = (5, 10),
 ) -> dict[str, Any]:
     """Top-N agreement for each N of ``ns`` (those up to the number of free states) and the

@@ -174,6 +174,21 @@ class _Slot:
     rewards: list[float] = field(default_factory=list)
 
 
+class _Outcomes:
+    """Each episode's return, calls, steps and success, set as the episodes of a run end."""
+
+    def __init__(self, episodes: int) -> None:
+        self.returns = np.zeros(episodes)
+        self.calls = np.zeros(episodes, dtype=np.int64)
+        self.steps = np.zeros(episodes, dtype=np.int64)
+        self.success = np.zeros(episodes, dtype=np.bool_)
+
+    def end(self, slot: _Slot, success: bool) -> None:
+        i = slot.episode
+        self.returns[i], self.calls[i], self.steps[i] = slot.ret, slot.calls, slot.steps
+        self.success[i] = success
+
+
 class EnvEvaluator:
     """Runs seeded episodes of ``policy``'s environment under asking rules.
 
@@ -253,10 +268,7 @@ class EnvEvaluator:
         if rule.rule.call_steps != 1:
             raise ValueError(f"calls here last one step, the {rule.kind!r} rule's do not")
         policy, n_moves = self.policy, self.policy.n_moves
-        returns = np.zeros(episodes)
-        calls = np.zeros(episodes, dtype=np.int64)
-        steps = np.zeros(episodes, dtype=np.int64)
-        success = np.zeros(episodes, dtype=np.bool_)
+        ended = _Outcomes(episodes)
         trace = Trace() if record else None
         step_keys: dict[int, list[bytes]] = {}
         step_var: dict[int, list[float]] = {}
@@ -317,8 +329,7 @@ class EnvEvaluator:
                     slot.rewards.append(r)
                     over = self.max_steps is not None and slot.steps >= self.max_steps
                     if terminated or truncated or over:
-                        returns[i], calls[i], steps[i] = slot.ret, slot.calls, slot.steps
-                        success[i] = _success(bool(terminated), r, info)
+                        ended.end(slot, _success(bool(terminated), r, info))
                         if trace is not None:
                             trace.keys.extend(step_keys.pop(i))
                             trace.variance.extend(step_var.pop(i))
@@ -334,10 +345,10 @@ class EnvEvaluator:
             rule=rule,
             budget=budget,
             seed=seed,
-            returns=returns,
-            calls=calls,
-            steps=steps,
-            success=success,
+            returns=ended.returns,
+            calls=ended.calls,
+            steps=ended.steps,
+            success=ended.success,
             seconds=time.perf_counter() - start,
             trace=trace,
         )

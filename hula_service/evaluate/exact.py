@@ -9,7 +9,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from hula_envs.cells import GOAL
 from hula_envs.world import N_MOVES, World
+from hula_service.evaluate.records import Record
 
 
 @dataclass(frozen=True)
@@ -81,15 +82,12 @@ def return_moments(world: World, probs: NDArray[np.float64], gamma: float) -> Mo
 
 
 @dataclass(frozen=True)
-class DeploymentResult:
+class DeploymentResult(Record):
     """Expected outcome of deploying a rule from the world's start distribution."""
 
     mean_return: float
     mean_calls: float
     success_rate: float
-
-    def as_dict(self) -> dict[str, float]:
-        return asdict(self)
 
 
 def _check_rule(

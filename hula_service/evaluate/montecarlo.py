@@ -8,33 +8,31 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 from scipy import stats
 
 from hula_envs.cells import GOAL, TRAP
 from hula_envs.world import World
+from hula_service.evaluate.arrays import Bools, Floats, Ints
 from hula_service.evaluate.deployment import Rule
+from hula_service.evaluate.records import Record
 
 Z95 = 1.959963984540054
 
 
 @dataclass(frozen=True)
-class Estimate:
+class Estimate(Record):
     """A sample mean with its 95% interval."""
 
     mean: float
     low: float
     high: float
 
-    def as_dict(self) -> dict[str, float]:
-        return asdict(self)
 
-
-def mean_interval(x: NDArray[np.float64]) -> Estimate:
+def mean_interval(x: Floats) -> Estimate:
     m = float(np.mean(x))
     half = Z95 * float(np.std(x, ddof=1)) / math.sqrt(len(x)) if len(x) > 1 else math.inf
     return Estimate(m, m - half, m + half)
@@ -49,17 +47,14 @@ def wilson_interval(successes: int, n: int) -> Estimate:
 
 
 @dataclass(frozen=True)
-class MCDeploymentResult:
+class MCDeploymentResult(Record):
     episodes: int
     mean_return: Estimate
     mean_calls: Estimate
     success_rate: Estimate
 
-    def as_dict(self) -> dict[str, Any]:
-        return asdict(self)  # each estimate as its own dict
 
-
-StepHook = Callable[[NDArray[np.int64], NDArray[np.bool_], NDArray[np.int64]], None]
+StepHook = Callable[[Ints, Bools, Ints], None]
 """Called after each step with the states left, where the expert was called, the states reached."""
 
 
@@ -67,16 +62,16 @@ StepHook = Callable[[NDArray[np.int64], NDArray[np.bool_], NDArray[np.int64]], N
 class Episodes:
     """Undiscounted return, expert calls, success and length of each simulated episode."""
 
-    returns: NDArray[np.float64]
-    calls: NDArray[np.float64]
-    success: NDArray[np.bool_]
-    steps: NDArray[np.int64]
+    returns: Floats
+    calls: Floats
+    success: Bools
+    steps: Ints
 
 
 def run_episodes(
     world: World,
     rule: Rule,
-    starts: NDArray[np.int64],
+    starts: Ints,
     *,
     budget: int | None,
     horizon: int,
@@ -153,7 +148,7 @@ def rollout(
     path = [list(world.cell_of(int(start)))]
     called: list[list[int]] = []
 
-    def record(s: NDArray[np.int64], ask: NDArray[np.bool_], nxt: NDArray[np.int64]) -> None:
+    def record(s: Ints, ask: Bools, nxt: Ints) -> None:
         if ask[0]:
             called.append(list(world.cell_of(int(s[0]))))
         path.append(list(world.cell_of(int(nxt[0]))))
@@ -190,18 +185,18 @@ def start_cell(world: World, seed: int) -> int:
 class MCMoments:
     """Per-state sample mean and variance of the discounted return, with standard errors."""
 
-    states: NDArray[np.int64]
-    mean: NDArray[np.float64]
-    variance: NDArray[np.float64]
-    variance_se: NDArray[np.float64]
+    states: Ints
+    mean: Floats
+    variance: Floats
+    variance_se: Floats
 
 
 def return_moments(
     world: World,
-    moves: NDArray[np.int64],
+    moves: Ints,
     gamma: float,
     *,
-    states: NDArray[np.int64],
+    states: Ints,
     episodes: int,
     seed: int,
     tolerance: float = 1e-10,

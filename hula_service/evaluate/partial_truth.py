@@ -15,31 +15,31 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
 from hula_envs.world import World
+from hula_service.evaluate.arrays import Bools, Floats, Ints
 
 
 @dataclass(frozen=True)
 class PooledVariance:
     """Per-observation moments of the return-to-go, mapped back to cells."""
 
-    obs_id: NDArray[np.int64]
+    obs_id: Ints
     """``(states,)``: index of each cell's observation class."""
-    weight: NDArray[np.float64]
+    weight: Floats
     """``(classes,)``: expected visits per episode of each class."""
-    mean: NDArray[np.float64]
+    mean: Floats
     """``(classes,)``: mean return-to-go over visits (``nan`` where never visited)."""
-    variance: NDArray[np.float64]
+    variance: Floats
     """``(classes,)``: variance of the return-to-go over visits (``nan`` where never visited)."""
 
-    def cell_variance(self) -> NDArray[np.float64]:
+    def cell_variance(self) -> Floats:
         """The variance of each cell's observation class (0 where the class is never visited)."""
         var = np.nan_to_num(self.variance, nan=0.0)
         return var[self.obs_id]
 
 
-def observation_classes(world: World) -> NDArray[np.int64]:
+def observation_classes(world: World) -> Ints:
     """Cells with identical observations share a class id (first-seen order, row-major)."""
     flat = world.observation_table.reshape(world.n_states, -1)
     _, first, inverse = np.unique(flat, axis=0, return_index=True, return_inverse=True)
@@ -49,8 +49,8 @@ def observation_classes(world: World) -> NDArray[np.int64]:
 
 
 def _rollouts(
-    world: World, moves: NDArray[np.int64], starts: NDArray[np.int64], horizon: int, gamma: float
-) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.bool_]]:
+    world: World, moves: Ints, starts: Ints, horizon: int, gamma: float
+) -> tuple[Ints, Floats, Bools]:
     """Visited cells, returns-to-go and a validity mask, each ``(len(starts), horizon)``."""
     n = len(starts)
     cells = np.zeros((n, horizon), dtype=np.int64)
@@ -76,10 +76,10 @@ def _rollouts(
 
 def _pool(
     world: World,
-    cells: NDArray[np.int64],
-    returns: NDArray[np.float64],
-    valid: NDArray[np.bool_],
-    weights: NDArray[np.float64],
+    cells: Ints,
+    returns: Floats,
+    valid: Bools,
+    weights: Floats,
 ) -> PooledVariance:
     obs_id = observation_classes(world)
     k = int(obs_id.max()) + 1
@@ -95,9 +95,7 @@ def _pool(
     return PooledVariance(obs_id=obs_id, weight=total / weights.sum(), mean=mean, variance=var)
 
 
-def pooled_variance(
-    world: World, moves: NDArray[np.int64], *, horizon: int, gamma: float
-) -> PooledVariance:
+def pooled_variance(world: World, moves: Ints, *, horizon: int, gamma: float) -> PooledVariance:
     """Exact pooled variance: every start's rollout, weighted by the start distribution."""
     if world.slip != 0.0:
         raise ValueError("pooled ground truth needs a deterministic world (slip 0)")
@@ -107,7 +105,7 @@ def pooled_variance(
 
 
 def pooled_variance_mc(
-    world: World, moves: NDArray[np.int64], *, horizon: int, gamma: float, episodes: int, seed: int
+    world: World, moves: Ints, *, horizon: int, gamma: float, episodes: int, seed: int
 ) -> PooledVariance:
     """The same, from ``episodes`` rollouts whose starts are sampled."""
     if episodes < 1:

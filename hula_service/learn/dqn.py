@@ -40,26 +40,37 @@ from hula_service.learn.common import (
     training_env,
     training_world,
 )
-from hula_service.learn.network import Network, env_policy_from_network, policy_from_network
+from hula_service.learn.network import (
+    Network,
+    TrainedNetwork,
+    env_policy_from_network,
+    policy_from_network,
+)
 from hula_service.policies.envpolicy import EnvDQNPolicy
 from hula_service.policies.mlp import DQNPolicy
 from hula_service.policies.policy import Algo
 from hula_service.progress import progress_bar
 
-WORLD_DEFAULTS: dict[str, Any] = {
+_EITHER: dict[str, Any] = {
     "hidden": (128, 128),
     "shared_trunk": False,
-    "gamma": 0.9,
     "eps_end": 0.05,
     "lr_final": 0.1,
     "average": 0.0,
-    "buffer_size": 5_000,
     "learning_starts": 1_000,
+}
+"""The defaults a world and an environment share."""
+
+WORLD_DEFAULTS: dict[str, Any] = {
+    **_EITHER,
+    "gamma": 0.9,
+    "buffer_size": 5_000,
     "episodes": 6_000,
     "return_scale": 100.0,
     "eps_start": 0.7,
     "eps_decay_fraction": 0.6,
     "bootstrap_truncated": False,
+    "variance": "moment",
 }
 """What the settings left ``None`` are for a world: the partial world in one to two minutes.
 Its windows' variances differ by small steps between neighbouring windows; with 64 units and a
@@ -67,27 +78,23 @@ constant step size the learned map blurred them (tie-aware top-5 0.4 on seeds 3 
 with 128 and a step size falling to a tenth it is at least 0.8 on each."""
 
 ENV_DEFAULTS: dict[str, Any] = {
-    "hidden": (128, 128),
-    "shared_trunk": False,
+    **_EITHER,
     "gamma": 0.99,
     "eps_start": 1.0,
-    "eps_end": 0.05,
     "eps_decay_fraction": 0.3,
-    "lr_final": 0.1,
-    "average": 0.0,
     "buffer_size": 100_000,
-    "learning_starts": 1_000,
     "n_step": 3,
     "double_q": True,
     "bootstrap_truncated": True,
     "normalize": True,
+    "variance": "direct",
 }
 """... and for any Gymnasium environment, one set for all (:mod:`hula_service.learn.dqn_env`),
 in line with SB3's, CleanRL's and the RL Zoo's DQN: gamma 0.99, 1,000 random steps first,
 epsilon from 1 to 0.05 over the first 30% of the budget, 100,000 transitions of replay, two
 networks of 128 and 128 units, 3-step double-Q targets, truncations bootstrapped, observations
-scaled and the return scale picked from the warm-up. The budget is :data:`ENV_STEPS` env steps
-unless ``steps`` or ``episodes`` says otherwise."""
+scaled, the return scale picked from the warm-up, and the variance learned directly. The
+budget is :data:`ENV_STEPS` env steps unless ``steps`` or ``episodes`` says otherwise."""
 
 ENV_STEPS = 200_000
 """An environment's budget in env steps when neither ``steps`` nor ``episodes`` is given."""
@@ -144,6 +151,12 @@ class DQNConfig:
     double_q: bool | None = None
     """An environment's bootstrap action: the online network's greedy action, valued by the
     target networks (double Q; True; a world's targets use the target network's)."""
+    variance: Literal["direct", "moment"] | None = None
+    """What the second network or head learns: ``moment``, the paper's M, the variance
+    being ``M - Q^2`` (a world's, the only one it takes); ``direct``, the variance itself, with
+    the law of total variance's target (:mod:`hula_service.learn.nstep`; an environment's).
+    Where the return's mean is large against its spread (Taxi's, CliffWalking's), ``M - Q^2``
+    is the small difference of two large learned numbers, and its errors swamp it."""
     normalize: bool | None = None
     """An environment's observations scaled to [-1, 1] over the warm-up's range (True)."""
     gamma: float | None = None
@@ -214,6 +227,8 @@ class DQNConfig:
             given = [f for f in ("steps", "n_step", "double_q", "normalize") if getattr(self, f)]
             if given:
                 raise ValueError(f"{given[0]} applies to an env; a world trains by episodes")
+            if self.variance != "moment":
+                raise ValueError("a world learns the second moment: variance='moment'")
             positive += ["episodes", "max_episode_steps"]
         else:
             if self.steps is not None and self.episodes is not None:
@@ -221,6 +236,8 @@ class DQNConfig:
             if self.steps is None and self.episodes is None:
                 object.__setattr__(self, "steps", ENV_STEPS)
             positive += ["n_step", "steps" if self.episodes is None else "episodes"]
+            if self.variance not in ("direct", "moment"):
+                raise ValueError(f"variance must be 'direct' or 'moment', got {self.variance!r}")
             for flag in ("double_q", "normalize", "bootstrap_truncated"):
                 if not isinstance(getattr(self, flag), bool):
                     raise ValueError(f"{flag} must be True or False, got {getattr(self, flag)!r}")
@@ -355,14 +372,8 @@ def train(config: DQNConfig, *, progress: bool = True) -> DQNPolicy:
     net, world, settings, stats = _fit(config, progress=progress)
     if world is None:
         raise ValueError("no world was built")
-    return policy_from_network(
-        net,
-        world=world,
-        algo=config.algo,
-        settings=settings,
-        stats=stats,
-        return_scale=config.scale,
-    )
+    trained = TrainedNetwork(net, config.algo, settings, stats, config.scale)
+    return policy_from_network(trained, world)
 
 
 def train_env(config: DQNConfig, *, progress: bool = True) -> EnvDQNPolicy:
@@ -374,14 +385,8 @@ def train_env(config: DQNConfig, *, progress: bool = True) -> EnvDQNPolicy:
 
     net, settings, stats = fit_env(config, progress=progress)
     settings["env"] = config.env.to_json()
-    return env_policy_from_network(
-        net,
-        config.env,
-        algo=config.algo,
-        settings=settings,
-        stats=stats,
-        return_scale=settings["return_scale"],
-    )
+    trained = TrainedNetwork(net, config.algo, settings, stats, settings["return_scale"])
+    return env_policy_from_network(trained, config.env)
 
 
 def _fit(
@@ -498,7 +503,7 @@ def _fit(
     settings = asdict(config)
     settings["hidden"] = list(config.layers)
     # a world's settings as they were before environments (the reproduction's run keys)
-    for later in ("env", "expert", "steps", "n_step", "double_q", "normalize"):
+    for later in ("env", "expert", "steps", "n_step", "double_q", "normalize", "variance"):
         del settings[later]
     if settings["lr_final"] == 1.0:
         del settings["lr_final"]

@@ -5,19 +5,21 @@ One set of defaults for any env with ``Discrete`` actions (:data:`~hula_service.
 ENV_DEFAULTS`), in line with SB3's, CleanRL's and the RL Zoo's DQN: a budget in env steps,
 uniformly random actions for the first ``learning_starts`` steps, then epsilon falling linearly
 from 1 over a share of the budget; a replay buffer of transitions; n-step double-Q targets of Q
-and M (:mod:`hula_service.learn.nstep`) built with the target networks when a minibatch is drawn
+and of the variance (learned directly; or of M, ``DQNConfig.variance``:
+:mod:`hula_service.learn.nstep`) built with the target networks when a minibatch is drawn
 (targets stored with the transitions go stale as the values spread), cut at the first later
 action that is not the current greedy one (Watkins: the moments are then those of the greedy
 policy that will be deployed, not of the exploring one; on FrozenLake this took the learned
 variance's Spearman with the exact one from 0.18 to 0.99); a truncation (the episode limit)
 bootstrapped, a terminal not; squared errors (Huber's would learn a median, not the mean that
-M - Q^2 needs) and gradients clipped to norm 10.
+the moments need) and gradients clipped to norm 10.
 
 Scales picked from the data: the return scale (Q is learned in its units and M in its square, so
 that both are of order 1 whatever the rewards), from the warm-up's random steps and again as the
 returns change (the networks' outputs rescaled with it, :data:`RESCALE_EVERY`); and the
-observations' scaling, once, after the warm-up (each number mapped to [-1, 1] over the range the
-warm-up saw, within the space's bounds; where it did not vary, over the bounds if finite). The
+observations' scaling, once, after the warm-up (each number mapped into [-1, 1] over the range the
+warm-up saw, zero kept where that range holds it; where it did not vary, over the bounds if
+finite). The
 scaling is folded into the first layer at the end, so the saved policy reads raw observations.
 """
 
@@ -37,7 +39,7 @@ from torch.optim.swa_utils import AveragedModel
 
 from hula_service.learn.expert_call import ExpertCall, expert_for
 from hula_service.learn.network import Network, fold_input_scaling, rescale_outputs
-from hula_service.learn.nstep import TransitionBuffer, nstep_targets
+from hula_service.learn.nstep import TransitionBuffer, nstep_targets, nstep_variance_targets
 from hula_service.learn.report import TrainingReport
 from hula_service.progress import progress_bar
 
@@ -95,6 +97,7 @@ def fit_env(config: DQNConfig, *, progress: bool) -> tuple[Network, dict[str, An
     gamma, n_step = config.discount, int(config._resolved("n_step"))
     double_q = bool(config._resolved("double_q"))
     truncation = bool(config._resolved("bootstrap_truncated"))
+    direct = config._resolved("variance") == "direct"  # else the second moment M
     scale = config.return_scale  # None: picked from the data, and again as returns change
     adapt, next_rescale = scale is None, RESCALE_EVERY
     center = np.zeros(obs_size, dtype=np.float32)
@@ -185,11 +188,14 @@ def fit_env(config: DQNConfig, *, progress: bool) -> tuple[Network, dict[str, An
                         best = chooser.argmax(dim=1, keepdim=True)
                         qb = q_next.gather(1, best).squeeze(1).numpy()
                         mb = m_next.gather(1, best).squeeze(1).numpy()
-                    q_t, m_t = nstep_targets(r_sum, disc, qb, mb)
                     idx = torch.from_numpy(a)[:, None]
-                    lq = nn.functional.mse_loss(
-                        q_pred.gather(1, idx).squeeze(1), torch.from_numpy(q_t)
-                    )
+                    q_taken = q_pred.gather(1, idx).squeeze(1)
+                    if direct:  # the spread about the current Q(s, a), held fixed
+                        q_now = q_taken.detach().numpy()
+                        q_t, m_t = nstep_variance_targets(r_sum, disc, qb, mb, q_now)
+                    else:
+                        q_t, m_t = nstep_targets(r_sum, disc, qb, mb)
+                    lq = nn.functional.mse_loss(q_taken, torch.from_numpy(q_t))
                     lm = nn.functional.mse_loss(
                         m_pred.gather(1, idx).squeeze(1), torch.from_numpy(m_t)
                     )
@@ -264,14 +270,17 @@ def _return_scale(buffer: TransitionBuffer, gamma: float, rows: int) -> float:
 def _scaling(
     buffer: TransitionBuffer, low: NDArray[np.float64], high: NDArray[np.float64]
 ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
-    """Center and half-width mapping each observed number's warm-up range to [-1, 1]."""
+    """Center and half-width mapping each observed number's warm-up range into [-1, 1]: about
+    0 where the range holds 0 (a one-hot or a flag stays as it is, 0 where it was: centred at
+    its midpoint, a one-hot of 500 states would read almost the same 500 numbers in each state,
+    and Taxi's network learned one value for all of them), about the midpoint elsewhere."""
     seen = buffer.obs[: buffer.filled].reshape(-1, buffer.obs.shape[-1]).astype(np.float64)
     lo, hi = seen.min(axis=0), seen.max(axis=0)
     flat = hi - lo <= 1e-8
     bounded = flat & np.isfinite(low) & np.isfinite(high) & (high > low)
     lo[bounded], hi[bounded] = low[bounded], high[bounded]
-    center = (lo + hi) / 2
-    width = (hi - lo) / 2
+    center = np.where((lo <= 0) & (hi >= 0), 0.0, (lo + hi) / 2)
+    width = np.maximum(hi - center, center - lo)
     still = width <= 1e-8  # a constant number with no bounds: left as it is
     center[still], width[still] = 0.0, 1.0
     return center.astype(np.float32), width.astype(np.float32)

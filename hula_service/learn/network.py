@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -97,79 +98,68 @@ def last_layers(net: Network) -> tuple[nn.Linear, nn.Linear]:
 
 @torch.no_grad()
 def rescale_outputs(net: Network, factor: float) -> None:
-    """Makes ``net`` answer Q in units ``factor`` times smaller (``Q * factor``) and M in their
-    square: what a change of the return scale from ``s`` to ``s / factor`` needs."""
+    """Makes ``net`` answer Q in units ``factor`` times smaller (``Q * factor``) and M (or the
+    variance) in their square: what a change of the return scale from ``s`` to ``s / factor``
+    needs."""
     q, m = last_layers(net)
     for layer, f in ((q, factor), (m, factor * factor)):
         layer.weight.mul_(f)
         layer.bias.mul_(f)
 
 
-def _architecture(
-    net: Network, obs_size: int, settings: dict[str, Any], n_actions: int, return_scale: float
-) -> dict[str, Any]:
-    return {
-        "obs_size": int(obs_size),
-        "hidden": [int(h) for h in settings["hidden"]],
-        "n_actions": int(n_actions),
-        "shared_trunk": bool(net.shared_trunk),
-        "activation": "relu",
-        "return_scale": float(return_scale),
-    }
+@dataclass(frozen=True)
+class TrainedNetwork:
+    """A training run's result, before it becomes a policy."""
+
+    net: Network
+    """The trained network, reading raw observations."""
+    algo: str
+    """``hula`` or ``penalty``."""
+    settings: dict[str, Any]
+    """The settings used, every default resolved."""
+    stats: dict[str, Any]
+    """The training statistics."""
+    return_scale: float
+    """The unit of Q, whose square is that of M (or of the variance)."""
+
+    def policy_arguments(self, obs_size: int, n_actions: int) -> dict[str, Any]:
+        """What a policy class takes from the run: its algorithm, settings, statistics, the
+        weights as numpy arrays and the architecture that reads them."""
+        architecture = {
+            "obs_size": int(obs_size),
+            "hidden": [int(h) for h in self.settings["hidden"]],
+            "n_actions": int(n_actions),
+            "shared_trunk": bool(self.net.shared_trunk),
+            "activation": "relu",
+            "return_scale": float(self.return_scale),
+            "variance": str(self.settings.get("variance", "moment")),  # a world's has none
+        }
+        tensors = {k: v.detach().cpu().numpy() for k, v in self.net.state_dict().items()}
+        return {
+            "algo": self.algo,
+            "settings": self.settings,
+            "stats": self.stats,
+            "tensors": tensors,
+            "architecture": architecture,
+        }
 
 
-def _numpy(net: Network) -> dict[str, Any]:
-    return {k: v.detach().cpu().numpy() for k, v in net.state_dict().items()}
-
-
-def policy_from_network(
-    net: Network,
-    *,
-    world: World,
-    algo: str,
-    settings: dict[str, Any],
-    stats: dict[str, Any],
-    return_scale: float,
-) -> DQNPolicy:
-    """The serving policy of a trained network: its weights as numpy arrays."""
+def policy_from_network(trained: TrainedNetwork, world: World) -> DQNPolicy:
+    """The serving policy of a network trained on ``world``."""
+    n_actions = Algo(trained.algo).n_actions
     obs_size = int(np.prod(world.observation_shape))
-    architecture = _architecture(net, obs_size, settings, Algo(algo).n_actions, return_scale)
-    return DQNPolicy(
-        world=world,
-        algo=algo,
-        settings=settings,
-        stats=stats,
-        tensors=_numpy(net),
-        architecture=architecture,
-    )
+    return DQNPolicy(world=world, **trained.policy_arguments(obs_size, n_actions))
 
 
-def env_policy_from_network(
-    net: Network,
-    spec: EnvSpec,
-    *,
-    algo: str,
-    settings: dict[str, Any],
-    stats: dict[str, Any],
-    return_scale: float,
-) -> EnvDQNPolicy:
+def env_policy_from_network(trained: TrainedNetwork, spec: EnvSpec) -> EnvDQNPolicy:
     """The serving policy of a network trained on ``spec``'s environment, with its observation
     space and action names read from one copy of it (and ``call`` last for the penalty
     baseline)."""
     env = spec.make_env()
     try:
         space = ObservationSpace.from_gym(env.observation_space)
-        names = action_names(env, spec) + ([CALL_NAME] if algo == "penalty" else [])
+        names = action_names(env, spec) + ([CALL_NAME] if trained.algo == "penalty" else [])
     finally:
         env.close()
-    architecture = _architecture(net, space.flat_size, settings, len(names), return_scale)
-    return EnvDQNPolicy(
-        env=spec,
-        space=space,
-        actions=names,
-        algo=algo,
-        settings=settings,
-        stats=stats,
-        tensors=_numpy(net),
-        architecture=architecture,
-    )
+    arguments = trained.policy_arguments(space.flat_size, len(names))
+    return EnvDQNPolicy(env=spec, space=space, actions=names, **arguments)

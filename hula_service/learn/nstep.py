@@ -12,6 +12,16 @@ are not bootstrapped) and ``G'`` the return from the bootstrap state ``s'``. Its
 (``n = 1`` is the paper's corrected one-step M update). Both read the same ``a*``, the greedy
 action of the online network (double Q) or of the target one, so that ``M - Q^2`` is the
 variance of one policy's return.
+
+The variance itself follows from the law of total variance, conditioning on the ``L`` steps
+(their rewards and ``s'``) while the policy acts on (Sherstan et al., 2018, "Comparing direct
+and indirect temporal-difference methods for estimating the variance of the return"):
+
+    Var[G] = E[(R + d Q(s', a*) - Q(s_t, a_t))^2] + E[d^2 Var(s', a*)]
+
+so a head can learn ``V(s, a)`` with the target ``(R + d Q'(s', a*) - Q(s_t, a_t))^2 +
+d^2 V'(s', a*)``: no difference of two large numbers, which ``M - Q^2`` is wherever the
+return's mean is large against its spread.
 """
 
 from __future__ import annotations
@@ -35,6 +45,20 @@ def nstep_targets(
     m_t = reward_sum * reward_sum + 2.0 * discount * reward_sum * q_next
     m_t += discount * discount * m_next
     return q_t, m_t
+
+
+def nstep_variance_targets(
+    reward_sum: NDArray[np.float32],
+    discount: NDArray[np.float32],
+    q_next: NDArray[np.float32],
+    var_next: NDArray[np.float32],
+    q_now: NDArray[np.float32],
+) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """Q and variance targets of n-step transitions (see the module): ``q_now`` is the current
+    estimate of Q at the transitions' own state and action, the mean the spread is about."""
+    q_t = reward_sum + discount * q_next
+    var_t = (q_t - q_now) ** 2 + discount * discount * var_next
+    return q_t, var_t
 
 
 class TransitionBuffer:

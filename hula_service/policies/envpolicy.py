@@ -47,11 +47,11 @@ class EnvDQNPolicy(PolicyBase):
         env: EnvSpec,
         space: ObservationSpace,
         actions: list[str],
+        tensors: dict[str, NDArray[Any]],
+        architecture: dict[str, Any],
         algo: str,
         settings: dict[str, Any],
         stats: dict[str, Any],
-        tensors: dict[str, NDArray[Any]],
-        architecture: dict[str, Any],
     ) -> None:
         super().__init__(algo=algo, settings=settings, stats=stats)
         if self.algo == Algo.PENALTY and (len(actions) < 2 or actions[-1] != CALL_NAME):

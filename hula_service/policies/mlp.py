@@ -71,6 +71,10 @@ def _forward(layers: Layers, x: NDArray[Any]) -> NDArray[Any]:
 MAX_LAYERS = 16
 """Most hidden layers of a served network."""
 
+VARIANCE_HEADS = ("moment", "direct")
+"""What a network's second output is: the second moment M of the return (the variance is
+``M - Q^2``; what artifacts without ``network.variance`` hold) or the variance itself."""
+
 _REQUIRED: dict[str, type] = {
     "obs_size": int,
     "hidden": list,
@@ -119,6 +123,10 @@ def check_network(
         raise PolicyError(f"unsupported activation {arch.get('activation')!r}")
     if not (math.isfinite(arch["return_scale"]) and arch["return_scale"] > 0):
         raise PolicyError("network.return_scale must be a positive number")
+    if arch.get("variance", "moment") not in VARIANCE_HEADS:
+        raise PolicyError(
+            f"network.variance must be one of {list(VARIANCE_HEADS)}, got {arch['variance']!r}"
+        )
     if arch["n_actions"] != n_actions:
         raise PolicyError(
             f"network.n_actions must be {n_actions} {actions}, got {arch['n_actions']}"
@@ -187,6 +195,7 @@ class FusedNetwork:
     def __init__(self, tensors: dict[str, NDArray[Any]], architecture: dict[str, Any]) -> None:
         self.n_actions = int(architecture["n_actions"])
         self.scale = float(architecture["return_scale"])
+        self.direct = architecture.get("variance", "moment") == "direct"
         # float64: BLAS rounds float32 products differently by batch size (its kernels differ
         # for the tail rows), so an observation would get other Q-values in another batch.
         self._fused = [
@@ -195,7 +204,8 @@ class FusedNetwork:
         ]
 
     def q_and_m(self, batch: NDArray[Any]) -> tuple[NDArray[Any], NDArray[Any]]:
-        """Q and M in scaled units, rounded to the weights' float32."""
+        """Q and M (or the variance, :attr:`direct`) in scaled units, rounded to the weights'
+        float32."""
         # Rounded to float32: what is left of the float64 sums' order is gone.
         out = _forward(self._fused, batch.reshape(len(batch), -1).astype(np.float64))
         out = out.astype(np.float32)
@@ -203,10 +213,12 @@ class FusedNetwork:
         return out[:, :n], out[:, n:]
 
     def q_and_var(self, batch: NDArray[Any]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Q ``(n, actions)`` and variance ``M - Q^2``, in units of the return."""
+        """Q ``(n, actions)`` and the variance (``M - Q^2``, or the second output itself), in
+        units of the return."""
         q, m = self.q_and_m(batch)
         q64, m64 = q.astype(np.float64), m.astype(np.float64)
-        return q64 * self.scale, (m64 - q64**2) * self.scale**2
+        var = m64 if self.direct else m64 - q64**2
+        return q64 * self.scale, var * self.scale**2
 
 
 class DQNPolicy(Policy):

@@ -253,7 +253,7 @@ def _comparison(world: str, curves: dict[str, Any]) -> dict[str, Any]:
                 "difference": None if ours is None else ours - ref.ret,
                 "ours_in_range": None
                 if ours is None or not ref.is_range
-                else ref.ret_lo <= ours <= ref.ret_hi,
+                else ref.ret_range[0] <= ours <= ref.ret_range[1],
             }
         )
     pen_rows = []

@@ -18,7 +18,7 @@ from matplotlib.patches import Rectangle
 
 from hula_envs.cells import GOAL, OBSTACLE, TRAP
 from hula_envs.world import World, load_world
-from hula_service.evaluate.curves import means_and_errors
+from hula_service.evaluate.curves import draw_deployment
 from hula_service.reproduce.aggregate import MIN_SEEDS, RULE_LABELS
 from hula_service.reproduce.reference import (
     AUTHORS_HULA,
@@ -185,30 +185,20 @@ def _num(x: Any, fmt: str = ".2f") -> str:
     return "n/a" if x is None else format(x, fmt)
 
 
-Curve = tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray | None]
-
-
-def _curve(points: list[dict[str, Any]], seen_x: list[float], seen_y: list[float]) -> Curve:
-    """Calls and returns of ``points`` with their error bars: ``x, xerr, y, yerr``.
-
-    The means are added to ``seen_x`` and ``seen_y``, from which the plot's limits are drawn.
-    """
-    x, xerr = means_and_errors([p["calls"] for p in points])
-    y, yerr = means_and_errors([p["return"] for p in points])
-    seen_x += x.tolist()
-    seen_y += y.tolist()
-    return x, xerr, y, yerr
+def _lengths(values: Sequence[float], ranges: Sequence[tuple[float, float]]) -> np.ndarray:
+    """Error bars from ``values`` to the ends of their ``ranges``: ``(2, n)``, below and above."""
+    v, r = np.asarray(values, dtype=np.float64), np.asarray(ranges, dtype=np.float64)
+    return np.vstack([v - r[:, 0], r[:, 1] - v])
 
 
 def _authors_points(ax: Any, points: Sequence[RefPoint], **style: Any) -> None:
     """The authors' points (calls, return) with their error bars in both directions."""
-    xe = np.array([[p.calls - p.calls_lo for p in points], [p.calls_hi - p.calls for p in points]])
-    ye = np.array([[p.ret - p.ret_lo for p in points], [p.ret_hi - p.ret for p in points]])
+    calls, ret = [p.calls for p in points], [p.ret for p in points]
     ax.errorbar(
-        [p.calls for p in points],
-        [p.ret for p in points],
-        xerr=xe,
-        yerr=ye,
+        calls,
+        ret,
+        xerr=_lengths(calls, [p.calls_range for p in points]),
+        yerr=_lengths(ret, [p.ret_range for p in points]),
         **{"mfc": "white", "ms": 8, "mew": 1.5, "zorder": 7, **style},
     )
 
@@ -226,44 +216,23 @@ def curves_figure(world_name: str, summary: dict[str, Any], seeds: int, path: Pa
     """Calls against return for HULA, the penalty agents, heuristics and the authors' points."""
     curves = summary["curves"]
     fig, ax = plt.subplots(figsize=(9.5, 6.5))
-    seen_x: list[float] = []
-    seen_y: list[float] = []
-    for rule in ("random_p", "random_states", "qgap", "oracle", "hula"):
-        x, _, y, yerr = _curve(curves[rule], seen_x, seen_y)
-        style = dict(STYLE[rule])
-        ls = style.pop("ls", "-")
-        ax.plot(x, y, label=RULE_LABELS[rule], ls=ls, **style)
-        if rule == "hula" and yerr is not None:
-            ax.fill_between(
-                x,
-                y - yerr[0],
-                y + yerr[1],
-                color=style["color"],
-                alpha=0.15,
-                lw=0,
-                label="HULA: 95% CI of the return over seeds",
-            )
-    pen = curves["penalty"]
-    x, xerr, y, yerr = _curve(pen, seen_x, seen_y)
-    ax.errorbar(
-        x,
-        y,
-        xerr=xerr,
-        yerr=yerr,
-        label=RULE_LABELS["penalty"],
-        capsize=3,
-        elinewidth=1.0,
-        **STYLE["penalty"],
+    rules = ("random_p", "random_states", "qgap", "oracle", "hula")
+    draw_deployment(
+        ax,
+        {rule: curves[rule] for rule in rules},
+        what="return",
+        calls="calls",
+        styles={rule: {**style, "label": RULE_LABELS[rule]} for rule, style in STYLE.items()},
+        sort=False,
+        bars=False,
+        band="hula",
+        labelled=[(p, f"c={p['penalty']:g}") for p in curves["penalty"]],
+        labelled_name=RULE_LABELS["penalty"],
+        label_offset=(5, -11),
     )
-    for p, xi, yi in zip(pen, x, y, strict=True):
-        ax.annotate(
-            f"c={p['penalty']:g}",
-            (xi, yi),
-            textcoords="offset points",
-            xytext=(5, -11),
-            fontsize=8,
-            color="tab:red",
-        )
+    ours = [p for rule in (*rules, "penalty") for p in curves[rule]]
+    seen_x = [p["calls"]["mean"] for p in ours if p["calls"]["mean"] is not None]
+    seen_y = [p["return"]["mean"] for p in ours if p["return"]["mean"] is not None]
     ref_h = AUTHORS_HULA.get(world_name, ())
     if ref_h:
         _authors_points(ax, ref_h, **AUTHORS_STYLE["hula"])
@@ -295,8 +264,8 @@ def curves_figure(world_name: str, summary: dict[str, Any], seeds: int, path: Pa
             zorder=7,
         )
     for ref in (*ref_h, *ref_p, *capped):
-        seen_x += [ref.calls_lo, ref.calls_hi]
-        seen_y += [ref.ret_lo, ref.ret_hi]
+        seen_x += ref.calls_range
+        seen_y += ref.ret_range
     # Limits from the means and the authors' points: with few seeds a 95% t-interval can be
     # far wider than the curves, and is clipped rather than allowed to flatten them.
     ax.set_xlim(*_limits(seen_x, floor=0.0))

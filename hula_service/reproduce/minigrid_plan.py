@@ -22,13 +22,13 @@ import re
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 from hula_envs.envspec import EnvSpec, WrapperSpec
 from hula_service.evaluate.env_deployment import DEFAULT_FRACTIONS
 from hula_service.learn.dqn import DQNConfig
 from hula_service.reproduce.minigrid import CALIBRATION_SEED, RULES
-from hula_service.reproduce.plan import spec_digest
+from hula_service.reproduce.plan import AlgoName, check_choice, run_label, spec_digest
 
 ENVS: tuple[str, ...] = ("MiniGrid-LavaGapS7-v0", "MiniGrid-LavaCrossingS9N1-v0")
 """The environments the suite knows."""
@@ -97,13 +97,7 @@ class MiniGridSuite:
     fractions: tuple[float, ...] = CURVE_FRACTIONS
 
     def __post_init__(self) -> None:
-        if not self.envs:
-            raise ValueError("give at least one environment")
-        unknown = [e for e in self.envs if e not in ENVS]
-        if unknown:
-            raise ValueError(f"unknown environment {unknown[0]!r}: choose from {', '.join(ENVS)}")
-        if len(set(self.envs)) != len(self.envs):
-            raise ValueError("each environment may be given once")
+        check_choice(self.envs, ENVS, "environment")
         for name in ("seeds", "eval_episodes", "calibration_episodes"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
@@ -159,7 +153,7 @@ class TrainRun:
     """One training: its environment, algorithm, seed and call cost, and the full config."""
 
     env_id: str
-    algo: Literal["hula", "penalty"]
+    algo: AlgoName
     seed: int
     call_cost: float | None
     config: DQNConfig = field(repr=False)
@@ -179,8 +173,7 @@ class TrainRun:
 
     @property
     def label(self) -> str:
-        cost = "" if self.call_cost is None else f" c={self.call_cost:g}"
-        return f"{self.env_id} {self.algo}{cost} seed {self.seed}"
+        return run_label(self.env_id, self.algo, self.call_cost, self.seed)
 
 
 def build_runs(suite: MiniGridSuite) -> list[TrainRun]:
@@ -215,7 +208,7 @@ class EvalTask:
     its curve runs) or a penalty one (its own calls over ``episodes``)."""
 
     env_id: str
-    algo: Literal["hula", "penalty"]
+    algo: AlgoName
     path: str
     episodes: int
     calibration: int = 0

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
@@ -20,6 +21,8 @@ from hula_service.reproduce.reference import PENALTIES
 RECORD_FORMAT = 1
 """Bump when what a run records changes: every cached run is then redone."""
 
+AlgoName = Literal["hula", "penalty"]
+"""What a training run trains: HULA, or the penalty baseline."""
 WORLDS: tuple[str, ...] = ("trap", "shortcut", "partial")
 DQN_WORLDS = frozenset({"partial"})
 
@@ -74,13 +77,7 @@ class ReproductionSettings:
     def __post_init__(self) -> None:
         if not isinstance(self.seeds, int) or isinstance(self.seeds, bool) or self.seeds < 1:
             raise ValueError(f"seeds must be a positive integer, got {self.seeds!r}")
-        if not self.worlds:
-            raise ValueError("give at least one world")
-        unknown = [w for w in self.worlds if w not in WORLDS]
-        if unknown:
-            raise ValueError(f"unknown world {unknown[0]!r}: choose from {', '.join(WORLDS)}")
-        if len(set(self.worlds)) != len(self.worlds):
-            raise ValueError("each world may be given once")
+        check_choice(self.worlds, WORLDS, "world")
         for w in self.worlds:
             if not self.penalties.get(w):
                 raise ValueError(f"no penalties to sweep for world {w!r}")
@@ -108,6 +105,17 @@ class ReproductionSettings:
         return out
 
 
+def check_choice(given: Sequence[str], known: Sequence[str], what: str) -> None:
+    """``ValueError`` unless ``given`` names at least one of ``known`` (a ``what``), each once."""
+    if not given:
+        raise ValueError(f"give at least one {what}")
+    unknown = [g for g in given if g not in known]
+    if unknown:
+        raise ValueError(f"unknown {what} {unknown[0]!r}: choose from {', '.join(known)}")
+    if len(set(given)) != len(given):
+        raise ValueError(f"each {what} may be given once")
+
+
 def spec_digest(content: dict[str, Any], fmt: int) -> str:
     """A run's key's hash: the first 12 hex digits of the SHA-256 of ``content`` (what its
     outcome depends on), the package version and its record's format ``fmt``, as JSON."""
@@ -119,12 +127,18 @@ def spec_digest(content: dict[str, Any], fmt: int) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
 
+def run_label(where: str, algo: str, call_cost: float | None, seed: int) -> str:
+    """A training run as progress lines and errors name it: ``trap penalty c=3 seed 0``."""
+    cost = "" if call_cost is None else f" c={call_cost:g}"
+    return f"{where} {algo}{cost} seed {seed}"
+
+
 @dataclass(frozen=True)
 class Task:
     """One training run and its analysis, as a JSON-ready spec."""
 
     world: str
-    algo: Literal["hula", "penalty"]
+    algo: AlgoName
     seed: int
     penalty: float | None
     learner: Literal["tabular", "dqn"]
@@ -132,15 +146,7 @@ class Task:
     analysis: dict[str, Any]
 
     def spec(self) -> dict[str, Any]:
-        return {
-            "world": self.world,
-            "algo": self.algo,
-            "seed": self.seed,
-            "penalty": self.penalty,
-            "learner": self.learner,
-            "config": self.config,
-            "analysis": self.analysis,
-        }
+        return asdict(self)
 
     @property
     def key(self) -> str:
@@ -150,8 +156,7 @@ class Task:
 
     @property
     def label(self) -> str:
-        cost = "" if self.penalty is None else f" c={self.penalty:g}"
-        return f"{self.world} {self.algo}{cost} seed {self.seed}"
+        return run_label(self.world, self.algo, self.penalty, self.seed)
 
     @classmethod
     def from_spec(cls, spec: dict[str, Any]) -> Task:
@@ -181,10 +186,13 @@ schedule's, the weight averaging's, the environments' budget in steps and target
 value that leaves training as it was: left out of a run that has that value, so that its key
 is the same as before they existed and earlier results still compare and resume."""
 
+DQN_ADDED_LATER: dict[str, Any] = {**ADDED_LATER, "variance": "moment"}
+"""... and a DQN's variance head (a tabular config has always had its ``variance``)."""
 
-def _json_ready(config: Any) -> dict[str, Any]:
+
+def _json_ready(config: Any, added_later: dict[str, Any] = ADDED_LATER) -> dict[str, Any]:
     out: dict[str, Any] = json.loads(json.dumps(asdict(config), allow_nan=False))
-    for name, unchanged in ADDED_LATER.items():
+    for name, unchanged in added_later.items():
         if name in out and out[name] == unchanged:
             del out[name]
     return out
@@ -192,7 +200,7 @@ def _json_ready(config: Any) -> dict[str, Any]:
 
 def resolve_config(
     world: str,
-    algo: Literal["hula", "penalty"],
+    algo: AlgoName,
     seed: int,
     penalty: float | None,
     s: ReproductionSettings,
@@ -206,7 +214,7 @@ def resolve_config(
 
         if s.dqn_episodes is not None:
             overrides["episodes"] = s.dqn_episodes
-        return "dqn", _json_ready(DQNConfig(**overrides))
+        return "dqn", _json_ready(DQNConfig(**overrides), DQN_ADDED_LATER)
     from hula_service.learn.tabular import TabularConfig
 
     if s.tabular_episodes is not None:

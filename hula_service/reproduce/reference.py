@@ -30,38 +30,40 @@ PAPER_TRAINING_CALLS = 70_000
 
 @dataclass(frozen=True)
 class RefPoint:
-    """One point of the authors' curves; ``*_lo``/``*_hi`` equal the value unless a range."""
+    """One point of the authors' curves, with the ranges of its calls and return (both ends the
+    value itself unless the notes give a range)."""
 
     calls: float
     ret: float
-    calls_lo: float
-    calls_hi: float
-    ret_lo: float
-    ret_hi: float
+    calls_range: tuple[float, float]
+    ret_range: tuple[float, float]
     penalty: float | None = None
 
     @property
     def is_range(self) -> bool:
-        return self.calls_lo != self.calls_hi or self.ret_lo != self.ret_hi
+        return self.calls_range[0] != self.calls_range[1] or self.ret_range[0] != self.ret_range[1]
 
     def as_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {"calls": self.calls, "return": self.ret}
         if self.is_range:
-            out["calls_range"] = [self.calls_lo, self.calls_hi]
-            out["return_range"] = [self.ret_lo, self.ret_hi]
+            out["calls_range"] = list(self.calls_range)
+            out["return_range"] = list(self.ret_range)
         if self.penalty is not None:
             out["penalty"] = self.penalty
         return out
 
 
 def _pt(calls: float, ret: float, penalty: float | None = None) -> RefPoint:
-    return RefPoint(calls, ret, calls, calls, ret, ret, penalty)
+    return RefPoint(calls, ret, (calls, calls), (ret, ret), penalty)
 
 
 def _rng(calls: tuple[float, float], ret: tuple[float, float]) -> RefPoint:
-    return RefPoint(
-        (calls[0] + calls[1]) / 2, (ret[0] + ret[1]) / 2, calls[0], calls[1], ret[0], ret[1]
-    )
+    return RefPoint((calls[0] + calls[1]) / 2, (ret[0] + ret[1]) / 2, calls, ret)
+
+
+def _by_penalty(points: dict[float, tuple[float, float]]) -> tuple[RefPoint, ...]:
+    """The points of penalty agents: ``{penalty: (calls, return)}``."""
+    return tuple(_pt(calls, ret, c) for c, (calls, ret) in points.items())
 
 
 AUTHORS_HULA: dict[str, tuple[RefPoint, ...]] = {
@@ -83,26 +85,18 @@ AUTHORS_HULA: dict[str, tuple[RefPoint, ...]] = {
 """The authors' HULA curves (threshold sweeps, 1000 Monte Carlo episodes a point)."""
 
 AUTHORS_PENALTY: dict[str, tuple[RefPoint, ...]] = {
-    "trap": tuple(
-        _pt(x, y, c)
-        for x, y, c in [
-            (0.5, 58.1, -25),
-            (1.9, 61.4, -18),
-            (4.7, 70.2, -10),
-            (7.1, 75.7, -5),
-            (8.8, 79.5, -3),
-        ]
+    "trap": _by_penalty(
+        {-25: (0.5, 58.1), -18: (1.9, 61.4), -10: (4.7, 70.2), -5: (7.1, 75.7), -3: (8.8, 79.5)}
     ),
-    "shortcut": tuple(
-        _pt(x, y, c)
-        for x, y, c in [
-            (2.5, 44.4, -20),
-            (4.1, 63, -15),
-            (4.5, 64, -25),
-            (5.1, 67.8, -10),
-            (7.6, 74.5, -5),
-            (9.6, 77.4, -3),
-        ]
+    "shortcut": _by_penalty(
+        {
+            -20: (2.5, 44.4),
+            -15: (4.1, 63),
+            -25: (4.5, 64),
+            -10: (5.1, 67.8),
+            -5: (7.6, 74.5),
+            -3: (9.6, 77.4),
+        }
     ),
     "partial": (
         *(

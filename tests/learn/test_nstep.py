@@ -1,5 +1,5 @@
-"""The n-step targets of Q and M against exact answers, the transition buffer's n-step sums, and
-the observation scaling folded into the saved weights."""
+"""The n-step targets of Q, M and the variance against exact answers, the transition buffer's
+n-step sums, and the observation scaling folded into the saved weights."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from hula_service.learn.network import Network, fold_input_scaling
-from hula_service.learn.nstep import TransitionBuffer, nstep_targets
+from hula_service.learn.nstep import TransitionBuffer, nstep_targets, nstep_variance_targets
 
 
 def _random_chain(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -41,6 +41,48 @@ def test_the_expected_nstep_targets_are_the_exact_moments(n: int) -> None:
         eq, em = _expected_targets(s, n, g, p, r, end, q, m)
         assert eq == pytest.approx(q[s], rel=1e-4, abs=1e-4)
         assert em == pytest.approx(m[s], rel=1e-4, abs=1e-4)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3])
+def test_the_expected_nstep_variance_targets_are_the_exact_variance(n: int) -> None:
+    """The law of total variance's targets, with the exact Q and variance at the bootstrap state
+    and the exact Q at the transition's own: their expectation is the exact variance."""
+    g = 0.9
+    p, r, end = _random_chain(10 + n)
+    q, m = _exact(p, r, end, g)
+    var = m - q * q
+    assert (var > 0.1).all()  # a chain whose returns do spread
+    for s in range(5):
+
+        def target(total: float, d: float, nxt: int, s: int = s) -> tuple[np.ndarray, ...]:
+            return nstep_variance_targets(
+                *(np.float32([x]) for x in (total, d, q[nxt], var[nxt], q[s]))
+            )
+
+        expected = _expectation(s, n, g, p, r, end, target)
+        assert expected == pytest.approx(var[s], rel=1e-4, abs=1e-4)
+
+
+def _expectation(
+    s: int, n: int, g: float, p: np.ndarray, r: np.ndarray, end: np.ndarray, target
+) -> float:
+    """The expectation over the paths of up to ``n`` steps from ``s`` of the second target of
+    ``target(reward_sum, discount, bootstrap_state)``."""
+
+    def walk(here: int, k: int, prob: float, reward_sum: float) -> float:
+        out = 0.0
+        for nxt in range(5):
+            w = prob * p[here, nxt]
+            total = reward_sum + g**k * r[here, nxt]
+            out += w * end[here, nxt] * float(target(total, 0.0, nxt)[1][0])
+            go = w * (1 - end[here, nxt])
+            if k == n - 1:
+                out += go * float(target(total, g ** (k + 1), nxt)[1][0])
+            else:
+                out += walk(nxt, k + 1, go, total)
+        return out
+
+    return walk(s, 0, 1.0, 0.0)
 
 
 def _expected_targets(
@@ -192,3 +234,37 @@ def test_rescaled_outputs_are_the_same_values_in_other_units() -> None:
         q1, m1 = net(x)
     torch.testing.assert_close(q1, 4 * q0)
     torch.testing.assert_close(m1, 16 * m0)
+
+
+def test_the_observation_scaling_keeps_zero_where_the_range_holds_it() -> None:
+    """A one-hot stays as it is (centred at 0.5 the states would read almost alike), a range
+    holding 0 is divided by its largest magnitude, one away from 0 is centred, a constant with
+    finite bounds is scaled over them and one without is left alone."""
+    from hula_service.learn.dqn_env import _scaling
+
+    rows = np.array(
+        [
+            [1, 0, -2.0, 100.0, 3.0, 7.0],
+            [0, 1, 1.0, 200.0, 3.0, 7.0],
+            [0, 0, 0.5, 150.0, 3.0, 7.0],
+        ],
+        dtype=np.float32,
+    )
+    buffer = TransitionBuffer(3, 1, 6)
+    for row in rows:
+        buffer.add(
+            row[None],
+            np.zeros(1, np.int64),
+            np.zeros(1, np.float32),
+            row[None],
+            np.zeros(1, bool),
+            np.zeros(1, bool),
+        )
+    low = np.array([0, 0, -np.inf, -np.inf, 0.0, -np.inf])
+    high = np.array([1, 1, np.inf, np.inf, 4.0, np.inf])
+    center, width = _scaling(buffer, low, high)
+    np.testing.assert_allclose(center, [0, 0, 0, 150, 0, 0])
+    np.testing.assert_allclose(width, [1, 1, 2, 50, 4, 1])
+    scaled = (rows - center) / width
+    assert np.abs(scaled[:, :5]).max() <= 1.0 and (scaled[:, 5] == 7.0).all()
+    np.testing.assert_array_equal(scaled[:, :2], rows[:, :2])

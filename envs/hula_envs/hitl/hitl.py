@@ -119,11 +119,10 @@ import copy
 from typing import Any
 
 import gymnasium
-import numpy as np
 from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils.conversions import turn_based_aec_to_parallel
 
-from hula_envs.checks import check_budget, check_call_cost, is_int
+from hula_envs.checks import is_int
 from hula_envs.experts import NO_ACTION, Expert
 from hula_envs.hitl_common import EXPERT, ROBOT, HitlBase, IllegalMode, check_illegal, wrap
 from hula_envs.wrappers import discrete_actions, unslipped_step
@@ -186,7 +185,6 @@ class raw_env(HitlBase):  # PettingZoo's naming
         max_cycles: int | None = None,
         shared_observation_space: bool = False,
     ) -> None:
-        super().__init__()
         if not isinstance(base, gymnasium.Env):
             raise ValueError(
                 f"base must be a Gymnasium environment instance (gymnasium.make(id, ...)), "
@@ -200,18 +198,11 @@ class raw_env(HitlBase):  # PettingZoo's naming
             )
         if expert is not None and not callable(expert):
             raise ValueError(f"expert must be None or a callable expert(env), got {expert!r}")
-        checked_budget = check_budget(budget, allow_none=False)
-        checked_call_cost = check_call_cost(call_cost)
+        super().__init__(budget, call_cost, shared_observation_space)
         if max_cycles is not None and (not is_int(max_cycles) or max_cycles < 1):
             raise ValueError(f"max_cycles must be None or a positive integer, got {max_cycles!r}")
-        if not isinstance(shared_observation_space, bool | np.bool_):
-            raise ValueError(
-                f"shared_observation_space must be a bool, got {shared_observation_space!r}"
-            )
         self.base = base
         self.expert = expert
-        self.budget = checked_budget
-        self.call_cost = checked_call_cost
         self.max_cycles = None if max_cycles is None else int(max_cycles)
         self.render_mode = base.render_mode
         self.metadata = {
@@ -222,7 +213,7 @@ class raw_env(HitlBase):  # PettingZoo's naming
             self.metadata["render_fps"] = base.metadata["render_fps"]
         self._expert_step = unslipped_step(base)  # ValueError for a misplaced SlipWrapper
         view = base.observation_space
-        self._setup(int(space.n), None, view, view, bool(shared_observation_space))
+        self._setup(int(space.n), None, view, view)
         self.base_info: dict[str, Any] = {}
         self._obs: Any = None
         self._has_reset = False

@@ -153,7 +153,7 @@ from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils.conversions import turn_based_aec_to_parallel
 
 from hula_envs.cells import ACTION_NAMES, CALL_ACTION, OUTSIDE_CODE, WINDOW_CODES
-from hula_envs.checks import check_budget, check_call_cost, is_int
+from hula_envs.checks import is_int
 from hula_envs.hitl_common import (
     EXPERT,
     ROBOT,
@@ -239,9 +239,7 @@ class raw_env(HitlBase):  # PettingZoo's naming
         shared_observation_space: bool = False,
         **world_kwargs: Any,
     ) -> None:
-        super().__init__()
-        checked_budget = check_budget(budget, allow_none=False)
-        checked_call_cost = check_call_cost(call_cost)
+        super().__init__(budget, call_cost, shared_observation_space)
         if not is_int(max_cycles) or max_cycles < 1:
             raise ValueError(f"max_cycles must be a positive integer, got {max_cycles!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -249,19 +247,13 @@ class raw_env(HitlBase):  # PettingZoo's naming
                 f"render_mode must be None or one of {self.metadata['render_modes']}, "
                 f"got {render_mode!r}"
             )
-        if not isinstance(shared_observation_space, bool | np.bool_):
-            raise ValueError(
-                f"shared_observation_space must be a bool, got {shared_observation_space!r}"
-            )
         self.world: World = make_world(world, **world_kwargs)
 
-        self.budget = checked_budget
-        self.call_cost = checked_call_cost
         self.max_cycles = int(max_cycles)
         self.render_mode = render_mode
 
         w = self.world
-        shared = bool(shared_observation_space)
+        shared = self.shared_observation_space
         # Observations of each state, by row: the robot's view and the expert's true cell.
         self._cells: NDArray[np.int64] = np.stack(
             np.divmod(np.arange(w.n_states, dtype=np.int64), w.cols), axis=1
@@ -280,7 +272,7 @@ class raw_env(HitlBase):  # PettingZoo's naming
             padded = np.zeros((w.n_states, *w.observation_shape), dtype=np.float32)
             padded[:, 0, :2] = self._cells
             self._expert_views = padded
-        self._setup(N_MOVES, ACTION_NAMES, robot_view, cell_space, shared)
+        self._setup(N_MOVES, ACTION_NAMES, robot_view, cell_space)
 
         # Plain Python tables: indexing them is much cheaper than indexing numpy arrays.
         self._next: list[list[int]] = w.move_next.tolist()

@@ -34,7 +34,9 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 from hula_service.api.errors import Conflict, NotFound
+from hula_service.api.security.keys import Identity
 from hula_service.api.sql import Connection
+from hula_service.api.store.rows import StepRow
 
 State = Literal["open", "claimed", "answered", "expired", "cancelled"]
 STATES: tuple[State, ...] = ("open", "claimed", "answered", "expired", "cancelled")
@@ -49,12 +51,12 @@ _COLUMNS = (
 )
 
 
-class UnknownHelpRequest(NotFound):
-    code = "unknown_help_request"
+class UnknownHelpRequest(NotFound, code="unknown_help_request"):
+    """No help request has this id, or none the caller may see."""
 
 
-class HelpConflict(Conflict):
-    code = "help_request_conflict"
+class HelpConflict(Conflict, code="help_request_conflict"):
+    """The help request is no longer open, or another expert holds it."""
 
 
 @dataclass(frozen=True)
@@ -140,15 +142,11 @@ def _next_seq(c: Connection) -> int:
 
 def open_request(
     c: Connection,
-    *,
     session_id: str,
-    index: int,
+    step: StepRow,
+    *,
     policy: str,
     observation: str,
-    action: int,
-    q_values: list[float],
-    variance: float,
-    budget_left: int,
     now: float,
     timeout_s: float,
 ) -> str:
@@ -160,13 +158,13 @@ def open_request(
         (
             rid,
             session_id,
-            index,
+            step.index,
             policy,
             observation,
-            action,
-            json.dumps(q_values),
-            variance,
-            budget_left,
+            step.action,
+            json.dumps(step.q_values),
+            step.variance,
+            step.budget_left,
             now,
             now + timeout_s,
             _next_seq(c),
@@ -263,36 +261,28 @@ def _check_pending(row: HelpRow, expert: str) -> None:
 
 
 def claim(
-    c: Connection,
-    request_id: str,
-    *,
-    expert: str,
-    lease_s: float,
-    now: float,
-    owners: Owners = None,
+    c: Connection, request_id: str, expert: Identity, *, lease_s: float, now: float
 ) -> tuple[HelpRow, bool]:
     """Hold the request for ``lease_s`` (again, for its holder: the lease is renewed); gives
     the request and whether this claim took it up (it was open)."""
-    row = _get_for_update(c, request_id, now, owners)
-    _check_pending(row, expert)
+    row = _get_for_update(c, request_id, now, expert.owners)
+    _check_pending(row, expert.name)
     first = row.state == "open"
     c.execute(
         "UPDATE help_requests SET state = 'claimed', claimed_by = ?, "
         "claimed_at = CASE WHEN ? THEN ? ELSE claimed_at END, lease_until = ?, seq = ? "
         "WHERE id = ?",
-        (expert, first, now, min(now + lease_s, row.deadline), _next_seq(c), request_id),
+        (expert.name, first, now, min(now + lease_s, row.deadline), _next_seq(c), request_id),
     )
     return _get_for_update(c, request_id, now, None), first
 
 
-def release(
-    c: Connection, request_id: str, *, expert: str, now: float, owners: Owners = None
-) -> HelpRow:
+def release(c: Connection, request_id: str, expert: Identity, *, now: float) -> HelpRow:
     """Give a claimed request back to the others."""
-    row = _get_for_update(c, request_id, now, owners)
+    row = _get_for_update(c, request_id, now, expert.owners)
     if row.state == "open":
         return row  # nobody holds it (a retry, or a lapsed lease): nothing to give back
-    if row.state != "claimed" or row.claimed_by != expert:
+    if row.state != "claimed" or row.claimed_by != expert.name:
         holder = "" if row.state != "claimed" else f", claimed by {row.claimed_by!r}"
         raise HelpConflict(f"help request {row.id} is {row.state}{holder}")
     c.execute(
@@ -304,21 +294,14 @@ def release(
 
 
 def answer(
-    c: Connection,
-    request_id: str,
-    *,
-    expert: str,
-    action: int,
-    now: float,
-    ttl: float,
-    owners: Owners = None,
+    c: Connection, request_id: str, expert: Identity, *, action: int, now: float, ttl: float
 ) -> tuple[HelpRow, bool]:
     """Record ``expert``'s action; gives the request and whether it was answered so before
     (the same expert, the same action: a retry)."""
-    row = _get_for_update(c, request_id, now, owners)
-    if row.state == "answered" and row.answered_by == expert and row.answer == action:
+    row = _get_for_update(c, request_id, now, expert.owners)
+    if row.state == "answered" and row.answered_by == expert.name and row.answer == action:
         return row, True
-    _check_pending(row, expert)
+    _check_pending(row, expert.name)
     status, expires_at = c.execute(
         "SELECT status, expires_at FROM sessions WHERE id = ?", (row.session_id,)
     ).fetchone()
@@ -329,7 +312,7 @@ def answer(
         "UPDATE help_requests SET state = 'answered', answer = ?, answered_by = ?, "
         "answered_at = ?, claimed_by = COALESCE(claimed_by, ?), "
         "claimed_at = COALESCE(claimed_at, ?), seq = ? WHERE id = ?",
-        (action, expert, now, expert, now, _next_seq(c), request_id),
+        (action, expert.name, now, expert.name, now, _next_seq(c), request_id),
     )
     c.execute(
         "UPDATE steps SET expert_action = ?, expert_at = ? WHERE session_id = ? AND idx = ?",

@@ -18,7 +18,7 @@ from hula_service.api.background import running
 from hula_service.api.deps import Service
 from hula_service.api.errors import ServiceError
 from hula_service.api.experts import help_requests as hr
-from hula_service.api.models import HelpRequestOut
+from hula_service.api.models import HelpRequestOut, model_of
 from hula_service.api.registry import Registry
 from hula_service.api.sql import Connection
 
@@ -32,25 +32,15 @@ def _time(t: float | None) -> datetime | None:
 
 def help_out(row: hr.HelpRow, registry: Registry) -> HelpRequestOut:
     """``row`` as answered, its actions named as its policy names them."""
-    return HelpRequestOut(
-        id=row.id,
-        session_id=row.session_id,
-        index=row.index,
-        policy=row.policy,
-        observation=row.observation,
+    return model_of(
+        HelpRequestOut,
+        row,
         suggested_action=row.action,
         suggested_action_name=registry.action_name(row.policy, row.action),
-        q_values=row.q_values,
-        variance=row.variance,
-        budget_left=row.budget_left,
-        state=row.state,
-        created_at=datetime.fromtimestamp(row.created_at, UTC),
-        deadline=datetime.fromtimestamp(row.deadline, UTC),
-        claimed_by=row.claimed_by,
+        created_at=_time(row.created_at),
+        deadline=_time(row.deadline),
         lease_expires_at=_time(row.lease_until),
-        answer=row.answer,
         answer_name=None if row.answer is None else registry.action_name(row.policy, row.answer),
-        answered_by=row.answered_by,
         answered_at=_time(row.answered_at),
     )
 

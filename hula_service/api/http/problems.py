@@ -6,7 +6,6 @@ import logging
 import re
 import sqlite3
 from collections.abc import Mapping, Sequence
-from http import HTTPStatus
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -19,7 +18,7 @@ from starlette.responses import Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from starlette.websockets import WebSocketClose
 
-from hula_service.api.errors import ServiceError, Unavailable, ValidationFailed
+from hula_service.api.errors import ServiceError, Unavailable, ValidationFailed, phrase
 from hula_service.api.store.health import RETRY_AFTER_S, storage_kind
 
 PROBLEM_JSON = "application/problem+json"
@@ -62,13 +61,23 @@ def problem_response(
     code: str,
     detail: str,
     title: str | None = None,
-    errors: Sequence[dict[str, Any]] | None = None,
     headers: Mapping[str, str] | None = None,
-    extra: Mapping[str, Any] | None = None,
 ) -> JSONResponse:
-    body = problem_body(
-        status=status, code=code, detail=detail, title=title, errors=errors, extra=extra
-    )
+    """An answer of problem details that no :class:`ServiceError` stands for."""
+    return _answer(request, problem_body(status, code, detail, title=title), status, headers)
+
+
+def error_response(request: HTTPConnection | None, exc: ServiceError) -> JSONResponse:
+    """``exc`` answered as problem details, with its headers."""
+    return _answer(request, problem_of(exc), exc.status, exc.headers)
+
+
+def _answer(
+    request: HTTPConnection | None,
+    body: dict[str, Any],
+    status: int,
+    headers: Mapping[str, str] | None,
+) -> JSONResponse:
     if request is not None:
         body["instance"] = request.url.path
         rid = request.scope.get("state", {}).get("request_id")
@@ -91,56 +100,31 @@ async def refuse(scope: Scope, receive: Receive, send: Send, response: Response)
 
 
 def problem_of(exc: ServiceError) -> dict[str, Any]:
-    """The problem details of ``exc``, as a message (a WebSocket's) carries them."""
-    return problem_body(
-        status=exc.status,
-        code=exc.code,
-        detail=exc.detail,
-        title=exc.title,
-        errors=exc.errors,
-        extra=exc.extra,
-    )
-
-
-def problem_body(
-    *,
-    status: int,
-    code: str,
-    detail: str,
-    title: str | None = None,
-    errors: Sequence[dict[str, Any]] | None = None,
-    extra: Mapping[str, Any] | None = None,
-) -> dict[str, Any]:
-    body: dict[str, Any] = {
-        **(extra or {}),
-        "type": "about:blank",
-        "title": title or phrase(status),
-        "status": status,
-        "detail": detail,
-        "code": code,
-    }
-    if errors is not None:
+    """The problem details of ``exc``, as an answer or a WebSocket's message carries them."""
+    body = {**(exc.extra or {}), **problem_body(exc.status, exc.code, exc.detail, title=exc.title)}
+    if exc.errors is not None:
         body["errors"] = [
             {
                 "loc": list(e.get("loc", ())),
                 "msg": str(e.get("msg", "")),
                 "type": str(e.get("type", "")),
             }
-            for e in errors
+            for e in exc.errors
         ]
     return body
 
 
-_PHRASES = {413: "Content Too Large", 422: "Unprocessable Content"}  # RFC 9110 names
-
-
-def phrase(status: int) -> str:
-    if status in _PHRASES:
-        return _PHRASES[status]
-    try:
-        return HTTPStatus(status).phrase
-    except ValueError:
-        return "Error"
+def problem_body(
+    status: int, code: str, detail: str, *, title: str | None = None
+) -> dict[str, Any]:
+    """The members every problem has (the title: the status's phrase, unless given)."""
+    return {
+        "type": "about:blank",
+        "title": title or phrase(status),
+        "status": status,
+        "detail": detail,
+        "code": code,
+    }
 
 
 def _slug(status: int) -> str:
@@ -150,16 +134,7 @@ def _slug(status: int) -> str:
 async def _service_error(request: Request, exc: Exception) -> JSONResponse:
     if not isinstance(exc, ServiceError):  # pragma: no cover - registered for ServiceError only
         raise exc
-    return problem_response(
-        request,
-        status=exc.status,
-        code=exc.code,
-        detail=exc.detail,
-        title=exc.title,
-        errors=exc.errors,
-        headers=exc.headers,
-        extra=exc.extra,
-    )
+    return error_response(request, exc)
 
 
 async def _http_error(request: Request, exc: Exception) -> JSONResponse:

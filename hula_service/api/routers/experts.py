@@ -171,14 +171,7 @@ async def claim_help_request(
 ) -> HelpRequestOut:
     body = await read_json(request, HelpClaim)
     row, took = await service.storage.write(  # the clock read in the transaction, not before
-        lambda c: hr.claim(
-            c,
-            request_id,
-            expert=who.name,
-            lease_s=body.lease_s,
-            now=time.time(),
-            owners=who.owners,
-        )
+        lambda c: hr.claim(c, request_id, who, lease_s=body.lease_s, now=time.time())
     )
     if took:
         _claimed(service, row)
@@ -200,15 +193,7 @@ async def answer_help_request(
     service.registry.check_move(pending.policy, body.action)
     ttl = service.settings.session_ttl_s
     row, replayed = await service.storage.write(  # the clock read in the transaction
-        lambda c: hr.answer(
-            c,
-            request_id,
-            expert=who.name,
-            action=body.action,
-            now=time.time(),
-            ttl=ttl,
-            owners=who.owners,
-        )
+        lambda c: hr.answer(c, request_id, who, action=body.action, now=time.time(), ttl=ttl)
     )
     if not replayed and row.answered_at is not None:
         metrics = service.metrics
@@ -225,8 +210,6 @@ async def answer_help_request(
 async def release_help_request(
     request_id: RequestId, who: ExpertDep, service: ServiceDep
 ) -> HelpRequestOut:
-    row = await service.storage.write(
-        lambda c: hr.release(c, request_id, expert=who.name, now=time.time(), owners=who.owners)
-    )
+    row = await service.storage.write(lambda c: hr.release(c, request_id, who, now=time.time()))
     service.help_changes.changed()
     return help_out(row, service.registry)

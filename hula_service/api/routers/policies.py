@@ -23,16 +23,17 @@ from hula_service.api.models import (
     PolicyName,
     PolicySummary,
     WorldInfo,
+    model_of,
 )
 from hula_service.api.registry import ServedPolicy
 from hula_service.policies.envpolicy import EnvDQNPolicy
 from hula_service.policies.policy import Policy
 
-router = APIRouter(prefix="/policies", tags=["policies"])
 THREADED_BATCH = 256
 """Batches of more observations are decided in a worker thread: the forward pass releases the
 GIL, so the event loop goes on answering meanwhile (under 256, the hop costs more than it
 frees)."""
+router = APIRouter(prefix="/policies", tags=["policies"])
 NamePath = Annotated[PolicyName, Path(description="A served policy's name")]
 
 
@@ -140,16 +141,8 @@ async def get_policy(name: NamePath, service: ServiceDep) -> PolicyDetail:
     policy = served.policy
     world_info = None
     if isinstance(policy, Policy):
-        w = policy.world
-        world_info = WorldInfo(
-            name=w.name,
-            rows=w.rows,
-            cols=w.cols,
-            slip=w.slip,
-            observation=w.observation,
-            horizon=served.horizon,
-            map=w.draw(),
-        )
+        world = policy.world
+        world_info = model_of(WorldInfo, world, horizon=served.horizon, map=world.draw())
     return PolicyDetail(
         **_summary(served).model_dump(),
         world_info=world_info,

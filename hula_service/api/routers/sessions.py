@@ -41,6 +41,7 @@ from hula_service.api.models import (
     StepIndex,
     StepRequest,
     StepResponse,
+    model_of,
 )
 from hula_service.api.security.keys import Action, Identity
 from hula_service.api.store.rows import SessionConfig, SessionRow
@@ -64,25 +65,13 @@ def _out(row: SessionRow) -> SessionOut:
         outcome = Outcome(
             episode_return=row.outcome[0], success=row.outcome[1], steps=row.outcome[2]
         )
-    return SessionOut(
-        id=row.id,
-        policy=row.policy,
-        status=row.status,
-        budget=row.budget,
-        budget_left=row.budget_left,
-        threshold=row.threshold,
-        target_calls=row.target_calls,
-        expected_calls=row.expected_calls,
-        steps=row.steps,
-        asks=row.asks,
-        expert_reports=row.expert_reports,
+    return model_of(
+        SessionOut,
+        row,
         created_at=_time(row.created_at),
         updated_at=_time(row.updated_at),
         expires_at=_time(row.expires_at) if row.status != "ended" else None,
         outcome=outcome,
-        expert=row.expert,
-        expert_timeout_s=row.expert_timeout_s,
-        refunds=row.refunds,
     )
 
 
@@ -181,9 +170,7 @@ async def create_session(request: Request, response: Response, service: ServiceD
         )
     )
     # What never changes about it, kept: its steps on this worker read nothing before theirs.
-    service.store.remember_config(
-        SessionConfig(id=row.id, policy=row.policy, threshold=row.threshold, owner=row.owner)
-    )
+    service.store.remember_config(row.config)
     service.metrics.sessions_created.labels(served.name).inc()
     response.headers["Location"] = f"/v1/sessions/{row.id}"
     return _out(row)

@@ -33,8 +33,8 @@ from hula_service.api.http.access import key_requests, stream_tally
 from hula_service.api.http.bodies import parse_json, served_limits
 from hula_service.api.http.problems import (
     WEBSOCKET_DENIAL,
+    error_response,
     problem_of,
-    problem_response,
     validation_failed,
 )
 from hula_service.api.models import SessionId, StepRequest
@@ -51,10 +51,7 @@ def _recoverable(exc: ServiceError) -> bool:
 
 async def _refuse(websocket: WebSocket, exc: ServiceError) -> None:
     if WEBSOCKET_DENIAL in websocket.scope.get("extensions", {}):
-        response = problem_response(
-            websocket, status=exc.status, code=exc.code, detail=exc.detail, headers=exc.headers
-        )
-        await websocket.send_denial_response(response)
+        await websocket.send_denial_response(error_response(websocket, exc))
     else:  # the server cannot answer the handshake with HTTP: close it with the status
         await websocket.close(code=CLOSE_BASE + exc.status, reason=exc.detail[:120])
 

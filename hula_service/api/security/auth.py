@@ -26,7 +26,7 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 
 from hula_service.api.errors import ServiceError, Unauthorized
 from hula_service.api.http.logs import emit_at
-from hula_service.api.http.problems import problem_response, refuse
+from hula_service.api.http.problems import error_response, refuse
 from hula_service.api.security.keys import LOCAL, Identity, Keyring
 
 SECURITY_SCHEMES: dict[str, Any] = {
@@ -106,14 +106,7 @@ class ApiKeyMiddleware:
                 identity = authenticate(headers, self.keyring)
             except Unauthorized as exc:
                 self._log_refusal(scope, headers, exc)
-                response = problem_response(
-                    Request(scope),
-                    status=exc.status,
-                    code=exc.code,
-                    detail=exc.detail,
-                    title=exc.title,
-                    headers=exc.headers,
-                )
+                response = error_response(Request(scope), exc)
                 await response(scope, receive, send)
                 return
             scope.setdefault("state", {})[IDENTITY] = identity
@@ -158,10 +151,8 @@ LOOPBACK_HOST_NAMES = frozenset({"localhost", "127.0.0.1", "[::1]"})
 """The ``Host`` names a keyless service answers, with any port."""
 
 
-class MisdirectedHost(ServiceError):
-    status = 400
-    code = "invalid_host"
-    title = "Bad Request"
+class MisdirectedHost(ServiceError, status=400, code="invalid_host"):
+    """A ``Host`` that is not a loopback name, to a service without keys."""
 
 
 def host_name(host: str) -> str | None:
@@ -210,10 +201,7 @@ class LoopbackHostMiddleware:
                 )
                 # a handshake's scope is no Request: its refusal, a denial (or close) before
                 # accepting; a request's, the 400
-                response = problem_response(
-                    HTTPConnection(scope), status=exc.status, code=exc.code, detail=exc.detail
-                )
-                await refuse(scope, receive, send, response)
+                await refuse(scope, receive, send, error_response(HTTPConnection(scope), exc))
                 return
         await self.app(scope, receive, send)
 

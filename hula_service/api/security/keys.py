@@ -33,7 +33,7 @@ import tomllib
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, get_args
+from typing import Any, Literal, TypedDict, Unpack, get_args
 
 from pydantic import SecretStr
 
@@ -107,20 +107,23 @@ def new_token() -> str:
     return TOKEN_PREFIX + secrets.token_urlsafe(32)
 
 
-def entry_fields(
-    name: str,
-    role: Role,
-    token: str,
-    *,
-    tenant: str | None = None,
-    tenants: Sequence[str] | None = None,
-) -> dict[str, Any]:
+class KeyScope(TypedDict, total=False):
+    """Whose sessions a new key's entry reaches, by tenant."""
+
+    tenant: str | None
+    """A robot key's tenant (``None`` or left out: none)."""
+    tenants: Sequence[str] | None
+    """An expert key's tenants (``None`` or left out: every tenant's)."""
+
+
+def entry_fields(name: str, role: Role, token: str, **scope: Unpack[KeyScope]) -> dict[str, Any]:
     """The keys-file entry for ``token``, as its fields (checked as the keys file is)."""
     fields: dict[str, Any] = {
         "name": name,
         "role": role,
         "sha256": hashlib.sha256(token.encode()).hexdigest(),
     }
+    tenant, tenants = scope.get("tenant"), scope.get("tenants")
     if tenant is not None:
         fields["tenant"] = tenant
     if tenants is not None:
@@ -129,16 +132,9 @@ def entry_fields(
     return fields
 
 
-def entry_toml(
-    name: str,
-    role: Role,
-    token: str,
-    *,
-    tenant: str | None = None,
-    tenants: Sequence[str] | None = None,
-) -> str:
+def entry_toml(name: str, role: Role, token: str, **scope: Unpack[KeyScope]) -> str:
     """The keys-file entry (TOML) for ``token``."""
-    fields = entry_fields(name, role, token, tenant=tenant, tenants=tenants)
+    fields = entry_fields(name, role, token, **scope)
     lines = [f"{k} = {json.dumps(v)}" for k, v in fields.items()]  # JSON strings are TOML's
     return "[[keys]]\n" + "\n".join(lines) + "\n"
 

@@ -22,32 +22,26 @@ from starlette.requests import Request
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from hula_service.api.errors import ServiceError
-from hula_service.api.http.problems import problem_response
+from hula_service.api.http.problems import error_response
 from hula_service.api.security.auth import identity_of
 from hula_service.api.security.keys import LOCAL
 from hula_service.api.sql import Connection
 
 
-class RateLimited(ServiceError):
+class RateLimited(ServiceError, status=429, code="rate_limited"):
     """The key sent more requests than its rate allows; ``Retry-After`` says when to retry."""
-
-    status, code, title = 429, "rate_limited", "Too Many Requests"
 
     def __init__(self, detail: str, *, retry_after_s: int = 1) -> None:
         super().__init__(detail, headers={"Retry-After": str(retry_after_s)})
         self.retry_after_s = retry_after_s
 
 
-class TooManySessions(RateLimited):
+class TooManySessions(RateLimited, code="too_many_sessions"):
     """The key has as many open sessions as it may: end some, or let them expire."""
 
-    code = "too_many_sessions"
 
-
-class SessionFull(ServiceError):
+class SessionFull(ServiceError, status=409, code="session_full"):
     """The session took as many steps as a session may: start another."""
-
-    status, code, title = 409, "session_full", "Conflict"
 
 
 @dataclass(frozen=True)
@@ -190,15 +184,12 @@ class DecideRateLimit:
             key = (identity or LOCAL).name
             wait = buckets.take(key)
             if wait is not None:
-                response = problem_response(
-                    Request(scope),
-                    status=429,
-                    code="rate_limited",
-                    title="Too Many Requests",
-                    detail=f"key {key!r} sent more decide requests than its rate "
+                refusal = RateLimited(
+                    f"key {key!r} sent more decide requests than its rate "
                     "(HULA_RATE_LIMIT_PER_S) allows; slow down",
-                    headers={"Retry-After": str(wait)},
+                    retry_after_s=wait,
                 )
+                response = error_response(Request(scope), refusal)
                 await response(scope, receive, send)
                 return
         await self.app(scope, receive, send)

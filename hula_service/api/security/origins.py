@@ -20,15 +20,15 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 
 from hula_service.api.errors import ServiceError
 from hula_service.api.http.logs import emit_at
-from hula_service.api.http.problems import problem_response, refuse
+from hula_service.api.http.problems import error_response, refuse
 from hula_service.api.security.auth import AUTH_LOGGER
 from hula_service.api.settings import check_origins, normal_origin
 
 log = logging.getLogger(AUTH_LOGGER)
 
 
-class ForbiddenOrigin(ServiceError):
-    status, code, title = 403, "forbidden_origin", "Forbidden"
+class ForbiddenOrigin(ServiceError, status=403, code="forbidden_origin"):
+    """A WebSocket handshake from a page of another site."""
 
 
 class OriginMiddleware:
@@ -75,7 +75,4 @@ class OriginMiddleware:
                 "request_id": scope.get("state", {}).get("request_id"),
             },
         )
-        response = problem_response(
-            HTTPConnection(scope), status=exc.status, code=exc.code, detail=exc.detail
-        )
-        await refuse(scope, receive, send, response)
+        await refuse(scope, receive, send, error_response(HTTPConnection(scope), exc))

@@ -28,26 +28,34 @@ class SessionConfig:
 
 @dataclass(frozen=True)
 class SessionRow:
+    """A session as the clock shows it now."""
+
+    # What it was created with: never changes.
     id: str
     policy: str
-    status: Status
-    budget: int
-    budget_left: int
     threshold: float | None
+    owner: str | None
+    budget: int
     target_calls: float | None
     expected_calls: float | None
+    expert: Literal["robot", "service"]
+    expert_timeout_s: float | None
+    created_at: float
+    # What its steps change.
+    status: Status
+    budget_left: int
     steps: int
     asks: int
     expert_reports: int
-    created_at: float
+    refunds: int
+    """Calls given back because no expert answered in time."""
     updated_at: float
     expires_at: float
     outcome: tuple[float, bool, int] | None
-    owner: str | None = None
-    expert: Literal["robot", "service"] = "robot"
-    expert_timeout_s: float | None = None
-    refunds: int = 0
-    """Calls given back because no expert answered in time."""
+
+    @property
+    def config(self) -> SessionConfig:
+        return SessionConfig(self.id, self.policy, self.threshold, self.owner)
 
 
 @dataclass(frozen=True)

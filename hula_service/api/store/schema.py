@@ -1,11 +1,11 @@
 """The session database's tables, and the one ordered list of migrations that brings an older
 database to this release's :data:`SCHEMA_VERSION`.
 
-Every statement is written twice, side by side: in SQLite's SQL and in PostgreSQL's (SQLite's
-``REAL`` is 8 bytes: ``DOUBLE PRECISION``; its ``INTEGER`` is 8 bytes: ``BIGINT``; ``BLOB`` is
-``BYTEA``; PostgreSQL has no ``WITHOUT ROWID``). A new database gets :data:`TABLES` as they are
-now; an older one runs the :data:`MIGRATIONS` from its version on, in one transaction. A
-change of schema adds one :class:`Migration` at the end (with both texts), changes
+Every statement is written once, its types named by size (``{int}`` and ``{real}``, 8 bytes
+each: SQLite's ``INTEGER`` and ``REAL``, PostgreSQL's ``BIGINT`` and ``DOUBLE PRECISION``), and
+:meth:`Ddl.of` fills in each backend's names (:data:`SQL_TYPES`). A new database gets
+:data:`TABLES` as they are now; an older one runs the :data:`MIGRATIONS` from its version on,
+in one transaction. A change of schema adds one :class:`Migration` at the end, changes
 :data:`TABLES` to match and raises :data:`SCHEMA_VERSION`.
 
 SQLite keeps the version in ``PRAGMA user_version``, PostgreSQL in the ``schema_version``
@@ -21,6 +21,14 @@ from typing import Literal
 Backend = Literal["sqlite", "postgres"]
 
 
+SQL_TYPES: dict[Backend, dict[str, str]] = {
+    "sqlite": {"int": "INTEGER", "real": "REAL", "blob": "BLOB", "without_rowid": " WITHOUT ROWID"},
+    "postgres": {"int": "BIGINT", "real": "DOUBLE PRECISION", "blob": "BYTEA", "without_rowid": ""},
+}
+"""What a statement's ``{int}`` (8 bytes), ``{real}`` (8 bytes), ``{blob}`` and
+``{without_rowid}`` (a table option only SQLite has) are in each backend's SQL."""
+
+
 @dataclass(frozen=True)
 class Ddl:
     """One statement, in each backend's SQL."""
@@ -29,9 +37,12 @@ class Ddl:
     postgres: str
 
     @classmethod
-    def same(cls, sql: str) -> Ddl:
-        """A statement both backends take as it is."""
-        return cls(sqlite=sql, postgres=sql)
+    def of(cls, statement: str) -> Ddl:
+        """A statement written once, its types named by :data:`SQL_TYPES`' fields."""
+        return cls(
+            sqlite=statement.format_map(SQL_TYPES["sqlite"]),
+            postgres=statement.format_map(SQL_TYPES["postgres"]),
+        )
 
     def text(self, backend: Backend) -> str:
         return self.sqlite if backend == "sqlite" else self.postgres
@@ -53,166 +64,97 @@ requests (:mod:`hula_service.api.experts.help_requests`) and who the sessions' e
 
 # --- the tables, as this release creates them -------------------------------------------------
 
-SESSIONS = Ddl(
-    sqlite="""CREATE TABLE IF NOT EXISTS sessions (
+SESSIONS = Ddl.of(
+    """CREATE TABLE IF NOT EXISTS sessions (
     id TEXT PRIMARY KEY,
     policy TEXT NOT NULL,
-    budget INTEGER NOT NULL,
-    budget_left INTEGER NOT NULL CHECK (budget_left >= 0),
-    threshold REAL,
-    target_calls REAL,
-    expected_calls REAL,
+    budget {int} NOT NULL,
+    budget_left {int} NOT NULL CHECK (budget_left >= 0),
+    threshold {real},
+    target_calls {real},
+    expected_calls {real},
     status TEXT NOT NULL CHECK (status IN ('active', 'ended')),
-    steps INTEGER NOT NULL DEFAULT 0,
-    asks INTEGER NOT NULL DEFAULT 0,
-    expert_reports INTEGER NOT NULL DEFAULT 0,
-    created_at REAL NOT NULL,
-    updated_at REAL NOT NULL,
-    expires_at REAL NOT NULL,
-    outcome_return REAL,
-    outcome_success INTEGER,
-    outcome_steps INTEGER,
+    steps {int} NOT NULL DEFAULT 0,
+    asks {int} NOT NULL DEFAULT 0,
+    expert_reports {int} NOT NULL DEFAULT 0,
+    created_at {real} NOT NULL,
+    updated_at {real} NOT NULL,
+    expires_at {real} NOT NULL,
+    outcome_return {real},
+    outcome_success {int},
+    outcome_steps {int},
     owner TEXT,
     expert TEXT NOT NULL DEFAULT 'robot' CHECK (expert IN ('robot', 'service')),
-    expert_timeout_s REAL,
-    refunds INTEGER NOT NULL DEFAULT 0
-)""",
-    postgres="""CREATE TABLE IF NOT EXISTS sessions (
-    id TEXT PRIMARY KEY,
-    policy TEXT NOT NULL,
-    budget BIGINT NOT NULL,
-    budget_left BIGINT NOT NULL CHECK (budget_left >= 0),
-    threshold DOUBLE PRECISION,
-    target_calls DOUBLE PRECISION,
-    expected_calls DOUBLE PRECISION,
-    status TEXT NOT NULL CHECK (status IN ('active', 'ended')),
-    steps BIGINT NOT NULL DEFAULT 0,
-    asks BIGINT NOT NULL DEFAULT 0,
-    expert_reports BIGINT NOT NULL DEFAULT 0,
-    created_at DOUBLE PRECISION NOT NULL,
-    updated_at DOUBLE PRECISION NOT NULL,
-    expires_at DOUBLE PRECISION NOT NULL,
-    outcome_return DOUBLE PRECISION,
-    outcome_success BIGINT,
-    outcome_steps BIGINT,
-    owner TEXT,
-    expert TEXT NOT NULL DEFAULT 'robot' CHECK (expert IN ('robot', 'service')),
-    expert_timeout_s DOUBLE PRECISION,
-    refunds BIGINT NOT NULL DEFAULT 0
-)""",
+    expert_timeout_s {real},
+    refunds {int} NOT NULL DEFAULT 0
+)"""
 )
-STEPS = Ddl(
-    sqlite="""CREATE TABLE IF NOT EXISTS steps (
+STEPS = Ddl.of(
+    """CREATE TABLE IF NOT EXISTS steps (
     session_id TEXT NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
-    idx INTEGER NOT NULL,
+    idx {int} NOT NULL,
     observation TEXT NOT NULL,
     decision TEXT NOT NULL CHECK (decision IN ('act', 'ask')),
-    action INTEGER NOT NULL,
-    variance REAL NOT NULL,
+    action {int} NOT NULL,
+    variance {real} NOT NULL,
     q_values TEXT NOT NULL,
-    budget_left INTEGER NOT NULL,
-    exhausted INTEGER NOT NULL,
-    created_at REAL NOT NULL,
-    expert_action INTEGER,
-    expert_at REAL,
+    budget_left {int} NOT NULL,
+    exhausted {int} NOT NULL,
+    created_at {real} NOT NULL,
+    expert_action {int},
+    expert_at {real},
     PRIMARY KEY (session_id, idx)
-) WITHOUT ROWID""",
-    postgres="""CREATE TABLE IF NOT EXISTS steps (
-    session_id TEXT NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
-    idx BIGINT NOT NULL,
-    observation TEXT NOT NULL,
-    decision TEXT NOT NULL CHECK (decision IN ('act', 'ask')),
-    action BIGINT NOT NULL,
-    variance DOUBLE PRECISION NOT NULL,
-    q_values TEXT NOT NULL,
-    budget_left BIGINT NOT NULL,
-    exhausted BIGINT NOT NULL,
-    created_at DOUBLE PRECISION NOT NULL,
-    expert_action BIGINT,
-    expert_at DOUBLE PRECISION,
-    PRIMARY KEY (session_id, idx)
-)""",
+){without_rowid}"""
 )
-RATE_BUCKETS = Ddl(
-    sqlite="""CREATE TABLE IF NOT EXISTS rate_buckets (
+RATE_BUCKETS = Ddl.of(
+    """CREATE TABLE IF NOT EXISTS rate_buckets (
     key TEXT PRIMARY KEY,
-    tokens REAL NOT NULL,
-    updated_at REAL NOT NULL
-) WITHOUT ROWID""",
-    postgres="""CREATE TABLE IF NOT EXISTS rate_buckets (
-    key TEXT PRIMARY KEY,
-    tokens DOUBLE PRECISION NOT NULL,
-    updated_at DOUBLE PRECISION NOT NULL
-)""",
+    tokens {real} NOT NULL,
+    updated_at {real} NOT NULL
+){without_rowid}"""
 )
-SESSIONS_BY_OWNER = Ddl.same(
+SESSIONS_BY_OWNER = Ddl.of(
     "CREATE INDEX IF NOT EXISTS sessions_by_owner ON sessions (owner, status, expires_at)"
 )
-SESSIONS_BY_AGE = Ddl.same("CREATE INDEX IF NOT EXISTS sessions_by_age ON sessions (updated_at)")
-HELP_REQUESTS = Ddl(
-    sqlite="""CREATE TABLE IF NOT EXISTS help_requests (
+SESSIONS_BY_AGE = Ddl.of("CREATE INDEX IF NOT EXISTS sessions_by_age ON sessions (updated_at)")
+HELP_REQUESTS = Ddl.of(
+    """CREATE TABLE IF NOT EXISTS help_requests (
     id TEXT PRIMARY KEY,
     session_id TEXT NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
-    idx INTEGER NOT NULL,
+    idx {int} NOT NULL,
     policy TEXT NOT NULL,
     observation TEXT NOT NULL,
-    action INTEGER NOT NULL,
+    action {int} NOT NULL,
     q_values TEXT NOT NULL,
-    variance REAL NOT NULL,
-    budget_left INTEGER NOT NULL,
+    variance {real} NOT NULL,
+    budget_left {int} NOT NULL,
     state TEXT NOT NULL CHECK (state IN ('open', 'claimed', 'answered', 'expired', 'cancelled')),
-    created_at REAL NOT NULL,
-    deadline REAL NOT NULL,
+    created_at {real} NOT NULL,
+    deadline {real} NOT NULL,
     claimed_by TEXT,
-    claimed_at REAL,
-    lease_until REAL,
-    answer INTEGER,
+    claimed_at {real},
+    lease_until {real},
+    answer {int},
     answered_by TEXT,
-    answered_at REAL,
-    seq INTEGER NOT NULL,
+    answered_at {real},
+    seq {int} NOT NULL,
     UNIQUE (session_id, idx)
-)""",
-    postgres="""CREATE TABLE IF NOT EXISTS help_requests (
-    id TEXT PRIMARY KEY,
-    session_id TEXT NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
-    idx BIGINT NOT NULL,
-    policy TEXT NOT NULL,
-    observation TEXT NOT NULL,
-    action BIGINT NOT NULL,
-    q_values TEXT NOT NULL,
-    variance DOUBLE PRECISION NOT NULL,
-    budget_left BIGINT NOT NULL,
-    state TEXT NOT NULL CHECK (state IN ('open', 'claimed', 'answered', 'expired', 'cancelled')),
-    created_at DOUBLE PRECISION NOT NULL,
-    deadline DOUBLE PRECISION NOT NULL,
-    claimed_by TEXT,
-    claimed_at DOUBLE PRECISION,
-    lease_until DOUBLE PRECISION,
-    answer BIGINT,
-    answered_by TEXT,
-    answered_at DOUBLE PRECISION,
-    seq BIGINT NOT NULL,
-    UNIQUE (session_id, idx)
-)""",
+)"""
 )
 HELP_INDEXES = (
-    Ddl.same("CREATE INDEX IF NOT EXISTS help_by_state ON help_requests (state, created_at)"),
-    Ddl.same("CREATE INDEX IF NOT EXISTS help_by_seq ON help_requests (seq, id)"),
+    Ddl.of("CREATE INDEX IF NOT EXISTS help_by_state ON help_requests (state, created_at)"),
+    Ddl.of("CREATE INDEX IF NOT EXISTS help_by_seq ON help_requests (seq, id)"),
     # The latest change's number: a row of its own, so that deleting requests (retention)
     # never makes a number come round again.
-    Ddl(
-        sqlite="CREATE TABLE IF NOT EXISTS help_seq (id INTEGER PRIMARY KEY CHECK (id = 1), "
-        "value INTEGER NOT NULL)",
-        postgres="CREATE TABLE IF NOT EXISTS help_seq (id BIGINT PRIMARY KEY CHECK (id = 1), "
-        "value BIGINT NOT NULL)",
+    Ddl.of(
+        "CREATE TABLE IF NOT EXISTS help_seq (id {int} PRIMARY KEY CHECK (id = 1), "
+        "value {int} NOT NULL)"
     ),
-    Ddl.same("INSERT INTO help_seq (id, value) VALUES (1, 0) ON CONFLICT DO NOTHING"),
+    Ddl.of("INSERT INTO help_seq (id, value) VALUES (1, 0) ON CONFLICT DO NOTHING"),
 )
-PROBE = Ddl(
-    sqlite="CREATE TABLE IF NOT EXISTS probe (id INTEGER PRIMARY KEY CHECK (id = 1), "
-    "writes INTEGER NOT NULL, at REAL NOT NULL, pad BLOB)",
-    postgres="CREATE TABLE IF NOT EXISTS probe (id BIGINT PRIMARY KEY CHECK (id = 1), "
-    "writes BIGINT NOT NULL, at DOUBLE PRECISION NOT NULL, pad BYTEA)",
+PROBE = Ddl.of(
+    "CREATE TABLE IF NOT EXISTS probe (id {int} PRIMARY KEY CHECK (id = 1), "
+    "writes {int} NOT NULL, at {real} NOT NULL, pad {blob})"
 )
 """The storage check's write probe's row (every version has it: created where missing)."""
 PROBE_ROW = "INSERT INTO probe (id, writes, at) VALUES (1, 0, ?) ON CONFLICT DO NOTHING"
@@ -238,17 +180,15 @@ MIGRATIONS: tuple[Migration, ...] = (
         2,
         "the sessions' owner (sessions from before have none: only an admin key, or a "
         "service without keys, sees them)",
-        (Ddl.same("ALTER TABLE sessions ADD COLUMN owner TEXT"),),
+        (Ddl.of("ALTER TABLE sessions ADD COLUMN owner TEXT"),),
     ),
     Migration(
         3,
         "the keys' rate buckets; the open sessions by owner (the per-key cap); sessions by age",
         (
-            Ddl(
-                sqlite="CREATE TABLE IF NOT EXISTS rate_buckets (key TEXT PRIMARY KEY, "
-                "tokens REAL NOT NULL, updated_at REAL NOT NULL) WITHOUT ROWID",
-                postgres="CREATE TABLE IF NOT EXISTS rate_buckets (key TEXT PRIMARY KEY, "
-                "tokens DOUBLE PRECISION NOT NULL, updated_at DOUBLE PRECISION NOT NULL)",
+            Ddl.of(
+                "CREATE TABLE IF NOT EXISTS rate_buckets (key TEXT PRIMARY KEY, "
+                "tokens {real} NOT NULL, updated_at {real} NOT NULL){without_rowid}"
             ),
             SESSIONS_BY_OWNER,
             SESSIONS_BY_AGE,
@@ -258,18 +198,12 @@ MIGRATIONS: tuple[Migration, ...] = (
         4,
         "help requests; who the sessions' expert is, its timeout and the calls refunded",
         (
-            Ddl.same(
+            Ddl.of(
                 "ALTER TABLE sessions ADD COLUMN expert TEXT NOT NULL DEFAULT 'robot' "
                 "CHECK (expert IN ('robot', 'service'))"
             ),
-            Ddl(
-                sqlite="ALTER TABLE sessions ADD COLUMN expert_timeout_s REAL",
-                postgres="ALTER TABLE sessions ADD COLUMN expert_timeout_s DOUBLE PRECISION",
-            ),
-            Ddl(
-                sqlite="ALTER TABLE sessions ADD COLUMN refunds INTEGER NOT NULL DEFAULT 0",
-                postgres="ALTER TABLE sessions ADD COLUMN refunds BIGINT NOT NULL DEFAULT 0",
-            ),
+            Ddl.of("ALTER TABLE sessions ADD COLUMN expert_timeout_s {real}"),
+            Ddl.of("ALTER TABLE sessions ADD COLUMN refunds {int} NOT NULL DEFAULT 0"),
             HELP_REQUESTS,
             *HELP_INDEXES,
         ),

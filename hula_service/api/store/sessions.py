@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import uuid
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Concatenate, Literal, ParamSpec, TypeVar
 
 from hula_service.api.errors import (
@@ -248,32 +249,21 @@ class Store(Transactions):
                     now,
                 ),
             )
-            request = None
+            step = StepRow(
+                index, decision, action, variance, q_values, budget_left, exhausted, replayed=False
+            )
             if granted and row["expert"] == "service":
                 request = help_requests.open_request(
                     c,
-                    session_id=session_id,
-                    index=index,
+                    session_id,
+                    step,
                     policy=row["policy"],
                     observation=observation,
-                    action=action,
-                    q_values=q_values,
-                    variance=variance,
-                    budget_left=budget_left,
                     now=now,
                     timeout_s=float(row["expert_timeout_s"]),
                 )
-            return StepRow(
-                index,
-                decision,
-                action,
-                variance,
-                q_values,
-                budget_left,
-                exhausted,
-                replayed=False,
-                help_request=request,
-            )
+                step = replace(step, help_request=request)
+            return step
 
         return op
 
