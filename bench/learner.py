@@ -70,7 +70,7 @@ import numpy as np
 
 from hula_envs.envspec import EnvSpec, WrapperSpec
 
-FORMAT = 1
+FORMAT = 2
 """Bump when what a job stores changes: every cached job then runs again."""
 EVAL_SEED = 1_000_000
 """Evaluation episode i resets with seed EVAL_SEED + i (training seeds are small)."""

@@ -56,13 +56,13 @@ _EITHER: dict[str, Any] = {
     "shared_trunk": False,
     "eps_end": 0.05,
     "lr_final": 0.1,
-    "average": 0.0,
     "learning_starts": 1_000,
 }
 """The defaults a world and an environment share."""
 
 WORLD_DEFAULTS: dict[str, Any] = {
     **_EITHER,
+    "average": 0.0,
     "gamma": 0.9,
     "buffer_size": 5_000,
     "episodes": 6_000,
@@ -79,6 +79,7 @@ with 128 and a step size falling to a tenth it is at least 0.8 on each."""
 
 ENV_DEFAULTS: dict[str, Any] = {
     **_EITHER,
+    "average": 0.3,
     "gamma": 0.99,
     "eps_start": 1.0,
     "eps_decay_fraction": 0.3,
@@ -93,8 +94,11 @@ ENV_DEFAULTS: dict[str, Any] = {
 in line with SB3's, CleanRL's and the RL Zoo's DQN: gamma 0.99, 1,000 random steps first,
 epsilon from 1 to 0.05 over the first 30% of the budget, 100,000 transitions of replay, two
 networks of 128 and 128 units, 3-step double-Q targets, truncations bootstrapped, observations
-scaled, the return scale picked from the warm-up, and the variance learned directly. The
-budget is :data:`ENV_STEPS` env steps unless ``steps`` or ``episodes`` says otherwise."""
+scaled, the return scale picked from the warm-up, the variance learned directly, and the
+weights averaged over the last 30% of the budget (the variance's noise, which a ranking of
+states feels most, averages out: on CliffWalking with slip its Spearman with the exact one
+went from 0.66 and 0.76 to 0.99 and 0.82 on seeds 0 and 1). The budget is :data:`ENV_STEPS`
+env steps unless ``steps`` or ``episodes`` says otherwise."""
 
 ENV_STEPS = 200_000
 """An environment's budget in env steps when neither ``steps`` nor ``episodes`` is given."""
@@ -164,19 +168,18 @@ class DQNConfig:
     lr: float = 1e-3
     """Adam step size."""
     lr_final: float | None = None
-    """The step size falls linearly from ``lr`` to ``lr * lr_final`` over the episodes (0.1 for a
-    world, 0.02 for an environment):
-    the last updates average out the noise of the earlier ones, which M - Q^2 magnifies."""
+    """The step size falls linearly from ``lr`` to ``lr * lr_final`` over the budget (0.1): the
+    last updates average out the noise of the earlier ones, which the variance magnifies."""
     average: float | None = None
-    """Share of the episodes, at the end, over which the weights are averaged (every 10th
+    """Share of the budget, at the end, over which the weights are averaged (every 10th
     update, equally) into the trained network (0 for a world: the last weights; 0.3 for an
     environment)."""
     batch_size: int = 128
     """Transitions per gradient update."""
     buffer_size: int | None = None
-    """Replay buffer capacity, in transitions (5,000 for a world, 50,000 for an environment)."""
+    """Replay buffer capacity, in transitions (5,000 for a world, 100,000 for an environment)."""
     learning_starts: int | None = None
-    """Transitions collected before the first update (1,000 / 5,000)."""
+    """Transitions collected before the first update (1,000)."""
     updates_per_step: int = 2
     """Gradient updates after each vector step (of ``num_envs`` transitions)."""
     target_sync: int = 250

@@ -114,6 +114,7 @@ def test_show_and_worlds(artifact: Path, capsys) -> None:
         ["evaluate", "ARTIFACT", "--top-states", "3", "--threshold", "1"],
         ["evaluate", "ARTIFACT", "--top-states", "3", "--calls", "3"],
         ["train", "--world", "trap", "--call-cost", "1", "--out", "x"],
+        ["train", "--world", "partial", "--variance", "direct", "--out", "x"],
         ["train", "--world", "trap", "--episodes", "zero", "--out", "x"],
         ["show", "/definitely/missing"],
         [],

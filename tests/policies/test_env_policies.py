@@ -246,3 +246,21 @@ def test_make_env_rebuilds_it_on_explicit_call(tmp_path: Path) -> None:
     assert loaded.act(obs) in (0, 1, 2)
     assert isinstance(env.unwrapped, gymnasium.Env)
     env.close()
+
+
+def test_a_network_of_the_variance_itself_answers_it_and_saves(tmp_path: Path) -> None:
+    """``network.variance: direct``: the second output is the variance (scaled), not M; it
+    survives a save and load, and another value is refused with its name."""
+    moment = env_policy(seed=3)
+    direct = env_policy(seed=3, variance="direct")
+    obs = np.random.default_rng(0).integers(0, 10, size=(5, 7, 7, 3)).astype(np.uint8)
+    q_m, var_m = moment._q_and_var(moment.observations(obs, batch=True)[0])
+    q_d, var_d = direct._q_and_var(direct.observations(obs, batch=True)[0])
+    np.testing.assert_allclose(q_m, q_d)
+    np.testing.assert_allclose(var_d - q_d**2, var_m, rtol=1e-6, atol=1e-9)  # M = Var + Q^2
+    direct.save(tmp_path / "direct")
+    loaded = load_policy(tmp_path / "direct")
+    assert isinstance(loaded, EnvDQNPolicy) and loaded.architecture["variance"] == "direct"
+    np.testing.assert_allclose(loaded.variance(obs), direct.variance(obs))
+    with pytest.raises(PolicyError, match=r"network\.variance"):
+        env_policy(variance="spread")

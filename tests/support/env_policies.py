@@ -37,9 +37,10 @@ def env_policy(
     hidden: tuple[int, ...] = (8,),
     seed: int = 0,
     algo: str = "hula",
+    variance: str | None = None,
 ) -> EnvDQNPolicy:
     """A policy of ``spec`` over ``space`` (MiniGrid's 7x7x3 image by default); a penalty one
-    has ``call`` after ``actions``."""
+    has ``call`` after ``actions``; ``variance``: its ``network.variance`` (none: M)."""
     obs_space = ObservationSpace.from_json(space or IMAGE)
     names = (actions or ["left", "right", "forward"]) + (["call"] if algo == "penalty" else [])
     arch = {
@@ -50,6 +51,8 @@ def env_policy(
         "activation": "relu",
         "return_scale": 1.0,
     }
+    if variance is not None:
+        arch["variance"] = variance
     rng = np.random.default_rng(seed)
     tensors = {
         k: rng.normal(0, 0.1, size=s).astype(np.float32) for k, s in tensor_shapes(arch).items()
