@@ -93,11 +93,15 @@ def main() -> None:
     if unknown or args.seeds < 1 or args.jobs < 1:
         parser.error(f"--envs takes {', '.join(ENVS)}; --seeds and --jobs at least 1")
     (args.out / "jobs").mkdir(parents=True, exist_ok=True)
+    from hula_service.learn.dqn import ENV_DEFAULTS
+
+    # in the job, so that a cached result is reused only under the same defaults
+    defaults = json.loads(json.dumps(ENV_DEFAULTS))
     results: list[dict[str, Any]] = []
     todo: list[tuple[dict[str, Any], str]] = []
     for key in keys:
         for seed in range(args.seeds):
-            job = {"env": key, "seed": seed, "steps": args.steps}
+            job = {"env": key, "seed": seed, "steps": args.steps, "defaults": defaults}
             path = args.out / "jobs" / f"{key}-s{seed}-{args.steps or 'default'}.json"
             if path.exists():
                 cached = json.loads(path.read_text())

@@ -373,8 +373,7 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["moment", "direct"],
         help="how HULA learns the variance: moment (the second moment M, read as M - Q^2, as "
         "in the paper) or direct (the variance itself, by TD; with --env by the law of total "
-        "variance) (default: moment for a world, the only one a world seen through a window "
-        "takes; direct for --env)",
+        "variance; not for a world seen through a window) (default: moment)",
     )
     p.add_argument(
         "--call-cost",

@@ -88,17 +88,17 @@ ENV_DEFAULTS: dict[str, Any] = {
     "double_q": True,
     "bootstrap_truncated": True,
     "normalize": True,
-    "variance": "direct",
+    "variance": "moment",
 }
 """... and for any Gymnasium environment, one set for all (:mod:`hula_service.learn.dqn_env`),
 in line with SB3's, CleanRL's and the RL Zoo's DQN: gamma 0.99, 1,000 random steps first,
 epsilon from 1 to 0.05 over the first 30% of the budget, 100,000 transitions of replay, two
 networks of 128 and 128 units, 3-step double-Q targets, truncations bootstrapped, observations
-scaled, the return scale picked from the warm-up, the variance learned directly, and the
-weights averaged over the last 30% of the budget (the variance's noise, which a ranking of
-states feels most, averages out: on CliffWalking with slip its Spearman with the exact one
-went from 0.66 and 0.76 to 0.99 and 0.82 on seeds 0 and 1). The budget is :data:`ENV_STEPS`
-env steps unless ``steps`` or ``episodes`` says otherwise."""
+scaled, the return scale picked from the warm-up, the second moment M learned (as the paper
+does; ``variance="direct"`` learns the variance itself) and the weights averaged over the last
+30% of the budget (the learned variance's noise, which a ranking of states feels most,
+averages out). The budget is :data:`ENV_STEPS` env steps unless ``steps`` or ``episodes`` says
+otherwise."""
 
 ENV_STEPS = 200_000
 """An environment's budget in env steps when neither ``steps`` nor ``episodes`` is given."""
@@ -157,10 +157,10 @@ class DQNConfig:
     target networks (double Q; True; a world's targets use the target network's)."""
     variance: Literal["direct", "moment"] | None = None
     """What the second network or head learns: ``moment``, the paper's M, the variance
-    being ``M - Q^2`` (a world's, the only one it takes); ``direct``, the variance itself, with
-    the law of total variance's target (:mod:`hula_service.learn.nstep`; an environment's).
-    Where the return's mean is large against its spread (Taxi's, CliffWalking's), ``M - Q^2``
-    is the small difference of two large learned numbers, and its errors swamp it."""
+    being ``M - Q^2`` (the default, and the only one a world takes); ``direct``, for an
+    environment, the variance itself, with the law of total variance's target
+    (:mod:`hula_service.learn.nstep`): no difference of two large learned numbers, though on
+    the toy-text environments it ranked states no better (``docs/learning.md``)."""
     normalize: bool | None = None
     """An environment's observations scaled to [-1, 1] over the warm-up's range (True)."""
     gamma: float | None = None

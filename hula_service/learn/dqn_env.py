@@ -5,8 +5,8 @@ One set of defaults for any env with ``Discrete`` actions (:data:`~hula_service.
 ENV_DEFAULTS`), in line with SB3's, CleanRL's and the RL Zoo's DQN: a budget in env steps,
 uniformly random actions for the first ``learning_starts`` steps, then epsilon falling linearly
 from 1 over a share of the budget; a replay buffer of transitions; n-step double-Q targets of Q
-and of the variance (learned directly; or of M, ``DQNConfig.variance``:
-:mod:`hula_service.learn.nstep`) built with the target networks when a minibatch is drawn
+and M (or of the variance itself, ``DQNConfig.variance``: :mod:`hula_service.learn.nstep`)
+built with the target networks when a minibatch is drawn
 (targets stored with the transitions go stale as the values spread), cut at the first later
 action that is not the current greedy one (Watkins: the moments are then those of the greedy
 policy that will be deployed, not of the exploring one; on FrozenLake this took the learned

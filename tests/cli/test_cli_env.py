@@ -40,7 +40,7 @@ def test_train_env_writes_an_env_policy(tmp_path: Path, capsys: pytest.CaptureFi
     assert "trained hula on FrozenLakeEnv" in capsys.readouterr().out
     meta = json.loads((out / "policy.json").read_text())
     assert meta["kind"] == "env-dqn"
-    assert meta["network"]["variance"] == "direct"  # an env's default: the variance itself
+    assert meta["network"]["variance"] == "moment"  # the default: the second moment M
     assert meta["env"] == {
         "id": None,
         "entry_point": LAKE,
@@ -55,9 +55,9 @@ def test_train_env_writes_an_env_policy(tmp_path: Path, capsys: pytest.CaptureFi
     spec.write_text(json.dumps(meta["env"]))
     again = tmp_path / "again"
     argv = ["train", "--env-spec", str(spec), "--episodes", "2", "--out", str(again), "--quiet"]
-    assert main([*argv, "--variance", "moment", "--allow-unlearned"]) == 0
+    assert main([*argv, "--variance", "direct", "--allow-unlearned"]) == 0
     again_meta = json.loads((again / "policy.json").read_text())
-    assert again_meta["env"] == meta["env"] and again_meta["network"]["variance"] == "moment"
+    assert again_meta["env"] == meta["env"] and again_meta["network"]["variance"] == "direct"
 
 
 @pytest.mark.slow
