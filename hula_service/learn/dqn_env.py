@@ -6,8 +6,8 @@ ENV_DEFAULTS`), in line with SB3's, CleanRL's and the RL Zoo's DQN: a budget in 
 uniformly random actions for the first ``learning_starts`` steps, then epsilon falling linearly
 from 1 over a share of the budget; a replay buffer of transitions; n-step double-Q targets of Q
 and M (or of the variance itself, ``DQNConfig.variance``: :mod:`hula_service.learn.nstep`)
-built with the target networks when a minibatch is drawn
-(targets stored with the transitions go stale as the values spread), cut at the first later
+built with the target networks when a minibatch is drawn (targets stored with the transitions
+go stale as the values spread), cut at the first later
 action that is not the current greedy one (Watkins: the moments are then those of the greedy
 policy that will be deployed, not of the exploring one; on FrozenLake this took the learned
 variance's Spearman with the exact one from 0.18 to 0.99); a truncation (the episode limit)
@@ -19,8 +19,8 @@ that both are of order 1 whatever the rewards), from the warm-up's random steps 
 returns change (the networks' outputs rescaled with it, :data:`RESCALE_EVERY`); and the
 observations' scaling, once, after the warm-up (each number mapped into [-1, 1] over the range the
 warm-up saw, zero kept where that range holds it; where it did not vary, over the bounds if
-finite). The
-scaling is folded into the first layer at the end, so the saved policy reads raw observations.
+finite). The scaling is folded into the first layer at the end, so the saved policy reads raw
+observations.
 """
 
 from __future__ import annotations
