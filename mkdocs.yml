@@ -100,6 +100,7 @@ nav:
       - The environments: environments.md
       - Training and evaluating: training.md
       - How it learns the variance: learning.md
+      - Continuous actions: continuous.md
       - Reproducing the paper: reproduction.md
       - Benchmarks: benchmarks.md
       - Architecture: architecture.md
@@ -114,4 +115,5 @@ nav:
       - MiniGrid LavaGap: minigrid/minigrid.md
       - MiniGrid LavaCrossing: minigrid/lavacrossing/minigrid.md
       - Learner benchmark: benchmarks/learner.md
+      - Continuous-actions benchmark: benchmarks/continuous.md
   - Changelog: changelog.md

@@ -59,6 +59,7 @@ from hula_client.errors import (
     ValidationFailed,
 )
 from hula_client.models import (
+    ActionSpace,
     CalibrationPoint,
     DecisionResult,
     ExpertAnswer,
@@ -79,6 +80,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "APIError",
+    "ActionSpace",
     "AsyncHulaClient",
     "AsyncSession",
     "BadRequest",

@@ -55,6 +55,8 @@ class SupportsToList(Protocol):
 
 ObservationLike = Sequence[Any] | SupportsToList
 """A list (or tuple, or numpy array) of numbers, or of lists of numbers."""
+ActionLike = int | Sequence[float] | SupportsToList
+"""A move, or a continuous command: a list (or tuple, or numpy array) of numbers."""
 
 
 @dataclass(frozen=True)
@@ -134,6 +136,25 @@ def number(name: str, value: float, *, low: float | None = None) -> float:
         bound = f" >= {low}" if low is not None else ""
         raise InvalidArgument(f"{name} is a finite number{bound}, got {value!r}")
     return float(value)
+
+
+def expert_action(name: str, action: ActionLike) -> int | list[float]:
+    """A move (a whole number up to :data:`MAX_MOVE`) or a command (finite numbers, flattened
+    from an array of any shape); the service checks it against the policy's moves or bounds."""
+    if isinstance(action, int) and not isinstance(action, bool):
+        return whole(name, action, high=MAX_MOVE)
+    listed = isinstance(action, list | tuple) or hasattr(action, "tolist")
+    if isinstance(action, bool) or not listed:
+        raise InvalidArgumentType(f"{name} is a move or a list of numbers, got {action!r}")
+    values = plain(action)
+    if not isinstance(values, list):  # a numpy scalar: neither a move (an int) nor a list
+        raise InvalidArgumentType(f"{name} is a move or a list of numbers, got {action!r}")
+    flat: list[Any] = values
+    while any(isinstance(v, list) for v in flat):
+        flat = [x for v in flat for x in (v if isinstance(v, list) else [v])]
+    if not flat:
+        raise InvalidArgument(f"{name} is a move or a non-empty list of numbers, got {action!r}")
+    return [float(v) for v in flat]
 
 
 # --- answers ------------------------------------------------------------------------------
@@ -292,11 +313,12 @@ def step(session_id: str, *, index: int, observation: ObservationLike) -> Call[S
     return Call("POST", path, reader(StepResult), payload)
 
 
-def report_expert(session_id: str, *, index: int, action: int) -> Call[ExpertRecord]:
+def report_expert(session_id: str, *, index: int, action: ActionLike) -> Call[ExpertRecord]:
     """Record the expert's move for step ``index``, one that asked (a move of the session's
-    policy: the service refuses one out of its range, e.g. 0..3 in the grid worlds)."""
+    policy: the service refuses one out of its range, e.g. 0..3 in the grid worlds), or, for
+    continuous actions, the command it applied at a step of its call (one within the bounds)."""
     path = f"/v1/sessions/{segment('session_id', session_id)}/steps/{whole('index', index)}/expert"
-    payload = {"action": whole("the expert's action", action, high=MAX_MOVE)}
+    payload = {"action": expert_action("the expert's action", action)}
     return Call("POST", path, reader(ExpertRecord), payload)
 
 
@@ -358,9 +380,10 @@ def claim_help_request(request_id: str, *, lease_s: float = 30.0) -> Call[HelpRe
     return Call("POST", _help_path(request_id, "claim"), reader(HelpRequest), body)
 
 
-def answer_help_request(request_id: str, action: int) -> Call[HelpRequest]:
-    """Answer a help request with a move of its policy; the robot waiting on its step gets it."""
-    body = {"action": whole("action", action, high=MAX_MOVE)}
+def answer_help_request(request_id: str, action: ActionLike) -> Call[HelpRequest]:
+    """Answer a help request with a move of its policy (or, for continuous actions, a command
+    within its bounds, which the robot holds for the whole call); the robot waiting gets it."""
+    body = {"action": expert_action("action", action)}
     return Call("POST", _help_path(request_id, "answer"), reader(HelpRequest), body)
 
 

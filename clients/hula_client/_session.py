@@ -13,7 +13,7 @@ from collections.abc import Callable
 from typing import ParamSpec
 
 from hula_client import _calls as calls
-from hula_client._calls import Call, ObservationLike
+from hula_client._calls import ActionLike, Call, ObservationLike
 from hula_client.errors import InvalidArgument
 from hula_client.models import ExpertAnswer, ExpertRecord, SessionInfo, StepResult
 
@@ -43,8 +43,9 @@ class SessionState:
         call = calls.step(self.info.id, index=i, observation=observation)
         return call.then(lambda result: self._stepped(i, result))
 
-    def report_expert(self, action: int, *, index: int | None = None) -> Call[ExpertRecord]:
-        """Record the expert's move for the latest ``ask`` (or for step ``index``)."""
+    def report_expert(self, action: ActionLike, *, index: int | None = None) -> Call[ExpertRecord]:
+        """Record the expert's move (or command) for the latest ``ask`` (or for step ``index``,
+        e.g. a step of a continuous policy's expert call)."""
         i = self.last_ask if index is None else index
         if i is None:
             raise InvalidArgument("no step of this session has asked for the expert yet")

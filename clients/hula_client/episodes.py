@@ -13,7 +13,8 @@ from typing import Any
 
 from hula_client._calls import MAX_WAIT_S
 from hula_client.client import HulaClient, Session
-from hula_client.errors import RequestTimedOut
+from hula_client.errors import DecodeError, RequestTimedOut
+from hula_client.models import Action
 
 KEYS = {
     **{"w": 0, "up": 0, "s": 1, "down": 1, "a": 2, "left": 2, "d": 3, "right": 3},
@@ -35,6 +36,9 @@ class Episode:
     steps: int
     expired: int = 0
     """Help requests no expert answered in time (the robot moved on its own)."""
+    expert_steps: int | None = None
+    """Continuous actions: the steps the expert commanded (a call lasts several); ``None``:
+    as many as :attr:`calls`."""
 
 
 @dataclass(frozen=True)
@@ -124,16 +128,16 @@ def run_episode(
             move: int | None = None
             if result.ask:
                 if expert is None:
-                    move = _wait_for_expert(session, terms.expert_timeout_s)
+                    move = _move(wait_for_person(session, terms.expert_timeout_s))
                     expired += move is None
                 else:
-                    move = expert(int(info["state"]), result.action)
+                    move = expert(int(info["state"]), result.move)
                     session.report_expert(move)
             if move is not None:
                 calls += 1
                 obs, reward, terminated, _, info = env.unwrapped.apply_move(move)
             else:
-                obs, reward, terminated, _, info = env.step(result.action)
+                obs, reward, terminated, _, info = env.step(result.move)
             total += float(reward)
             steps += 1
             if terminated or steps >= max_steps:
@@ -143,8 +147,14 @@ def run_episode(
     return Episode(episode_return=total, calls=calls, success=success, steps=steps, expired=expired)
 
 
-def _wait_for_expert(session: Session, timeout_s: float) -> int | None:
-    """The move a person gave at the console, or ``None`` if none came in time."""
+def _move(action: Action | None) -> int | None:
+    if action is not None and not isinstance(action, int):
+        raise DecodeError(f"the service answered a command {list(action)} where a move was due")
+    return action
+
+
+def wait_for_person(session: Session, timeout_s: float) -> Action | None:
+    """The move (or command) a person gave at the console, or ``None`` if none came in time."""
     give_up = time.monotonic() + timeout_s + GRACE_S  # the service expires it before this
     while time.monotonic() < give_up:
         asked = time.monotonic()
@@ -185,7 +195,7 @@ def run_env_episode(
             result = step(obs)
             move: int | None = None
             if result.ask and expert is None:
-                move = _wait_for_expert(session, terms.expert_timeout_s)
+                move = _move(wait_for_person(session, terms.expert_timeout_s))
                 expired += move is None
             elif result.ask and expert is not None:
                 move = int(expert(env))
@@ -197,7 +207,7 @@ def run_env_episode(
                 calls += 1
                 obs, reward, terminated, truncated, _ = without_slip(move)
             else:
-                obs, reward, terminated, truncated, _ = env.step(result.action)
+                obs, reward, terminated, truncated, _ = env.step(result.move)
             total += float(reward)
             steps += 1
             if terminated or truncated:

@@ -12,6 +12,11 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 Decision = Literal["act", "ask"]
+StepDecision = Literal["act", "ask", "expert"]
+"""A step's: ``expert`` where an expert call of a continuous policy holds control (the steps
+after the one that asked, ``call_steps - 1`` of them), spending nothing."""
+Action = int | tuple[float, ...]
+"""A discrete policy's move, or a continuous policy's command (its numbers, flattened)."""
 
 
 class Model(BaseModel):
@@ -31,6 +36,29 @@ class ObservationSpec(Model):
     """An environment's whole space as data."""
 
 
+class ActionSpace(Model):
+    """What a policy answers: moves (``Discrete``), or commands of a ``Box``."""
+
+    kind: str
+    """``Discrete`` or ``Box``."""
+    n: int | None = None
+    """Discrete: how many moves."""
+    names: tuple[str, ...] | None = None
+    """Discrete: the moves' names."""
+    shape: tuple[int, ...] | None = None
+    """Box: a command's shape (commands travel flattened)."""
+    low: tuple[float, ...] | None = None
+    """Box: lower bounds, flattened."""
+    high: tuple[float, ...] | None = None
+    """Box: upper bounds, flattened."""
+    safe: tuple[float, ...] | None = None
+    """Box: the command to hold while waiting for an expert."""
+
+    @property
+    def continuous(self) -> bool:
+        return self.kind == "Box"
+
+
 class PolicySummary(Model):
     name: str
     kind: str
@@ -39,6 +67,9 @@ class PolicySummary(Model):
     world: str
     observation: ObservationSpec
     actions: tuple[str, ...]
+    """The moves' names (none for continuous actions)."""
+    action_space: ActionSpace | None = None
+    """``None`` from a service older than continuous actions (moves, then)."""
     digest: str
 
 
@@ -69,6 +100,9 @@ class PolicyDetail(PolicySummary):
     """An environment's policy: its env spec (id, kwargs, wrappers, actions, slip)."""
     training: dict[str, Any] = Field(default_factory=dict, repr=False)
     settings: dict[str, Any] = Field(default_factory=dict, repr=False)
+    call_steps: int = 1
+    """Steps one expert call lasts (above 1 for continuous actions): the asking step and the
+    ``call_steps - 1`` after it are the expert's, for one call of the budget."""
     calibration: tuple[CalibrationPoint, ...] = Field(default=(), repr=False)
 
 
@@ -80,14 +114,34 @@ class DecisionResult(Model):
     """A stateless decision: ``ask`` means call the expert instead of taking ``action``."""
 
     decision: Decision
-    action: int
+    action: Action
+    """The move, or for continuous actions the command (a tuple of numbers)."""
     action_name: str
     variance: float
     q_values: tuple[float, ...]
+    """Q of each move; for continuous actions one number, Q at the command."""
+    disagreement: float | None = None
+    """Continuous actions: ``|Q1 - Q2|``, the twin critics' disagreement."""
 
     @property
     def ask(self) -> bool:
         return self.decision == "ask"
+
+    @property
+    def move(self) -> int:
+        """:attr:`action` of a discrete policy, typed as the move it is (``TypeError`` for a
+        continuous policy's command)."""
+        if not isinstance(self.action, int):
+            raise TypeError("this policy answers commands (continuous actions): read .command")
+        return self.action
+
+    @property
+    def command(self) -> tuple[float, ...]:
+        """:attr:`action` of a continuous policy, typed as the command it is (``TypeError`` for
+        a discrete policy's move)."""
+        if isinstance(self.action, int):
+            raise TypeError("this policy answers moves (discrete actions): read .move")
+        return self.action
 
 
 class Decisions(Model):
@@ -97,8 +151,10 @@ class Decisions(Model):
 
 
 class StepResult(DecisionResult):
-    """One step of a session: ``act`` (take ``action``) or ``ask`` (call the expert)."""
+    """One step of a session: ``act`` (take ``action``) or ``ask`` (call the expert); for
+    continuous actions also ``expert`` (a step of the call an earlier step asked for)."""
 
+    decision: StepDecision  # type: ignore[assignment]  # a step's has one more value
     session_id: str
     index: int
     budget_left: int
@@ -108,6 +164,19 @@ class StepResult(DecisionResult):
     """A retry of a step already decided: the stored answer, nothing spent."""
     help_request: str | None = None
     """The help request an ask opened (sessions whose expert is the service's)."""
+    expert_in_control: bool = False
+    """Continuous actions: the expert commands this step (``ask`` or ``expert``)."""
+    call_index: int | None = None
+    """Continuous actions: the step that asked for the call in control."""
+    call_steps_left: int = 0
+    """Continuous actions: the call's steps still to come after this one."""
+    hold_action: tuple[float, ...] | None = None
+    """Continuous actions, ``ask``: the command to hold while the expert is asked."""
+
+    @property
+    def expert(self) -> bool:
+        """A step of an expert call that an earlier step asked for: the expert commands it."""
+        return self.decision == "expert"
 
 
 class Outcome(Model):
@@ -148,8 +217,8 @@ class ExpertAnswer(Model):
     state: str
     """``open`` or ``claimed`` (still waiting), ``answered``, or ``expired`` (no answer in
     time: the call was refunded, act on your own)."""
-    action: int | None
-    """The expert's move, once answered."""
+    action: Action | None
+    """The expert's move (or command), once answered."""
     action_name: str | None = None
     answered_by: str | None = None
     deadline: datetime | None = Field(None, repr=False)
@@ -170,8 +239,8 @@ class HelpRequest(Model):
     index: int
     policy: str
     observation: Any
-    suggested_action: int
-    """The policy's own move."""
+    suggested_action: Action
+    """The policy's own move (or command)."""
     suggested_action_name: str
     q_values: tuple[float, ...]
     variance: float
@@ -182,7 +251,7 @@ class HelpRequest(Model):
     deadline: datetime = Field(repr=False)
     claimed_by: str | None
     lease_expires_at: datetime | None = Field(repr=False)
-    answer: int | None
+    answer: Action | None
     answer_name: str | None = Field(repr=False)
     answered_by: str | None
     answered_at: datetime | None = Field(repr=False)
@@ -195,7 +264,7 @@ class HelpRequestList(Model):
 class ExpertRecord(Model):
     session_id: str
     index: int
-    action: int
+    action: Action
     action_name: str
     recorded_at: datetime = Field(repr=False)
     replayed: bool

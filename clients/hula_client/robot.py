@@ -25,6 +25,8 @@ a Gymnasium environment instead, built as ``hula train --env`` builds it (the sa
 ``--max-episode-steps``); the served policy must have been trained on exactly that environment.
 The expert is ``hula_envs.experts.default_expert`` (MiniGrid's planner for MiniGrid), or
 ``--expert MODULE:CALLABLE``; its move is made through the slip wrapper's ``step_without_slip``.
+For a policy with continuous actions (a ``Box`` env, such as ``--env Pendulum-v1``), each call
+hands control to the expert for the policy's ``call_steps`` steps (:mod:`hula_client.control`).
 An episode is a success where it terminates with a positive reward. Building the environment
 imports the modules named: name only code you trust.
 """
@@ -39,6 +41,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from hula_client.client import HulaClient
+from hula_client.control import run_box_episode
 from hula_client.episodes import Episode, SessionTerms, ask_person, run_env_episode, run_episode
 from hula_client.errors import HulaError, NotFound, RequestTimedOut, ServiceUnreachable
 from hula_client.robot_args import HelpFormatter, Parser, cwd_importable, expert, number, whole
@@ -288,7 +291,7 @@ def _main_env(args: argparse.Namespace, spec: Any, *, given_as: str | None = Non
         print(f"{PROG}: error: cannot build the environment: {exc}", file=sys.stderr)
         return EXIT_USAGE
     mode = "human" if args.human else args.expert
-    expert: Callable[[Any], int] | None = None
+    expert: Callable[[Any], Any] | None = None
     if mode == "human":
         print(f"{PROG}: error: --expert human needs --world", file=sys.stderr)
         env.close()
@@ -323,10 +326,16 @@ def _main_env(args: argparse.Namespace, spec: Any, *, given_as: str | None = Non
             terms = _terms(args, info, policy, calibrated=True)
             if isinstance(terms, int):
                 return terms
+            continuous = info.action_space is not None and info.action_space.continuous
+            refused = _box_mismatch(env, info) if continuous else None
+            if refused is not None:
+                print(f"{PROG}: error: {refused}", file=sys.stderr)
+                return EXIT_USAGE
+            run = run_box_episode if continuous else run_env_episode
             episodes = _episodes(
                 args,
                 policy,
-                lambda i: run_env_episode(env, client, terms, expert=expert, seed=args.seed + i),
+                lambda i: run(env, client, terms, expert=expert, seed=args.seed + i),
                 quiet=args.quiet,
             )
     except HulaError as exc:
@@ -340,6 +349,18 @@ def _main_env(args: argparse.Namespace, spec: Any, *, given_as: str | None = Non
         where=spec.name,
         mode=mode,
     )
+
+
+def _box_mismatch(env: Any, info: Any) -> str | None:
+    """Why the env's actions are not the served policy's ``Box`` (``None``: they are)."""
+    space, box = env.action_space, info.action_space
+    shape = tuple(getattr(space, "shape", None) or ())
+    if type(space).__name__ != "Box" or shape != tuple(box.shape or ()):
+        return (
+            f"policy {info.name!r} answers commands of shape {list(box.shape or ())}, but the "
+            f"env's actions are {space}"
+        )
+    return None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -515,7 +536,9 @@ def _summary(
         "success_rate": sum(e.success for e in episodes) / n,
         "mean_steps": sum(e.steps for e in episodes) / n,
         "expert": mode,
-        "expert_moves": sum(e.calls for e in episodes),
+        "expert_moves": sum(
+            e.calls if e.expert_steps is None else e.expert_steps for e in episodes
+        ),
         "expired_requests": sum(e.expired for e in episodes),
     }
     if args.json:

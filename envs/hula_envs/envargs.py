@@ -23,6 +23,7 @@ ENV_OPTIONS = (
     "--env-kwargs",
     "--wrapper",
     "--slip-actions",
+    "--noise",
     "--actions",
     "--max-episode-steps",
     "--num-envs",
@@ -35,7 +36,7 @@ EXPERT_HOW = (
 """What a command says to do where the env has no shipped expert."""
 SLIP_HELP = (
     "probability that an action is replaced by a random one (default: a world's own slip; 0 "
-    "for --env)"
+    "for --env; with continuous actions a uniformly random command, ActuatorNoise)"
 )
 
 
@@ -75,6 +76,14 @@ def probability(text: str) -> float:
     value = _converted(text, float, "a number")
     if not math.isfinite(value) or not 0.0 <= value <= 1.0:
         raise argparse.ArgumentTypeError(f"expected a probability in [0, 1], got {text!r}")
+    return value
+
+
+def _non_negative_float(text: str) -> float:
+    """A finite number ``>= 0``."""
+    value = _converted(text, float, "a number")
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
     return value
 
 
@@ -161,6 +170,14 @@ def add_env_arguments(
         help="what a slip draws from, indices after --actions (default: all)",
     )
     parser.add_argument(
+        "--noise",
+        type=_non_negative_float,
+        action=_Noted,
+        metavar="SCALE",
+        help="continuous actions: Gaussian noise added to each command, its standard deviation "
+        "this share of the bounds' half-width, clipped to them (ActuatorNoise; default: 0)",
+    )
+    parser.add_argument(
         "--max-episode-steps",
         type=positive_int,
         action=_Noted,
@@ -199,6 +216,7 @@ def env_spec(args: argparse.Namespace) -> EnvSpec:
         actions=None if args.actions is None else tuple(args.actions),
         slip=0.0 if args.slip is None else args.slip,
         slip_actions=None if args.slip_actions is None else tuple(args.slip_actions),
+        noise=0.0 if args.noise is None else args.noise,
     )
 
 

@@ -1,8 +1,12 @@
-"""How to rebuild any Gymnasium environment with a ``Discrete`` action space: an :class:`EnvSpec`.
+"""How to rebuild any Gymnasium environment with a ``Discrete`` or ``Box`` action space: an
+:class:`EnvSpec`.
 
 A spec is data (JSON in ``policy.json``): a registered id or an entry point, its kwargs, the
-wrappers applied in order, the episode limit, an action subset and a slip probability (applied
-last, as :mod:`hula_envs.wrappers`'s ``ActionSubset`` and then ``SlipWrapper``, outermost).
+wrappers applied in order, the episode limit, and the unreliability of the actions, applied last
+with :mod:`hula_envs.wrappers`: for a ``Discrete`` action space an action subset and a slip
+probability (``ActionSubset``, then ``SlipWrapper``, outermost); for a ``Box`` one the
+probability that an action is replaced and the scale of Gaussian noise (``ActuatorNoise``,
+outermost).
 
 Reading a spec imports nothing. :meth:`EnvSpec.make_env` and :meth:`EnvSpec.make_vec` import the
 modules it names (the entry point's, each wrapper's): call them only on a spec you trust, as you
@@ -104,9 +108,13 @@ class WrapperSpec:
 
 @dataclass(frozen=True)
 class EnvSpec:
-    """A Gymnasium environment with ``Discrete`` actions, as data (see the module's docstring).
+    """A Gymnasium environment with ``Discrete`` or ``Box`` actions, as data (see the module's
+    docstring).
 
-    Give exactly one of ``id`` and ``entry_point``.
+    Give exactly one of ``id`` and ``entry_point``. ``actions`` and ``slip_actions`` apply to a
+    ``Discrete`` action space only, ``noise`` to a ``Box`` one only (:meth:`make_env` raises
+    :class:`EnvSpecError` otherwise). :meth:`to_json` leaves ``noise`` out where it is ``0``, so
+    that a spec without noise has the JSON (and the hash) it had before the field existed.
     """
 
     id: str | None = None
@@ -122,9 +130,15 @@ class EnvSpec:
     actions: tuple[int, ...] | None = None
     """Keep only these actions, in this order (``ActionSubset``); ``None``: all."""
     slip: float = 0.0
-    """Probability that an action is replaced by one of ``slip_actions`` (``SlipWrapper``)."""
+    """Probability that an action is replaced: by one of ``slip_actions`` for a ``Discrete``
+    action space (``SlipWrapper``), by a uniform one within the bounds for a ``Box`` one
+    (``ActuatorNoise``'s ``p``)."""
     slip_actions: tuple[int, ...] | None = None
     """What a slip draws from, indices after the subset; ``None``: every action."""
+    noise: float = 0.0
+    """``Box`` action spaces: the standard deviation of Gaussian noise added to an action that is
+    not replaced, as a fraction of half each coordinate's range (``ActuatorNoise``'s ``scale``);
+    ``0``: none."""
 
     def __post_init__(self) -> None:
         if (self.id is None) == (self.entry_point is None):
@@ -153,6 +167,15 @@ class EnvSpec:
         if isinstance(slip, bool) or not isinstance(slip, int | float) or not 0.0 <= slip <= 1.0:
             raise EnvSpecError(f"slip must be a number in [0, 1], got {slip!r}")
         object.__setattr__(self, "slip", float(slip))
+        noise = self.noise
+        if (
+            isinstance(noise, bool)
+            or not isinstance(noise, int | float)
+            or not math.isfinite(noise)
+            or noise < 0.0
+        ):
+            raise EnvSpecError(f"noise must be a finite number >= 0, got {noise!r}")
+        object.__setattr__(self, "noise", float(noise))
         kept, slips = self.actions, self.slip_actions
         if slips is not None and kept is not None and max(slips) >= len(kept):
             raise EnvSpecError(
@@ -167,7 +190,7 @@ class EnvSpec:
     # --- JSON ---------------------------------------------------------------------------------
 
     def to_json(self) -> dict[str, Any]:
-        return {
+        data = {
             "id": self.id,
             "entry_point": self.entry_point,
             "kwargs": dict(self.kwargs),
@@ -177,6 +200,9 @@ class EnvSpec:
             "slip": self.slip,
             "slip_actions": None if self.slip_actions is None else list(self.slip_actions),
         }
+        if self.noise:  # only then: specs without noise keep their JSON (cache keys hash it)
+            data["noise"] = self.noise
+        return data
 
     def dumps(self) -> str:
         return json.dumps(self.to_json(), sort_keys=True)
@@ -195,6 +221,7 @@ class EnvSpec:
             "actions",
             "slip",
             "slip_actions",
+            "noise",
         }
         unknown = sorted(set(data) - known)
         if unknown:
@@ -216,6 +243,7 @@ class EnvSpec:
             actions=data.get("actions"),
             slip=data.get("slip", 0.0),
             slip_actions=data.get("slip_actions"),
+            noise=data.get("noise", 0.0),
         )
 
     @classmethod
@@ -229,10 +257,27 @@ class EnvSpec:
     # --- building (imports the named modules: trusts the spec) --------------------------------
 
     def _wrap(self, env: Any) -> Any:
-        from hula_envs.wrappers import ActionSubset, SlipWrapper
+        from gymnasium import spaces
+
+        from hula_envs.wrappers import ActionSubset, ActuatorNoise, SlipWrapper
 
         for w in self.wrappers:
             env = load_target(w.target)(env, **w.kwargs)
+        space = env.action_space
+        if isinstance(space, spaces.Box):
+            if self.actions is not None or self.slip_actions is not None:
+                raise EnvSpecError(
+                    f"actions and slip_actions apply to a Discrete action space; {self.name} "
+                    f"has {space}: give slip (and noise) only"
+                )
+            if self.slip > 0 or self.noise > 0:
+                env = ActuatorNoise(env, self.slip, self.noise)
+            return env
+        if self.noise > 0:
+            raise EnvSpecError(
+                f"noise applies to a Box action space; {self.name} has {space}: give slip "
+                "(and slip_actions) for a Discrete one"
+            )
         if self.actions is not None:
             env = ActionSubset(env, list(self.actions))
         if self.slip > 0 or self.slip_actions is not None:
@@ -261,8 +306,8 @@ class EnvSpec:
         **make_kwargs: Any,
     ) -> Any:
         """The environment, wrapped; ``wrap`` (a wrapper of the trainer's own, such as the
-        penalty baseline's call action) goes outside the slip wrapper, and ``flatten`` adds
-        ``FlattenObservation`` outermost.
+        penalty baseline's call action) goes outside the slip (or noise) wrapper, and
+        ``flatten`` adds ``FlattenObservation`` outermost.
 
         Imports the modules the spec names: only for a spec you trust.
         """

@@ -3,10 +3,12 @@
 ## Description
 An expert is any callable that takes the environment and returns the action it would take
 now (:class:`Expert`). It may read the true state of ``env.unwrapped``, which the robot does not
-see. Its answer is an index of ``env.action_space``, the space of the env as given to it, that is
-after every :class:`~hula_envs.wrappers.ActionSubset`: an expert that plans in the unwrapped
-env's actions maps its choice with :func:`env_action` (the planners here do). It returns
-:data:`NO_ACTION` (``-1``) where it has no move: no safe path, or the episode is over.
+see. For a ``Discrete`` action space its answer is an index of ``env.action_space``, the space of
+the env as given to it, that is after every :class:`~hula_envs.wrappers.ActionSubset`: an expert
+that plans in the unwrapped env's actions maps its choice with :func:`env_action` (the planners
+here do). It returns :data:`NO_ACTION` (``-1``) where it has no move: no safe path, or the
+episode is over. For a ``Box`` action space its answer is an array of the space's shape within
+its bounds (:mod:`hula_envs.control_experts`).
 
 Shipped experts:
 
@@ -19,6 +21,13 @@ Shipped experts:
 - :class:`TransitionTablePlanner` (:mod:`hula_envs.table_planner`): the optimal move by value
   iteration on the transition table that Gymnasium's toy-text environments publish
   (``env.unwrapped.P``: FrozenLake, CliffWalking, Taxi).
+- :class:`~hula_envs.control_experts.PendulumSwingUp` (``Pendulum-v1``): energy pumping, then
+  a linear quadratic regulator near the top.
+- :class:`~hula_envs.control_experts.MountainCarPush` (``MountainCarContinuous-v0``): full
+  force along the velocity.
+- :class:`~hula_envs.control_experts.InvertedPendulumBalance` (``InvertedPendulum-v5``,
+  ``InvertedDoublePendulum-v5``; needs ``mujoco`` and ``scipy``): a linear quadratic regulator
+  of the MuJoCo model linearized upright.
 
 :func:`load_expert` resolves a user's expert from ``"module:callable"``: it imports that module,
 so it runs its code; call it only on names you trust.
@@ -41,10 +50,13 @@ action = planner(env)  # an index of env.action_space (0 left, 1 right, 2 forwar
 from __future__ import annotations
 
 import importlib
+import sys
 from collections import OrderedDict, deque
 from typing import Any, Protocol, runtime_checkable
 
 import gymnasium
+import numpy as np
+from numpy.typing import NDArray
 
 from hula_envs.checks import is_int
 from hula_envs.table_planner import TransitionTablePlanner, has_table
@@ -71,6 +83,11 @@ SHIPPED_EXPERTS = {
     "hula_envs.experts:MiniGridPlanner": "MiniGrid's navigation worlds",
     "hula_envs.experts:TransitionTablePlanner": (
         "environments with a transition table P: FrozenLake, CliffWalking, Taxi"
+    ),
+    "hula_envs.control_experts:PendulumSwingUp": "Pendulum-v1",
+    "hula_envs.control_experts:MountainCarPush": "MountainCarContinuous-v0",
+    "hula_envs.control_experts:InvertedPendulumBalance": (
+        "InvertedPendulum-v5, InvertedDoublePendulum-v5 (MuJoCo)"
     ),
 }
 """The shipped experts, as :func:`load_expert` names them, and the environments they know."""
@@ -133,14 +150,15 @@ _DIR_VEC = ((1, 0), (0, 1), (-1, 0), (0, -1))
 
 @runtime_checkable
 class Expert(Protocol):
-    """An expert: ``expert(env)`` is the action it takes now, an index of ``env.action_space``.
+    """An expert: ``expert(env)`` is the action it takes now, an index of a ``Discrete``
+    ``env.action_space`` or an array of a ``Box`` one (within its bounds).
 
     ``env`` is the environment the robot acts in, with its wrappers; the expert may read the
-    true state of ``env.unwrapped``. It returns :data:`NO_ACTION` where it has no move. It must
-    not step or reset the environment.
+    true state of ``env.unwrapped``. A discrete expert returns :data:`NO_ACTION` where it has no
+    move. It must not step or reset the environment.
     """
 
-    def __call__(self, env: gymnasium.Env[Any, Any], /) -> int: ...
+    def __call__(self, env: gymnasium.Env[Any, Any], /) -> int | NDArray[np.floating[Any]]: ...
 
 
 def env_action(env: gymnasium.Env[Any, Any], base_action: int) -> int:
@@ -320,8 +338,14 @@ def _plan(grid: Any) -> tuple[dict[Any, int], dict[Any, int]]:
 def default_expert(env: gymnasium.Env[Any, Any]) -> Expert:
     """The shipped expert for ``env``: :func:`gridworld_expert` for the HULA grid worlds,
     a :class:`MiniGridPlanner` for MiniGrid, a :class:`TransitionTablePlanner` for an env that
-    publishes its transition table (Gymnasium's toy text); :class:`NoShippedExpert` (a
-    ``ValueError``) for other environments."""
+    publishes its transition table (Gymnasium's toy text), and those of
+    :mod:`hula_envs.control_experts` for Pendulum-v1, MountainCarContinuous-v0 and the MuJoCo
+    InvertedPendulum-v5 and InvertedDoublePendulum-v5 (by the unwrapped env's class);
+    :class:`NoShippedExpert` (a ``ValueError``) for other environments."""
+    from gymnasium.envs.classic_control.continuous_mountain_car import Continuous_MountainCarEnv
+    from gymnasium.envs.classic_control.pendulum import PendulumEnv
+
+    from hula_envs import control_experts
     from hula_envs.gridworld import GridWorldEnv
 
     base = env.unwrapped
@@ -336,4 +360,15 @@ def default_expert(env: gymnasium.Env[Any, Any]) -> Expert:
             return MiniGridPlanner()
     if has_table(env):
         return TransitionTablePlanner()
+    if isinstance(base, PendulumEnv):
+        return control_experts.PendulumSwingUp()
+    if isinstance(base, Continuous_MountainCarEnv):
+        return control_experts.MountainCarPush()
+    # A MuJoCo env has imported Gymnasium's MuJoCo package (and mujoco): no import for others.
+    if "gymnasium.envs.mujoco" in sys.modules:
+        from gymnasium.envs.mujoco.inverted_double_pendulum_v5 import InvertedDoublePendulumEnv
+        from gymnasium.envs.mujoco.inverted_pendulum_v5 import InvertedPendulumEnv
+
+        if isinstance(base, InvertedPendulumEnv | InvertedDoublePendulumEnv):
+            return control_experts.InvertedPendulumBalance()
     raise NoShippedExpert(type(base).__name__)

@@ -1,8 +1,11 @@
-"""What the robot/expert AEC environments share (``hitl_gridworld_v0`` and ``hitl_v0``).
+"""What the robot/expert AEC environments share (``hitl_gridworld_v0``, ``hitl_v0`` and
+``hitl_continuous_v0``).
 
 :class:`HitlBase` keeps the turns, budget, rewards, masks and infos of a robot that moves or asks
-and an expert that moves when asked; a subclass supplies the world: its observations and its
-step (:meth:`HitlBase._world_step`). :func:`wrap` adds PettingZoo's wrappers as ``env()`` does.
+and an expert that moves when asked, for :attr:`HitlBase.call_steps` moves; a subclass supplies
+the world: its observations and its step (:meth:`HitlBase._world_step`), and, for moves that are
+not integers, how actions are read (:meth:`HitlBase._check_action`, :meth:`HitlBase._asks`) and
+masked (:meth:`HitlBase._masks`). :func:`wrap` adds PettingZoo's wrappers as ``env()`` does.
 """
 
 from __future__ import annotations
@@ -22,7 +25,6 @@ __all__ = ["EXPERT", "ILLEGAL_MODES", "ROBOT", "HitlBase", "IllegalMode", "check
 ROBOT = "robot"
 EXPERT = "expert"
 
-Action = int | np.integer[Any]
 Observation = dict[str, NDArray[Any]]
 IllegalMode = Literal["terminate", "raise"]
 ILLEGAL_MODES = ("terminate", "raise")
@@ -78,6 +80,8 @@ class HitlBase(AECEnv):  # type: ignore[misc]  # PettingZoo's AECEnv is untyped
     render_mode: str | None
     render_each_step = True
     """Whether ``render_mode="human"`` renders after each step (not where the world does)."""
+    call_steps = 1
+    """How many moves the expert makes for one call before the turn returns to the robot."""
 
     def __init__(self, budget: Any, call_cost: Any, shared_observation_space: Any) -> None:
         """Check and keep the arguments both environments take; ``ValueError`` naming a bad
@@ -151,14 +155,33 @@ class HitlBase(AECEnv):  # type: ignore[misc]  # PettingZoo's AECEnv is untyped
         """The expert's ``"observation"`` now (a fresh array)."""
         raise NotImplementedError
 
-    def _world_step(self, agent: str, move: int) -> tuple[float, bool, bool]:
+    def _world_step(self, agent: str, move: Any) -> tuple[float, bool, bool]:
         """Make ``move`` (the robot's with slip, the expert's without): reward, terminated,
         truncated."""
         raise NotImplementedError
 
-    def _suggested_action(self) -> int:
-        """The scripted expert's move now, ``-1`` where it has none."""
+    def _suggested_action(self) -> Any:
+        """The scripted expert's move now (``-1``, or ``None`` for moves that are not integers,
+        where it has none)."""
         raise NotImplementedError
+
+    def _asks(self, a: Any) -> bool:
+        """Whether the robot's checked action ``a`` is the ask."""
+        return bool(a == self.ask_action)
+
+    def _masks(self, agent: str, live: bool) -> dict[str, NDArray[Any]]:
+        """The masks in ``agent``'s observation (``live``: on turn and not done): the
+        ``"action_mask"`` of its ``Discrete`` action space here."""
+        if agent == ROBOT:
+            if not live:
+                mask = self._robot_mask_none
+            elif self._budget_left:
+                mask = self._robot_mask_ask
+            else:
+                mask = self._robot_mask_no_ask
+        else:
+            mask = self._expert_mask_all if live else self._expert_mask_none
+        return {"action_mask": mask.copy()}
 
     # --- episode state -------------------------------------------------------------------------
 
@@ -167,6 +190,7 @@ class HitlBase(AECEnv):  # type: ignore[misc]  # PettingZoo's AECEnv is untyped
         self._budget_left = self.budget
         self._calls = 0
         self._steps = 0
+        self._expert_moves_left = 0
         self.rewards: dict[str, float] = {ROBOT: 0.0, EXPERT: 0.0}
         self._cumulative_rewards: dict[str, float] = {ROBOT: 0.0, EXPERT: 0.0}
         self.terminations: dict[str, bool] = {ROBOT: False, EXPERT: False}
@@ -227,29 +251,23 @@ class HitlBase(AECEnv):  # type: ignore[misc]  # PettingZoo's AECEnv is untyped
         )
         if agent == ROBOT:
             obs = self._robot_view()
-            if not live:
-                mask = self._robot_mask_none
-            elif self._budget_left:
-                mask = self._robot_mask_ask
-            else:
-                mask = self._robot_mask_no_ask
         elif agent == EXPERT:
             obs = self._expert_view()
-            mask = self._expert_mask_all if live else self._expert_mask_none
         else:
             raise ValueError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
         return {
             "observation": obs,
             "budget_left": np.array((self._budget_left,), dtype=np.int64),
-            "action_mask": mask.copy(),
+            **self._masks(agent, live),
         }
 
     def _moves_text(self) -> str:
         names = f" ({', '.join(self._move_names)})" if self._move_names else ""
         return f"0-{self.n_moves - 1}{names}"
 
-    def _check_action(self, agent: str, action: object) -> int:
-        """The action as an ``int``; ``ValueError`` if it is not legal now."""
+    def _check_action(self, agent: str, action: object) -> Any:
+        """The action as an ``int`` (the move, or the ask); ``ValueError`` if it is not legal
+        now."""
         a = integer_action(agent, action)
         ask = self.ask_action
         if agent == ROBOT:
@@ -269,7 +287,7 @@ class HitlBase(AECEnv):  # type: ignore[misc]  # PettingZoo's AECEnv is untyped
             )
         return a
 
-    def step(self, action: Action | None) -> None:
+    def step(self, action: Any) -> None:
         agent = self.agent_selection
         try:
             done = self.terminations[agent] or self.truncations[agent]
@@ -281,19 +299,25 @@ class HitlBase(AECEnv):  # type: ignore[misc]  # PettingZoo's AECEnv is untyped
         a = self._check_action(agent, action)  # raises before anything changes
 
         self._cumulative_rewards[agent] = 0.0
-        if agent == ROBOT and a == self.ask_action:
+        if agent == ROBOT and self._asks(a):
             self._budget_left -= 1
             self._calls += 1
             reward = 0.0 - self.call_cost
             self.agent_selection = EXPERT
+            self._expert_moves_left = self.call_steps
         else:
             reward, terminated, truncated = self._world_step(agent, a)
             self._steps += 1
-            self.agent_selection = ROBOT
+            if agent == EXPERT:
+                self._expert_moves_left -= 1
+            self.agent_selection = EXPERT if self._expert_moves_left > 0 else ROBOT
             if terminated:
                 self.terminations = {ROBOT: True, EXPERT: True}
             elif truncated or (self.max_cycles is not None and self._steps >= self.max_cycles):
                 self.truncations = {ROBOT: True, EXPERT: True}
+            if self.terminations[ROBOT] or self.truncations[ROBOT]:
+                self._expert_moves_left = 0  # the call ends with the episode
+                self.agent_selection = ROBOT
         self.rewards = {ROBOT: reward, EXPERT: reward}
         self._accumulate_rewards()
         self._update_infos()

@@ -1,4 +1,4 @@
-"""Wrappers that make any discrete-action Gymnasium environment a HULA environment.
+"""Wrappers that make any Gymnasium environment a HULA environment.
 
 ## Description
 :class:`SlipWrapper` makes the actions of any environment with a ``Discrete`` action space
@@ -9,6 +9,11 @@ outer wrappers reach with Gymnasium's ``env.get_wrapper_attr("step_without_slip"
 
 :class:`ActionSubset` keeps only some of an environment's actions: MiniGrid's navigation worlds
 need turn left (0), turn right (1) and forward (2) of its seven.
+
+:class:`ActuatorNoise` (:mod:`hula_envs.actuator_noise`) is the slip of a bounded ``Box`` action
+space: with probability ``p`` the action is replaced by a uniform one within the bounds,
+otherwise Gaussian noise may be added; the expert's action goes through its
+``step_without_noise``.
 
 ```python
 import gymnasium as gym
@@ -26,8 +31,9 @@ obs, reward, terminated, truncated, info = env.get_wrapper_attr("step_without_sl
 ## Order
 Put :class:`SlipWrapper` outermost, or at least outside every wrapper that changes actions,
 observations or rewards: ``step_without_slip`` steps the environment right inside the slip
-wrapper, so a wrapper outside it would not see the expert's move.
-:func:`unslipped_step` finds the method and refuses an env where that would happen.
+wrapper, so a wrapper outside it would not see the expert's move. The same holds for
+:class:`ActuatorNoise`. :func:`unslipped_step` finds the method of either and refuses an env
+where that would happen.
 
 ## Randomness
 The slip draws come from :attr:`SlipWrapper.slip_random`, a ``numpy.random.Generator`` of the
@@ -50,9 +56,18 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker
 
+from hula_envs.actuator_noise import ActuatorNoise, as_box_action, box_actions
 from hula_envs.checks import is_int, is_number
 
-__all__ = ["ActionSubset", "SlipWrapper", "discrete_actions", "unslipped_step"]
+__all__ = [
+    "ActionSubset",
+    "ActuatorNoise",
+    "SlipWrapper",
+    "as_box_action",
+    "box_actions",
+    "discrete_actions",
+    "unslipped_step",
+]
 
 StepResult = tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]
 
@@ -64,8 +79,8 @@ TRANSPARENT_WRAPPERS: tuple[type[gymnasium.Wrapper[Any, Any, Any, Any]], ...] = 
     PassiveEnvChecker,
     OrderEnforcing,
 )
-"""Wrappers that may sit outside a :class:`SlipWrapper`: they change nothing that
-``step_without_slip`` would bypass (``gymnasium.make`` adds them)."""
+"""Wrappers that may sit outside a :class:`SlipWrapper` or an :class:`ActuatorNoise`: they
+change nothing that the expert's step would bypass (``gymnasium.make`` adds them)."""
 
 
 def discrete_actions(env: gymnasium.Env[Any, Any], who: str) -> spaces.Discrete:
@@ -233,22 +248,32 @@ class ActionSubset(
 
 def unslipped_step(env: gymnasium.Env[Any, Any]) -> Callable[[Any], StepResult]:
     """The function that makes an expert's move in ``env``: ``step_without_slip`` of its
-    :class:`SlipWrapper`, or ``env.step`` if it has none.
+    :class:`SlipWrapper`, ``step_without_noise`` of its :class:`ActuatorNoise` (the outermost
+    of them), or ``env.step`` if it has neither.
 
     Raises ``ValueError`` if a wrapper other than ``PassiveEnvChecker`` and ``OrderEnforcing``
-    sits outside the slip wrapper, since the expert's move would bypass it.
+    sits outside that wrapper, since the expert's move would bypass it.
     """
     outside: list[str] = []
     layer: gymnasium.Env[Any, Any] = env
     while isinstance(layer, gymnasium.Wrapper):
-        if isinstance(layer, SlipWrapper):
+        if isinstance(layer, SlipWrapper | ActuatorNoise):
+            slip = isinstance(layer, SlipWrapper)
             if outside:
-                raise ValueError(
-                    f"{', '.join(outside)} sits outside the SlipWrapper: the expert's move "
-                    "(SlipWrapper.step_without_slip) would bypass it. Put SlipWrapper outermost, "
-                    "e.g. SlipWrapper(ActionSubset(ImgObsWrapper(gymnasium.make(id)), ...), p)"
+                name = type(layer).__name__
+                method = "step_without_slip" if slip else "step_without_noise"
+                example = (
+                    "SlipWrapper(ActionSubset(ImgObsWrapper(gymnasium.make(id)), ...), p)"
+                    if slip
+                    else "ActuatorNoise(gymnasium.make(id), p, scale)"
                 )
-            return layer.step_without_slip
+                raise ValueError(
+                    f"{', '.join(outside)} sits outside the {name}: the expert's move "
+                    f"({name}.{method}) would bypass it. Put {name} outermost, e.g. {example}"
+                )
+            if isinstance(layer, SlipWrapper):
+                return layer.step_without_slip
+            return layer.step_without_noise
         if not isinstance(layer, TRANSPARENT_WRAPPERS):
             outside.append(type(layer).__name__)
         layer = layer.env

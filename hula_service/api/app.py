@@ -305,13 +305,33 @@ def _examples(registry: Registry) -> dict[str, list[dict[str, Any]]]:
     create: dict[str, Any] = {"policy": served.name, "budget": 10}
     if served.policy.algo != "penalty":
         create["target_calls"] = 1.0
+    actions: list[dict[str, Any]] = [{"action": 1}]
+    box = next((s.decider.box for s in registry.values() if s.decider.box is not None), None)
+    if box is not None:  # a continuous policy's: a command (its safe one)
+        actions.append({"action": box.safe.tolist()})
     return {
         "SessionCreate": [create],
         "StepRequest": [{"index": 0, "observation": observation}],
-        "ExpertReport": [{"action": 1}],
+        "ExpertReport": actions,
+        "HelpAnswer": actions,
         "SessionEnd": [{"episode_return": 0.9, "success": True, "steps": 12}],
         "DecideRequest": [{"observation": observation}, {"observations": [observation]}],
     }
+
+
+def _action_schema(schema: dict[str, Any], registry: Registry) -> None:
+    """An expert's action as the served policies take it: a move below the most moves of a
+    discrete one, a command of at most the most numbers of a continuous one; neither where no
+    policy takes it."""
+    moves = [s.policy.n_moves for s in registry.values() if s.decider.box is None]
+    sizes = [s.decider.box.size for s in registry.values() if s.decider.box is not None]
+    move, command = schema.pop("oneOf")
+    branches = []
+    if moves:
+        branches.append({**move, "maximum": max(moves) - 1})
+    if sizes:
+        branches.append({**command, "maxItems": max(sizes)})
+    schema["oneOf"] = branches
 
 
 def _tidy_openapi(app: FastAPI, *, keys: bool, loopback_hosts: bool) -> None:
@@ -390,10 +410,9 @@ def _tidy_openapi(app: FastAPI, *, keys: bool, loopback_hosts: bool) -> None:
             decide = bodies["DecideRequest"]["properties"]
             decide["observation"]["anyOf"] = [*one, null]
             decide["observations"]["anyOf"] = [*batch, null]
-            most = max(served.policy.n_moves for served in registry.values())
             for name in ("ExpertReport", "HelpAnswer"):  # each policy then checks its own
                 if name in bodies:
-                    bodies[name]["properties"]["action"]["maximum"] = most - 1
+                    _action_schema(bodies[name]["properties"]["action"], registry)
         if "SessionCreate" in bodies:
             create = bodies["SessionCreate"]
             if names:

@@ -2,6 +2,10 @@
 
 HULA asks where the variance is at or above the threshold; a penalty policy asks where its
 greedy action is the call action. Either way the move given is the best of the four moves.
+A policy with continuous actions (``ContinuousPolicy``) answers a command instead of a move (a
+list of numbers within its bounds, ``q_values`` one number: Q at that command) and asks by the
+same rule; its answers are written out here too (:meth:`Decider.decision_out`,
+:meth:`Decider.call_fields`), so that every channel answers alike.
 
 A :class:`Decider` of a grid world's policy answers every observation of its world once, when it
 is built: a single observation that is one of them is then a dictionary lookup. A policy of any
@@ -22,6 +26,8 @@ from numpy.typing import NDArray
 
 from hula_service.api.errors import InvalidInput
 from hula_service.evaluate.asking import AskContext, rule_of
+from hula_service.policies.actionbox import ActionBox
+from hula_service.policies.continuous import ContinuousPolicy
 from hula_service.policies.envpolicy import EnvDQNPolicy
 from hula_service.policies.policy import ObservationError, Policy, PolicyBase
 
@@ -29,6 +35,15 @@ MOVE_NAMES = ("up", "down", "left", "right")
 """The grid worlds' moves by index (a policy's own names: :attr:`Decider.action_names`)."""
 IntArray = NDArray[np.int64]
 FloatArray = NDArray[np.float64]
+SHOWN_NUMBERS = 8
+"""The most numbers of a command its name shows."""
+
+
+def command_name(command: list[float]) -> str:
+    """A command as text, for people: ``[0.5, -1.25]`` (the first few of a long one)."""
+    shown = ", ".join(f"{x:.4g}" for x in command[:SHOWN_NUMBERS])
+    more = f", ... ({len(command)} numbers)" if len(command) > SHOWN_NUMBERS else ""
+    return f"[{shown}{more}]"
 
 
 @dataclass(frozen=True)
@@ -40,6 +55,10 @@ class Verdicts:
     moves: IntArray
     variance: FloatArray
     q_values: FloatArray
+    commands: FloatArray | None = None
+    """Continuous actions: the commands ``(n, size)`` (the moves are -1)."""
+    disagreement: FloatArray | None = None
+    """Continuous actions: ``|Q1 - Q2|``."""
 
 
 @dataclass(frozen=True)
@@ -53,6 +72,15 @@ class Answer:
     q_values: list[float]
     observation: str
     """The observation as stored and compared for retries (numbers as float64)."""
+    command: list[float] | None = None
+    """Continuous actions: the policy's command, flattened (:attr:`move` is -1)."""
+    disagreement: float | None = None
+    """Continuous actions: ``|Q1 - Q2|``."""
+
+    @property
+    def action(self) -> int | list[float]:
+        """The move, or the command."""
+        return self.move if self.command is None else self.command
 
 
 @dataclass(frozen=True)
@@ -82,11 +110,22 @@ class Decider:
         """Its asking rule (:mod:`hula_service.evaluate.asking`): HULA's variance threshold, or
         the penalty baseline's call action."""
         self._answers: dict[Any, Answer] = {}
+        self.box: ActionBox | None = None
+        """Continuous actions: the policy's action space (``None``: moves)."""
+        self.call_steps = 1
+        """Steps one expert call lasts (above 1 only for continuous actions)."""
+        self.shape: tuple[int, ...]
+        self.numbers: int
+        """The most numbers one observation holds."""
+        self.action_names: tuple[str, ...]
+        if isinstance(policy, ContinuousPolicy):
+            self.box, self.call_steps = policy.action, policy.call_steps
+            self.shape, self.numbers = policy.space.shape, policy.space.numbers
+            self.action_names = ()
+            return
         if isinstance(policy, EnvDQNPolicy):
-            self.shape: tuple[int, ...] = policy.space.shape
-            self.numbers = policy.space.numbers
-            """The most numbers one observation holds."""
-            self.action_names: tuple[str, ...] = tuple(policy.action_names)
+            self.shape, self.numbers = policy.space.shape, policy.space.numbers
+            self.action_names = tuple(policy.action_names)
             return
         if not isinstance(policy, Policy):
             raise TypeError(f"cannot serve a {type(policy).__name__}")
@@ -107,20 +146,91 @@ class Decider:
 
     def schema(self) -> dict[str, Any]:
         """JSON Schema of one observation of an environment's policy (shape and bounds)."""
-        if not isinstance(self.policy, EnvDQNPolicy):
+        if not isinstance(self.policy, EnvDQNPolicy | ContinuousPolicy):
             raise TypeError("a world's observations have their schema in api.app")
         return _schema(self.policy.space.to_json())
 
     def example(self) -> Any:
         """An observation of an environment's policy: its lowest values."""
-        if not isinstance(self.policy, EnvDQNPolicy):
+        if not isinstance(self.policy, EnvDQNPolicy | ContinuousPolicy):
             raise TypeError("a world's example is its first observation")
         return _example(self.policy.space.to_json())
 
-    def action_name(self, action: int) -> str:
-        """The name of a move (its index where the policy names none)."""
+    def action_name(self, action: int | list[float]) -> str:
+        """The name of a move (its index where the policy names none), or a command's text."""
+        if isinstance(action, list):
+            return command_name(action)
         names = self.action_names
         return names[action] if 0 <= action < len(names) else str(action)
+
+    def action_space(self) -> dict[str, Any]:
+        """``ActionSpace``'s fields: the moves and their names, or the ``Box`` of commands."""
+        if self.box is not None:
+            return self.box.to_json()
+        n = self.policy.n_moves
+        return {"kind": "Discrete", "n": n, "names": [self.action_name(i) for i in range(n)]}
+
+    def decision_out(self, answer: Answer, ask: bool) -> dict[str, Any]:
+        """``DecisionOut``'s fields of one answer."""
+        action = answer.action
+        out = {
+            "decision": "ask" if ask else "act",
+            "action": action,
+            "action_name": self.action_name(action),
+            "variance": answer.variance,
+            "q_values": answer.q_values,
+        }
+        if answer.disagreement is not None:
+            out["disagreement"] = answer.disagreement
+        return out
+
+    def decisions_out(self, v: Verdicts) -> list[dict[str, Any]]:
+        """``DecisionOut``'s fields of a batch's answers, in order."""
+        asks, variance, q = v.wants_ask.tolist(), v.variance.tolist(), v.q_values.tolist()
+        if v.commands is None or v.disagreement is None:
+            names = self.action_names
+            return [
+                {
+                    "decision": "ask" if ask else "act",
+                    "action": m,
+                    "action_name": names[m],
+                    "variance": var,
+                    "q_values": qs,
+                }
+                for ask, m, var, qs in zip(asks, v.moves.tolist(), variance, q, strict=True)
+            ]
+        return [
+            {
+                "decision": "ask" if ask else "act",
+                "action": c,
+                "action_name": command_name(c),
+                "variance": var,
+                "q_values": qs,
+                "disagreement": d,
+            }
+            for ask, c, var, qs, d in zip(
+                asks, v.commands.tolist(), variance, q, v.disagreement.tolist(), strict=True
+            )
+        ]
+
+    def call_fields(self, index: int, decision: str, call_index: int | None) -> dict[str, Any]:
+        """A continuous policy's step's fields about expert calls (``StepResponse``'s
+        ``expert_in_control``, ...; none for moves): a call asked for at ``call_index`` holds
+        control for :attr:`call_steps` steps."""
+        if self.box is None:
+            return {}
+        if call_index is None and decision == "ask":
+            call_index = index
+        in_control = decision in ("ask", "expert") and call_index is not None
+        left = 0
+        if in_control and call_index is not None:  # (the second test: for mypy)
+            left = max(call_index + self.call_steps - 1 - index, 0)
+        return {
+            "expert_in_control": in_control,
+            "call_index": call_index if in_control else None,
+            "call_steps_left": left,
+            "hold_action": self.box.safe.tolist() if decision == "ask" else None,
+        }
 
     def wants_ask(self, answer: Answer, threshold: float | None) -> bool:
         """Whether ``answer`` asks under ``threshold`` (:attr:`rule`)."""
@@ -154,6 +264,8 @@ class Decider:
             variance=float(v.variance[0]),
             q_values=v.q_values[0].tolist(),
             observation=json.dumps(stored.tolist()),
+            command=None if v.commands is None else v.commands[0].tolist(),
+            disagreement=None if v.disagreement is None else float(v.disagreement[0]),
         )
 
     def as_batch(self, observations: Any, *, field: str, batch: bool) -> FloatArray:
@@ -175,9 +287,17 @@ class Decider:
         if len(arr) == 0:
             empty = np.zeros((0,))
             none = empty.astype(np.int64)
-            return arr, Verdicts(none, empty.astype(np.bool_), none, empty, empty)
+            commands = None if self.box is None else np.zeros((0, self.box.size))
+            zero = None if self.box is None else empty
+            return arr, Verdicts(none, empty.astype(np.bool_), none, empty, empty, commands, zero)
+        commands = disagreement = None
         try:
-            greedy, moves, variance, q = self.policy.decide_checked(arr)
+            if isinstance(self.policy, ContinuousPolicy):
+                commands, variance, q1, disagreement = self.policy.decide_checked(arr)
+                moves = np.full(len(arr), -1, dtype=np.int64)  # no move: the command
+                greedy, q = np.zeros(len(arr), dtype=np.int64), q1[:, None]
+            else:
+                greedy, moves, variance, q = self.policy.decide_checked(arr)
         except ValueError as exc:
             loc: list[str | int] = ["body", field]
             if batch:
@@ -187,9 +307,7 @@ class Decider:
             greedy=greedy, q=q, variance=variance, call_action=self.policy.call_action
         )
         wants = self.rule.decide(context, threshold)
-        verdicts = Verdicts(
-            greedy=greedy, wants_ask=wants, moves=moves, variance=variance, q_values=q
-        )
+        verdicts = Verdicts(greedy, wants, moves, variance, q, commands, disagreement)
         return arr, verdicts
 
     def _first_refused(self, batch: FloatArray) -> int:

@@ -19,6 +19,7 @@ from pydantic import (
     model_validator,
 )
 
+from hula_service.policies.actionbox import MAX_ACTION_SIZE
 from hula_service.policies.policy import MAX_WINDOW
 
 Number = Annotated[StrictFloat, Field(allow_inf_nan=False)]
@@ -132,6 +133,27 @@ else:
     Move = whole_number(0, MAX_MOVES - 1)  # each policy checks its own (Registry.check_move)
     Budget = whole_number(0, 1_000_000_000)
 Decision = Literal["act", "ask"]
+StepDecision = Literal["act", "ask", "expert"]
+"""A step's: ``expert`` where an expert call of a continuous policy holds control."""
+if TYPE_CHECKING:
+    Command = list[float]
+    ActionIn = int | list[float]
+else:
+    Command = Annotated[list[Number], Field(min_length=1, max_length=MAX_ACTION_SIZE)]
+    """A continuous command: its numbers, flattened (each policy checks its shape and bounds:
+    :meth:`~hula_service.api.registry.Registry.check_action`)."""
+    ActionIn = Annotated[
+        Union[Annotated[Move, Tag("as-move")], Annotated[Command, Tag("as-command")]],  # noqa: UP007
+        Discriminator(
+            lambda v: "as-command" if isinstance(v, list) else "as-move",
+            custom_error_type="action",
+            custom_error_message="must be a move (a whole number) or a command (a list of numbers)",
+        ),
+    ]
+    """What an expert did: a move of a discrete policy, or a continuous policy's command (the
+    tags stay out of a problem's ``loc``, as :func:`_nested`'s do)."""
+ActionOut = int | list[float]
+"""A discrete policy's move, or a continuous policy's command (flattened, within its bounds)."""
 ExpertMode = Literal["robot", "service"]
 HelpState = Literal["open", "claimed", "answered", "expired", "cancelled"]
 DEFAULT_EXPERT_TIMEOUT_S = 60.0
@@ -215,13 +237,30 @@ class CalibrationPoint(BaseModel):
     success_rate: float
 
 
+class ActionSpace(BaseModel):
+    """What a policy answers: moves (``Discrete``), or commands of a ``Box`` space."""
+
+    kind: Literal["Discrete", "Box"]
+    n: int | None = Field(None, description="Discrete: how many moves (0 to n - 1)")
+    names: list[str] | None = Field(None, description="Discrete: the moves' names")
+    shape: list[int] | None = Field(
+        None, description="Box: a command's shape (commands travel flattened)"
+    )
+    low: list[float] | None = Field(None, description="Box: lower bounds, flattened")
+    high: list[float] | None = Field(None, description="Box: upper bounds, flattened")
+    safe: list[float] | None = Field(
+        None, description="Box: the command a robot holds while it waits for an expert"
+    )
+
+
 class PolicySummary(BaseModel):
     name: str
     kind: str
     algorithm: Literal["hula", "penalty"]
     world: str
     observation: ObservationSpec
-    actions: list[str]
+    actions: list[str] = Field(description="The moves' names (none for continuous actions)")
+    action_space: ActionSpace
     digest: str = Field(description="SHA-256 of the artifact's files")
 
 
@@ -236,6 +275,11 @@ class PolicyDetail(PolicySummary):
     )
     training: dict[str, Any]
     settings: dict[str, Any]
+    call_steps: int = Field(
+        1,
+        description="Steps one expert call lasts: the asking step and the call_steps - 1 after "
+        "it are the expert's, for one call of the budget (above 1 for continuous actions)",
+    )
     calibration: list[CalibrationPoint] = Field(
         description="Expected expert calls per episode by variance threshold, thresholds "
         "ascending, the last null (never ask); empty for penalty policies, which decide their "
@@ -279,10 +323,18 @@ class DecideRequest(RequestBody):
 
 class DecisionOut(BaseModel):
     decision: Decision = Field(description="ask: call the expert instead of acting")
-    action: int = Field(description="The policy's own move, 0 up, 1 down, 2 left, 3 right")
-    action_name: str
+    action: ActionOut = Field(
+        description="The policy's own move (0 up, 1 down, 2 left, 3 right in the grid worlds), "
+        "or, for continuous actions, its command: a list of numbers within the bounds"
+    )
+    action_name: str = Field(description="The move's name (a command: its numbers as text)")
     variance: float
-    q_values: list[float]
+    q_values: list[float] = Field(
+        description="Q of each move; for continuous actions one number, Q at the command"
+    )
+    disagreement: float | None = Field(
+        None, description="Continuous actions only: |Q1 - Q2|, the twin critics' disagreement"
+    )
 
 
 class DecideResponse(BaseModel):
@@ -388,11 +440,36 @@ class StepRequest(RequestBody):
 class StepResponse(BaseModel):
     session_id: str
     index: int
-    decision: Decision = Field(description="ask: call the expert, then report its action")
-    action: int = Field(description="The policy's own move (what to do when decision is act)")
+    decision: StepDecision = Field(
+        description="ask: call the expert, then report its action; expert (continuous actions "
+        "only): a step of an expert call that an earlier step asked for, nothing spent"
+    )
+    action: ActionOut = Field(
+        description="The policy's own move, or command for continuous actions (what to do "
+        "when decision is act)"
+    )
     action_name: str
     variance: float
     q_values: list[float]
+    disagreement: float | None = Field(None, description="Continuous actions only: |Q1 - Q2|")
+    expert_in_control: bool | None = Field(
+        None,
+        description="Continuous actions only: the expert commands this step (ask or expert)",
+    )
+    call_index: int | None = Field(
+        None,
+        description="Continuous actions only: the step that asked for the call in control "
+        "(report to it, or wait for its help request's answer)",
+    )
+    call_steps_left: int | None = Field(
+        None,
+        description="Continuous actions only: steps of the call still to come after this one",
+    )
+    hold_action: list[float] | None = Field(
+        None,
+        description="Continuous actions, decision ask: the policy's safe command, which the "
+        "robot holds while it waits for the expert",
+    )
     budget_left: int
     budget_exhausted: bool = Field(description="The policy wanted to ask but no budget was left")
     replayed: bool = Field(description="A retry: the stored decision, nothing spent")
@@ -404,13 +481,20 @@ class StepResponse(BaseModel):
 
 
 class ExpertReport(RequestBody):
-    action: Move
+    action: ActionIn = Field(
+        description="The expert's move, or for continuous actions the command it applied "
+        "(flattened, within the bounds)"
+    )
+
+    @classmethod
+    def max_values(cls, limits: BodyLimits) -> int:
+        return cls.max_members() + MAX_ACTION_SIZE
 
 
 class ExpertRecord(BaseModel):
     session_id: str
     index: int
-    action: int
+    action: ActionOut
     action_name: str
     recorded_at: datetime
     replayed: bool
@@ -427,7 +511,7 @@ class HelpRequestOut(BaseModel):
     index: int
     policy: str
     observation: Any = Field(description="The observation the robot sent")
-    suggested_action: int = Field(description="The policy's own move")
+    suggested_action: ActionOut = Field(description="The policy's own move or command")
     suggested_action_name: str
     q_values: list[float]
     variance: float
@@ -437,7 +521,7 @@ class HelpRequestOut(BaseModel):
     deadline: datetime = Field(description="Expires unanswered at this time")
     claimed_by: str | None
     lease_expires_at: datetime | None
-    answer: int | None
+    answer: ActionOut | None = Field(description="The expert's move or command")
     answer_name: str | None
     answered_by: str | None
     answered_at: datetime | None
@@ -454,7 +538,14 @@ class HelpClaim(RequestBody):
 
 
 class HelpAnswer(RequestBody):
-    action: Move
+    action: ActionIn = Field(
+        description="A move, or for continuous actions one command (flattened, within the "
+        "bounds), which the robot holds for the whole call"
+    )
+
+    @classmethod
+    def max_values(cls, limits: BodyLimits) -> int:
+        return cls.max_members() + MAX_ACTION_SIZE
 
 
 class ExpertWait(BaseModel):
@@ -463,7 +554,7 @@ class ExpertWait(BaseModel):
     session_id: str
     index: int
     state: HelpState
-    action: int | None = Field(description="The expert's move, once answered")
+    action: ActionOut | None = Field(description="The expert's move or command, once answered")
     action_name: str | None
     answered_by: str | None
     deadline: datetime

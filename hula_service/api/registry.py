@@ -27,7 +27,9 @@ from hula_service.api.decisions import Decider
 from hula_service.api.errors import InvalidInput, UnknownPolicy
 from hula_service.api.models import MAX_OBSERVATION_DIMS, MAX_SIDE
 from hula_service.evaluate import calibration
+from hula_service.policies.actionbox import ActionError
 from hula_service.policies.artifact import load_artifact
+from hula_service.policies.continuous import ContinuousPolicy
 from hula_service.policies.envpolicy import EnvDQNPolicy
 from hula_service.policies.policy import (
     POLICY_FILE,
@@ -132,21 +134,39 @@ class Registry(Mapping[str, ServedPolicy]):
             raise UnknownPolicy(f"no policy named {name!r} (served: {known})")
         return served
 
-    def check_move(self, policy: str, action: int) -> None:
-        """422 unless ``action`` is one of the moves of ``policy`` (an expert's answer)."""
+    def check_action(self, policy: str, action: int | list[float]) -> int | list[float]:
+        """``action`` as the expert's answer to ``policy``: one of its moves, or, for continuous
+        actions, a command of its shape within its bounds (flattened); else 422 naming the
+        moves, the shape or the bound crossed."""
         served = self._served.policies.get(policy)
         if served is None:
-            return  # no longer served: any move stands as the expert gave it
+            return action  # no longer served: the action stands as the expert gave it
+        box, loc = served.decider.box, ["body", "action"]
+        if box is not None:
+            if not isinstance(action, list):
+                msg = f"policy {policy!r} takes a command: a list of {box.size} numbers"
+                raise InvalidInput.at(loc, msg, "list_type")
+            try:
+                return [float(x) for x in box.check(action)]
+            except ActionError as exc:
+                raise InvalidInput.at(loc, f"policy {policy!r}: {exc}") from None
         n = served.policy.n_moves
+        names = ", ".join(f"{i} {served.decider.action_name(i)}" for i in range(n))
+        if isinstance(action, list):
+            msg = f"policy {policy!r} takes a move, one of {n} ({names}), not a list"
+            raise InvalidInput.at(loc, msg, "int_type")
         if not 0 <= action < n:
-            names = ", ".join(f"{i} {served.decider.action_name(i)}" for i in range(n))
             msg = f"policy {policy!r} has {n} moves ({names}), got {action}"
-            raise InvalidInput.at(["body", "action"], msg, "less_than_equal")
+            raise InvalidInput.at(loc, msg, "less_than_equal")
+        return action
 
-    def action_name(self, policy: str, action: int) -> str:
-        """The name policy ``policy`` gives its ``action`` (the index where none is known)."""
+    def action_name(self, policy: str, action: int | list[float]) -> str:
+        """The name policy ``policy`` gives its ``action`` (the index where none is known; a
+        command's numbers)."""
         served = self._served.policies.get(policy)
-        return str(action) if served is None else served.decider.action_name(action)
+        if served is None:
+            return str(action)
+        return served.decider.action_name(action)
 
 
 def bundled_dir() -> Path:
@@ -164,13 +184,14 @@ def serve_policy(name: str, path: Path, *, allow_unlearned: bool = False) -> Ser
     artifact = load_artifact(path)
     policy = artifact.policy
     _check_learned(name, path, policy, allow_unlearned=allow_unlearned)
-    if isinstance(policy, EnvDQNPolicy):
+    envs = EnvDQNPolicy | ContinuousPolicy
+    if isinstance(policy, envs):
         _check_servable(path, policy)
     table = calibration.read_cache(path, artifact.digest, algorithm=str(policy.algo))
     if table is None and isinstance(policy, Policy):
         table = calibration.calibrate(policy)  # exact, from the world's table
     if table is None:  # an environment's: only `hula calibrate` makes one (no env runs here)
-        limit = policy.env_spec.max_episode_steps if isinstance(policy, EnvDQNPolicy) else None
+        limit = policy.env_spec.max_episode_steps if isinstance(policy, envs) else None
         table = calibration.Calibration(horizon=limit or 0, points=())
     return ServedPolicy(
         name=name,
@@ -202,7 +223,7 @@ def _check_learned(name: str, path: Path, policy: PolicyBase, *, allow_unlearned
     )
 
 
-def _check_servable(path: Path, policy: EnvDQNPolicy) -> None:
+def _check_servable(path: Path, policy: EnvDQNPolicy | ContinuousPolicy) -> None:
     """Refuse, at start, an environment's observations that no request could carry."""
     space = policy.space
     if space.type == "Dict":

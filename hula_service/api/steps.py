@@ -121,6 +121,8 @@ async def take(service: Service, admitted: Admitted, body: StepRequest) -> dict[
             now=time.time(),
             ttl=service.settings.session_ttl_s,
             key=admitted.caller.identity.name,
+            command=one.command,
+            call_steps=decider.call_steps,
         )
     )
     metrics = service.metrics
@@ -133,12 +135,13 @@ async def take(service: Service, admitted: Admitted, body: StepRequest) -> dict[
         if step.help_request is not None:
             metrics.help_opened.labels(served.name).inc()
             service.help_changes.changed()
-    return {
+    action = step.action if step.command is None else step.command  # the stored one (a replay's)
+    answer = {
         "session_id": config.id,
         "index": step.index,
         "decision": step.decision,
-        "action": step.action,
-        "action_name": decider.action_name(step.action),  # the stored action's (a replay's)
+        "action": action,
+        "action_name": decider.action_name(action),
         "variance": step.variance,
         "q_values": step.q_values,
         "budget_left": step.budget_left,
@@ -146,6 +149,10 @@ async def take(service: Service, admitted: Admitted, body: StepRequest) -> dict[
         "replayed": step.replayed,
         "help_request": step.help_request,
     }
+    if decider.box is not None:  # continuous actions: the twins' disagreement, the calls
+        answer["disagreement"] = one.disagreement  # of the same observation (a replay's too)
+        answer.update(decider.call_fields(step.index, step.decision, step.call_index))
+    return answer
 
 
 async def step(

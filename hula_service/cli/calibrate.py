@@ -67,6 +67,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
     from hula_service.evaluate import calibration
     from hula_service.policies.artifact import load_policy
+    from hula_service.policies.continuous import ContinuousPolicy
     from hula_service.policies.envpolicy import EnvDQNPolicy
     from hula_service.policies.policy import Policy
 
@@ -84,6 +85,20 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             seed=calibration.ENV_SEED if args.seed is None else args.seed,
             expert=expert,
             max_steps=args.horizon,
+            progress=True,
+        )
+    elif isinstance(policy, ContinuousPolicy):
+        from hula_envs.envargs import expert_for, import_targets
+
+        if args.horizon is not None:
+            raise ValueError("--horizon applies to discrete environment policies")
+        import_targets(policy.env_spec, given_as=f"the env of {args.policy}")
+        table = calibration.calibrate_continuous(
+            policy,
+            episodes=calibration.ENV_EPISODES if args.episodes is None else args.episodes,
+            points=args.points,
+            seed=calibration.ENV_SEED if args.seed is None else args.seed,
+            expert=expert_for(args.expert, policy.make_env),
             progress=True,
         )
     elif isinstance(policy, Policy):

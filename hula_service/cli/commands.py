@@ -116,6 +116,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def _train_env(args: argparse.Namespace) -> int:
     """``hula train --env``: DQN HULA on a Gymnasium environment (imports what it names)."""
+    from gymnasium.spaces import Box
+
     from hula_envs.envargs import env_spec, expert_for, import_targets
 
     if args.algo != "penalty" and (args.call_cost is not None or args.expert is not None):
@@ -128,7 +130,10 @@ def _train_env(args: argparse.Namespace) -> int:
         probe = spec.make_env()
     except Exception as exc:  # whatever the named code raises
         raise CLIError(f"cannot build the environment {spec.name!r}: {exc}") from None
+    continuous = isinstance(probe.action_space, Box)
     probe.close()
+    if continuous:
+        return _train_continuous(args, spec)
     if args.algo == "penalty":  # its expert, before training: the shipped one, or --expert
         expert_for(args.expert, spec.make_env)
     from hula_service.learn.dqn import DQNConfig, train_env
@@ -139,6 +144,30 @@ def _train_env(args: argparse.Namespace) -> int:
         if getattr(args, name) is not None:
             overrides[name] = getattr(args, name)
     policy = train_env(DQNConfig(**overrides), progress=not args.quiet)
+    return _saved(policy, args)
+
+
+def _train_continuous(args: argparse.Namespace, spec: Any) -> int:
+    """``hula train --env`` on a ``Box`` action space: HULA's actor-critic (TD3 with an M
+    critic, :mod:`hula_service.learn.actor_critic`)."""
+    if args.algo != "hula":
+        raise CLIError(
+            "--algo penalty is not available for continuous actions yet: train --algo hula"
+        )
+    for flag, value in (("--episodes", args.episodes), ("--variance", args.variance)):
+        if value is not None:
+            raise CLIError(f"{flag} applies to Discrete actions; a Box action space takes --steps")
+    from hula_service.learn.actor_critic import ContinuousConfig, train_continuous
+
+    overrides: dict[str, Any] = {"env": spec, "seed": args.seed}
+    for name in ("steps", "num_envs", "return_scale"):
+        if getattr(args, name) is not None:
+            overrides[name] = getattr(args, name)
+    try:
+        config = ContinuousConfig(**overrides)
+    except ValueError as exc:
+        raise CLIError(str(exc)) from None
+    policy = train_continuous(config, progress=not args.quiet)
     return _saved(policy, args)
 
 
@@ -176,9 +205,16 @@ def _load(path: str) -> Any:
 
 
 def _is_env(policy: Any) -> bool:
+    from hula_service.policies.continuous import ContinuousPolicy
     from hula_service.policies.envpolicy import EnvDQNPolicy
 
-    return isinstance(policy, EnvDQNPolicy)
+    return isinstance(policy, EnvDQNPolicy | ContinuousPolicy)
+
+
+def _is_continuous(policy: Any) -> bool:
+    from hula_service.policies.continuous import ContinuousPolicy
+
+    return isinstance(policy, ContinuousPolicy)
 
 
 def _fmt(entry: Any) -> str:
@@ -200,7 +236,14 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         )
         args.top_states = args.calls
     policy = _load(args.policy)
-    if _is_env(policy):
+    if _is_continuous(policy):
+        from hula_service.cli.continuous_evaluate import (
+            evaluate_continuous,
+            print_continuous_summary,
+        )
+
+        result, print_summary = evaluate_continuous(args, policy), print_continuous_summary
+    elif _is_env(policy):
         from hula_service.cli.envevaluate import evaluate_env, print_env_summary
 
         result, print_summary = evaluate_env(args, policy), print_env_summary

@@ -48,7 +48,16 @@ def add_env_evaluate_arguments(p: argparse.ArgumentParser) -> None:
         default=[],
         metavar="C1,C2",
         help="env policies: also HULA, Q-gap and random asking matched to these mean calls "
-        "(default: none)",
+        "(default: none; continuous policies: 1,2, with the critics' disagreement for Q-gap)",
+    )
+    p.add_argument(
+        "--truth-states",
+        type=non_negative_int,
+        default=0,
+        metavar="N",
+        help="continuous policies: also the learned variance's Spearman correlation with the "
+        "Monte Carlo variance at N states along the policy's episodes (default: 0, none; 200 "
+        "takes minutes)",
     )
 
 

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from hula_service.policies.continuous import ContinuousPolicy
 from hula_service.policies.envpolicy import EnvDQNPolicy
 from hula_service.policies.policy import (
     MAX_POLICY_JSON_BYTES,
@@ -152,6 +153,45 @@ def calibrate_env(
     finally:
         evaluator.close()
     return Calibration(horizon=_horizon(policy, max_steps, greedy), points=tuple(table))
+
+
+def calibrate_continuous(
+    policy: ContinuousPolicy,
+    *,
+    episodes: int = ENV_EPISODES,
+    points: int = DEFAULT_POINTS,
+    seed: int = ENV_SEED,
+    expert: Callable[[Any], Any] | None = None,
+    progress: bool = False,
+) -> Calibration:
+    """:func:`calibrate_env` for a continuous policy: thresholds at quantiles of the variance
+    the robot meets in ``episodes`` greedy episodes, each run with calls of the policy's
+    ``call_steps`` steps (:class:`~hula_service.evaluate.continuous.ContinuousEvaluator`)."""
+    from hula_service.evaluate.continuous import ContinuousEvaluator
+    from hula_service.progress import progress_bar
+
+    if not isinstance(points, int) or isinstance(points, bool) or not 2 <= points <= MAX_POINTS:
+        raise ValueError(f"points must be a whole number in 2..{MAX_POINTS}, got {points!r}")
+    evaluator = ContinuousEvaluator(policy, expert=expert)
+    limit = evaluator.episode_limit or 0
+    try:
+        seen: list[float] = []
+        greedy = evaluator.run("never", 0.0, episodes=episodes, seed=seed, scores=seen)
+        variance = np.asarray(seen, dtype=np.float64)
+        if not np.isfinite(variance).all():
+            raise ValueError(f"{policy.name}: the learned variance is not finite at some steps")
+        levels = 1.0 - np.geomspace(1.0, 1e-3, points)
+        thresholds = np.unique(np.quantile(variance, levels)).tolist()
+        table: list[Point] = []
+        with progress_bar(total=len(thresholds), desc="thresholds", enabled=progress) as bar:
+            for t in thresholds:
+                made = evaluator.run("hula", t, episodes=episodes, seed=seed)
+                table.append(_point(t, made.calls, made.returns, made.success))
+                bar.update(1)
+        table.append(_point(None, np.zeros(1), greedy.returns, greedy.success))
+    finally:
+        evaluator.close()
+    return Calibration(horizon=max(1, min(limit, MAX_HORIZON)), points=tuple(table))
 
 
 def _point(threshold: float | None, calls: Any, returns: Any, success: Any) -> Point:

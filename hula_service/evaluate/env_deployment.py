@@ -86,7 +86,8 @@ NO_ACTION = -1
 _ASK_STREAM = 0xA5C
 MAX_EPISODES = 10_000_000
 
-Expert = Callable[[Any], int]
+Expert = Callable[[Any], Any]
+"""An expert: the env in, its action out (an index here: the env has Discrete actions)."""
 
 
 @dataclass(frozen=True)

@@ -80,7 +80,7 @@ def fit_env(config: DQNConfig, *, progress: bool) -> tuple[Network, dict[str, An
         )
     n_actions, n_envs = int(space.n), config.num_envs
     obs_size = math.prod(env.single_observation_space.shape or (1,))
-    low, high = _bounds(env.single_observation_space, obs_size)
+    low, high = observation_bounds(env.single_observation_space, obs_size)
 
     rng = np.random.default_rng(np.random.SeedSequence([config.seed, 2]))
     gen = torch.Generator().manual_seed(config.seed)
@@ -154,11 +154,11 @@ def fit_env(config: DQNConfig, *, progress: bool) -> tuple[Network, dict[str, An
                     if config.normalize:
                         center, width = _scaling(buffer, low, high)
                     if adapt:
-                        scale = _return_scale(buffer, gamma, RECENT_ROWS)
+                        scale = return_scale_of(buffer, gamma, RECENT_ROWS)
                         next_rescale = RESCALE_EVERY
                 elif adapt and done >= next_rescale:
                     next_rescale += RESCALE_EVERY
-                    new = _return_scale(buffer, gamma, RECENT_ROWS)
+                    new = return_scale_of(buffer, gamma, RECENT_ROWS)
                     if scale is not None and not 1 / RESCALE_RATIO < new / scale < RESCALE_RATIO:
                         for each in (net, target):  # the same values in the new units
                             rescale_outputs(each, scale / new)
@@ -249,7 +249,7 @@ def fit_env(config: DQNConfig, *, progress: bool) -> tuple[Network, dict[str, An
     return net, settings, stats
 
 
-def _bounds(space: Any, size: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def observation_bounds(space: Any, size: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The flattened observation's bounds (``inf`` where unknown)."""
     if isinstance(space, spaces.Box):
         low = np.broadcast_to(np.asarray(space.low, dtype=np.float64), space.shape).ravel()
@@ -258,7 +258,7 @@ def _bounds(space: Any, size: int) -> tuple[NDArray[np.float64], NDArray[np.floa
     return np.full(size, -np.inf), np.full(size, np.inf)
 
 
-def _return_scale(buffer: TransitionBuffer, gamma: float, rows: int) -> float:
+def return_scale_of(buffer: TransitionBuffer, gamma: float, rows: int) -> float:
     """A scale of the returns of the newest ``rows`` vector steps; 1 where no reward was seen."""
     g = np.abs(buffer.returns_to_go(gamma, rows))
     value = float(np.quantile(g, SCALE_QUANTILE)) if g.size else 0.0
@@ -274,8 +274,15 @@ def _scaling(
     0 where the range holds 0 (a one-hot or a flag stays as it is, 0 where it was: centred at
     its midpoint, a one-hot of 500 states would read almost the same 500 numbers in each state,
     and Taxi's network learned one value for all of them), about the midpoint elsewhere."""
-    seen = buffer.obs[: buffer.filled].reshape(-1, buffer.obs.shape[-1]).astype(np.float64)
-    lo, hi = seen.min(axis=0), seen.max(axis=0)
+    return observation_scaling(buffer.obs[: buffer.filled], low, high)
+
+
+def observation_scaling(
+    seen: NDArray[Any], low: NDArray[np.float64], high: NDArray[np.float64]
+) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """:func:`_scaling` of the observations ``seen`` (any leading axes, flattened last)."""
+    flat_seen = seen.reshape(-1, seen.shape[-1]).astype(np.float64)
+    lo, hi = flat_seen.min(axis=0), flat_seen.max(axis=0)
     flat = hi - lo <= 1e-8
     bounded = flat & np.isfinite(low) & np.isfinite(high) & (high > low)
     lo[bounded], hi[bounded] = low[bounded], high[bounded]

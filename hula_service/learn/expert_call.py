@@ -17,7 +17,8 @@ from gymnasium import spaces
 
 from hula_envs.wrappers import unslipped_step
 
-Expert = Callable[[Any], int]
+Expert = Callable[[Any], Any]
+"""An expert: the env in, its action out (an index here: the env has Discrete actions)."""
 
 
 class ExpertCall(gymnasium.Wrapper[Any, Any, Any, Any]):

@@ -67,16 +67,23 @@ class TransitionBuffer:
     Each row keeps, per copy, the observation, the action, the reward, the next observation
     (the ended episode's last one where it ended) and whether the episode terminated or ended
     (terminated or truncated) there. A copy's steps follow one another down the rows, so the
-    ``n`` steps after a transition are the rows below it.
+    ``n`` steps after a transition are the rows below it. Actions are indices, or vectors of
+    ``action_size`` numbers where that is given (continuous actions).
     """
 
-    def __init__(self, capacity: int, num_envs: int, obs_size: int) -> None:
+    def __init__(
+        self, capacity: int, num_envs: int, obs_size: int, *, action_size: int | None = None
+    ) -> None:
         if capacity < 1 or num_envs < 1 or obs_size < 1:
             raise ValueError("capacity, num_envs and obs_size must be positive")
         rows = max(1, math.ceil(capacity / num_envs))
         self.obs = np.zeros((rows, num_envs, obs_size), dtype=np.float32)
         self.next_obs = np.zeros((rows, num_envs, obs_size), dtype=np.float32)
-        self.action = np.zeros((rows, num_envs), dtype=np.int64)
+        self.action: NDArray[Any] = (
+            np.zeros((rows, num_envs), dtype=np.int64)
+            if action_size is None
+            else np.zeros((rows, num_envs, action_size), dtype=np.float32)
+        )
         self.reward = np.zeros((rows, num_envs), dtype=np.float32)
         self.terminated = np.zeros((rows, num_envs), dtype=np.bool_)
         self.ended = np.zeros((rows, num_envs), dtype=np.bool_)
@@ -92,7 +99,7 @@ class TransitionBuffer:
     def add(
         self,
         obs: NDArray[np.float32],
-        action: NDArray[np.int64],
+        action: NDArray[Any],
         reward: NDArray[np.float32],
         next_obs: NDArray[np.float32],
         terminated: NDArray[np.bool_],
@@ -104,6 +111,21 @@ class TransitionBuffer:
         self.next_obs[p], self.terminated[p], self.ended[p] = next_obs, terminated, ended
         self.pos = (p + 1) % self.rows
         self.filled = min(self.rows, self.filled + 1)
+
+    def sample_one_step(
+        self, batch: int, rng: np.random.Generator
+    ) -> tuple[NDArray[Any], NDArray[Any], NDArray[Any], NDArray[Any], NDArray[np.bool_]]:
+        """``batch`` one-step transitions drawn uniformly: observations, actions, rewards, next
+        observations and whether the episode terminated there (a truncation bootstraps)."""
+        t = rng.integers(0, self.filled, size=batch)
+        e = rng.integers(0, self.num_envs, size=batch)
+        return (
+            self.obs[t, e],
+            self.action[t, e],
+            self.reward[t, e],
+            self.next_obs[t, e],
+            self.terminated[t, e],
+        )
 
     def returns_to_go(self, gamma: float, rows: int | None = None) -> NDArray[np.float64]:
         """Discounted returns from each of the newest ``rows`` rows' transitions (all held by

@@ -15,6 +15,11 @@ from typing import Any
 
 from hula_envs.envspec import EnvSpec, EnvSpecError
 from hula_envs.world import World
+from hula_service.policies.actionbox import ActionBox
+from hula_service.policies.continuous import KIND as CONTINUOUS
+from hula_service.policies.continuous import ContinuousPolicy
+from hula_service.policies.continuous import check_architecture as check_continuous
+from hula_service.policies.continuous import tensor_shapes as continuous_shapes
 from hula_service.policies.envpolicy import CALL_NAME, KIND, EnvDQNPolicy, check_action_names
 from hula_service.policies.mlp import DQNPolicy, check_architecture, check_network, tensor_shapes
 from hula_service.policies.policy import (
@@ -94,6 +99,8 @@ def _from_meta(meta: dict[str, Any]) -> tuple[dict[str, tuple[int, ...]], Builde
         )
     if meta.get("kind") == KIND:
         return _env_policy(meta)
+    if meta.get("kind") == CONTINUOUS:
+        return _continuous_policy(meta)
     for key in ("kind", "algorithm", "world", "settings", "training"):
         if key not in meta:
             raise PolicyError(f"missing field {key!r}")
@@ -146,9 +153,9 @@ def _from_meta(meta: dict[str, Any]) -> tuple[dict[str, tuple[int, ...]], Builde
     return shapes, dqn
 
 
-def _env_policy(meta: dict[str, Any]) -> tuple[dict[str, tuple[int, ...]], Builder]:
-    """An environment policy's weights and builder: nothing it names is imported."""
-    for key in ("algorithm", "env", "observation", "actions", "network", "settings", "training"):
+def _env_fields(meta: dict[str, Any], fields: tuple[str, ...]) -> tuple[EnvSpec, ObservationSpace]:
+    """An environment policy's common fields checked: its env spec and observation space."""
+    for key in ("algorithm", "env", "observation", *fields, "network", "settings", "training"):
         if key not in meta:
             raise PolicyError(f"missing field {key!r}")
     for key in ("settings", "training"):
@@ -160,7 +167,35 @@ def _env_policy(meta: dict[str, Any]) -> tuple[dict[str, tuple[int, ...]], Build
         env = EnvSpec.from_json(meta["env"])
     except EnvSpecError as exc:
         raise PolicyError(f"invalid env spec: {exc}") from None
-    space = ObservationSpace.from_json(meta["observation"], "observation")
+    return env, ObservationSpace.from_json(meta["observation"], "observation")
+
+
+def _continuous_policy(meta: dict[str, Any]) -> tuple[dict[str, tuple[int, ...]], Builder]:
+    """A continuous-action policy's weights and builder: nothing it names is imported."""
+    env, space = _env_fields(meta, ("action",))
+    action = ActionBox.from_json(meta["action"])
+    call_steps = meta.get("call_steps", 1)
+    arch = check_continuous(meta["network"], obs_size=space.flat_size, action_size=action.size)
+
+    def build(tensors: dict[str, Any]) -> PolicyBase:
+        return ContinuousPolicy(
+            env=env,
+            space=space,
+            action=action,
+            algo=meta["algorithm"],
+            settings=meta["settings"],
+            stats=meta["training"],
+            tensors=tensors,
+            architecture=arch,
+            call_steps=call_steps,
+        )
+
+    return continuous_shapes(arch), build
+
+
+def _env_policy(meta: dict[str, Any]) -> tuple[dict[str, tuple[int, ...]], Builder]:
+    """An environment policy's weights and builder: nothing it names is imported."""
+    env, space = _env_fields(meta, ("actions",))
     actions = check_action_names(
         meta["actions"], len(meta["actions"]) if isinstance(meta["actions"], list) else -1
     )
@@ -192,8 +227,9 @@ def _env_policy(meta: dict[str, Any]) -> tuple[dict[str, tuple[int, ...]], Build
 def load_policy(path: str | Path) -> PolicyBase:
     """Load and validate a policy directory; raises :class:`PolicyError` with the reason.
 
-    A grid world's policy is a :class:`Policy`, an environment's an :class:`EnvDQNPolicy`;
-    loading imports nothing the artifact names.
+    A grid world's policy is a :class:`Policy`, an environment's an :class:`EnvDQNPolicy`
+    (``Discrete`` actions) or a :class:`ContinuousPolicy` (``Box`` actions); loading imports
+    nothing the artifact names.
     """
     return load_artifact(path).policy
 

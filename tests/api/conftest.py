@@ -11,7 +11,7 @@ from hula_service.api.app import create_app
 from hula_service.api.registry import Registry, load_registry
 from hula_service.api.settings import Settings
 from hula_service.api.store.sqlite import SessionStore
-from tests.support.browser import find_chromium
+from tests.support.browser import find_axe, find_chromium
 
 
 @pytest.fixture(scope="module")
@@ -46,6 +46,12 @@ def make(
 def chromium_path() -> str:
     """Debian's chromium, for the browser tests (skipped without it, except under CI=true)."""
     return find_chromium()
+
+
+@pytest.fixture(scope="module")
+def axe_script() -> Path:
+    """axe-core's script, for the browser tests' accessibility checks (installed once)."""
+    return find_axe()
 
 
 @pytest.fixture

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 import time
@@ -35,7 +34,6 @@ from tests.support.live_server import LiveServer, free_port
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]  # a server, a robot and a browser
 ROOT = Path(__file__).resolve().parents[2]
-AXE = ROOT / "build" / "npm" / "node_modules" / "axe-core" / "axe.min.js"
 SCREENSHOT = ROOT / "docs" / "console.png"
 EXPERT = "ada"
 OTHER = "grace"
@@ -44,22 +42,6 @@ ARROWS = ("ArrowUp", "ArrowDown", "ArrowLeft", "ArrowRight")
 RUN_S = 180.0
 """The longest the robot may take (each of its asks waits for the browser's answer)."""
 SERIOUS = {"serious", "critical"}
-
-
-@pytest.fixture(scope="module")
-def axe_script() -> Path:
-    """axe-core's script, installed from the npm registry into build/npm (git-ignored) once."""
-    if not AXE.is_file():
-        npm = shutil.which("npm")
-        if npm is None:
-            unavailable("no npm on PATH to install axe-core")
-        cmd = [npm, "install", "--no-audit", "--no-fund", "--prefix", str(AXE.parents[2])]
-        done = subprocess.run(
-            [*cmd, "axe-core@4"], capture_output=True, text=True, timeout=180, check=False
-        )
-        if done.returncode != 0 or not AXE.is_file():
-            unavailable(f"npm could not install axe-core: {done.stderr[-2000:]}")
-    return AXE
 
 
 @pytest.fixture(scope="module")

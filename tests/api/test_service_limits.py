@@ -123,12 +123,15 @@ def test_a_version_2_database_gets_rate_buckets(tmp_path: Path) -> None:
         # what version 4 added
         "DROP TABLE help_requests; ALTER TABLE sessions DROP COLUMN expert; "
         "ALTER TABLE sessions DROP COLUMN expert_timeout_s; "
-        "ALTER TABLE sessions DROP COLUMN refunds; PRAGMA user_version = 2;"
+        "ALTER TABLE sessions DROP COLUMN refunds; "
+        # what version 5 added
+        "ALTER TABLE steps DROP COLUMN command; ALTER TABLE steps DROP COLUMN expert_command; "
+        "ALTER TABLE steps DROP COLUMN call_index; PRAGMA user_version = 2;"
     )
     conn.close()
     store.initialize()
     conn = sqlite3.connect(store.path)
-    assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 4
+    assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 5
     tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master")}
     assert {"rate_buckets", "sessions_by_owner", "sessions_by_age", "help_requests"} <= tables
     conn.close()

@@ -182,6 +182,11 @@ class Boxed(gym.Env[Any, Any]):
     action_space = spaces.Box(-1, 1, (1,))
 
 
+class Binary(gym.Env[Any, Any]):
+    observation_space = spaces.Discrete(2)
+    action_space = spaces.MultiBinary(2)
+
+
 class Offset(gym.Env[Any, Any]):
     observation_space = spaces.Discrete(2)
     action_space = spaces.Discrete(2, start=1)
@@ -191,7 +196,7 @@ class Offset(gym.Env[Any, Any]):
     ("kwargs", "match"),
     [
         ({"base": "hula/TrapWorld-v0"}, "Gymnasium environment instance"),
-        ({"base": Boxed()}, "Discrete action space"),
+        ({"base": Binary()}, "Discrete action space"),
         ({"base": Offset()}, "start at 0"),
         ({"expert": 3}, "expert must be None or a callable"),
         ({"budget": -1}, "budget"),
@@ -206,6 +211,13 @@ def test_bad_arguments(kwargs: dict[str, Any], match: str) -> None:
     kwargs = {"base": grid_base(), **kwargs}
     with pytest.raises(ValueError, match=match):
         hitl_v0.env(**kwargs)
+
+
+def test_raw_env_refuses_a_box_base_that_env_takes() -> None:
+    with pytest.raises(ValueError, match=r"hitl_continuous_v0\.raw_env"):
+        hitl_v0.raw_env(base=Boxed())
+    # env() hands a Box base to the continuous version (tests/envs/test_hitl_continuous.py).
+    assert type(hitl_v0.env(base=Boxed()).unwrapped).__module__ == "hula_envs.hitl.continuous"
 
 
 def test_slip_wrapper_must_be_outermost() -> None:

@@ -1,14 +1,16 @@
 """What the browser tests share: Debian's chromium, and a page that may reach 127.0.0.1 only.
 
 They need ``chromium`` (``apt-get install -y chromium``) and the ``playwright`` package (dev
-extra); Playwright's own browser download is not used. Where either is missing they are
-skipped, except under ``CI=true``, where that is a failure.
+extra); Playwright's own browser download is not used; the accessibility checks need axe-core,
+which ``npm`` installs into ``build/npm`` once. Where one is missing they are skipped, except
+under ``CI=true``, where that is a failure.
 """
 
 from __future__ import annotations
 
 import os
 import shutil
+import subprocess
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NoReturn
@@ -17,6 +19,14 @@ from urllib.parse import urlsplit
 import pytest
 
 LOCAL_HOSTS = {"127.0.0.1"}
+AXE = (
+    Path(__file__).resolve().parents[2]
+    / "build"
+    / "npm"
+    / "node_modules"
+    / "axe-core"
+    / "axe.min.js"
+)
 
 
 def unavailable(why: str) -> NoReturn:
@@ -30,6 +40,21 @@ def find_chromium() -> str:
     if path is None:
         unavailable("no chromium on PATH (apt-get install -y chromium)")
     return path
+
+
+def find_axe() -> Path:
+    """axe-core's script, installed from the npm registry into build/npm (git-ignored) once."""
+    if not AXE.is_file():
+        npm = shutil.which("npm")
+        if npm is None:
+            unavailable("no npm on PATH to install axe-core")
+        cmd = [npm, "install", "--no-audit", "--no-fund", "--prefix", str(AXE.parents[2])]
+        done = subprocess.run(
+            [*cmd, "axe-core@4"], capture_output=True, text=True, timeout=180, check=False
+        )
+        if done.returncode != 0 or not AXE.is_file():
+            unavailable(f"npm could not install axe-core: {done.stderr[-2000:]}")
+    return AXE
 
 
 def only_local(refused: list[str]) -> Callable[[Any], None]:

@@ -3,7 +3,9 @@
 
 A robot acts in any Gymnasium environment with a ``Discrete`` action space (the *base*) and may
 ask an expert for help, a limited number of times per episode: ``hitl_gridworld_v0`` for every
-environment, MiniGrid's among them.
+environment, MiniGrid's among them. For a base with a ``Box`` action space, ``hitl_v0.env()``
+builds ``hitl_continuous_v0`` (:mod:`hula_envs.hitl.continuous`), where one call hands control
+to the expert for several steps.
 
 | Creation           | `hitl_v0.env(base=..., expert=..., budget=..., call_cost=...)`          |
 |--------------------|-------------------------------------------------------------------------|
@@ -119,6 +121,7 @@ import copy
 from typing import Any
 
 import gymnasium
+from gymnasium import spaces
 from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils.conversions import turn_based_aec_to_parallel
 
@@ -127,7 +130,15 @@ from hula_envs.experts import NO_ACTION, Expert
 from hula_envs.hitl_common import EXPERT, ROBOT, HitlBase, IllegalMode, check_illegal, wrap
 from hula_envs.wrappers import discrete_actions, unslipped_step
 
-__all__ = ["DEFAULT_ILLEGAL_REWARD", "EXPERT", "ROBOT", "env", "parallel_env", "raw_env"]
+__all__ = [
+    "DEFAULT_ILLEGAL_REWARD",
+    "EXPERT",
+    "ROBOT",
+    "BaseEnvHitl",
+    "env",
+    "parallel_env",
+    "raw_env",
+]
 
 DEFAULT_ILLEGAL_REWARD = -1.0
 
@@ -141,8 +152,16 @@ def env(
     ``TerminateIllegalWrapper(illegal_reward)`` (``None``: ``-1.0``), ``AssertOutOfBoundsWrapper``
     and ``OrderEnforcingWrapper``. ``illegal="raise"``: ``OrderEnforcingWrapper`` only, so that
     every illegal action raises ``ValueError``. The other arguments are :class:`raw_env`'s.
+
+    A base with a ``Box`` action space gets ``hitl_continuous_v0.env(...)`` instead
+    (:mod:`hula_envs.hitl.continuous`), which takes the same arguments and ``call_steps``.
     """
     check_illegal(illegal, illegal_reward)
+    base = kwargs.get("base")
+    if isinstance(base, gymnasium.Env) and isinstance(base.action_space, spaces.Box):
+        from hula_envs.hitl.continuous import env as box_env  # it imports this module
+
+        return box_env(illegal=illegal, illegal_reward=illegal_reward, **kwargs)
     reward = DEFAULT_ILLEGAL_REWARD if illegal_reward is None else float(illegal_reward)
     return wrap(raw_env(**kwargs), illegal, reward)
 
@@ -152,19 +171,11 @@ def parallel_env(**kwargs: Any) -> ParallelEnv:
     return turn_based_aec_to_parallel(env(**kwargs))
 
 
-class raw_env(HitlBase):  # PettingZoo's naming
-    """The robot/expert AEC environment over any base; see the module's documentation.
-
-    Every illegal action raises ``ValueError`` and changes nothing.
-
-    Arguments:
-        base: a Gymnasium environment with a ``Discrete(n)`` action space (start 0).
-        expert: an :class:`~hula_envs.experts.Expert` for ``"suggested_action"``, or ``None``.
-        budget: the number of asks allowed per episode.
-        call_cost: charged to both agents on each ask.
-        max_cycles: ``None`` or base steps before the episode is truncated.
-        shared_observation_space: give both agents the same action space (``Discrete(n + 1)``,
-            ask masked for the expert); their observation spaces are the same anyway.
+class BaseEnvHitl(HitlBase):
+    """A robot/expert AEC environment over a Gymnasium base env: what :class:`raw_env` and
+    :class:`hula_envs.hitl.continuous.raw_env` share (the base and its expert, resets, views,
+    steps, rendering). A subclass checks the base's action space (:meth:`_check_space`), makes
+    the agents' spaces (:meth:`_setup_spaces`) and gives the expert's suggestion.
     """
 
     # Each instance's metadata takes its base's render modes; this is the template.
@@ -190,12 +201,7 @@ class raw_env(HitlBase):  # PettingZoo's naming
                 f"base must be a Gymnasium environment instance (gymnasium.make(id, ...)), "
                 f"got {base!r}"
             )
-        space = discrete_actions(base, "hitl_v0")
-        if int(space.start) != 0:
-            raise ValueError(
-                f"the base's action space must start at 0, got {space}: wrap it in "
-                "hula_envs.wrappers.ActionSubset"
-            )
+        space = self._check_space(base)
         if expert is not None and not callable(expert):
             raise ValueError(f"expert must be None or a callable expert(env), got {expert!r}")
         super().__init__(budget, call_cost, shared_observation_space)
@@ -211,13 +217,20 @@ class raw_env(HitlBase):  # PettingZoo's naming
         }
         if "render_fps" in base.metadata:
             self.metadata["render_fps"] = base.metadata["render_fps"]
-        self._expert_step = unslipped_step(base)  # ValueError for a misplaced SlipWrapper
-        view = base.observation_space
-        self._setup(int(space.n), None, view, view)
+        self._expert_step = unslipped_step(base)  # ValueError for misplaced slip or noise
+        self._setup_spaces(space, base.observation_space)
         self.base_info: dict[str, Any] = {}
         self._obs: Any = None
         self._has_reset = False
         self.agents: list[str] = []
+
+    def _check_space(self, base: gymnasium.Env[Any, Any]) -> Any:
+        """``base.action_space`` if this environment takes it; ``ValueError`` otherwise."""
+        raise NotImplementedError
+
+    def _setup_spaces(self, space: Any, view: spaces.Space[Any]) -> None:
+        """The agents' spaces, for the base's action space ``space`` and observations ``view``."""
+        raise NotImplementedError
 
     # --- the world -------------------------------------------------------------------------------
 
@@ -227,18 +240,7 @@ class raw_env(HitlBase):  # PettingZoo's naming
     def _expert_view(self) -> Any:
         return copy.deepcopy(self._obs)
 
-    def _suggested_action(self) -> int:
-        if self.expert is None or self.terminations[ROBOT] or self.truncations[ROBOT]:
-            return NO_ACTION
-        action = self.expert(self.base)
-        if not is_int(action) or not -1 <= int(action) < self.n_moves:
-            raise ValueError(
-                f"the expert returned {action!r}: an expert returns an action of the base's "
-                f"action space (0..{self.n_moves - 1}) or -1 (no move)"
-            )
-        return int(action)
-
-    def _world_step(self, agent: str, move: int) -> tuple[float, bool, bool]:
+    def _world_step(self, agent: str, move: Any) -> tuple[float, bool, bool]:
         step = self.base.step if agent == ROBOT else self._expert_step
         obs, reward, terminated, truncated, info = step(move)
         self._obs = obs
@@ -272,3 +274,47 @@ class raw_env(HitlBase):  # PettingZoo's naming
 
     def close(self) -> None:
         self.base.close()
+
+
+class raw_env(BaseEnvHitl):  # PettingZoo's naming
+    """The robot/expert AEC environment over any base; see the module's documentation.
+
+    Every illegal action raises ``ValueError`` and changes nothing.
+
+    Arguments:
+        base: a Gymnasium environment with a ``Discrete(n)`` action space (start 0).
+        expert: an :class:`~hula_envs.experts.Expert` for ``"suggested_action"``, or ``None``.
+        budget: the number of asks allowed per episode.
+        call_cost: charged to both agents on each ask.
+        max_cycles: ``None`` or base steps before the episode is truncated.
+        shared_observation_space: give both agents the same action space (``Discrete(n + 1)``,
+            ask masked for the expert); their observation spaces are the same anyway.
+    """
+
+    def _check_space(self, base: gymnasium.Env[Any, Any]) -> spaces.Discrete:
+        if isinstance(base.action_space, spaces.Box):
+            raise ValueError(
+                f"hitl_v0.raw_env needs a Discrete action space, got {base.action_space}: "
+                "use hitl_continuous_v0.raw_env (hitl_v0.env(base=...) takes either)"
+            )
+        space = discrete_actions(base, "hitl_v0")
+        if int(space.start) != 0:
+            raise ValueError(
+                f"the base's action space must start at 0, got {space}: wrap it in "
+                "hula_envs.wrappers.ActionSubset"
+            )
+        return space
+
+    def _setup_spaces(self, space: Any, view: spaces.Space[Any]) -> None:
+        self._setup(int(space.n), None, view, view)
+
+    def _suggested_action(self) -> int:
+        if self.expert is None or self.terminations[ROBOT] or self.truncations[ROBOT]:
+            return NO_ACTION
+        action = self.expert(self.base)
+        if not is_int(action) or not -1 <= int(action) < self.n_moves:
+            raise ValueError(
+                f"the expert returned {action!r}: an expert returns an action of the base's "
+                f"action space (0..{self.n_moves - 1}) or -1 (no move)"
+            )
+        return int(action)

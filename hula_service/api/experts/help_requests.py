@@ -36,7 +36,7 @@ from typing import Any, Literal
 from hula_service.api.errors import Conflict, NotFound
 from hula_service.api.security.keys import Identity
 from hula_service.api.sql import Connection
-from hula_service.api.store.rows import StepRow
+from hula_service.api.store.rows import Action, StepRow, action_of, stored_action
 
 State = Literal["open", "claimed", "answered", "expired", "cancelled"]
 STATES: tuple[State, ...] = ("open", "claimed", "answered", "expired", "cancelled")
@@ -47,7 +47,7 @@ DEFAULT_LEASE_S = 30.0
 _COLUMNS = (
     "id, session_id, idx, policy, observation, action, q_values, variance, budget_left, state, "
     "created_at, deadline, claimed_by, claimed_at, lease_until, answer, answered_by, answered_at, "
-    "seq"
+    "seq, command, answer_command"
 )
 
 
@@ -68,7 +68,8 @@ class HelpRow:
     index: int
     policy: str
     observation: Any
-    action: int
+    action: Action
+    """The policy's own move, or its command (continuous actions)."""
     q_values: list[float]
     variance: float
     budget_left: int
@@ -78,7 +79,8 @@ class HelpRow:
     claimed_by: str | None
     claimed_at: float | None
     lease_until: float | None
-    answer: int | None
+    answer: Action | None
+    """The expert's move or command, once answered."""
     answered_by: str | None
     answered_at: float | None
     seq: int
@@ -112,7 +114,7 @@ def _row(raw: tuple[Any, ...], now: float) -> HelpRow:
         index=int(raw[2]),
         policy=raw[3],
         observation=json.loads(raw[4]),
-        action=int(raw[5]),
+        action=action_of(raw[5], raw[19]),
         q_values=json.loads(raw[6]),
         variance=float(raw[7]),
         budget_left=int(raw[8]),
@@ -122,7 +124,7 @@ def _row(raw: tuple[Any, ...], now: float) -> HelpRow:
         claimed_by=raw[12] if claimed else None,
         claimed_at=raw[13] if claimed else None,
         lease_until=raw[14] if claimed else None,
-        answer=None if raw[15] is None else int(raw[15]),
+        answer=None if raw[15] is None else action_of(raw[15], raw[20]),
         answered_by=raw[16],
         answered_at=raw[17],
         seq=int(raw[18]),
@@ -154,7 +156,8 @@ def open_request(
     rid = uuid.uuid4().hex
     c.execute(
         f"INSERT INTO help_requests ({_COLUMNS}) "
-        "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, 'open', ?, ?, NULL, NULL, NULL, NULL, NULL, NULL, ?)",
+        "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, 'open', ?, ?, NULL, NULL, NULL, NULL, NULL, NULL, ?, "
+        "?, NULL)",
         (
             rid,
             session_id,
@@ -168,6 +171,7 @@ def open_request(
             now,
             now + timeout_s,
             _next_seq(c),
+            None if step.command is None else json.dumps(step.command),
         ),
     )
     # The session does not expire while a person may still answer.
@@ -294,10 +298,11 @@ def release(c: Connection, request_id: str, expert: Identity, *, now: float) -> 
 
 
 def answer(
-    c: Connection, request_id: str, expert: Identity, *, action: int, now: float, ttl: float
+    c: Connection, request_id: str, expert: Identity, *, action: Action, now: float, ttl: float
 ) -> tuple[HelpRow, bool]:
-    """Record ``expert``'s action; gives the request and whether it was answered so before
-    (the same expert, the same action: a retry)."""
+    """Record ``expert``'s action (a move, or a command held for the whole call); gives the
+    request and whether it was answered so before (the same expert, the same action: a
+    retry)."""
     row = _get_for_update(c, request_id, now, expert.owners)
     if row.state == "answered" and row.answered_by == expert.name and row.answer == action:
         return row, True
@@ -308,15 +313,17 @@ def answer(
     if status != "active" or expires_at < now:
         ended = "ended" if status != "active" else "expired"
         raise HelpConflict(f"help request {row.id}'s session has {ended}")
+    move, command = stored_action(action)
     c.execute(
-        "UPDATE help_requests SET state = 'answered', answer = ?, answered_by = ?, "
-        "answered_at = ?, claimed_by = COALESCE(claimed_by, ?), "
+        "UPDATE help_requests SET state = 'answered', answer = ?, answer_command = ?, "
+        "answered_by = ?, answered_at = ?, claimed_by = COALESCE(claimed_by, ?), "
         "claimed_at = COALESCE(claimed_at, ?), seq = ? WHERE id = ?",
-        (action, expert.name, now, expert.name, now, _next_seq(c), request_id),
+        (move, command, expert.name, now, expert.name, now, _next_seq(c), request_id),
     )
     c.execute(
-        "UPDATE steps SET expert_action = ?, expert_at = ? WHERE session_id = ? AND idx = ?",
-        (action, now, row.session_id, row.index),
+        "UPDATE steps SET expert_action = ?, expert_command = ?, expert_at = ? "
+        "WHERE session_id = ? AND idx = ?",
+        (move, command, now, row.session_id, row.index),
     )
     c.execute(
         "UPDATE sessions SET expert_reports = expert_reports + 1, updated_at = ?, "

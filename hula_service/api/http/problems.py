@@ -170,7 +170,7 @@ def _location(loc: Sequence[Any]) -> str:
     return ".".join(str(part) for part in loc) or "request"
 
 
-_UNION_TAG = re.compile(r"^\d+-d$")  # see models._nested
+_UNION_TAG = re.compile(r"^(\d+-d|as-move|as-command)$")  # models._nested's, models.ActionIn's
 
 
 def _readable(error: dict[str, Any]) -> dict[str, Any]:

@@ -180,7 +180,9 @@ async def claim_help_request(
 
 
 @_change(
-    "/{request_id}/answer", "Answer with a move; the robot waiting on its step gets it", HelpAnswer
+    "/{request_id}/answer",
+    "Answer with a move (or a command, held for the whole call); the robot waiting gets it",
+    HelpAnswer,
 )
 async def answer_help_request(
     request_id: RequestId, who: ExpertDep, request: Request, service: ServiceDep
@@ -190,10 +192,10 @@ async def answer_help_request(
     pending = await service.storage.read(
         partial(service.store.read, lambda c: hr.get(c, request_id, now, who.owners))
     )
-    service.registry.check_move(pending.policy, body.action)
+    action = service.registry.check_action(pending.policy, body.action)
     ttl = service.settings.session_ttl_s
     row, replayed = await service.storage.write(  # the clock read in the transaction
-        lambda c: hr.answer(c, request_id, who, action=body.action, now=time.time(), ttl=ttl)
+        lambda c: hr.answer(c, request_id, who, action=action, now=time.time(), ttl=ttl)
     )
     if not replayed and row.answered_at is not None:
         metrics = service.metrics

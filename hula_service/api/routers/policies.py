@@ -13,6 +13,7 @@ from hula_service.api.http.bodies import json_body, read_json
 from hula_service.api.http.problems import problem_responses
 from hula_service.api.http.responses import json_response
 from hula_service.api.models import (
+    ActionSpace,
     BodyLimits,
     CalibrationPoint,
     DecideRequest,
@@ -26,6 +27,7 @@ from hula_service.api.models import (
     model_of,
 )
 from hula_service.api.registry import ServedPolicy
+from hula_service.policies.continuous import ContinuousPolicy
 from hula_service.policies.envpolicy import EnvDQNPolicy
 from hula_service.policies.policy import Policy
 
@@ -46,6 +48,7 @@ def _summary(served: ServedPolicy) -> PolicySummary:
         world=p.name,
         observation=ObservationSpec.model_validate(p.observation_spec()),
         actions=p.action_names,
+        action_space=ActionSpace.model_validate(served.decider.action_space()),
         digest=served.digest,
     )
 
@@ -84,13 +87,7 @@ async def decide(name: NamePath, request: Request) -> Response:
         one = decider.one(observations)
         ask = decider.wants_ask(one, body.threshold)
         service.metrics.decided(name, "decide", "ask" if ask else "act")
-        decision = {
-            "decision": "ask" if ask else "act",
-            "action": one.move,
-            "action_name": decider.action_name(one.move),
-            "variance": one.variance,
-            "q_values": one.q_values,
-        }
+        decision = decider.decision_out(one, ask)
         return json_response({"policy": name, "threshold": body.threshold, "decisions": [decision]})
     if len(observations or ()) > THREADED_BATCH:
         _, v = await run_in_threadpool(
@@ -103,23 +100,7 @@ async def decide(name: NamePath, request: Request) -> Response:
         service.metrics.decided(name, "decide", "ask", asks)
     if len(v.moves) > asks:
         service.metrics.decided(name, "decide", "act", len(v.moves) - asks)
-    names = decider.action_names
-    decisions = [
-        {
-            "decision": "ask" if ask else "act",
-            "action": m,
-            "action_name": names[m],
-            "variance": var,
-            "q_values": q,
-        }
-        for ask, m, var, q in zip(
-            v.wants_ask.tolist(),
-            v.moves.tolist(),
-            v.variance.tolist(),
-            v.q_values.tolist(),
-            strict=True,
-        )
-    ]
+    decisions = decider.decisions_out(v)
     return json_response({"policy": name, "threshold": body.threshold, "decisions": decisions})
 
 
@@ -134,21 +115,24 @@ async def list_policies(service: ServiceDep) -> PolicyList:
     "/{name}",
     response_model=PolicyDetail,
     responses=problem_responses(401, 404, 422),
-    summary="A policy: world, observations, training and its calibration of thresholds",
+    summary="A policy: world, observations, actions, training and its calibration of thresholds",
 )
 async def get_policy(name: NamePath, service: ServiceDep) -> PolicyDetail:
     served = service.registry.get_policy(name)
     policy = served.policy
-    world_info = None
+    world_info, env = None, None
+    if isinstance(policy, EnvDQNPolicy | ContinuousPolicy):
+        env = policy.env_spec.to_json()
     if isinstance(policy, Policy):
         world = policy.world
         world_info = model_of(WorldInfo, world, horizon=served.horizon, map=world.draw())
     return PolicyDetail(
         **_summary(served).model_dump(),
         world_info=world_info,
-        env=policy.env_spec.to_json() if isinstance(policy, EnvDQNPolicy) else None,
+        env=env,
         training=policy.stats,
         settings=policy.settings,
+        call_steps=served.decider.call_steps,
         calibration=[
             CalibrationPoint.model_validate(p, from_attributes=True) for p in served.calibration
         ],

@@ -195,19 +195,19 @@ async def get_session(session_id: IdPath, request: Request, service: ServiceDep)
     "/{session_id}/steps/{index}/expert",
     ExpertReport,
     ExpertRecord,
-    "Record the action the expert gave for an asked step",
+    "Record the action the expert gave for an asked step (or a step of its call)",
 )
 async def report_expert(
     session_id: IdPath, index: IndexPath, request: Request, service: ServiceDep
 ) -> ExpertRecord:
     identity, config = await _session(request, service, session_id, "report")
     body = await read_json(request, ExpertReport)
-    service.registry.check_move(config.policy, body.action)
+    action = service.registry.check_action(config.policy, body.action)
     row = await service.storage.write(
         service.store.expert_op(
             session_id,
             index,
-            action=body.action,
+            action=action,
             now=time.time(),
             ttl=service.settings.session_ttl_s,
             key=identity.name,

@@ -5,6 +5,7 @@ session operations, each a :class:`Select` whose row is read by column name, nev
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -13,7 +14,11 @@ from hula_service.api.errors import UnknownSession
 from hula_service.api.sql import Connection
 
 Status = Literal["active", "ended", "expired"]
-Decision = Literal["act", "ask"]
+Decision = Literal["act", "ask", "expert"]
+"""A step's answer: ``expert`` is a step inside a call (continuous actions), stored as ``act``
+with its call's index (:data:`~hula_service.api.store.schema.COMMAND_COLUMNS`)."""
+Action = int | list[float]
+"""A discrete move, or a continuous command (flattened)."""
 
 
 @dataclass(frozen=True)
@@ -63,6 +68,7 @@ class StepRow:
     index: int
     decision: Decision
     action: int
+    """The policy's move (-1 for a continuous policy, whose command is :attr:`command`)."""
     variance: float
     q_values: list[float]
     budget_left: int
@@ -70,14 +76,30 @@ class StepRow:
     replayed: bool
     help_request: str | None = None
     """The help request the step opened (a session whose expert is the service's)."""
+    command: list[float] | None = None
+    """A continuous policy's command (flattened)."""
+    call_index: int | None = None
+    """The index of the step that asked for the expert call this step is part of."""
 
 
 @dataclass(frozen=True)
 class ExpertRow:
     index: int
-    action: int
+    action: Action
     recorded_at: float
     replayed: bool
+
+
+def stored_action(action: Action) -> tuple[int, str | None]:
+    """What the columns of an action hold: a move and no command, or -1 and the command's JSON."""
+    if isinstance(action, int):
+        return action, None
+    return -1, json.dumps(action)
+
+
+def action_of(move: Any, command: str | None) -> Action:
+    """:func:`stored_action`'s columns read back."""
+    return int(move) if command is None else [float(x) for x in json.loads(command)]
 
 
 class Select:
@@ -148,16 +170,33 @@ STEP = Select(
         "st.q_values AS old_q_values",
         "st.budget_left AS old_budget_left",
         "st.exhausted AS old_exhausted",
+        "st.command AS old_command",
+        "st.call_index AS old_call_index",
         "h.id AS help_request",
     ),
     "FROM sessions AS s LEFT JOIN steps AS st ON st.session_id = s.id AND st.idx = ? "
     "LEFT JOIN help_requests AS h ON h.session_id = s.id AND h.idx = st.idx WHERE s.id = ?",
 )
 EXPERT = Select(
-    ("st.decision", "st.expert_action", "st.expert_at", "s.expert"),
+    (
+        "st.decision",
+        "st.expert_action",
+        "st.expert_command",
+        "st.expert_at",
+        "st.call_index",
+        "s.expert",
+    ),
     "FROM steps AS st JOIN sessions AS s ON s.id = st.session_id "
     "WHERE st.session_id = ? AND st.idx = ?",
 )
+CALL = Select(
+    ("st.idx", "h.state", "h.deadline", "h.lease_until"),
+    "FROM steps AS st LEFT JOIN help_requests AS h ON h.session_id = st.session_id "
+    "AND h.idx = st.idx WHERE st.session_id = ? AND st.decision = 'ask' AND st.idx < ? "
+    "AND st.idx > ? ORDER BY st.idx DESC LIMIT 1",
+)
+"""The latest step that asked within a call's reach of a step (the call it may be part of),
+and the state of its help request, if any."""
 ENDING = Select(
     ("status", "expires_at", "outcome_return", "outcome_success", "outcome_steps"),
     "FROM sessions WHERE id = ?",

@@ -57,10 +57,11 @@ class Migration:
     statements: tuple[Ddl, ...]
 
 
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 """1: sessions and steps; 2: the sessions' owner (the key name) and the probe row; 3: the
 keys' rate buckets, and an index of the open sessions by owner (for the per-key cap); 4: help
-requests (:mod:`hula_service.api.experts.help_requests`) and who the sessions' expert is."""
+requests (:mod:`hula_service.api.experts.help_requests`) and who the sessions' expert is;
+5: continuous commands (:data:`COMMAND_COLUMNS`)."""
 
 # --- the tables, as this release creates them -------------------------------------------------
 
@@ -103,6 +104,9 @@ STEPS = Ddl.of(
     created_at {real} NOT NULL,
     expert_action {int},
     expert_at {real},
+    command TEXT,
+    expert_command TEXT,
+    call_index {int},
     PRIMARY KEY (session_id, idx)
 ){without_rowid}"""
 )
@@ -117,8 +121,7 @@ SESSIONS_BY_OWNER = Ddl.of(
     "CREATE INDEX IF NOT EXISTS sessions_by_owner ON sessions (owner, status, expires_at)"
 )
 SESSIONS_BY_AGE = Ddl.of("CREATE INDEX IF NOT EXISTS sessions_by_age ON sessions (updated_at)")
-HELP_REQUESTS = Ddl.of(
-    """CREATE TABLE IF NOT EXISTS help_requests (
+_HELP_REQUESTS = """CREATE TABLE IF NOT EXISTS help_requests (
     id TEXT PRIMARY KEY,
     session_id TEXT NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
     idx {int} NOT NULL,
@@ -137,10 +140,26 @@ HELP_REQUESTS = Ddl.of(
     answer {int},
     answered_by TEXT,
     answered_at {real},
-    seq {int} NOT NULL,
+    seq {int} NOT NULL,{commands}
     UNIQUE (session_id, idx)
 )"""
+HELP_REQUESTS = Ddl.of(
+    _HELP_REQUESTS.replace("{commands}", "\n    command TEXT,\n    answer_command TEXT,")
 )
+HELP_REQUESTS_V4 = Ddl.of(_HELP_REQUESTS.replace("{commands}", ""))
+"""The help requests as version 4 created them (version 5 adds its commands' columns)."""
+COMMAND_COLUMNS = (
+    Ddl.of("ALTER TABLE steps ADD COLUMN command TEXT"),
+    Ddl.of("ALTER TABLE steps ADD COLUMN expert_command TEXT"),
+    Ddl.of("ALTER TABLE steps ADD COLUMN call_index {int}"),
+    Ddl.of("ALTER TABLE help_requests ADD COLUMN command TEXT"),
+    Ddl.of("ALTER TABLE help_requests ADD COLUMN answer_command TEXT"),
+)
+"""The columns of a policy with continuous actions (``Box``): its commands as JSON lists of
+numbers, where the integer ``action`` columns hold -1 (``command``: the policy's own, in steps
+and help requests; ``expert_command``: the expert's report; ``answer_command``: a person's
+answer), and ``call_index``: a step inside an expert call, the index of the step that asked
+(stored ``act``, answered ``expert``; the asking step has its own index there)."""
 HELP_INDEXES = (
     Ddl.of("CREATE INDEX IF NOT EXISTS help_by_state ON help_requests (state, created_at)"),
     Ddl.of("CREATE INDEX IF NOT EXISTS help_by_seq ON help_requests (seq, id)"),
@@ -204,9 +223,15 @@ MIGRATIONS: tuple[Migration, ...] = (
             ),
             Ddl.of("ALTER TABLE sessions ADD COLUMN expert_timeout_s {real}"),
             Ddl.of("ALTER TABLE sessions ADD COLUMN refunds {int} NOT NULL DEFAULT 0"),
-            HELP_REQUESTS,
+            HELP_REQUESTS_V4,
             *HELP_INDEXES,
         ),
+    ),
+    Migration(
+        5,
+        "continuous commands: the steps' and help requests' commands, and the expert calls' "
+        "steps (call_index)",
+        COMMAND_COLUMNS,
     ),
 )
 """Each brings the version before it to its own; the last reaches :data:`SCHEMA_VERSION`."""

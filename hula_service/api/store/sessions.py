@@ -29,18 +29,22 @@ from hula_service.api.sql import Connection
 from hula_service.api.store.connections import Transactions, WriteOp
 from hula_service.api.store.health import StorageHealth
 from hula_service.api.store.rows import (
+    CALL,
     CONFIG,
     ENDING,
     EXPERT,
     OPEN,
     SESSION,
     STEP,
+    Action,
     Decision,
     ExpertRow,
     SessionConfig,
     SessionRow,
     StepRow,
+    action_of,
     session_row,
+    stored_action,
 )
 
 T = TypeVar("T")
@@ -66,6 +70,22 @@ def _check_open(session_id: str, status: str, expires_at: float, now: float) -> 
         raise SessionEnded(f"session {session_id} has ended")
     if expires_at < now:
         raise SessionExpired(f"session {session_id} expired after being idle")
+
+
+def _call_of(c: Connection, session_id: str, index: int, call_steps: int, now: float) -> int | None:
+    """The index of the step whose expert call step ``index`` is part of (one of the
+    ``call_steps - 1`` after it), or ``None``: no call, or one whose help request expired or
+    was cancelled (the robot went on by itself)."""
+    row = CALL.one(c, (session_id, index, index - call_steps))
+    if row is None:
+        return None
+    if row["state"] is not None:
+        state = help_requests.effective_state(
+            row["state"], row["deadline"], row["lease_until"], now
+        )
+        if state in ("expired", "cancelled"):
+            return None
+    return int(row["idx"])
 
 
 class Store(Transactions):
@@ -181,11 +201,16 @@ class Store(Transactions):
         now: float,
         ttl: float,
         key: str | None = None,
+        command: list[float] | None = None,
+        call_steps: int = 1,
     ) -> WriteOp[StepRow]:
         """Store a step; an ask is granted only while budget is left, spending one call.
 
         A step index seen before with the same observation returns the stored step unchanged.
-        ``key`` (the caller's name) pays a token of its rate.
+        ``key`` (the caller's name) pays a token of its rate. With ``call_steps`` above 1 (a
+        continuous policy, whose ``command`` it is), the ``call_steps - 1`` indexes after an
+        asking step are the expert's (``expert``), spending nothing, unless that step's help
+        request expired or was cancelled.
         """
         limits = self.limits
 
@@ -198,9 +223,11 @@ class Store(Transactions):
                         f"step {index} of session {session_id} was already taken with a "
                         "different observation"
                     )
+                call_index = row["old_call_index"]
+                old = row["old_decision"]
                 return StepRow(
                     index,
-                    row["old_decision"],
+                    "expert" if old == "act" and call_index is not None else old,
                     int(row["old_action"]),
                     float(row["old_variance"]),
                     json.loads(row["old_q_values"]),
@@ -208,11 +235,15 @@ class Store(Transactions):
                     bool(row["old_exhausted"]),
                     replayed=True,
                     help_request=row["help_request"],
+                    command=None if row["old_command"] is None else json.loads(row["old_command"]),
+                    call_index=None if call_index is None else int(call_index),
                 )
             _check_open(session_id, row["status"], row["expires_at"], now)
             check_steps(session_id, int(row["steps"]), limits)
+            call = _call_of(c, session_id, index, call_steps, now) if call_steps > 1 else None
+            asks = wants_ask and call is None  # the expert's step asks nothing, spends nothing
             spent = None
-            if wants_ask:  # the WHERE clause alone decides: the budget never goes below 0
+            if asks:  # the WHERE clause alone decides: the budget never goes below 0
                 spent = c.execute(
                     "UPDATE sessions SET budget_left = budget_left - 1, asks = asks + 1, "
                     "steps = steps + 1, updated_at = ?, expires_at = ? "
@@ -231,11 +262,13 @@ class Store(Transactions):
             # As the update left it: another host's step may have spent since the read above.
             budget_left = int(spent[0])
             decision: Decision = "ask" if granted else "act"
-            exhausted = wants_ask and not granted
+            exhausted = asks and not granted
+            if granted and call_steps > 1:
+                call = index  # a call of several steps starts here
             c.execute(
                 "INSERT INTO steps (session_id, idx, observation, decision, action, variance, "
-                "q_values, budget_left, exhausted, created_at) "
-                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                "q_values, budget_left, exhausted, created_at, command, call_index) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (
                     session_id,
                     index,
@@ -247,10 +280,21 @@ class Store(Transactions):
                     budget_left,
                     int(exhausted),
                     now,
+                    None if command is None else json.dumps(command),
+                    call,
                 ),
             )
             step = StepRow(
-                index, decision, action, variance, q_values, budget_left, exhausted, replayed=False
+                index,
+                "expert" if call is not None and not granted else decision,
+                action,
+                variance,
+                q_values,
+                budget_left,
+                exhausted,
+                replayed=False,
+                command=command,
+                call_index=call,
             )
             if granted and row["expert"] == "service":
                 request = help_requests.open_request(
@@ -274,12 +318,13 @@ class Store(Transactions):
         session_id: str,
         index: int,
         *,
-        action: int,
+        action: Action,
         now: float,
         ttl: float,
         key: str | None = None,
     ) -> WriteOp[ExpertRow]:
-        """Keep the expert's action for an asked step; the same report again is a no-op."""
+        """Keep the expert's action (a move or a command) for an asked step, or a step of an
+        expert's call; the same report again is a no-op."""
         limits = self.limits
 
         def op(c: Connection) -> ExpertRow:
@@ -299,19 +344,20 @@ class Store(Transactions):
                     f"session {session_id}'s expert is the service's: its asks are answered "
                     "as help requests (POST /v1/help-requests/{id}/answer)"
                 )
-            if row["decision"] != "ask":
+            if row["decision"] != "ask" and row["call_index"] is None:
                 raise Conflict(f"step {index} did not ask for the expert")
-            recorded = row["expert_action"]
-            if recorded is not None:
-                if int(recorded) != action:
+            if row["expert_at"] is not None:
+                recorded = action_of(row["expert_action"], row["expert_command"])
+                if recorded != action:
                     raise Conflict(
                         f"the expert's action for step {index} was already recorded as {recorded}"
                     )
                 return ExpertRow(index, action, float(row["expert_at"]), replayed=True)
+            move, command = stored_action(action)
             c.execute(
-                "UPDATE steps SET expert_action = ?, expert_at = ? "
+                "UPDATE steps SET expert_action = ?, expert_command = ?, expert_at = ? "
                 "WHERE session_id = ? AND idx = ?",
-                (action, now, session_id, index),
+                (move, command, now, session_id, index),
             )
             c.execute(
                 "UPDATE sessions SET expert_reports = expert_reports + 1, updated_at = ?, "

@@ -1,5 +1,7 @@
 // The HULA experts' console: sign in with an expert key, follow the help requests as they
-// come (a server-sent event stream read with fetch), draw what each robot sees, answer.
+// come (a server-sent event stream read with fetch), draw what each robot sees, answer: a move
+// (the arrows), or, for a policy with continuous actions, a command (one number an input, each
+// within its bounds, held by the robot for the whole call).
 // A service without keys (the page's data-auth="none") needs no sign-in: the console
 // connects at once, and shows the sign-in form only if the service answers 401 after all.
 //
@@ -68,7 +70,7 @@
     cards: new Map(), // id -> card (DOM nodes of a pending request)
     selected: null,
     busy: new Set(), // ids with a request in flight
-    policies: new Map(), // name -> Promise of world_info (or null)
+    policies: new Map(), // name -> Promise of the policy's details (or null)
     recent: [],
     clockOffsetMs: 0,
     stream: null, // the AbortController of the current stream
@@ -284,8 +286,13 @@
     else if (req.state === "claimed" && req.claimed_by) state.me = req.claimed_by;
   }
 
+  function commandText(values) {
+    return `[${values.map(formatNumber).join(", ")}]`;
+  }
+
   function answer(id, action) {
-    send(id, "answer", { action }, (req) => `Answered ${ACTIONS[action]} for ${label(req)}.`);
+    const what = Array.isArray(action) ? commandText(action) : ACTIONS[action];
+    send(id, "answer", { action }, (req) => `Answered ${what} for ${label(req)}.`);
   }
 
   function claim(id) {
@@ -313,6 +320,8 @@
     }
     const id = selectedId();
     if (!id) return;
+    const entry = state.requests.get(id);
+    if (entry && isCommand(entry.req)) return; // a command is typed, not an arrow
     event.preventDefault();
     if (event.repeat) return; // a held key answers once
     answer(id, action);
@@ -323,7 +332,7 @@
   function policyInfo(name) {
     if (!state.policies.has(name)) {
       const found = api("GET", `/policies/${encodeURIComponent(name)}`)
-        .then((r) => (r.ok && r.data && r.data.world_info ? r.data.world_info : null))
+        .then((r) => (r.ok && r.data ? r.data : null))
         .catch(() => null)
         .then((info) => {
           if (info === null) state.policies.delete(name); // ask again for the next request
@@ -336,6 +345,10 @@
 
   function isWhole(x) {
     return Number.isInteger(x);
+  }
+
+  function isCommand(req) {
+    return Array.isArray(req.suggested_action); // a policy with continuous actions
   }
 
   function cell(kind, title, extra) {
@@ -431,7 +444,9 @@
     const view = el("div", { className: "view" }, [
       el("p", { className: "loading", text: "Loading the map…" }),
     ]);
-    policyInfo(req.policy).then((world) => view.replaceChildren(drawView(world, req.observation)));
+    policyInfo(req.policy).then((info) =>
+      view.replaceChildren(drawView(info && info.world_info, req.observation)),
+    );
 
     const fact = (term, value) => [el("dt", { text: term }), el("dd", {}, [value])];
     const suggestion = el("span");
@@ -451,7 +466,8 @@
       ...fact("Asked at", el("span", { text: clockTime(req.created_at) })),
     ]);
 
-    const buttons = ACTIONS.map((name, action) => {
+    const command = isCommand(req) ? commandForm(req, n) : null;
+    const buttons = (command ? [] : ACTIONS).map((name, action) => {
       const button = el(
         "button",
         {
@@ -471,11 +487,11 @@
       });
       return button;
     });
-    const pad = el(
-      "div",
-      { className: "pad", role: "group", "aria-label": `Answer ${label(req)}` },
-      buttons,
-    );
+    const pad = command
+      ? command.node
+      : el("div", { className: "pad", role: "group", "aria-label": `Answer ${label(req)}` }, [
+          ...buttons,
+        ]);
     const claimButton = el("button", { type: "button", className: "secondary claim" }, ["Claim"]);
     claimButton.addEventListener("click", () => {
       if (isDisabled(claimButton)) return;
@@ -516,8 +532,98 @@
       budget,
       qValues,
       buttons,
+      command,
       claimButton,
     };
+  }
+
+  // A command's form: one input a number, its bounds from the policy's action space.
+  function commandForm(req, n) {
+    const suggested = req.suggested_action;
+    const bounds = { low: null, high: null };
+    const ranges = suggested.map((_, i) => el("span", { id: `req-${n}-cmd-${i}-range` }));
+    const inputs = suggested.map((value, i) =>
+      el("input", {
+        id: `req-${n}-cmd-${i}`,
+        type: "number",
+        step: "any",
+        inputmode: "decimal",
+        value: String(Number(Number(value).toPrecision(6))), // the suggestion, shortened
+        "aria-describedby": `req-${n}-cmd-${i}-range`,
+      }),
+    );
+    const rows = inputs.map((input, i) =>
+      el("div", { className: "command-row" }, [
+        el("label", { for: input.id, text: `Number ${i + 1}` }),
+        input,
+        el("span", { className: "range" }, [ranges[i]]),
+      ]),
+    );
+    const note = el("p", { className: "help", text: "Your command is held for the whole call." });
+    const sendButton = el("button", { type: "submit", className: "send" }, ["Send command"]);
+    const form = el(
+      "form",
+      {
+        className: "command",
+        method: "post",
+        action: "#",
+        novalidate: true,
+        "aria-label": `Answer ${label(req)} with a command`,
+      },
+      [
+        el("fieldset", {}, [
+          el("legend", { text: "Your command, starting from the suggestion" }),
+          ...rows,
+        ]),
+        note,
+        sendButton,
+      ],
+    );
+    policyInfo(req.policy).then((info) => {
+      const box = info && info.action_space;
+      if (!box || box.kind !== "Box") return;
+      bounds.low = box.low;
+      bounds.high = box.high;
+      inputs.forEach((input, i) => {
+        input.min = String(box.low[i]);
+        input.max = String(box.high[i]);
+        const shown = Number(input.value); // a shortened suggestion stays within the bounds
+        if (shown < box.low[i] || shown > box.high[i]) {
+          input.value = String(Math.min(box.high[i], Math.max(box.low[i], shown)));
+        }
+        ranges[i].textContent = `from ${formatNumber(box.low[i])} to ${formatNumber(box.high[i])}`;
+      });
+      const steps = info.call_steps || 1;
+      note.textContent =
+        `Your command is held for the whole call (${steps} step${steps === 1 ? "" : "s"}); ` +
+        `until you answer, the robot holds ${commandText(box.safe || [])}.`;
+    });
+    form.addEventListener("submit", (event) => {
+      event.preventDefault();
+      if (isDisabled(sendButton)) return;
+      const values = [];
+      for (const [i, input] of inputs.entries()) {
+        const text = input.value.trim();
+        const value = text === "" ? Number.NaN : Number(text);
+        let why = null;
+        if (!Number.isFinite(value)) why = `Number ${i + 1} must be a number.`;
+        else if (bounds.low && value < bounds.low[i]) {
+          why = `Number ${i + 1} = ${text} is below its bound ${formatNumber(bounds.low[i])}.`;
+        } else if (bounds.high && value > bounds.high[i]) {
+          why = `Number ${i + 1} = ${text} is above its bound ${formatNumber(bounds.high[i])}.`;
+        }
+        if (why !== null) {
+          input.setAttribute("aria-invalid", "true");
+          announce(why);
+          input.focus();
+          return;
+        }
+        input.removeAttribute("aria-invalid");
+        values.push(value);
+      }
+      answer(req.id, values);
+    });
+    return { node: form, inputs, sendButton };
   }
 
   function setDisabled(button, off) {
@@ -544,12 +650,20 @@
     if (selected) card.node.setAttribute("aria-current", "true");
     else card.node.removeAttribute("aria-current");
     const suggested = req.suggested_action;
-    const name = req.suggested_action_name || ACTIONS[suggested];
-    card.suggestion.textContent = `${name} ${GLYPHS[suggested] || ""}`;
+    const q = Array.isArray(req.q_values) ? req.q_values : [];
+    if (card.command) {
+      card.suggestion.textContent = commandText(suggested);
+      card.qValues.textContent = q.length ? `${Number(q[0]).toFixed(2)} at the suggestion` : "";
+      setDisabled(card.command.sendButton, busy);
+    } else {
+      const name = req.suggested_action_name || ACTIONS[suggested];
+      card.suggestion.textContent = `${name} ${GLYPHS[suggested] || ""}`;
+      card.qValues.textContent = q
+        .map((v, i) => `${ACTIONS[i]} ${Number(v).toFixed(2)}`)
+        .join(", ");
+    }
     card.variance.textContent = formatNumber(req.variance);
     card.budget.textContent = String(req.budget_left);
-    const q = Array.isArray(req.q_values) ? req.q_values : [];
-    card.qValues.textContent = q.map((v, i) => `${ACTIONS[i]} ${Number(v).toFixed(2)}`).join(", ");
     card.buttons.forEach((button, action) => {
       button.classList.toggle("suggested", action === suggested);
       setDisabled(button, busy);

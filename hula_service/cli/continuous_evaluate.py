@@ -1,0 +1,119 @@
+"""``hula evaluate`` on a continuous-action policy: the deployment curve of HULA, random asking
+and the twin critics' disagreement matched to mean calls per episode, and the learned
+variance against the Monte Carlo variance (``--truth-states``).
+
+Evaluating rebuilds the policy's environment, which imports the modules its artifact names.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from hula_service.evaluate.curves import interval_text
+
+DEFAULT_EPISODES = 100
+DEFAULT_TARGETS = (1.0, 2.0)
+
+
+def evaluate_continuous(args: argparse.Namespace, policy: Any) -> dict[str, Any]:
+    from hula_envs.envargs import expert_for, import_targets
+    from hula_service.evaluate.continuous import ContinuousEvaluator
+    from hula_service.evaluate.continuous_truth import variance_truth
+
+    if args.top_states is not None or args.exact or args.threshold is not None:
+        raise ValueError(
+            "a continuous policy is evaluated by Monte Carlo at matched mean calls (--at-calls): "
+            "--top-states, --exact and --threshold apply to discrete policies"
+        )
+    import_targets(policy.env_spec, given_as=f"the env of {args.policy}")
+    expert = expert_for(args.expert, policy.make_env)
+    episodes = args.episodes or DEFAULT_EPISODES
+    targets = tuple(args.at_calls) or DEFAULT_TARGETS
+    evaluator = ContinuousEvaluator(policy, expert=expert)
+    try:
+        curve = evaluator.curve(
+            targets,
+            episodes=episodes,
+            calibration_episodes=max(10, episodes // 2),
+            seed=args.seed,
+            progress=True,
+        )
+    finally:
+        evaluator.close()
+    truth = None
+    if args.truth_states:
+        truth = variance_truth(policy, states=args.truth_states, seed=args.seed, progress=True)
+    result = {
+        "policy": args.policy,
+        "env": policy.name,
+        "episodes": episodes,
+        "seed": args.seed,
+        **curve,
+        "truth": truth,
+    }
+    if args.out:
+        Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
+    if args.plot:
+        draw(result, args.plot)
+    return result
+
+
+def print_continuous_summary(args: argparse.Namespace, policy: Any, result: dict[str, Any]) -> None:
+    alone = result["never"]
+    print(
+        f"{policy.name}: {result['episodes']} episodes a rule (seed {result['seed']}), calls "
+        f"of {result['call_steps']} steps; mean [95% interval]"
+    )
+    print(
+        f"  robot alone          return {interval_text(alone['mean_return'])}   "
+        f"failures {interval_text(alone['failure_rate'])}"
+    )
+    for p in result["points"]:
+        print(
+            f"  {p['rule']:<12} at {p['target_calls']:g}  return "
+            f"{interval_text(p['mean_return'])}   calls {interval_text(p['mean_calls'])}   "
+            f"failures {interval_text(p['failure_rate'])}"
+        )
+    truth = result.get("truth")
+    if truth is not None:
+        rho = truth["spearman_variance"]
+        print(
+            f"  variance vs Monte Carlo over {truth['states']} states "
+            f"({truth['rollouts']} rollouts each): Spearman "
+            + ("n/a" if rho is None else f"{rho:.3f}")
+        )
+    for flag, what in ((args.out, "result"), (args.plot, "deployment curve")):
+        if flag:
+            print(f"wrote the {what} to {flag}")
+
+
+def draw(result: dict[str, Any], path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from hula_service.evaluate.curves import draw_deployment
+
+    curves: dict[str, list[dict[str, Any]]] = {}
+    for p in result["points"]:
+        curves.setdefault(p["rule"], []).append(p)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for ax, what, label in (
+        (axes[0], "mean_return", "return"),
+        (axes[1], "failure_rate", "failure rate"),
+    ):
+        draw_deployment(
+            ax, curves, what=what, baseline=result["never"][what], baseline_at_zero=True
+        )
+        ax.set_xlabel("mean calls per episode")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"{result['env']}: calls of {result['call_steps']} steps")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

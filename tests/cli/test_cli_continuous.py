@@ -1,0 +1,66 @@
+"""``hula train --env`` on a ``Box`` action space (HULA's actor-critic) and ``hula evaluate``
+of the policy it writes."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from hula_service.cli import main
+
+
+@pytest.fixture(scope="module")
+def pendulum(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("cli") / "pendulum"
+    argv = [
+        "train", "--env", "Pendulum-v1", "--slip", "0.1", "--noise", "0.05",
+        "--max-episode-steps", "50", "--steps", "400", "--out", str(out), "--quiet",
+        "--allow-unlearned",  # a few hundred steps: plumbing, not learning
+    ]  # fmt: skip
+    assert main(argv) == 0
+    return out
+
+
+def test_train_picks_the_actor_critic_from_the_action_space(pendulum: Path) -> None:
+    meta = json.loads((pendulum / "policy.json").read_text())
+    assert meta["kind"] == "env-continuous"
+    assert meta["action"]["shape"] == [1] and meta["action"]["low"] == [-2.0]
+    assert meta["env"]["slip"] == 0.1 and meta["env"]["noise"] == 0.05
+    assert meta["call_steps"] == 10  # half a second of Pendulum's 0.05 s steps
+    assert meta["training"]["env_steps"] == 400
+    assert meta["settings"]["steps"] == 400
+
+
+def test_evaluate_a_continuous_policy(
+    pendulum: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out, plot = tmp_path / "eval.json", tmp_path / "curve.png"
+    argv = [
+        "evaluate", str(pendulum), "--episodes", "4", "--at-calls", "1", "--truth-states", "4",
+        "--out", str(out), "--plot", str(plot),
+    ]  # fmt: skip
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert "robot alone" in text and "Spearman" in text
+    result = json.loads(out.read_text())
+    assert {p["rule"] for p in result["points"]} == {"hula", "random", "disagreement"}
+    assert result["never"]["mean_calls"]["mean"] == 0
+    assert result["truth"]["states"] == 4
+    assert plot.stat().st_size > 0
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--algo", "penalty"], "--algo penalty is not available for continuous actions"),
+        (["--episodes", "3"], "--episodes applies to Discrete actions"),
+    ],
+)
+def test_options_that_do_not_apply_are_one_line_errors(
+    extra: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["train", "--env", "Pendulum-v1", "--out", str(tmp_path / "p"), "--quiet", *extra]
+    assert main(argv) == 2
+    assert message in capsys.readouterr().err
