@@ -25,7 +25,8 @@ Each trained agent is evaluated greedily on ``--eval-episodes`` episodes (reset 
 the Monte Carlo variance of the discounted return at 200 states sampled along its own episodes
 (``hula_service.evaluate.continuous_truth``; 32 rollouts each, past the time limit until
 gamma^H < 1e-3): the Spearman correlation. Jobs run in ``--jobs`` processes, one torch thread
-each; each job's result is cached under ``--out`` (``build/bench-continuous``).
+each; each job's result is cached under ``--out`` (``bench/results/continuous``, committed:
+a new checkout resumes a run that did not finish).
 """
 
 from __future__ import annotations
@@ -100,7 +101,7 @@ def run_ours(job: dict[str, Any]) -> dict[str, Any]:
     truth = variance_truth(policy, states=job["states"], rollouts=32, seed=job["seed"])
     curve = s["curve"]
     return {
-        "train": {k: s[k] for k in ("env_steps", "gradient_updates", "wall_time_s")},
+        "train": {k: s[k] for k in ("env_steps", "wall_time_s")},
         "curve": {"env_steps": curve["env_steps"], "mean_return": curve["mean_return"]},
         "returns": returns,
         "spearman": truth["spearman_variance"],
@@ -142,7 +143,6 @@ def run_sb3(job: dict[str, Any]) -> dict[str, Any]:
     return {
         "train": {
             "env_steps": int(model.num_timesteps),
-            "gradient_updates": int(model._n_updates),  # what SB3 logs as train/n_updates
             "wall_time_s": round(wall, 3),
         },
         "curve": {"env_steps": curve["env_steps"], "mean_return": curve["mean_return"]},
@@ -271,7 +271,12 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--eval-episodes", type=int, default=EVAL_EPISODES, help="per agent (50)")
     p.add_argument("--states", type=int, default=200, help="Monte Carlo states for ours (200)")
     p.add_argument("--jobs", type=int, default=2, help="worker processes (2)")
-    p.add_argument("--out", type=Path, default=Path("build/bench-continuous"), help="cache")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path(__file__).resolve().parent / "results" / "continuous",
+        help="results and cache (bench/results/continuous: its job files are committed)",
+    )
     p.add_argument("--quick", action="store_true", help="a smoke check: 3,000 steps")
     p.add_argument("--docs", action="store_true", help="fill docs/benchmarks/continuous.md")
     args = p.parse_args(argv)

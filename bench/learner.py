@@ -39,7 +39,8 @@ learning starts 100, lr 1e-4, [64, 64]); ours steps 8 copies with 2 updates per 
 Jobs (environment x seed x learner) run in ``--jobs`` worker processes (2), one torch thread
 each, the speed row's two first and side by side, then the longest budgets first with ours and
 SB3 of one seed next to each other. Each job's result is a JSON file in ``--out``
-(``build/bench-learner``; ``--quick``: ``build/bench-learner-quick``) that a rerun reuses; the
+(``bench/results/learner``, committed, so a new checkout resumes a run that did not finish;
+``--quick``: ``build/bench-learner-quick``) that a rerun reuses; the
 run writes ``results.json``, ``results.md`` and ``learning_curves.png`` there.
 
 Seven environments x 2 seeds x 2 learners (LavaCrossing aside) took 86 min of wall time with
@@ -72,6 +73,8 @@ from hula_envs.envspec import EnvSpec, WrapperSpec
 
 FORMAT = 2
 """Bump when what a job stores changes: every cached job then runs again."""
+RESULTS = Path(__file__).resolve().parent / "results" / "learner"
+"""The default ``--out``: its job files are committed (the trained policies are not)."""
 EVAL_SEED = 1_000_000
 """Evaluation episode i resets with seed EVAL_SEED + i (training seeds are small)."""
 EVAL_EPISODES = 100
@@ -841,7 +844,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--no-speed", action="store_true", help="leave out the same-settings row")
     parser.add_argument("--jobs", type=int, default=2, help="worker processes (2)")
     parser.add_argument(
-        "--out", type=Path, help="results and cache (build/bench-learner; --quick: ...-quick)"
+        "--out",
+        type=Path,
+        help="results and cache (bench/results/learner; --quick: build/bench-learner-quick)",
     )
     parser.add_argument(
         "--quick", action="store_true", help=f"a smoke check: {QUICK_BUDGET:,} steps an env"
@@ -860,7 +865,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     budgets.update(parse_budgets(args.budget, envs))
     eval_episodes = args.eval_episodes or (QUICK_EVAL_EPISODES if args.quick else EVAL_EPISODES)
     speed_steps = args.speed_steps or (QUICK_SPEED_STEPS if args.quick else SPEED_STEPS)
-    out = args.out or Path("build/bench-learner" + ("-quick" if args.quick else ""))
+    out = args.out or (RESULTS if not args.quick else Path("build/bench-learner-quick"))
     start = time.perf_counter()
 
     jobs: list[dict[str, Any]] = []

@@ -10,7 +10,7 @@ from __future__ import annotations
 import contextlib
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Generic, Protocol, TypeVar
 from urllib.parse import quote
 
@@ -20,6 +20,7 @@ from pydantic import BaseModel, ValidationError
 from hula_client.errors import (
     APIError,
     DecodeError,
+    HulaError,
     InvalidArgument,
     InvalidArgumentType,
     Problem,
@@ -74,9 +75,18 @@ class Call(Generic[T]):
     """Error statuses that are this call's answer: read, never retried."""
     holds_s: float = 0.0
     """Seconds the service may hold the answer back (a long poll): added to the read timeout."""
+    content: bytes | None = None
+    """A body of bytes as they are (an image), sent with ``content_type``, instead of JSON."""
+    content_type: str | None = None
+    follow: Callable[[T], Call[T] | None] | None = None
+    """The call to make once this one is answered (``None`` from it: none), whose answer is
+    then the answer: a step's image, sent to the help request the step opened."""
 
     def then(self, after: Callable[[T], U]) -> Call[U]:
-        """The same request, its answer passed through ``after``."""
+        """The same request, its answer passed through ``after`` (before any :attr:`follow`:
+        give that last)."""
+        if self.follow is not None:
+            raise HulaError("then() on a call with a follow-up: give the follow-up last")
         read = self.read
         return Call(
             self.method,
@@ -86,7 +96,13 @@ class Call(Generic[T]):
             self.idempotent,
             self.final,
             self.holds_s,
+            self.content,
+            self.content_type,
         )
+
+    def followed_by(self, follow: Callable[[T], Call[T] | None]) -> Call[T]:
+        """This call, then the one ``follow`` makes of its answer (if it makes one)."""
+        return replace(self, follow=follow)
 
 
 # --- arguments ----------------------------------------------------------------------------

@@ -82,6 +82,16 @@ class Core:
         read = timeout.get("read")
         if call.holds_s and read is not None:
             timeout["read"] = read + call.holds_s
+        if call.content is not None:  # bytes as they are (an image), of their own type
+            kind = call.content_type or "application/octet-stream"
+            headers = {**self.headers, "Content-Type": kind}
+            return httpx.Request(
+                call.method,
+                self.base_url + call.path,
+                content=call.content,
+                headers=headers,
+                extensions={"timeout": timeout},
+            )
         return httpx.Request(
             call.method,
             self.base_url + call.path,

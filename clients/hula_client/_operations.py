@@ -16,7 +16,7 @@ from collections.abc import Callable, Coroutine
 from typing import TYPE_CHECKING, Any, Concatenate, Generic, ParamSpec, TypeVar, overload
 
 from hula_client import _calls as calls
-from hula_client import _session
+from hula_client import _session, images
 from hula_client._calls import Call
 from hula_client._core import Core
 from hula_client._session import SessionState
@@ -170,6 +170,8 @@ class ClientOperations:
     claim_help_request = operation(calls.claim_help_request)
     answer_help_request = operation(calls.answer_help_request)
     release_help_request = operation(calls.release_help_request)
+    attach_image = operation(images.attach_image)
+    get_help_request_image = operation(images.get_image)
 
 
 class SessionOperations(Generic[C]):
@@ -180,6 +182,7 @@ class SessionOperations(Generic[C]):
         self._state = SessionState(info, next_index=next_index)
 
     step = session_operation(SessionState.step)
+    attach_image = session_operation(SessionState.attach_image)
     report_expert = session_operation(SessionState.report_expert)
     wait_for_expert = session_operation(SessionState.wait_for_expert)
     end = session_operation(SessionState.end)
@@ -203,6 +206,11 @@ class SessionOperations(Generic[C]):
     def last_ask(self) -> int | None:
         """Index of the latest step answered ``ask``."""
         return self._state.last_ask
+
+    @property
+    def last_help_request(self) -> str | None:
+        """The help request the latest ``ask`` opened (``expert="service"``)."""
+        return self._state.last_help_request
 
     @property
     def budget_left(self) -> int:

@@ -13,9 +13,11 @@ from collections.abc import Callable
 from typing import ParamSpec
 
 from hula_client import _calls as calls
+from hula_client import images
 from hula_client._calls import ActionLike, Call, ObservationLike
 from hula_client.errors import InvalidArgument
-from hula_client.models import ExpertAnswer, ExpertRecord, SessionInfo, StepResult
+from hula_client.images import ImageLike, ImageSource, ImageType
+from hula_client.models import ExpertAnswer, ExpertRecord, HelpImage, SessionInfo, StepResult
 
 P = ParamSpec("P")
 
@@ -30,18 +32,55 @@ class SessionState:
         """The index the next :meth:`step` without one sends."""
         self.last_ask: int | None = None
         """Index of the latest step answered ``ask``."""
+        self.last_help_request: str | None = None
+        """The help request the latest ``ask`` opened (a session whose expert is the
+        service's)."""
         self.budget_left = info.budget_left
         """Expert calls left, as the latest answer said."""
 
-    def step(self, observation: ObservationLike, *, index: int | None = None) -> Call[StepResult]:
+    def step(
+        self,
+        observation: ObservationLike,
+        *,
+        index: int | None = None,
+        image: ImageLike | None = None,
+        image_type: ImageType | None = None,
+    ) -> Call[StepResult]:
         """Decide the next step (or step ``index``).
 
         The index moves on only when an answer came: after an error, the same call again is a
         retry of the same step, which the service answers without spending budget twice.
+
+        ``image``: an image of the scene (PNG or JPEG bytes, a file's path, or a function that
+        gives one, called only where it is needed), attached to the help request the step
+        opens, if it opens one (``expert="service"``), for the person who answers it; of
+        ``image_type`` where given (else read from its bytes). An image the service refuses
+        raises its error after the step was taken (``attach_image`` sends another).
         """
+        if image is None and image_type is not None:
+            raise InvalidArgument("image_type is the type of an image: give the image too")
         i = self.next_index if index is None else index
         call = calls.step(self.info.id, index=i, observation=observation)
-        return call.then(lambda result: self._stepped(i, result))
+        stepped = call.then(lambda result: self._stepped(i, result))
+        return stepped if image is None else images.with_image(stepped, image, image_type)
+
+    def attach_image(
+        self,
+        image: ImageSource,
+        *,
+        content_type: ImageType | None = None,
+        help_request: str | None = None,
+    ) -> Call[HelpImage]:
+        """Attach an image of the scene (PNG or JPEG bytes, or a file's path) to the help
+        request of the latest ``ask`` (or to ``help_request``), for the person who answers it;
+        a new one replaces it. The request must still wait for an answer."""
+        rid = self.last_help_request if help_request is None else help_request
+        if rid is None:
+            raise InvalidArgument(
+                "no step of this session has opened a help request yet (they open where the "
+                "session's expert is the service's)"
+            )
+        return images.attach_image(rid, image, content_type=content_type)
 
     def report_expert(self, action: ActionLike, *, index: int | None = None) -> Call[ExpertRecord]:
         """Record the expert's move (or command) for the latest ``ask`` (or for step ``index``,
@@ -83,6 +122,7 @@ class SessionState:
         self.budget_left = result.budget_left
         if result.ask:
             self.last_ask = index
+            self.last_help_request = result.help_request
         return result
 
     def _answered(self, answer: ExpertAnswer) -> ExpertAnswer:

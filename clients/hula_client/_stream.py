@@ -22,6 +22,7 @@ from hula_client._calls import Call, ObservationLike
 from hula_client._core import Core
 from hula_client._session import SessionState
 from hula_client.errors import APIError, HulaError, RequestTimedOut, ServiceUnreachable
+from hula_client.images import ImageLike, ImageType
 from hula_client.models import StepResult
 
 if TYPE_CHECKING:
@@ -52,9 +53,17 @@ class StreamCore:
         self.read_timeout_s = timeout.read
         self.attempts = core.retry.attempts
 
-    def attempt(self, observation: ObservationLike, index: int | None) -> StreamAttempt:
-        """The tries of one step: the index is fixed now, so every try sends the same step."""
-        return StreamAttempt(self._core, self.url, self._state.step(observation, index=index))
+    def attempt(
+        self,
+        observation: ObservationLike,
+        index: int | None,
+        image: ImageLike | None = None,
+        image_type: ImageType | None = None,
+    ) -> StreamAttempt:
+        """The tries of one step: the index is fixed now, so every try sends the same step
+        (and its ``image`` goes, over HTTP, to the help request it opens)."""
+        call = self._state.step(observation, index=index, image=image, image_type=image_type)
+        return StreamAttempt(self._core, self.url, call)
 
     def refused(self, status: int, headers: Any, body: bytes | bytearray) -> HulaError:
         """The error for a handshake the service answered with ``status`` (401, 403, 404, ...)."""
@@ -100,6 +109,11 @@ class StreamAttempt:
             request=httpx.Request("POST", self._url),
         )
         return self._call.read(response)
+
+    def follow(self, result: StepResult) -> Call[StepResult] | None:
+        """What to send over HTTP once the step is answered: its image, if it opened a help
+        request (``None``: nothing)."""
+        return None if self._call.follow is None else self._call.follow(result)
 
     def wait_after(self, error: BaseException) -> float | None:
         """Seconds to wait before sending the step again (on a new connection, if ``error``

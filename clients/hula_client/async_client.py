@@ -15,8 +15,9 @@ from hula_client._calls import Call, ObservationLike
 from hula_client._closing import AsyncClosing
 from hula_client._core import Answer, ClientOptions, Core
 from hula_client._operations import AsyncShell, ClientOperations, SessionOperations
-from hula_client._stream import DROPPED, StreamShell
+from hula_client._stream import DROPPED, StreamAttempt, StreamShell
 from hula_client.errors import APIError
+from hula_client.images import ImageLike, ImageType
 from hula_client.models import StepResult
 
 T = TypeVar("T")
@@ -46,7 +47,9 @@ class AsyncHulaClient(ClientOperations, AsyncShell, AsyncClosing):
         while (pause := tries.wait_after(answer)) is not None:
             await self._pause(pause)
             answer = await self._answer(tries.request)
-        return tries.result()
+        result = tries.result()
+        after = call.follow(result) if call.follow is not None else None
+        return result if after is None else await self._run(after)
 
     async def _answer(self, request: httpx.Request) -> Answer:
         try:
@@ -76,9 +79,22 @@ class AsyncStepStream(StreamShell[AsyncSession], AsyncClosing):
 
     _ws: ClientConnection | None = None
 
-    async def step(self, observation: ObservationLike, *, index: int | None = None) -> StepResult:
-        """Decide the next step (or step ``index``), as :meth:`AsyncSession.step` does."""
-        attempt = self._stream.attempt(observation, index)
+    async def step(
+        self,
+        observation: ObservationLike,
+        *,
+        index: int | None = None,
+        image: ImageLike | None = None,
+        image_type: ImageType | None = None,
+    ) -> StepResult:
+        """Decide the next step (or step ``index``), as :meth:`AsyncSession.step` does; its
+        ``image`` goes over HTTP to the help request the step opens, if it opens one."""
+        attempt = self._stream.attempt(observation, index, image, image_type)
+        result = await self._send(attempt)
+        after = attempt.follow(result)
+        return result if after is None else await self.session._run(after)
+
+    async def _send(self, attempt: StreamAttempt) -> StepResult:
         while True:
             try:
                 ws = self._ws or await self._open()

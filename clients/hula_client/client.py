@@ -16,8 +16,9 @@ from hula_client._calls import Call, ObservationLike
 from hula_client._closing import Closing
 from hula_client._core import Answer, ClientOptions, Core
 from hula_client._operations import ClientOperations, SessionOperations, SyncShell
-from hula_client._stream import DROPPED, StreamShell
+from hula_client._stream import DROPPED, StreamAttempt, StreamShell
 from hula_client.errors import APIError
+from hula_client.images import ImageLike, ImageType
 from hula_client.models import StepResult
 
 T = TypeVar("T")
@@ -47,7 +48,9 @@ class HulaClient(ClientOperations, SyncShell, Closing):
         exchange = self._core.exchange(call)
         while (wait := exchange.wait_after(self._try(exchange.request))) is not None:
             self._sleep(wait)
-        return exchange.result()
+        result = exchange.result()
+        after = call.follow(result) if call.follow is not None else None
+        return result if after is None else self._run(after)
 
     def _try(self, request: httpx.Request) -> Answer:
         try:
@@ -80,9 +83,22 @@ class StepStream(StreamShell[Session], Closing):
         super().__init__(session)
         self._open_ws = contextlib.ExitStack()  # websockets' connect() is a context manager
 
-    def step(self, observation: ObservationLike, *, index: int | None = None) -> StepResult:
-        """Decide the next step (or step ``index``), as :meth:`Session.step` does."""
-        attempt = self._stream.attempt(observation, index)
+    def step(
+        self,
+        observation: ObservationLike,
+        *,
+        index: int | None = None,
+        image: ImageLike | None = None,
+        image_type: ImageType | None = None,
+    ) -> StepResult:
+        """Decide the next step (or step ``index``), as :meth:`Session.step` does; its
+        ``image`` goes over HTTP to the help request the step opens, if it opens one."""
+        attempt = self._stream.attempt(observation, index, image, image_type)
+        result = self._send(attempt)
+        after = attempt.follow(result)
+        return result if after is None else self.session._run(after)
+
+    def _send(self, attempt: StreamAttempt) -> StepResult:
         while True:
             try:
                 ws = self._ws or self._open()

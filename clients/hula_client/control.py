@@ -5,7 +5,8 @@ service answers a command each step, and a call hands control to the expert for 
 - ``ask``: the call starts. With the robot's own expert (a function of the env), the expert
   commands this step; with people at the service's console, the robot holds the policy's safe
   command (``hold_action``; a simulated env simply waits, no time passes) until a person
-  answers, and that one command is held for the whole call. A request nobody answers in time
+  answers, and that one command is held for the whole call (the person sees the env's render,
+  where it has one). A request nobody answers in time
   is refunded and the robot moves by itself (the service then ends the call).
 - ``expert``: a later step of the call: the robot's expert commands it again (it sees the env
   as it is now), or the person's command is held.
@@ -22,7 +23,7 @@ from collections.abc import Callable
 from typing import Any
 
 from hula_client.client import HulaClient, Session
-from hula_client.episodes import Episode, SessionTerms, wait_for_person
+from hula_client.episodes import Episode, SessionTerms, show_scene, wait_for_person
 from hula_client.errors import DecodeError
 from hula_client.models import Action, StepResult
 
@@ -56,6 +57,7 @@ class _Expert:
         if result.decision == "ask":
             self.held = None
             if self.expert is None:  # the robot holds result.hold_action while it waits
+                show_scene(self.session, self.env)  # the person sees what the robot sees
                 self.held = _as_command(wait_for_person(self.session, self.timeout_s))
                 self.expired += self.held is None
                 return self.held

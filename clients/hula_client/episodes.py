@@ -1,6 +1,7 @@
 """The episodes ``hula-robot`` runs: a grid world or a Gymnasium environment stepped through a
 session of the service, the expert moving where it asks (the world's, a person at the terminal,
-a function of the env, or people at the service's console)."""
+a function of the env, or people at the service's console, who also see the env's render
+where it has one: :func:`show_scene`)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,8 @@ from typing import Any
 
 from hula_client._calls import MAX_WAIT_S
 from hula_client.client import HulaClient, Session
-from hula_client.errors import DecodeError, RequestTimedOut
+from hula_client.errors import APIError, DecodeError, InvalidArgument, RequestTimedOut
+from hula_client.images import encode_png
 from hula_client.models import Action
 
 KEYS = {
@@ -153,6 +155,38 @@ def _move(action: Action | None) -> int | None:
     return action
 
 
+_said: set[str] = set()
+"""What :func:`show_scene` said already (each once a run)."""
+
+
+def show_scene(session: Session, env: Any) -> None:
+    """Attach the env's render (``render_mode="rgb_array"``) as a PNG to the help request the
+    latest ask opened, for the person who answers it; an env without such a render attaches
+    nothing. A render that fails, or an image the service refuses, is said once on stderr: the
+    person then answers from the numbers alone."""
+    if session.last_help_request is None or getattr(env, "render_mode", None) != "rgb_array":
+        return
+    try:
+        frame = env.render()
+    except Exception as exc:  # whatever the env's renderer raises
+        _say(f"the env's render failed ({exc!r}): the person sees no image")
+        return
+    if frame is None:
+        return
+    try:
+        session.attach_image(encode_png(frame), content_type="image/png")
+    except InvalidArgument as exc:  # not an RGB frame of bytes
+        _say(f"the env's render is no image ({exc}): the person sees no image")
+    except APIError as exc:
+        _say(f"the service refused the env's image ({exc}): the person sees no image")
+
+
+def _say(message: str) -> None:
+    if message not in _said:
+        _said.add(message)
+        print(f"hula-robot: warning: {message}", file=sys.stderr)
+
+
 def wait_for_person(session: Session, timeout_s: float) -> Action | None:
     """The move (or command) a person gave at the console, or ``None`` if none came in time."""
     give_up = time.monotonic() + timeout_s + GRACE_S  # the service expires it before this
@@ -195,6 +229,7 @@ def run_env_episode(
             result = step(obs)
             move: int | None = None
             if result.ask and expert is None:
+                show_scene(session, env)  # the person sees what the robot sees
                 move = _move(wait_for_person(session, terms.expert_timeout_s))
                 expired += move is None
             elif result.ask and expert is not None:

@@ -231,6 +231,20 @@ class ExpertAnswer(Model):
         return self.state in ("open", "claimed")
 
 
+class HelpImage(Model):
+    """The image of the scene a robot attached to a help request (the person sees it)."""
+
+    content_type: str
+    """``image/png`` or ``image/jpeg``."""
+    width: int
+    height: int
+    size: int
+    """Its bytes."""
+    uploaded_at: datetime = Field(repr=False)
+    request_id: str | None = None
+    """The help request's id (in the answer to an attach)."""
+
+
 class HelpRequest(Model):
     """A step that asked, waiting for (or given) a human expert's answer."""
 
@@ -255,6 +269,8 @@ class HelpRequest(Model):
     answer_name: str | None = Field(repr=False)
     answered_by: str | None
     answered_at: datetime | None = Field(repr=False)
+    image: HelpImage | None = None
+    """The image of the scene the robot attached, if it did (``get_help_request_image``)."""
 
 
 class HelpRequestList(Model):

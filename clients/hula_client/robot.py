@@ -5,6 +5,9 @@ When the service says ``ask``, the expert moves instead: the world's built-in ex
 shortest safe move from the true state), a person at the terminal (``--expert human``), or
 people answering the service's help requests at its console (``--expert service``; a request
 nobody answers in ``--expert-timeout`` seconds is refunded and the robot makes its own move).
+With ``--expert service`` an env with an ``rgb_array`` render (Pendulum, MiniGrid, ...) is built
+with ``render_mode="rgb_array"``, and each help request gets its render as a PNG, which the
+person sees beside the numbers (the grid worlds have their map drawn instead).
 The expert's move is reported to the service and made without slip; each episode's session
 ends with its outcome. A summary (mean return, calls and success) is printed at the end.
 
@@ -111,7 +114,8 @@ def _parser() -> argparse.ArgumentParser:
         default="builtin",
         help="who answers an ask: builtin (the world's shortest safe move; with --env the "
         "shipped expert of the env), human (you, at the terminal), or service (people at the "
-        "service's console; needs an API key of the robot role where the service has keys); "
+        "service's console, who see the env's render where it has one; needs an API key of the "
+        "robot role where the service has keys); "
         "with --env also MODULE:CALLABLE, a function of the env that returns the expert's "
         "action",
     )
@@ -285,12 +289,15 @@ def _main_env(args: argparse.Namespace, spec: Any, *, given_as: str | None = Non
     except ValueError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    mode = "human" if args.human else args.expert
     try:
         env = spec.make_env()
+        if mode == "service" and "rgb_array" in (env.metadata.get("render_modes") or ()):
+            env.close()  # built again with its render: the person sees what the robot sees
+            env = spec.make_env(render_mode="rgb_array")
     except Exception as exc:  # whatever the named code raises
         print(f"{PROG}: error: cannot build the environment: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    mode = "human" if args.human else args.expert
     expert: Callable[[Any], Any] | None = None
     if mode == "human":
         print(f"{PROG}: error: --expert human needs --world", file=sys.stderr)
@@ -360,6 +367,15 @@ def _box_mismatch(env: Any, info: Any) -> str | None:
             f"policy {info.name!r} answers commands of shape {list(box.shape or ())}, but the "
             f"env's actions are {space}"
         )
+    for name in ("low", "high"):  # a command within the env's bounds must be within the policy's
+        env_bounds = [float(x) for x in getattr(space, name).ravel().tolist()]
+        if box.low is not None and box.high is not None:
+            served = list(getattr(box, name))
+            if len(served) == len(env_bounds) and served != env_bounds:
+                return (
+                    f"policy {info.name!r} answers commands with {name} bounds {served}, but the "
+                    f"env's are {env_bounds}"
+                )
     return None
 
 

@@ -33,7 +33,7 @@ from hula_service.api.http.problems import PROBLEM_JSON, install_problem_handler
 from hula_service.api.metrics import Metrics
 from hula_service.api.registry import PolicyFolder, Registry, load_registry, watching
 from hula_service.api.retention import purging
-from hula_service.api.routers import console, experts, health, policies, sessions, stream
+from hula_service.api.routers import console, experts, health, images, policies, sessions, stream
 from hula_service.api.security.auth import (
     SECURITY,
     SECURITY_SCHEMES,
@@ -155,6 +155,7 @@ def create_app(
         (policies.router, "/v1"),
         (stream.router, "/v1"),
         (experts.router, "/v1"),
+        (images.router, "/v1"),
         (console.router, ""),
         (health.router, ""),
     )
@@ -162,7 +163,11 @@ def create_app(
         # operation ids are the handlers' names: create_session, post_step, decide, ...
         app.include_router(router, prefix=prefix, generate_unique_id_function=_operation_id)
 
-    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(
+        BodyLimitMiddleware,
+        max_bytes=settings.max_body_bytes,
+        image_bytes=settings.max_image_bytes,
+    )
     app.add_middleware(  # inside the API key middleware: it reads the caller's identity
         DecideRateLimit,
         rate_per_s=settings.rate_limit_per_s,

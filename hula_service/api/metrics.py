@@ -58,7 +58,7 @@ class Metrics:
         )
         self.decisions = counter(
             "hula_decisions",
-            "Decisions made, by policy, endpoint (decide or step) and decision (act or ask)",
+            "Decisions made, by policy, endpoint (decide or step) and decision (act, ask, expert)",
             ("policy", "endpoint", "decision"),
         )
         # Labelled by policy alone from here on.

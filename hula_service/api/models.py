@@ -19,6 +19,7 @@ from pydantic import (
     model_validator,
 )
 
+from hula_service.api.experts.image_models import HelpImageInfo
 from hula_service.policies.actionbox import MAX_ACTION_SIZE
 from hula_service.policies.policy import MAX_WINDOW
 
@@ -525,6 +526,11 @@ class HelpRequestOut(BaseModel):
     answer_name: str | None
     answered_by: str | None
     answered_at: datetime | None
+    image: HelpImageInfo | None = Field(
+        None,
+        description="The image of the scene the robot attached (GET /v1/help-requests/{id}/image "
+        "gives it), or none",
+    )
 
 
 class HelpRequestList(BaseModel):

@@ -1,11 +1,13 @@
-"""Retention: ended and expired sessions (with their steps) are deleted after N days.
+"""Retention: ended and expired sessions (with their steps, help requests and the requests'
+images) are deleted after N days.
 
 A session is purged once it can take no more steps (ended, or expired after being idle) and
 its last change is older than ``HULA_RETENTION_DAYS``. Every worker runs the purge in the
 background (deleting is idempotent: two workers at once only split the work), and ``hula
 sessions purge`` runs it by hand. It deletes in small transactions (at most
-:data:`STEPS_PER_BATCH` steps, or :data:`SESSIONS_PER_BATCH` sessions, each), so it never holds
-the write lock for long: the steps of other sessions go on meanwhile.
+:data:`IMAGES_PER_BATCH` images, :data:`STEPS_PER_BATCH` steps, or :data:`SESSIONS_PER_BATCH`
+sessions, each), so it never holds the write lock for long: the steps of other sessions go on
+meanwhile.
 """
 
 from __future__ import annotations
@@ -27,6 +29,8 @@ from hula_service.api.store.sessions import Store
 SECONDS_PER_DAY = 86_400.0
 SESSIONS_PER_BATCH = 200
 STEPS_PER_BATCH = 5_000
+IMAGES_PER_BATCH = 16
+"""The help requests' images deleted in one transaction (each up to ``HULA_MAX_IMAGE_BYTES``)."""
 BUCKETS_KEPT_S = SECONDS_PER_DAY
 """A rate bucket untouched this long is full again: the same as none, so it is deleted."""
 log = logging.getLogger("hula.service")
@@ -50,6 +54,21 @@ def _delete_steps(store: Store, session_id: str) -> int:
             "DELETE FROM steps WHERE session_id = ? AND idx IN "
             "(SELECT idx FROM steps WHERE session_id = ? LIMIT ?)",
             (session_id, session_id, STEPS_PER_BATCH),
+        ).rowcount
+
+    return store.write(op)
+
+
+def _delete_images(store: Store, session_id: str) -> int:
+    """Some of the session's help requests' images (deleting the session would delete them
+    too, by cascade, but in one transaction however many there are)."""
+
+    def op(c: Connection) -> int:
+        return c.execute(
+            "DELETE FROM help_request_images WHERE request_id IN "
+            "(SELECT i.request_id FROM help_request_images i "
+            "JOIN help_requests h ON h.id = i.request_id WHERE h.session_id = ? LIMIT ?)",
+            (session_id, IMAGES_PER_BATCH),
         ).rowcount
 
     return store.write(op)
@@ -87,6 +106,9 @@ def purge(
         if not ids:
             break
         for sid in ids:
+            while _delete_images(store, sid) >= IMAGES_PER_BATCH:
+                if stop is not None and stop.is_set():
+                    return total
             while _delete_steps(store, sid) >= STEPS_PER_BATCH:
                 if stop is not None and stop.is_set():
                     return total

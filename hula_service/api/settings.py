@@ -180,6 +180,13 @@ class Settings(BaseSettings):
     most 31536000 (a year)."""
     max_body_bytes: Annotated[int, Field(ge=1, le=67_108_864)] = 1_048_576
     """Largest request body in bytes (at most 67108864, 64 MiB); a larger one answers 413."""
+    max_image_bytes: Annotated[int, Field(ge=1024, le=67_108_864)] = 2_097_152
+    """Largest image of the scene a robot may attach to a help request (`PUT
+    /v1/help-requests/{id}/image`, PNG or JPEG), in bytes (1024 to 67108864); a larger one
+    answers 413 `image_too_large`. It replaces `HULA_MAX_BODY_BYTES` for that upload alone."""
+    max_image_side: Annotated[int, Field(ge=1, le=65_535)] = 4096
+    """Most pixels on each side of an attached image (its width and its height, as its PNG or
+    JPEG header gives them; at most 65535); a larger one answers 422 `invalid_image`."""
     max_batch: Annotated[int, Field(ge=1, le=65_536)] = 1024
     """Most observations in one decide request (at most 65536). Parsing a batch holds the
     worker's other requests: up to about 10 ms for 1024 window observations, 50 ms for 4096."""

@@ -154,13 +154,12 @@ def _train_continuous(args: argparse.Namespace, spec: Any) -> int:
         raise CLIError(
             "--algo penalty is not available for continuous actions yet: train --algo hula"
         )
-    for flag, value in (("--episodes", args.episodes), ("--variance", args.variance)):
-        if value is not None:
-            raise CLIError(f"{flag} applies to Discrete actions; a Box action space takes --steps")
+    if args.episodes is not None:
+        raise CLIError("--episodes applies to Discrete actions; a Box action space takes --steps")
     from hula_service.learn.actor_critic import ContinuousConfig, train_continuous
 
     overrides: dict[str, Any] = {"env": spec, "seed": args.seed}
-    for name in ("steps", "num_envs", "return_scale"):
+    for name in ("steps", "num_envs", "return_scale", "variance"):
         if getattr(args, name) is not None:
             overrides[name] = getattr(args, name)
     try:
@@ -443,7 +442,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="seeds the environment, the exploration and the initial weights",
     )
     p.add_argument(
-        "--num-envs", type=positive_int, help="--env: copies stepped at once (default: 8)"
+        "--num-envs",
+        type=positive_int,
+        help="--env: copies stepped at once (default: 8 for Discrete actions, 1 for a Box)",
     )
     p.add_argument(
         "--expert",

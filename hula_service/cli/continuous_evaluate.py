@@ -39,6 +39,7 @@ def evaluate_continuous(args: argparse.Namespace, policy: Any) -> dict[str, Any]
             episodes=episodes,
             calibration_episodes=max(10, episodes // 2),
             seed=args.seed,
+            budget=args.budget,
             progress=True,
         )
     finally:

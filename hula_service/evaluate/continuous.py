@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from hula_service.evaluate.env_deployment import _success
+from hula_service.evaluate.env_deployment import episode_success, flat_batch
 from hula_service.evaluate.montecarlo import Estimate, mean_interval, wilson_interval
 from hula_service.policies.continuous import ContinuousPolicy
 from hula_service.progress import progress_bar
@@ -148,14 +148,33 @@ class ContinuousEvaluator:
         *,
         episodes: int,
         seed: int = 0,
+        budget: int | None = None,
         scores: list[float] | None = None,
     ) -> ContinuousRun:
-        """``episodes`` episodes (episode ``i`` reset with ``seed + i``) under ``rule``;
-        ``scores`` (a list) gets the variance of every step the robot is in control."""
+        """``episodes`` episodes (episode ``i`` reset with ``seed + i``) under ``rule``, with at
+        most ``budget`` calls each (``None``: unlimited); ``scores`` (a list) gets the variance
+        of every step the robot is in control."""
+        from threadpoolctl import threadpool_limits  # type: ignore[import-untyped]
+
+        with threadpool_limits(limits=1, user_api="blas"):  # small batches: one thread
+            return self._run(rule, cut, episodes, seed, budget, scores)
+
+    def _run(
+        self,
+        rule: str,
+        cut: float,
+        episodes: int,
+        seed: int,
+        budget: int | None,
+        scores: list[float] | None,
+    ) -> ContinuousRun:
         if rule not in CONTINUOUS_RULES:
             raise ValueError(f"rule must be one of {list(CONTINUOUS_RULES)}, got {rule!r}")
         if not isinstance(episodes, int) or episodes < 1:
             raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
+        if budget is not None and (not isinstance(budget, int) or budget < 0):
+            raise ValueError(f"budget must be None or a whole number, got {budget!r}")
+        limit = math.inf if budget is None else budget
         returns = np.zeros(episodes)
         calls = np.zeros(episodes, dtype=np.int64)
         failed = np.zeros(episodes, dtype=np.bool_)
@@ -175,14 +194,15 @@ class ContinuousEvaluator:
 
         active = [s for s in self._slots if begin(s)]
         while active:
-            batch = self.policy.observations(np.stack([np.asarray(s.obs) for s in active]))[0]
+            batch = flat_batch(self.policy, [s.obs for s in active])
             d = self.policy.decide_checked(batch)
             commands = d.action.reshape(self._shape).astype(np.float32)
             still = []
             for j, slot in enumerate(active):
                 if scores is not None and slot.expert_left == 0:
                     scores.append(float(d.variance[j]))
-                if slot.expert_left == 0 and self._asks(rule, cut, d, j, slot):
+                free = slot.expert_left == 0 and slot.calls < limit
+                if free and self._asks(rule, cut, d, j, slot):
                     slot.calls += 1
                     slot.expert_left = self.call_steps
                 if slot.expert_left > 0:
@@ -195,7 +215,7 @@ class ContinuousEvaluator:
                 if terminated or truncated:
                     i = slot.episode
                     returns[i], calls[i] = slot.ret, slot.calls
-                    success[i] = _success(bool(terminated), float(reward), info)
+                    success[i] = episode_success(bool(terminated), float(reward), info)
                     failed[i] = bool(terminated) and not success[i]
                     if begin(slot):
                         still.append(slot)
@@ -215,7 +235,7 @@ class ContinuousEvaluator:
         return bool(score >= cut)
 
     def matched(
-        self, rule: str, target_calls: float, *, episodes: int, seed: int
+        self, rule: str, target_calls: float, *, episodes: int, seed: int, budget: int | None = None
     ) -> tuple[float, ContinuousRun]:
         """The cut of ``rule`` whose mean calls per episode on these episodes is closest to
         ``target_calls`` (bisection: on ``p`` for random, on the log of the score's scale
@@ -226,7 +246,7 @@ class ContinuousEvaluator:
         best: tuple[float, ContinuousRun] | None = None
         for _ in range(BISECTIONS):
             mid = (lo + hi) / 2 if rule == "random" else math.sqrt(max(lo, 1e-12) * hi)
-            run = self.run(rule, mid, episodes=episodes, seed=seed)
+            run = self.run(rule, mid, episodes=episodes, seed=seed, budget=budget)
             got = float(run.calls.mean())
             if best is None or abs(got - target_calls) < abs(best[1].calls.mean() - target_calls):
                 best = (mid, run)
@@ -245,7 +265,7 @@ class ContinuousEvaluator:
         obs, _ = env.reset(seed=seed)
         top = 0.0
         for _ in range(2_000):
-            d = self.policy.decide(np.asarray(obs)[None])
+            d = self.policy.decide_checked(flat_batch(self.policy, [obs]))
             top = max(top, float(d.variance[0] if rule == "hula" else d.disagreement[0]))
             obs, _, terminated, truncated, _ = env.step(
                 d.action.reshape(self._shape)[0].astype(np.float32)
@@ -262,11 +282,12 @@ class ContinuousEvaluator:
         calibration_episodes: int = 50,
         seed: int = 0,
         rules: tuple[str, ...] = ("hula", "random", "disagreement"),
+        budget: int | None = None,
         progress: bool = False,
     ) -> dict[str, Any]:
         """The robot alone, and each rule matched to each target on calibration episodes
         (seeds ``seed + 10**6 + i``) and scored on ``episodes`` others (``seed + i``)."""
-        out: dict[str, Any] = {"call_steps": self.call_steps, "points": []}
+        out: dict[str, Any] = {"call_steps": self.call_steps, "budget": budget, "points": []}
         alone = self.run("never", 0.0, episodes=episodes, seed=seed)
         out["never"] = alone.as_dict()
         total = len(targets) * len(rules)
@@ -274,9 +295,13 @@ class ContinuousEvaluator:
             for target in targets:
                 for rule in rules:
                     cut, _ = self.matched(
-                        rule, target, episodes=calibration_episodes, seed=seed + 10**6
+                        rule,
+                        target,
+                        episodes=calibration_episodes,
+                        seed=seed + 10**6,
+                        budget=budget,
                     )
-                    run = self.run(rule, cut, episodes=episodes, seed=seed)
+                    run = self.run(rule, cut, episodes=episodes, seed=seed, budget=budget)
                     out["points"].append({"target_calls": target, **run.as_dict()})
                     bar.update(1)
         return out

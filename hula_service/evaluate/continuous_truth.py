@@ -12,14 +12,15 @@ variance ranks the states as the robot would when it asks.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 from scipy import stats
 
+from hula_service.evaluate.env_deployment import flat_batch
 from hula_service.policies.continuous import ContinuousPolicy
 from hula_service.progress import progress_bar
 
@@ -60,12 +61,12 @@ def horizon(gamma: float) -> int:
 
 def sample_states(
     policy: ContinuousPolicy, *, states: int, seed: int, max_episodes: int = 1_000
-) -> list[tuple[NDArray[Any], Any]]:
+) -> list[tuple[Any, Any]]:
     """``states`` (observation, state) pairs along the policy's own episodes: each step kept
     with a probability that spreads them over about ``states / 20`` episodes."""
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x57A]))
     env = policy.make_env()
-    out: list[tuple[NDArray[Any], Any]] = []
+    out: list[tuple[Any, Any]] = []
     try:
         limit = env.spec.max_episode_steps if env.spec is not None else None
         keep = min(1.0, 20.0 / float(limit or 200))
@@ -74,7 +75,7 @@ def sample_states(
             done = False
             while not done and len(out) < states:
                 if rng.random() < keep:
-                    out.append((np.asarray(obs).copy(), get_state(env)))
+                    out.append((copy.deepcopy(obs), get_state(env)))
                 obs, _, terminated, truncated, _ = env.step(policy.act(obs))
                 done = bool(terminated or truncated)
             if len(out) >= states:
@@ -86,7 +87,7 @@ def sample_states(
 
 def rollout_moments(
     policy: ContinuousPolicy,
-    obs: NDArray[Any],
+    obs: Any,
     state: Any,
     *,
     rollouts: int,
@@ -100,7 +101,7 @@ def rollout_moments(
     for i, env in enumerate(envs[:rollouts]):
         env.reset(seed=seed + i)
         set_state(env, state)
-    current = [np.asarray(obs) for _ in range(rollouts)]
+    current = [obs for _ in range(rollouts)]
     ret = np.zeros(rollouts)
     alive = np.ones(rollouts, dtype=bool)
     discount = 1.0
@@ -108,7 +109,8 @@ def rollout_moments(
         idx = np.flatnonzero(alive)
         if not len(idx):
             break
-        commands = policy.act(np.stack([current[i] for i in idx]))
+        batch = flat_batch(policy, [current[i] for i in idx])
+        commands = policy.act_checked(batch)
         for k, i in enumerate(idx.tolist()):
             o, r, terminated, truncated, _ = envs[i].step(commands[k])
             ret[i] += discount * float(r)
@@ -131,6 +133,15 @@ def variance_truth(
     Spearman correlation, and each state's numbers."""
     if states < 3 or rollouts < 2:
         raise ValueError("needs at least 3 states and 2 rollouts each")
+    from threadpoolctl import threadpool_limits  # type: ignore[import-untyped]
+
+    with threadpool_limits(limits=1, user_api="blas"):  # batches of a few dozen: one thread
+        return _variance_truth(policy, states, rollouts, seed, progress)
+
+
+def _variance_truth(
+    policy: ContinuousPolicy, states: int, rollouts: int, seed: int, progress: bool
+) -> dict[str, Any]:
     gamma = float(policy.settings.get("gamma", 0.99))
     sampled = sample_states(policy, states=states, seed=seed)
     spec = dataclasses.replace(policy.env_spec, max_episode_steps=horizon(gamma) + 1)
@@ -150,9 +161,8 @@ def variance_truth(
     finally:
         for env in envs:
             env.close()
-    observations = np.stack([o for o, _ in sampled])
-    learned_var = np.asarray(policy.variance(observations), dtype=np.float64)
-    learned_q = np.asarray(policy.q_values(observations), dtype=np.float64)
+    decided = policy.decide_checked(flat_batch(policy, [o for o, _ in sampled]))
+    learned_var, learned_q = decided.variance, decided.q
     rho, rho_q = _spearman(learned_var, mc_var), _spearman(learned_q, mc_mean)
     return {
         "states": len(sampled),

@@ -132,7 +132,8 @@ class Run:
         }
 
 
-def _success(terminated: bool, reward: float, info: dict[str, Any]) -> bool:
+def episode_success(terminated: bool, reward: float, info: dict[str, Any]) -> bool:
+    """Whether an episode that ended so succeeded (the module's docstring says how)."""
     for key in ("is_success", "success"):
         flag = info.get(key)
         if isinstance(flag, bool | np.bool_):
@@ -160,6 +161,13 @@ def _thresholds(values: NDArray[np.float64], fractions: list[float]) -> list[tup
             seen.add(t)
             out.append((f, t))
     return out
+
+
+def flat_batch(policy: Any, obs: Sequence[Any]) -> NDArray[np.float64]:
+    """Raw observations of ``policy``'s environment (``Dict`` ones too) as its checked batch."""
+    if policy.space.type == "Dict":
+        return np.concatenate([policy.observations(o, batch=False)[0] for o in obs])
+    return policy.observations(np.stack([np.asarray(o) for o in obs]), batch=True)[0]  # type: ignore[no-any-return]
 
 
 @dataclass
@@ -242,9 +250,7 @@ class EnvEvaluator:
             slot.env.close()
 
     def _flat(self, obs: list[Any]) -> NDArray[np.float64]:
-        if self.policy.space.type == "Dict":
-            return np.concatenate([self.policy.observations(o, batch=False)[0] for o in obs])
-        return self.policy.observations(np.stack([np.asarray(o) for o in obs]), batch=True)[0]
+        return flat_batch(self.policy, obs)
 
     def run(
         self,
@@ -330,7 +336,7 @@ class EnvEvaluator:
                     slot.rewards.append(r)
                     over = self.max_steps is not None and slot.steps >= self.max_steps
                     if terminated or truncated or over:
-                        ended.end(slot, _success(bool(terminated), r, info))
+                        ended.end(slot, episode_success(bool(terminated), r, info))
                         if trace is not None:
                             trace.keys.extend(step_keys.pop(i))
                             trace.variance.extend(step_var.pop(i))

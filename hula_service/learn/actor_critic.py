@@ -1,27 +1,36 @@
-"""HULA for continuous actions: TD3 with a third critic, of the second moment M of the return.
-Read top to bottom.
+"""HULA for continuous actions: TD3 with two more critics, the deployed policy's Q and the
+second moment M of its return. Read top to bottom.
 
 Why TD3 (Fujimoto et al., 2018) rather than SAC: the deployed robot acts deterministically, and
-TD3's actor is that deterministic policy; Q and M are then the moments of the return of the very
-policy that will ask, with no entropy bonus to take out. The critics are three networks of the
-observation and the command, stacked so one batched product runs all three: TD3's twins Q1 and
-Q2, and M. With ``a'`` the target actor's smoothed next command (TD3's target noise) and
-``Q' = min(Q1', Q2')`` (TD3's clipped double Q) at it:
+TD3's actor is that deterministic policy; its Q and M are the moments of the return of the very
+policy that will ask, with no entropy bonus to take out. Four networks of the observation and
+the command are stacked, so one batched product per layer runs them all:
 
-    Q1, Q2 <- r + gamma Q'                    M <- r^2 + 2 gamma r Q' + gamma^2 max(M', Q'^2)
+- TD3's twins Q1 and Q2 train the actor: ``Q1, Q2 <- r + gamma min(Q1', Q2')(s', a'+eps)``,
+  at the target actor's command smoothed by TD3's target noise (a regularizer of the actor);
+- Q and M evaluate the deployed policy, at the target actor's own next command ``a'`` (no
+  noise: the robot adds none):
 
-zero after a terminal, bootstrapped after a truncation (the episode limit is not the task's end).
-The M target uses the same ``Q'`` as the Q target, the paper's corrected update (its printed one
-squares the wrong term: ``../shared/reference``); ``max(M', Q'^2)`` keeps the bootstrapped
-variance non-negative. The variance the policy answers is ``max(M - Q1^2, 0)``: Q1 is regressed
-on the same target as M's Q', so the two are moments of one return.
+      Q <- r + gamma Q'(s', a')         M <- r^2 + 2 gamma r Q' + gamma^2 max(M', Q'^2)
+
+  the paper's corrected M update (its printed one squares the wrong term:
+  ``../shared/reference``), its Q' being the Q that the variance ``max(M - Q^2, 0)`` subtracts:
+  both are moments of one return. ``max(M', Q'^2)`` keeps the bootstrapped variance
+  non-negative. ``variance="direct"`` learns the variance itself instead, by the law of total
+  variance, ``V <- (r + gamma Q' - Q(s, a))^2 + gamma^2 V'``: the same recursion written about
+  Q, whose targets do not carry the ``2 gamma r Q'`` term's noise where |Q| is large.
+
+Every target is zero after a terminal and bootstrapped after a truncation (the episode limit is
+not the task's end). The twins' disagreement ``|Q1 - Q2|`` is served too, a heuristic of
+uncertainty that TD3 gives for free.
 
 Scales: Q is learned in units of a return scale picked from the warm-up (a quantile of its
-discounted returns-to-go), M in its square, so both are of order 1 whatever the rewards; the
-observations are mapped into [-1, 1] over the warm-up's range (as the DQN's); the critics read
-the command in [-1, 1] (the actor's tanh output), which the policy rescales to the bounds. Both
-scalings are folded into the first layers at the end, so the saved policy reads raw
-observations.
+discounted returns-to-go) and again as the returns change (:data:`RESCALE_EVERY`), M in its
+square, so both are of order 1 whatever the rewards; the observations are mapped into [-1, 1]
+over the warm-up's range (as the DQN's); the critics read the command in [-1, 1] (the actor's
+tanh output), which the policy rescales to the bounds. Both scalings are folded into the first
+layers at the end, so the saved policy reads raw observations. The saved critics are the
+target networks, a Polyak average of the online ones: their noise averages out.
 """
 
 from __future__ import annotations
@@ -42,14 +51,20 @@ from hula_service.learn.dqn_env import observation_bounds, observation_scaling, 
 from hula_service.learn.nstep import TransitionBuffer
 from hula_service.learn.report import TrainingReport
 from hula_service.policies.actionbox import ActionBox
-from hula_service.policies.continuous import CRITICS, ContinuousPolicy
+from hula_service.policies.continuous import CRITICS, VARIANCES, ContinuousPolicy
 from hula_service.policies.spaces import ObservationSpace
 from hula_service.progress import progress_bar
 
 CONTINUOUS_STEPS = 50_000
 """The budget in env steps when ``steps`` is not given."""
 RECENT_ROWS = 2_500
-"""Vector steps of the warm-up whose returns-to-go set the return scale."""
+"""Vector steps (the newest) whose returns-to-go set the return scale."""
+RESCALE_EVERY, RESCALE_RATIO, RESCALE_UNTIL = 0.05, 1.5, 0.5
+"""As the DQN's (:mod:`hula_service.learn.dqn_env`): every 5% of the budget until half of it,
+the scale is picked again from the newest returns, and where it moved by more than half the
+critics' outputs are rescaled to the new units (their values unchanged). A policy that
+learns returns far less than the random warm-up did (Pendulum's -1,000 against -150), and in
+the warm-up's units the variance of a good policy sat below what the M critic can resolve."""
 
 
 @dataclass(frozen=True)
@@ -92,6 +107,9 @@ class ContinuousConfig:
     """TD3's smoothing noise of the target's next command ..."""
     target_noise_clip: float = 0.5
     """... clipped to this."""
+    variance: str = "moment"
+    """What the third critic learns: ``moment``, the second moment M by the paper's corrected
+    update; ``direct``, the variance itself by the law of total variance."""
     normalize: bool = True
     """Map observations into [-1, 1] over the warm-up's range."""
     return_scale: float | None = None
@@ -113,6 +131,8 @@ class ContinuousConfig:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
         if not 0.0 <= self.gamma < 1.0:
             raise ValueError(f"gamma must be in [0, 1), got {self.gamma!r}")
+        if self.variance not in VARIANCES:
+            raise ValueError(f"variance must be one of {list(VARIANCES)}, got {self.variance!r}")
         for name in ("lr_actor", "lr_critic", "tau"):
             if not 0.0 < getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in (0, 1], got {getattr(self, name)!r}")
@@ -127,8 +147,14 @@ class ContinuousConfig:
             math.isfinite(self.return_scale) and self.return_scale > 0
         ):
             raise ValueError("return_scale must be a positive number")
-        if self.seed < 0:
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+        for name, low in (("learning_starts", 0), ("call_steps", 1)):
+            value = getattr(self, name)
+            if value is not None and (
+                not isinstance(value, int) or isinstance(value, bool) or value < low
+            ):
+                raise ValueError(f"{name} must be None or an integer >= {low}, got {value!r}")
 
     @property
     def starts(self) -> int:
@@ -172,6 +198,16 @@ class StackedCritics(nn.Module):
             self.weights.append(nn.Parameter(w))
             self.biases.append(nn.Parameter(b))
         self.k = k
+
+    @torch.no_grad()
+    def rescale_outputs(self, factor: float) -> None:
+        """Q (the first two critics) in units ``factor`` times smaller, the third (M or the
+        variance) in their square."""
+        w, b = self.weights[-1], self.biases[-1]
+        for k in range(self.k):
+            f = factor if k < self.k - 1 else factor * factor
+            w[k].mul_(f)
+            b[k].mul_(f)
 
     def forward(self, x: torch.Tensor, heads: slice = slice(None)) -> torch.Tensor:
         """The ``heads`` critics at the inputs ``x`` ``(batch, in)``: ``(len(heads), batch)``."""
@@ -222,7 +258,9 @@ def train_continuous(config: ContinuousConfig, *, progress: bool = True) -> Cont
     buffer = TransitionBuffer(capacity, n_envs, obs_size, action_size=act_size)
     report = TrainingReport(n_envs, config.steps, "step")
     gamma, starts = config.gamma, config.starts
+    direct = config.variance == "direct"
     scale = config.return_scale
+    adapt, next_rescale = scale is None, RESCALE_EVERY  # picked from the data: again later
     center = np.zeros(obs_size, dtype=np.float32)
     width = np.ones(obs_size, dtype=np.float32)
     shaped = (n_envs, *box.shape)
@@ -249,19 +287,8 @@ def train_continuous(config: ContinuousConfig, *, progress: bool = True) -> Cont
                         unit + rng.normal(0.0, config.exploration_noise, unit.shape), -1.0, 1.0
                     )
                 command = box.from_unit(unit).reshape(shaped).astype(space.dtype)
-                nxt, reward, terminated, truncated, infos = env.step(command)
-                ended = terminated | truncated
-                final = nxt
-                if "final_obs" in infos and ended.any():  # the ended copies' last observations
-                    final = nxt.copy()
-                    final[ended] = np.stack(infos["final_obs"][ended])
-                buffer.add(
-                    flat,
-                    unit.astype(np.float32),
-                    np.asarray(reward, dtype=np.float32),
-                    final.reshape(n_envs, -1).astype(np.float32),
-                    terminated,
-                    ended,
+                nxt, reward, terminated, truncated, infos = buffer.step_into(
+                    env, flat, command, unit.astype(np.float32)
                 )
                 steps += n_envs
                 report.step(reward, terminated, truncated, infos, learning=steps >= starts)
@@ -269,11 +296,21 @@ def train_continuous(config: ContinuousConfig, *, progress: bool = True) -> Cont
                 bar.update(n_envs)
                 if steps < starts:
                     continue
+                done = steps / config.steps
                 if updates == 0:  # the warm-up is over: what its random steps tell
                     if config.normalize:
                         center, width = observation_scaling(buffer.obs[: buffer.filled], low, high)
                     if scale is None:
                         scale = return_scale_of(buffer, gamma, RECENT_ROWS)
+                    next_rescale = done + RESCALE_EVERY
+                elif adapt and done >= next_rescale and scale is not None:
+                    next_rescale += RESCALE_EVERY
+                    adapt = next_rescale < RESCALE_UNTIL
+                    new = return_scale_of(buffer, gamma, RECENT_ROWS)
+                    if not 1 / RESCALE_RATIO < new / scale < RESCALE_RATIO:
+                        for each in (critics, critics_t):  # the same values in the new units
+                            each.rescale_outputs(scale / new)
+                        scale = new
                 for _ in range(n_envs):
                     o, u, r, o2, term = buffer.sample_one_step(config.batch_size, rng)
                     xo = torch.from_numpy((o - center) / width)
@@ -282,22 +319,34 @@ def train_continuous(config: ContinuousConfig, *, progress: bool = True) -> Cont
                     rs = torch.from_numpy(r / np.float32(scale))
                     live = torch.from_numpy((~term).astype(np.float32))
                     with torch.no_grad():
+                        # The twins' target at TD3's smoothed next command (the actor's
+                        # regularizer); the deployed policy's Q and M at the target actor's
+                        # own, which adds no noise: one pass over both.
+                        clean = actor_t(xo2)
                         noise = torch.randn(u.shape, generator=torch_rng) * config.target_noise
                         noise = noise.clamp(-config.target_noise_clip, config.target_noise_clip)
-                        u2 = (actor_t(xo2) + noise).clamp(-1.0, 1.0)
-                        q1n, q2n, mn = critics_t(torch.cat([xo2, u2], dim=1))
-                        qn = torch.minimum(q1n, q2n)
-                        y = rs + gamma * live * qn
-                        z = rs * rs + live * (
-                            2 * gamma * rs * qn + gamma**2 * torch.maximum(mn, qn * qn)
-                        )
+                        u2 = (clean + noise).clamp(-1.0, 1.0)
+                        both = torch.cat([xo2, xo2]), torch.cat([u2, clean])
+                        nxt_all = critics_t(torch.cat(both, dim=1))
+                        nxt, at_clean = nxt_all[:, : len(o)], nxt_all[:, len(o) :]
+                        y = rs + gamma * live * torch.minimum(nxt[0], nxt[1])
+                        q0, m0 = at_clean[2], at_clean[3]
+                        g = rs + gamma * live * q0  # the deployed policy's one-step return
+                        if not direct:  # the paper's corrected M update
+                            z = rs * rs + live * (
+                                2 * gamma * rs * q0 + gamma**2 * torch.maximum(m0, q0 * q0)
+                            )
                     pred = critics(torch.cat([xo, ua], dim=1))
+                    if direct:  # the law of total variance, about the current Q(s, a)
+                        with torch.no_grad():
+                            z = (g - pred[2]) ** 2 + live * gamma**2 * m0.clamp(min=0.0)
                     lq = ((pred[0] - y) ** 2).mean() + ((pred[1] - y) ** 2).mean()
-                    lm = ((pred[2] - z) ** 2).mean()
+                    lq = lq + ((pred[2] - g) ** 2).mean()
+                    lm = ((pred[3] - z) ** 2).mean()
                     opt_critic.zero_grad()
                     (lq + lm).backward()
                     opt_critic.step()
-                    loss_q, loss_m = lq.item() / 2, lm.item()
+                    loss_q, loss_m = lq.item() / 3, lm.item()
                     updates += 1
                     if not (math.isfinite(loss_q) and math.isfinite(loss_m)):
                         finite = False
@@ -363,7 +412,7 @@ def _policy(
     probe = config.env.make_env()
     try:
         obs_space = ObservationSpace.from_gym(probe.observation_space)
-        call_steps = config.call_steps or _call_steps(probe)
+        call_steps = config.call_steps if config.call_steps is not None else _call_steps(probe)
     finally:
         probe.close()
     architecture = {
@@ -372,6 +421,7 @@ def _policy(
         "hidden_actor": list(config.hidden_actor),
         "hidden_critic": list(config.hidden_critic),
         "critics": list(CRITICS),
+        "variance": config.variance,
         "activation": "relu",
         "return_scale": float(scale),
     }

@@ -130,19 +130,8 @@ def fit_env(config: DQNConfig, *, progress: bool) -> tuple[Network, dict[str, An
                         actions = net.q(x).argmax(dim=1).numpy()
                     explore = np.flatnonzero(rng.random(n_envs) < config.epsilon_at(done))
                     actions[explore] = rng.integers(0, n_actions, size=len(explore))
-                nxt, reward, terminated, truncated, infos = env.step(actions)
-                ended = terminated | truncated
-                final = nxt
-                if "final_obs" in infos and ended.any():  # the ended copies' last observations
-                    final = nxt.copy()
-                    final[ended] = np.stack(infos["final_obs"][ended])
-                buffer.add(
-                    flat,
-                    actions.astype(np.int64),
-                    np.asarray(reward, dtype=np.float32),
-                    final.reshape(n_envs, -1).astype(np.float32),
-                    terminated,
-                    ended,
+                nxt, reward, terminated, truncated, infos = buffer.step_into(
+                    env, flat, actions, actions.astype(np.int64)
                 )
                 steps += n_envs
                 report.step(reward, terminated, truncated, infos, learning=steps >= starts)

@@ -112,6 +112,29 @@ class TransitionBuffer:
         self.pos = (p + 1) % self.rows
         self.filled = min(self.rows, self.filled + 1)
 
+    def step_into(
+        self, env: Any, flat: NDArray[np.float32], actions: Any, stored: NDArray[Any]
+    ) -> tuple[Any, Any, NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
+        """Steps the vector ``env`` (same-step autoreset) with ``actions`` from the flattened
+        observations ``flat``, adds the transitions (``stored``: the actions as the learner
+        reads them; the ended copies' own last observations as next ones) and returns what
+        ``env.step`` did."""
+        nxt, reward, terminated, truncated, infos = env.step(actions)
+        ended = terminated | truncated
+        final = nxt
+        if "final_obs" in infos and ended.any():  # the ended copies' last observations
+            final = nxt.copy()
+            final[ended] = np.stack(infos["final_obs"][ended])
+        self.add(
+            flat,
+            stored,
+            np.asarray(reward, dtype=np.float32),
+            final.reshape(len(flat), -1).astype(np.float32),
+            terminated,
+            ended,
+        )
+        return nxt, reward, terminated, truncated, infos
+
     def sample_one_step(
         self, batch: int, rng: np.random.Generator
     ) -> tuple[NDArray[Any], NDArray[Any], NDArray[Any], NDArray[Any], NDArray[np.bool_]]:

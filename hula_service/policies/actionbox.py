@@ -85,8 +85,8 @@ class ActionBox:
         if not isinstance(data, dict) or data.get("kind") != "Box":
             raise PolicyError("'action' must be an object with kind 'Box'")
         shape = data.get("shape")
-        if not isinstance(shape, list) or not shape or len(shape) > 8:
-            raise PolicyError("action.shape must list 1 to 8 sizes")
+        if not isinstance(shape, list) or len(shape) > 8:
+            raise PolicyError("action.shape must list at most 8 sizes ([] for one number)")
         if any(not isinstance(n, int) or isinstance(n, bool) for n in shape):
             raise PolicyError(f"action.shape must hold integers, got {shape}")
         size = math.prod(shape)

@@ -2,10 +2,12 @@
 :mod:`hula_service.learn.actor_critic` trains.
 
 The actor maps an observation to a command in ``[-1, 1]`` (tanh), rescaled to the action
-space's bounds; three critics read the observation and that command: two of Q (TD3's twins)
-and one of the second moment M of the return. Q is the first twin's, the variance
-``max(M - Q^2, 0)``, in units of the return (the networks learn in units of ``return_scale``).
-Serving needs no torch and imports nothing the artifact names.
+space's bounds; four critics read the observation and that command: TD3's twins Q1 and Q2,
+which train the actor, and the pair that evaluates the deployed (deterministic) policy: its Q
+and the second moment M of its return (``network.variance == "moment"``: the variance is
+``max(M - Q^2, 0)``) or its variance itself (``"direct"``). Q and the variance are in units of
+the return (the networks learn in units of ``return_scale``). Serving needs no torch and
+imports nothing the artifact names.
 """
 
 from __future__ import annotations
@@ -18,13 +20,16 @@ from numpy.typing import NDArray
 
 from hula_envs.envspec import EnvSpec
 from hula_service.policies.actionbox import ActionBox
+from hula_service.policies.envpolicy import SpaceObservations
 from hula_service.policies.mlp import MAX_LAYERS
 from hula_service.policies.policy import MAX_PARAMETERS, PolicyBase, PolicyError
 from hula_service.policies.spaces import ObservationSpace
 
 KIND = "env-continuous"
-CRITICS = ("q1", "q2", "m")
-"""The stacked critics, in order."""
+CRITICS = ("q1", "q2", "q", "m")
+"""The stacked critics, in order: TD3's twins, then the deployed policy's Q and its M (its
+variance where ``variance`` is direct)."""
+VARIANCES = ("moment", "direct")
 
 
 class ContinuousDecisions(NamedTuple):
@@ -35,7 +40,7 @@ class ContinuousDecisions(NamedTuple):
     variance: NDArray[np.float64]
     """The return's estimated variance at that command, clipped at 0."""
     q: NDArray[np.float64]
-    """Q at that command ``(n,)``."""
+    """Q at that command ``(n,)``: the deployed policy's (not TD3's twins')."""
     disagreement: NDArray[np.float64]
     """``|Q1 - Q2|``, the twin critics' disagreement (a heuristic of uncertainty)."""
 
@@ -43,7 +48,7 @@ class ContinuousDecisions(NamedTuple):
 def tensor_shapes(arch: dict[str, Any]) -> dict[str, tuple[int, ...]]:
     """Names and shapes of the weights of an architecture (no torch): the actor's
     ``nn.Sequential`` (ReLUs between linear layers, indices 0, 2, ...) and the critics' stacked
-    layers ``critics.k.weight (3, in, out)``, ``critics.k.bias (3, out)``."""
+    layers ``critics.k.weight (4, in, out)``, ``critics.k.bias (4, out)``."""
     obs, act = int(arch["obs_size"]), int(arch["action_size"])
     shapes: dict[str, tuple[int, ...]] = {}
     sizes = [obs, *arch["hidden_actor"], act]
@@ -77,6 +82,8 @@ def check_architecture(arch: Any, *, obs_size: int, action_size: int) -> dict[st
         raise PolicyError(f"unsupported activation {arch.get('activation')!r}")
     if arch.get("critics", list(CRITICS)) != list(CRITICS):
         raise PolicyError(f"network.critics must be {list(CRITICS)}")
+    if arch.get("variance", "moment") not in VARIANCES:
+        raise PolicyError(f"network.variance must be one of {list(VARIANCES)}")
     if arch["obs_size"] != obs_size:
         raise PolicyError(
             f"network.obs_size {arch['obs_size']} is not the observation's {obs_size}"
@@ -99,7 +106,7 @@ def _relu_stack(layers: list[tuple[NDArray[Any], NDArray[Any]]], x: NDArray[Any]
     return x
 
 
-class ContinuousPolicy(PolicyBase):
+class ContinuousPolicy(SpaceObservations, PolicyBase):
     """HULA for a Gymnasium environment with a ``Box`` action space: :meth:`act` is a command
     (of the space's shape), :meth:`variance` and :meth:`q_values` are at that command."""
 
@@ -140,6 +147,7 @@ class ContinuousPolicy(PolicyBase):
                 raise PolicyError(f"tensor {name!r} has shape {list(arrays[name].shape)}")
         self._tensors = arrays
         self.scale = float(self.architecture["return_scale"])
+        self.direct = self.architecture.get("variance", "moment") == "direct"
         n_actor = len(self.architecture["hidden_actor"]) + 1
         self._actor = [
             (arrays[f"actor.{2 * k}.weight"].T.astype(np.float64), arrays[f"actor.{2 * k}.bias"])
@@ -177,22 +185,6 @@ class ContinuousPolicy(PolicyBase):
         """The action space for people and clients: shape, bounds and the safe command."""
         return self.action.to_json()
 
-    def observation_spec(self) -> dict[str, Any]:
-        data = self.space.to_json()
-        return {
-            "kind": self.space.type,
-            "shape": list(self.space.shape),
-            "dtype": "dict" if self.space.type == "Dict" else self.space.dtype,
-            "low": data.get("low"),
-            "high": data.get("high"),
-            "space": data,
-        }
-
-    def observations(
-        self, obs: Any, *, batch: bool | None = None
-    ) -> tuple[NDArray[np.float64], bool]:
-        return self.space.flatten(obs, batch=batch)
-
     # --- the answers ------------------------------------------------------------------------
 
     def _unit_actions(self, x: NDArray[Any]) -> NDArray[np.float64]:
@@ -200,7 +192,7 @@ class ContinuousPolicy(PolicyBase):
         return out
 
     def _critic_values(self, x: NDArray[Any], unit: NDArray[Any]) -> NDArray[np.float64]:
-        """The three critics at ``(x, unit)``: ``(3, n)`` in scaled units."""
+        """The four critics at ``(x, unit)``: ``(4, n)`` in scaled units."""
         h = np.concatenate([x, unit], axis=1)[None].astype(np.float64)
         for i, (w, b) in enumerate(self._critics):
             h = h @ w + b[:, None, :]
@@ -211,8 +203,9 @@ class ContinuousPolicy(PolicyBase):
     def critics_at(
         self, batch: NDArray[Any], commands: NDArray[Any] | None = None
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        """Commands ``(n, size)`` (the policy's own unless given), and Q1, Q2 and M at them in
-        units of the return (M in its square) for a checked batch."""
+        """Commands ``(n, size)`` (the policy's own unless given), and at them, for a checked
+        batch: the deployed policy's Q, the twins' disagreement ``|Q1 - Q2|`` and the variance
+        (clipped at 0), in units of the return (the variance in its square)."""
         x = batch.reshape(len(batch), -1)
         if commands is None:
             unit = self._unit_actions(x)
@@ -220,12 +213,14 @@ class ContinuousPolicy(PolicyBase):
         else:
             commands = np.asarray(commands, dtype=np.float64)
             unit = self.action.to_unit(commands)
-        values = self._critic_values(x, unit)
-        return commands, values[0] * self.scale, values[1] * self.scale, values[2] * self.scale**2
+        v = self._critic_values(x, unit)
+        var = v[3] if self.direct else v[3] - v[2] ** 2
+        gap = np.abs(v[0] - v[1]) * self.scale
+        return commands, v[2] * self.scale, gap, np.maximum(var, 0.0) * self.scale**2
 
     def decide_checked(self, batch: NDArray[np.float64]) -> ContinuousDecisions:  # type: ignore[override]
-        commands, q1, q2, m = self.critics_at(batch)
-        return ContinuousDecisions(commands, np.maximum(m - q1**2, 0.0), q1, np.abs(q1 - q2))
+        commands, q, gap, var = self.critics_at(batch)
+        return ContinuousDecisions(commands, var, q, gap)
 
     def decide(self, obs: Any) -> ContinuousDecisions:  # type: ignore[override]
         return self.decide_checked(self.observations(obs, batch=True)[0])
@@ -237,9 +232,13 @@ class ContinuousPolicy(PolicyBase):
     def act(self, obs: Any) -> Any:
         """The command, of the action space's shape (a batch: ``(n, *shape)``)."""
         batch, single = self.observations(obs)
-        commands = self.action.from_unit(self._unit_actions(batch.reshape(len(batch), -1)))
-        shaped = commands.reshape(len(batch), *self.action.shape).astype(np.float32)
+        shaped = self.act_checked(batch)
         return shaped[0] if single else shaped
+
+    def act_checked(self, batch: NDArray[np.float64]) -> NDArray[np.float32]:
+        """:meth:`act` for a batch that :meth:`observations` gave: ``(n, *shape)`` float32."""
+        commands = self.action.from_unit(self._unit_actions(batch.reshape(len(batch), -1)))
+        return commands.reshape(len(batch), *self.action.shape).astype(np.float32)
 
     def q_values(self, obs: Any) -> Any:
         """Q at the policy's command (a number, or ``(n,)`` for a batch)."""

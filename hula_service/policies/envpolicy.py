@@ -35,7 +35,32 @@ def check_action_names(names: Any, n_actions: int) -> list[str]:
     return names
 
 
-class EnvDQNPolicy(PolicyBase):
+class SpaceObservations:
+    """What a policy of a Gymnasium environment does with its observations: they are of
+    :attr:`space` (an :class:`ObservationSpace`, data), flattened for the networks."""
+
+    space: ObservationSpace
+
+    def observation_spec(self) -> dict[str, Any]:
+        """The space for people and clients: its type, shape, dtype and bounds, and all of it."""
+        data = self.space.to_json()
+        return {
+            "kind": self.space.type,
+            "shape": list(self.space.shape),
+            "dtype": "dict" if self.space.type == "Dict" else self.space.dtype,
+            "low": data.get("low"),
+            "high": data.get("high"),
+            "space": data,
+        }
+
+    def observations(
+        self, obs: Any, *, batch: bool | None = None
+    ) -> tuple[NDArray[np.float64], bool]:
+        """Observations of :attr:`space`, checked and flattened (``ObservationSpace.flatten``)."""
+        return self.space.flatten(obs, batch=batch)
+
+
+class EnvDQNPolicy(SpaceObservations, PolicyBase):
     """A DQN HULA (or penalty baseline) policy of a Gymnasium environment with ``Discrete``
     actions; the penalty baseline's last action, ``call``, calls the expert."""
 
@@ -89,24 +114,6 @@ class EnvDQNPolicy(PolicyBase):
     @property
     def name(self) -> str:
         return self.env_spec.name
-
-    def observation_spec(self) -> dict[str, Any]:
-        """The space for people and clients: its type, shape, dtype and bounds, and all of it."""
-        data = self.space.to_json()
-        return {
-            "kind": self.space.type,
-            "shape": list(self.space.shape),
-            "dtype": "dict" if self.space.type == "Dict" else self.space.dtype,
-            "low": data.get("low"),
-            "high": data.get("high"),
-            "space": data,
-        }
-
-    def observations(
-        self, obs: Any, *, batch: bool | None = None
-    ) -> tuple[NDArray[np.float64], bool]:
-        """Observations of :attr:`space`, checked and flattened (``ObservationSpace.flatten``)."""
-        return self.space.flatten(obs, batch=batch)
 
     def _q_and_var(self, batch: NDArray[Any]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         return self._net.q_and_var(batch)

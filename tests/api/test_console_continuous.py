@@ -1,7 +1,8 @@
 """The experts' console in a real browser, for a policy with continuous actions: a help request
-shows the robot's proposed command, an input per number with its bounds, and the call it holds
-for; a number past its bound is refused on the page, naming it; the command sent is the robot's
-answer, held for the call's steps; the arrows answer nothing here. axe-core checks the card.
+shows the robot's proposed command, an input per number with its bounds, the call it holds
+for, and the image of the scene the robot attached; a number past its bound is refused on the
+page, naming it; the command sent is the robot's answer, held for the call's steps; the arrows
+answer nothing here. axe-core checks the card.
 
 Needs Debian's ``chromium``, the ``playwright`` package and axe-core (as
 tests/api/test_console_browser.py installs it); skipped where one is missing, except under
@@ -14,8 +15,10 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import numpy as np
 import pytest
 
+from hula_client.images import encode_png
 from hula_service.policies.actionbox import ActionBox
 from tests.support.browser import open_page, unavailable
 from tests.support.continuous import save_continuous
@@ -73,6 +76,16 @@ def test_a_person_answers_a_command_from_the_console(
             sid, rid, proposed = _ask(robot)
             card = page.locator(f'#requests .card[data-id="{rid}"]')
             card.wait_for(timeout=10_000)
+            scene = encode_png(np.full((30, 40, 3), 90, dtype=np.uint8))  # the robot's view
+            put = robot.put(
+                f"/v1/help-requests/{rid}/image",
+                content=scene,
+                headers={"Content-Type": "image/png"},
+            )
+            assert put.status_code == 200, put.text
+            image = card.locator(".scene img")
+            expect(image).to_be_visible(timeout=10_000)  # beside the numbers, loaded
+            expect(image).to_have_js_property("naturalWidth", 40, timeout=10_000)
             shown = ", ".join(f"{x:.3g}" for x in proposed)
             expect(card.locator(".facts")).to_contain_text(f"[{shown}]")
             expect(card.locator(".answer")).to_have_count(0)  # no arrows for a command

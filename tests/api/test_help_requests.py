@@ -370,8 +370,9 @@ def test_a_version_3_database_gets_help_requests(tmp_path: Path) -> None:
     row = store.get_session("b" * 32, now=time.time())
     assert row.expert == "robot" and row.refunds == 0 and row.budget_left == 2
     conn = sqlite3.connect(path)
-    assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 5
+    assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 6
     assert conn.execute("SELECT COUNT(*) FROM help_requests").fetchone()[0] == 0
+    assert conn.execute("SELECT COUNT(*) FROM help_request_images").fetchone()[0] == 0
     conn.close()
     store.close()
 

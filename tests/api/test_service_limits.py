@@ -126,14 +126,17 @@ def test_a_version_2_database_gets_rate_buckets(tmp_path: Path) -> None:
         "ALTER TABLE sessions DROP COLUMN refunds; "
         # what version 5 added
         "ALTER TABLE steps DROP COLUMN command; ALTER TABLE steps DROP COLUMN expert_command; "
-        "ALTER TABLE steps DROP COLUMN call_index; PRAGMA user_version = 2;"
+        "ALTER TABLE steps DROP COLUMN call_index; "
+        # what version 6 added
+        "DROP TABLE help_request_images; PRAGMA user_version = 2;"
     )
     conn.close()
     store.initialize()
     conn = sqlite3.connect(store.path)
-    assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 5
+    assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 6
     tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master")}
     assert {"rate_buckets", "sessions_by_owner", "sessions_by_age", "help_requests"} <= tables
+    assert "help_request_images" in tables
     conn.close()
     store.close()
 

@@ -79,6 +79,14 @@ include-operation-id = ["report_expert", "answer_help_request"]
 checks.positive_data_acceptance.expected-statuses = [
   "2xx", "3xx", "401", "403", "404", "409", "422", "429", "5xx",
 ]
+# An image's bytes are checked for what a schema cannot say of them (their type by their first
+# bytes, their header, their size in pixels and bytes): schema-valid bytes may answer 413, 415
+# or 422; and a help request that exists, 409 once it is settled.
+[[operations]]
+include-operation-id = ["put_help_request_image"]
+checks.positive_data_acceptance.expected-statuses = [
+  "2xx", "401", "403", "404", "409", "413", "415", "422", "429", "5xx",
+]
 # The help requests' event stream never ends by design: no request of it can be checked whole.
 [[operations]]
 include-operation-id = ["help_request_events"]

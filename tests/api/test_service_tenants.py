@@ -286,7 +286,7 @@ def test_a_version_1_database_gets_owners(tmp_path: Path) -> None:
     store.initialize()
     store.initialize()  # again: nothing more to do
     conn = sqlite3.connect(path)
-    assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 5
+    assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 6
     columns = [row[1] for row in conn.execute("PRAGMA table_info(sessions)")]
     assert "owner" in columns
     conn.close()

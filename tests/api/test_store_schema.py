@@ -159,7 +159,10 @@ def test_a_version_1_postgresql_schema_upgrades_to_the_new_one(pg_url: str) -> N
     s.close()
     upgraded = _pg_columns(pg_url)
     with psycopg.connect(pg_url, autocommit=True) as c:
-        c.execute("DROP TABLE help_requests, help_seq, rate_buckets, probe, steps, sessions")
+        c.execute(
+            "DROP TABLE help_request_images, help_requests, help_seq, rate_buckets, probe, steps, "
+            "sessions"
+        )
         c.execute("DROP TABLE schema_version")
     fresh = PgSessionStore(pg_url)
     fresh.initialize()

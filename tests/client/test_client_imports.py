@@ -10,6 +10,7 @@ def test_client_modules_import_alone() -> None:
     code = (
         "import sys\n"
         "import hula_client, hula_client.client, hula_client.async_client, hula_client.robot\n"
+        "import hula_client.images, hula_client.control, hula_client.episodes\n"
         "bad = sorted(m for m in sys.modules if m.split('.')[0] in "
         "('hula_service', 'hula_envs', 'gymnasium', 'numpy', 'fastapi'))\n"
         "print(','.join(bad))\n"

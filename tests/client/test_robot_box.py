@@ -1,13 +1,15 @@
 """``hula-robot --env Pendulum-v1``: a policy with continuous actions served by a live ``hula
 serve``, 20 episodes over HTTP and over the step stream, the expert holding control for the
 policy's ``call_steps`` steps per call; and people answering through the service, one command
-held for the whole call. It runs what docs/client.md shows for a ``Box`` environment."""
+held for the whole call, each request with the env's render as its image. It runs what
+docs/client.md shows for a ``Box`` environment."""
 
 from __future__ import annotations
 
 import json
 import re
 import threading
+import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -113,12 +115,21 @@ def test_episodes_with_actuator_noise(
     assert summary["policy"] == "noisy" and summary["mean_steps"] == STEPS
 
 
-def _answer_all(url: str, stop: threading.Event, answered: list[Any]) -> None:
-    """A person at the console: answers every pending request with one command."""
+def _answer_all(
+    url: str, stop: threading.Event, answered: list[Any], seen: list[Any] | None = None
+) -> None:
+    """A person at the console: answers every pending request with one command; with
+    ``seen``, only once its image of the scene came (noted there: its type, size and bytes)."""
     with HulaClient(base_url=url) as client:
         while not stop.is_set():
             for request in client.list_help_requests(wait=0.5):
                 assert isinstance(request.suggested_action, tuple)
+                if seen is not None:
+                    if request.image is None:  # the robot attaches its render after asking
+                        time.sleep(0.05)
+                        continue
+                    data, kind = client.get_help_request_image(request.id)
+                    seen.append((kind, request.image.width, request.image.height, data))
                 done = client.answer_help_request(request.id, [1.5])
                 answered.append(done.answer)
 
@@ -126,17 +137,24 @@ def _answer_all(url: str, stop: threading.Event, answered: list[Any]) -> None:
 def test_a_person_answers_one_command_held_for_the_call(
     server: LiveServer, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    stop, answered = threading.Event(), []
-    person = threading.Thread(target=_answer_all, args=(server.url, stop, answered))
+    stop, answered, seen = threading.Event(), [], []
+    person = threading.Thread(target=_answer_all, args=(server.url, stop, answered, seen))
     person.start()
     try:
-        summary = _run(server, capsys, "--episodes", "2", "--expert", "service")
+        summary = _run(
+            server, capsys, "--episodes", "2", "--expert", "service", "--expert-timeout", "20"
+        )
     finally:
         stop.set()
         person.join(timeout=10)
     assert answered == [(1.5,)] * 2 * BUDGET  # one answer a call
     assert summary["mean_calls"] == BUDGET and summary["expired_requests"] == 0
     assert summary["expert_moves"] == 2 * BUDGET * CALL_STEPS  # held for each step of the call
+    # Each request came with Pendulum's render (500 by 500 pixels), as a PNG.
+    assert len(seen) == 2 * BUDGET
+    for kind, width, height, data in seen:
+        assert (kind, width, height) == ("image/png", 500, 500)
+        assert data.startswith(b"\x89PNG\r\n\x1a\n")
 
 
 def test_a_policy_of_another_action_shape_is_refused(

@@ -1,14 +1,18 @@
 """``hula-robot --env``: a MiniGrid environment driven through a served environment policy, with
-MiniGrid's planner as the expert."""
+MiniGrid's planner as the expert; or people at the service, who see the env's render."""
 
 from __future__ import annotations
 
 import json
+import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
+from hula_client import HulaClient
 from hula_client.robot import main
 from hula_service.evaluate import calibration
 from hula_service.policies.artifact import load_policy
@@ -111,3 +115,37 @@ def test_the_policy_alone_names_its_env(
     assert "give the env options" in capsys.readouterr().err
     assert main([*argv, "--env-kwargs", "{}"]) == 2
     assert "--env-kwargs applies to --env" in capsys.readouterr().err
+
+
+def _people(url: str, stop: threading.Event, seen: list[Any]) -> None:
+    """People at the console: each request answered with its suggestion, once its image (the
+    env's render) came; each image noted."""
+    with HulaClient(base_url=url) as desk:
+        while not stop.is_set():
+            for request in desk.list_help_requests(wait=0.5):
+                if request.image is None:  # the robot attaches its render after asking
+                    time.sleep(0.05)
+                    continue
+                data, kind = desk.get_help_request_image(request.id)
+                seen.append((kind, request.image.width, request.image.height, data[:8]))
+                desk.answer_help_request(request.id, request.suggested_action)
+
+
+def test_people_see_the_envs_render(server: LiveServer, capsys: pytest.CaptureFixture[str]) -> None:
+    stop, seen = threading.Event(), []
+    desk = threading.Thread(target=_people, args=(server.url, stop, seen))
+    desk.start()
+    try:
+        argv = ["--server", server.url, *ARGS, "--threshold", "0", "--budget", "2"]
+        argv += ["--expert", "service", "--expert-timeout", "20", "--episodes", "1"]
+        code = main([*argv, "--json", "--quiet"])
+    finally:
+        stop.set()
+        desk.join(timeout=10)
+    out = capsys.readouterr()
+    assert code == 0, out.err
+    summary = json.loads(out.out)
+    assert summary["mean_calls"] == 2 and summary["expired_requests"] == 0
+    assert "warning" not in out.err
+    # MiniGrid's rgb_array render of the 7 by 7 grid, 32 pixels a tile, as a PNG.
+    assert seen == [("image/png", 224, 224, b"\x89PNG\r\n\x1a\n")] * 2

@@ -60,7 +60,7 @@ def test_never_makes_no_call_and_runs_repeat() -> None:
     np.testing.assert_array_equal(noisy.calls, noisy_again.calls)
 
 
-@pytest.mark.parametrize("rule", ["random", "hula", "disagreement"])
+@pytest.mark.parametrize("rule", ["random", "disagreement"])  # scores without ties
 def test_matching_finds_the_target_of_mean_calls(rule: str) -> None:
     ev = evaluator(3, CountingExpert())
     try:
@@ -93,3 +93,12 @@ def test_a_continuous_policy_is_calibrated_for_target_calls() -> None:
     calls = [p.mean_calls for p in table.points]
     assert calls == sorted(calls, reverse=True) and calls[0] > 0  # more threshold, fewer calls
     assert for_target(table.points, 1.0).mean_calls <= 1.0
+
+
+def test_a_budget_caps_the_calls_of_an_episode() -> None:
+    ev = evaluator(2, CountingExpert())
+    try:
+        run = ev.run("hula", 0.0, episodes=3, seed=0, budget=2)
+    finally:
+        ev.close()
+    assert (run.calls == 2).all()

@@ -18,10 +18,11 @@ from tests.learn.noisy_reward_env import HORIZON, exact_moments
 NOISY = EnvSpec(entry_point="tests.learn.noisy_reward_env:NoisyRewardEnv")
 
 
-@pytest.fixture(scope="module")
-def noisy_policy() -> ContinuousPolicy:
+@pytest.fixture(scope="module", params=["moment", "direct"])
+def noisy_policy(request: pytest.FixtureRequest) -> ContinuousPolicy:
     config = ContinuousConfig(
         env=NOISY,
+        variance=request.param,
         steps=8_000,
         hidden_actor=(64, 64),
         hidden_critic=(64, 64),
@@ -34,7 +35,8 @@ def noisy_policy() -> ContinuousPolicy:
 def test_the_m_critic_learns_the_known_variance(noisy_policy: ContinuousPolicy) -> None:
     """Rewards ``s - a^2 + sigma(s) eps`` over a 4-step episode that terminates: the variance
     of the return from step t is ``sigma(s)^2 sum_k gamma^(2k)`` whatever the (deterministic)
-    commands, so the learned variance is checked against it on a grid of states and steps."""
+    commands, so the learned variance is checked against it on a grid of states and steps,
+    learned as the second moment M (the paper's corrected update) or directly."""
     s_grid = np.linspace(-0.95, 0.95, 11)
     obs = np.array([[s, t / HORIZON] for s in s_grid for t in range(HORIZON)], np.float32)
     exact = np.array([exact_moments(s, t, 0.99) for s in s_grid for t in range(HORIZON)])
@@ -61,6 +63,7 @@ def test_the_policy_round_trips_through_its_artifact(
     assert -1.0 <= float(loaded.act(obs[0])[0]) <= 1.0
     assert isinstance(loaded.variance(obs[0]), float)
     assert loaded.stats["gradient_updates"] > 0 and loaded.call_steps == 1
+    assert loaded.direct == noisy_policy.direct
     assert loaded.action_spec()["shape"] == [1]
 
 
@@ -77,6 +80,7 @@ def test_the_unbounded_and_discrete_action_spaces_are_refused() -> None:
         ("algo", "penalty", "algo 'hula'"),
         ("hidden_actor", (), "hidden_actor must list"),
         ("return_scale", -1.0, "return_scale"),
+        ("variance", "both", "variance must be one of"),
     ],
 )
 def test_bad_settings_are_clear_errors(field: str, value: object, message: str) -> None:

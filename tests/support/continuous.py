@@ -49,7 +49,7 @@ def continuous_policy(
         "hidden_critic": list(hidden),
         "return_scale": 100.0,
         "activation": "relu",
-        "critics": ["q1", "q2", "m"],
+        "critics": ["q1", "q2", "q", "m"],
     }
     rng = np.random.default_rng(seed)
     tensors = {

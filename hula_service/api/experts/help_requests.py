@@ -23,7 +23,9 @@ as if it did not exist; ``None`` (an unscoped expert, an admin): every request.
 
 Each change stamps the requests it changes with the next ``seq`` (from a counter row, under
 SQLite's write lock: increasing across workers, never reused), so that a watcher that has read
-up to ``(seq, id)`` asks only for what came after (:func:`changes_since`).
+up to ``(seq, id)`` asks only for what came after (:func:`changes_since`); so does a robot's
+image of the scene, attached to its request (:mod:`hula_service.api.experts.images`), which the
+reads describe (:class:`ImageInfo`) without reading its bytes.
 """
 
 from __future__ import annotations
@@ -49,6 +51,11 @@ _COLUMNS = (
     "created_at, deadline, claimed_by, claimed_at, lease_until, answer, answered_by, answered_at, "
     "seq, command, answer_command"
 )
+_IMAGE = "(SELECT {} FROM help_request_images WHERE request_id = help_requests.id)"
+_IMAGE_COLUMNS = ("content_type", "width", "height", "size", "uploaded_at")
+_SELECTED = ", ".join((_COLUMNS, *(_IMAGE.format(c) for c in _IMAGE_COLUMNS)))
+"""What the reads select: the request's columns, then its image's (``NULL`` without one; never
+the image's bytes)."""
 
 
 class UnknownHelpRequest(NotFound, code="unknown_help_request"):
@@ -57,6 +64,18 @@ class UnknownHelpRequest(NotFound, code="unknown_help_request"):
 
 class HelpConflict(Conflict, code="help_request_conflict"):
     """The help request is no longer open, or another expert holds it."""
+
+
+@dataclass(frozen=True)
+class ImageInfo:
+    """What is known of a request's image without reading its bytes."""
+
+    content_type: str
+    width: int
+    height: int
+    size: int
+    """Its bytes."""
+    uploaded_at: float
 
 
 @dataclass(frozen=True)
@@ -84,6 +103,8 @@ class HelpRow:
     answered_by: str | None
     answered_at: float | None
     seq: int
+    image: ImageInfo | None = None
+    """The image of the scene the robot attached, if it did."""
 
 
 def effective_state(stored: str, deadline: float, lease_until: float | None, now: float) -> State:
@@ -128,6 +149,9 @@ def _row(raw: tuple[Any, ...], now: float) -> HelpRow:
         answered_by=raw[16],
         answered_at=raw[17],
         seq=int(raw[18]),
+        image=None
+        if raw[21] is None
+        else ImageInfo(str(raw[21]), int(raw[22]), int(raw[23]), int(raw[24]), float(raw[25])),
     )
 
 
@@ -180,6 +204,12 @@ def open_request(
         (now + timeout_s, now + timeout_s, session_id),
     )
     return rid
+
+
+def touch(c: Connection, request_id: str) -> None:
+    """Stamp the request with the next ``seq``: a change of its own (its image), which the
+    watchers then read."""
+    c.execute("UPDATE help_requests SET seq = ? WHERE id = ?", (_next_seq(c), request_id))
 
 
 def cancel_for_session(c: Connection, session_id: str, now: float) -> int:
@@ -250,7 +280,7 @@ def _get_for_update(c: Connection, request_id: str, now: float, owners: Owners) 
 def _read(c: Connection, request_id: str, now: float, owners: Owners = None) -> HelpRow:
     owned, parameters = _owned(owners)
     raw = c.execute(
-        f"SELECT {_COLUMNS} FROM help_requests WHERE id = ?{owned}", (request_id, *parameters)
+        f"SELECT {_SELECTED} FROM help_requests WHERE id = ?{owned}", (request_id, *parameters)
     ).fetchone()
     if raw is None:  # another tenant's is no request either
         raise UnknownHelpRequest(f"no help request {request_id!r}")
@@ -354,7 +384,7 @@ def settle_step(
 
 def for_step(c: Connection, session_id: str, index: int, now: float) -> HelpRow | None:
     raw = c.execute(
-        f"SELECT {_COLUMNS} FROM help_requests WHERE session_id = ? AND idx = ?",
+        f"SELECT {_SELECTED} FROM help_requests WHERE session_id = ? AND idx = ?",
         (session_id, index),
     ).fetchone()
     return None if raw is None else _row(raw, now)
@@ -378,7 +408,7 @@ def listing(
         stored.add("claimed")
     owned, parameters = _owned(owners)
     rows = c.execute(
-        f"SELECT {_COLUMNS} FROM help_requests "
+        f"SELECT {_SELECTED} FROM help_requests "
         f"WHERE state IN ({', '.join('?' for _ in stored)}) "
         f"AND {_STATE_NOW} IN ({', '.join('?' for _ in states)}){owned} "
         "ORDER BY created_at LIMIT ?",
@@ -399,7 +429,7 @@ def changes_since(
     seq, rid = after
     owned, parameters = _owned(owners)
     rows = c.execute(
-        f"SELECT {_COLUMNS} FROM help_requests WHERE (seq > ? OR (seq = ? AND id > ?)){owned} "
+        f"SELECT {_SELECTED} FROM help_requests WHERE (seq > ? OR (seq = ? AND id > ?)){owned} "
         "ORDER BY seq, id LIMIT ?",
         (seq, seq, rid, *parameters, limit),
     ).fetchall()

@@ -18,6 +18,7 @@ from hula_service.api.background import running
 from hula_service.api.deps import Service
 from hula_service.api.errors import ServiceError
 from hula_service.api.experts import help_requests as hr
+from hula_service.api.experts.image_models import HelpImageInfo
 from hula_service.api.models import HelpRequestOut, model_of
 from hula_service.api.registry import Registry
 from hula_service.api.sql import Connection
@@ -42,6 +43,18 @@ def help_out(row: hr.HelpRow, registry: Registry) -> HelpRequestOut:
         lease_expires_at=_time(row.lease_until),
         answer_name=None if row.answer is None else registry.action_name(row.policy, row.answer),
         answered_at=_time(row.answered_at),
+        image=None if row.image is None else image_info(row.image),
+    )
+
+
+def image_info(image: hr.ImageInfo) -> HelpImageInfo:
+    """What a help request says of its image."""
+    return HelpImageInfo(
+        content_type=image.content_type,  # type: ignore[arg-type]  # the table's CHECK
+        width=image.width,
+        height=image.height,
+        size=image.size,
+        uploaded_at=datetime.fromtimestamp(image.uploaded_at, UTC),
     )
 
 

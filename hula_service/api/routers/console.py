@@ -40,7 +40,9 @@ CSP = "; ".join(
         "script-src 'self'",
         "style-src 'self'",
         "connect-src 'self'",
-        "img-src 'self'",
+        # The scene's images, fetched with the key and shown as blob: URLs (an <img> cannot
+        # send an Authorization header).
+        "img-src 'self' blob:",
         "base-uri 'none'",
         # No form is ever submitted: without the script, the key must not land in a URL.
         "form-action 'none'",

@@ -57,11 +57,12 @@ class Migration:
     statements: tuple[Ddl, ...]
 
 
-SCHEMA_VERSION = 5
+SCHEMA_VERSION = 6
 """1: sessions and steps; 2: the sessions' owner (the key name) and the probe row; 3: the
 keys' rate buckets, and an index of the open sessions by owner (for the per-key cap); 4: help
 requests (:mod:`hula_service.api.experts.help_requests`) and who the sessions' expert is;
-5: continuous commands (:data:`COMMAND_COLUMNS`)."""
+5: continuous commands (:data:`COMMAND_COLUMNS`); 6: the help requests' images
+(:data:`HELP_REQUEST_IMAGES`)."""
 
 # --- the tables, as this release creates them -------------------------------------------------
 
@@ -171,6 +172,21 @@ HELP_INDEXES = (
     ),
     Ddl.of("INSERT INTO help_seq (id, value) VALUES (1, 0) ON CONFLICT DO NOTHING"),
 )
+HELP_REQUEST_IMAGES = Ddl.of(
+    """CREATE TABLE IF NOT EXISTS help_request_images (
+    request_id TEXT PRIMARY KEY REFERENCES help_requests(id) ON DELETE CASCADE,
+    content_type TEXT NOT NULL CHECK (content_type IN ('image/png', 'image/jpeg')),
+    width {int} NOT NULL,
+    height {int} NOT NULL,
+    size {int} NOT NULL,
+    data {blob} NOT NULL,
+    uploaded_at {real} NOT NULL
+)"""
+)
+"""The image of the scene a robot attached to a help request (at most one: a new one replaces
+it), as its bytes (PNG or JPEG), its size in pixels and bytes; deleted with its request (and so
+with its session, by retention). A table of its own, so that reading the requests never reads
+their images' bytes."""
 PROBE = Ddl.of(
     "CREATE TABLE IF NOT EXISTS probe (id {int} PRIMARY KEY CHECK (id = 1), "
     "writes {int} NOT NULL, at {real} NOT NULL, pad {blob})"
@@ -185,6 +201,7 @@ TABLES: tuple[Ddl, ...] = (
     SESSIONS_BY_AGE,
     HELP_REQUESTS,
     *HELP_INDEXES,
+    HELP_REQUEST_IMAGES,
 )
 """A new database's schema at :data:`SCHEMA_VERSION` (with :data:`PROBE`)."""
 POSTGRES_VERSION_TABLE = (
@@ -233,6 +250,7 @@ MIGRATIONS: tuple[Migration, ...] = (
         "steps (call_index)",
         COMMAND_COLUMNS,
     ),
+    Migration(6, "the images of the help requests' scenes", (HELP_REQUEST_IMAGES,)),
 )
 """Each brings the version before it to its own; the last reaches :data:`SCHEMA_VERSION`."""
 

@@ -5,6 +5,9 @@
 // A service without keys (the page's data-auth="none") needs no sign-in: the console
 // connects at once, and shows the sign-in form only if the service answers 401 after all.
 //
+// A request whose robot attached an image of its scene shows it beside the numbers, fetched
+// with the key (an <img src> cannot send one) and shown from a blob: URL.
+//
 // The key lives in `state.key` only: never in the URL, localStorage or a cookie. EventSource
 // cannot send an Authorization header, hence fetch and a small parser of the SSE text.
 "use strict";
@@ -436,6 +439,62 @@
     return drawRaw(obs);
   }
 
+  // --- the scene's image -------------------------------------------------------------------
+
+  function sceneSlot(req) {
+    const img = el("img", { alt: `What the robot of ${label(req)} sees` });
+    const caption = el("figcaption");
+    const node = el("figure", { className: "scene", hidden: true }, [img, caption]);
+    const scene = { node, img, caption, shown: null, url: null, gone: false };
+    img.addEventListener("error", () => {
+      if (scene.url) caption.textContent = "The robot's image could not be shown.";
+    });
+    return scene;
+  }
+
+  // Shows the request's image, fetched again only when another one was attached.
+  async function showScene(scene, req) {
+    const image = req.image || null;
+    const key = image ? `${image.uploaded_at} ${image.size}` : null;
+    if (key === scene.shown) return;
+    scene.shown = key;
+    if (image === null) {
+      scene.node.hidden = true;
+      return;
+    }
+    let blob = null;
+    let why = null;
+    try {
+      const path = `/help-requests/${encodeURIComponent(req.id)}/image`;
+      const response = await fetch(apiRoot + path, {
+        headers: authorization({ Accept: "image/png, image/jpeg" }),
+        cache: "no-store",
+        credentials: "omit",
+      });
+      if (response.ok) blob = await response.blob();
+      else why = `HTTP ${response.status}`;
+    } catch (err) {
+      why = err.message;
+    }
+    if (scene.gone || scene.shown !== key) return; // the card went, or a newer image came
+    dropScene(scene);
+    scene.node.hidden = false;
+    if (blob === null) {
+      scene.img.hidden = true;
+      scene.caption.textContent = `The robot's image could not be loaded (${why}).`;
+      return;
+    }
+    scene.url = URL.createObjectURL(blob);
+    scene.img.hidden = false;
+    scene.img.src = scene.url;
+    scene.caption.textContent = `What the robot sees (${image.width} by ${image.height} pixels)`;
+  }
+
+  function dropScene(scene) {
+    if (scene.url) URL.revokeObjectURL(scene.url);
+    scene.url = null;
+  }
+
   // --- the cards -------------------------------------------------------------------------
 
   function buildCard(req) {
@@ -447,6 +506,7 @@
     policyInfo(req.policy).then((info) =>
       view.replaceChildren(drawView(info && info.world_info, req.observation)),
     );
+    const scene = sceneSlot(req);
 
     const fact = (term, value) => [el("dt", { text: term }), el("dd", {}, [value])];
     const suggestion = el("span");
@@ -512,6 +572,7 @@
       [
         title,
         el("div", { className: "card-body" }, [
+          scene.node,
           view,
           facts,
           el("div", { className: "actions" }, [
@@ -525,6 +586,7 @@
     node.addEventListener("click", () => select(req.id));
     return {
       node,
+      scene,
       suggestion,
       variance,
       deadline,
@@ -664,6 +726,7 @@
     }
     card.variance.textContent = formatNumber(req.variance);
     card.budget.textContent = String(req.budget_left);
+    showScene(card.scene, req);
     card.buttons.forEach((button, action) => {
       button.classList.toggle("suggested", action === suggested);
       setDisabled(button, busy);
@@ -715,6 +778,8 @@
     for (const [id, card] of state.cards) {
       if (ids.has(id)) continue;
       if (card.node.contains(document.activeElement)) refocus = order.indexOf(card.node);
+      card.scene.gone = true;
+      dropScene(card.scene);
       card.node.remove();
       state.cards.delete(id);
     }
