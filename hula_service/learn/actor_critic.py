@@ -25,12 +25,12 @@ not the task's end). The twins' disagreement ``|Q1 - Q2|`` is served too, a heur
 uncertainty that TD3 gives for free.
 
 Scales: Q is learned in units of a return scale picked from the warm-up (a quantile of its
-discounted returns-to-go) and again as the returns change (:data:`RESCALE_EVERY`), M in its
-square, so both are of order 1 whatever the rewards; the observations are mapped into [-1, 1]
-over the warm-up's range (as the DQN's); the critics read the command in [-1, 1] (the actor's
-tanh output), which the policy rescales to the bounds. Both scalings are folded into the first
-layers at the end, so the saved policy reads raw observations. The saved critics are the
-target networks, a Polyak average of the online ones: their noise averages out.
+discounted returns-to-go), M in its square, so both are of order 1 whatever the rewards; the
+observations are mapped into [-1, 1] over the warm-up's range (as the DQN's); the critics
+read the command in [-1, 1] (the actor's tanh output), which the policy rescales to the bounds.
+Both scalings are folded into the first layers at the end, so the saved policy reads raw
+observations. The saved critics are the target networks, a Polyak average of the online ones:
+their noise averages out.
 """
 
 from __future__ import annotations
@@ -58,13 +58,7 @@ from hula_service.progress import progress_bar
 CONTINUOUS_STEPS = 50_000
 """The budget in env steps when ``steps`` is not given."""
 RECENT_ROWS = 2_500
-"""Vector steps (the newest) whose returns-to-go set the return scale."""
-RESCALE_EVERY, RESCALE_RATIO, RESCALE_UNTIL = 0.05, 1.5, 0.5
-"""As the DQN's (:mod:`hula_service.learn.dqn_env`): every 5% of the budget until half of it,
-the scale is picked again from the newest returns, and where it moved by more than half the
-critics' outputs are rescaled to the new units (their values unchanged). A policy that
-learns returns far less than the random warm-up did (Pendulum's -1,000 against -150), and in
-the warm-up's units the variance of a good policy sat below what the M critic can resolve."""
+"""Vector steps of the warm-up whose returns-to-go set the return scale."""
 
 
 @dataclass(frozen=True)
@@ -199,16 +193,6 @@ class StackedCritics(nn.Module):
             self.biases.append(nn.Parameter(b))
         self.k = k
 
-    @torch.no_grad()
-    def rescale_outputs(self, factor: float) -> None:
-        """Q (the first two critics) in units ``factor`` times smaller, the third (M or the
-        variance) in their square."""
-        w, b = self.weights[-1], self.biases[-1]
-        for k in range(self.k):
-            f = factor if k < self.k - 1 else factor * factor
-            w[k].mul_(f)
-            b[k].mul_(f)
-
     def forward(self, x: torch.Tensor, heads: slice = slice(None)) -> torch.Tensor:
         """The ``heads`` critics at the inputs ``x`` ``(batch, in)``: ``(len(heads), batch)``."""
         h = x.unsqueeze(0).expand(len(range(self.k)[heads]), *x.shape)
@@ -260,7 +244,6 @@ def train_continuous(config: ContinuousConfig, *, progress: bool = True) -> Cont
     gamma, starts = config.gamma, config.starts
     direct = config.variance == "direct"
     scale = config.return_scale
-    adapt, next_rescale = scale is None, RESCALE_EVERY  # picked from the data: again later
     center = np.zeros(obs_size, dtype=np.float32)
     width = np.ones(obs_size, dtype=np.float32)
     shaped = (n_envs, *box.shape)
@@ -296,21 +279,11 @@ def train_continuous(config: ContinuousConfig, *, progress: bool = True) -> Cont
                 bar.update(n_envs)
                 if steps < starts:
                     continue
-                done = steps / config.steps
                 if updates == 0:  # the warm-up is over: what its random steps tell
                     if config.normalize:
                         center, width = observation_scaling(buffer.obs[: buffer.filled], low, high)
                     if scale is None:
                         scale = return_scale_of(buffer, gamma, RECENT_ROWS)
-                    next_rescale = done + RESCALE_EVERY
-                elif adapt and done >= next_rescale and scale is not None:
-                    next_rescale += RESCALE_EVERY
-                    adapt = next_rescale < RESCALE_UNTIL
-                    new = return_scale_of(buffer, gamma, RECENT_ROWS)
-                    if not 1 / RESCALE_RATIO < new / scale < RESCALE_RATIO:
-                        for each in (critics, critics_t):  # the same values in the new units
-                            each.rescale_outputs(scale / new)
-                        scale = new
                 for _ in range(n_envs):
                     o, u, r, o2, term = buffer.sample_one_step(config.batch_size, rng)
                     xo = torch.from_numpy((o - center) / width)
