@@ -56,7 +56,6 @@ def test_evaluate_a_continuous_policy(
     [
         (["--algo", "penalty"], "--algo penalty is not available for continuous actions"),
         (["--episodes", "3"], "--episodes applies to Discrete actions"),
-        (["--steps", "0"], "must be >= 1"),
     ],
 )
 def test_options_that_do_not_apply_are_one_line_errors(

@@ -75,7 +75,7 @@ def test_train_help_shows_its_description_and_defaults(capsys: pytest.CaptureFix
     shown = " ".join(capsys.readouterr().out.split())  # the lines as one
     assert "Train a policy and write its artifact directory." in shown
     assert "(default: hula)" in shown and "(default: 0)" in shown  # --algo, --seed
-    assert "(default: 8)" in shown  # --num-envs: a default the trainer has, in words
+    assert "(default: 8 for Discrete actions, 1 for a Box)" in shown  # --num-envs, in words
 
 
 def test_demo_options_have_help(capsys: pytest.CaptureFixture[str]) -> None:
