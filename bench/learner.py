@@ -34,7 +34,8 @@ over seeds and the seeds' range as a band.
 
 A "same settings" row times both learners on CartPole with SB3's DQN defaults (batch 32, one
 gradient update per 4 environment steps, target sync every 10,000 steps = 2,500 updates,
-learning starts 100, lr 1e-4, [64, 64]); ours steps 8 copies with 2 updates per vector step.
+learning starts 100, lr 1e-4, [64, 64]) and SB3's algorithm (one-step targets, no double Q, no
+weight averaging); ours steps 8 copies with 2 updates per vector step and learns M beside Q.
 
 Jobs (environment x seed x learner) run in ``--jobs`` worker processes (2), one torch thread
 each, the speed row's two first and side by side, then the longest budgets first with ours and
@@ -292,8 +293,12 @@ def train_ours(
 
 def ours_speed_settings(steps: int) -> dict[str, Any]:
     """SB3's DQN defaults in our learner's terms: 8 copies x 2 updates a vector step = SB3's
-    one update per 4 steps; the target sync of 10,000 steps = 2,500 updates."""
+    one update per 4 steps; the target sync of 10,000 steps = 2,500 updates; SB3's DQN
+    algorithm (one-step targets, no double Q, no weight averaging). Ours still learns M."""
     return {
+        "n_step": 1,
+        "double_q": False,
+        "average": 0.0,
         "batch_size": SB3_DEFAULTS["batch_size"],
         "buffer_size": min(SB3_DEFAULTS["buffer_size"], steps),
         "learning_starts": SB3_DEFAULTS["learning_starts"],
@@ -331,7 +336,18 @@ def train_sb3(
         monitors.append(Monitor(spec.make_env(flatten=True)))
         return monitors[-1]
 
-    model = DQN("MlpPolicy", DummyVecEnv([make]), seed=seed, device="cpu", verbose=0, **kwargs)
+    class CountingDQN(DQN):
+        """SB3's DQN counting its gradient steps through ``train``, its public hook."""
+
+        gradient_updates = 0
+
+        def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+            self.gradient_updates += gradient_steps
+            super().train(gradient_steps, batch_size)
+
+    model = CountingDQN(
+        "MlpPolicy", DummyVecEnv([make]), seed=seed, device="cpu", verbose=0, **kwargs
+    )
     start = time.perf_counter()
     model.learn(total_timesteps=steps, progress_bar=False)
     wall = time.perf_counter() - start
@@ -341,7 +357,7 @@ def train_sb3(
     stats = {
         "env_steps": int(model.num_timesteps),
         "episodes": len(rets),
-        "gradient_updates": int(model._n_updates),
+        "gradient_updates": int(model.gradient_updates),
         "wall_time_s": round(wall, 3),
     }
     return model, stats, learning_curve(ends, rets, int(model.num_timesteps))

@@ -23,6 +23,7 @@ Every error raised is a :class:`HulaError`::
     ├── ServiceUnreachable              no answer, after the retries
     │   └── RequestTimedOut
     ├── DecodeError                     an answer not as documented
+    ├── ImageNotAttached                a step taken, its image not: result, error
     └── APIError                        an error status: status_code, headers, problem, ...
         ├── BadRequest, Unauthorized, Forbidden, NotFound, Conflict, Gone,
         ├── PayloadTooLarge, ValidationFailed, RateLimited (429)
@@ -45,6 +46,7 @@ from hula_client.errors import (
     Forbidden,
     Gone,
     HulaError,
+    ImageNotAttached,
     InvalidArgument,
     InvalidArgumentType,
     NotFound,
@@ -97,6 +99,7 @@ __all__ = [
     "HelpRequest",
     "HulaClient",
     "HulaError",
+    "ImageNotAttached",
     "InvalidArgument",
     "InvalidArgumentType",
     "NotFound",

@@ -81,6 +81,10 @@ class Call(Generic[T]):
     follow: Callable[[T], Call[T] | None] | None = None
     """The call to make once this one is answered (``None`` from it: none), whose answer is
     then the answer: a step's image, sent to the help request the step opened."""
+    follow_failed: Callable[[T, Exception], HulaError] | None = None
+    """Where making or sending the :attr:`follow` call fails: the error to raise instead, made
+    of this call's answer and that failure (so the answer is not lost); ``None``: the failure
+    as it is."""
 
     def then(self, after: Callable[[T], U]) -> Call[U]:
         """The same request, its answer passed through ``after`` (before any :attr:`follow`:
@@ -100,9 +104,14 @@ class Call(Generic[T]):
             self.content_type,
         )
 
-    def followed_by(self, follow: Callable[[T], Call[T] | None]) -> Call[T]:
-        """This call, then the one ``follow`` makes of its answer (if it makes one)."""
-        return replace(self, follow=follow)
+    def followed_by(
+        self,
+        follow: Callable[[T], Call[T] | None],
+        failed: Callable[[T, Exception], HulaError] | None = None,
+    ) -> Call[T]:
+        """This call, then the one ``follow`` makes of its answer (if it makes one); where that
+        fails, ``failed`` makes the error raised of the answer and the failure."""
+        return replace(self, follow=follow, follow_failed=failed)
 
 
 # --- arguments ----------------------------------------------------------------------------

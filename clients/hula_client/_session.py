@@ -54,8 +54,11 @@ class SessionState:
         ``image``: an image of the scene (PNG or JPEG bytes, a file's path, or a function that
         gives one, called only where it is needed), attached to the help request the step
         opens, if it opens one (``expert="service"``), for the person who answers it; of
-        ``image_type`` where given (else read from its bytes). An image the service refuses
-        raises its error after the step was taken (``attach_image`` sends another).
+        ``image_type`` where given (else read from its bytes). A bad image raises
+        :class:`~hula_client.errors.InvalidArgument` before anything is sent. Where the step
+        was taken but its image not attached (the service refused it, it could not be sent, or
+        the function failed), :class:`~hula_client.errors.ImageNotAttached` is raised: its
+        ``result`` is the step's answer, its ``error`` why (``attach_image`` sends another).
         """
         if image is None and image_type is not None:
             raise InvalidArgument("image_type is the type of an image: give the image too")

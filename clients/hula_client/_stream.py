@@ -87,7 +87,9 @@ class StreamAttempt:
     def __init__(self, core: Core, url: str, call: Call[StepResult]) -> None:
         self._core = core
         self._url = url
-        self._call = call
+        self.call = call
+        """The step's call: its body is the message, its reader reads the answer, and its
+        follow-up (the image, if it opened a help request) goes over HTTP."""
         self.message = json.dumps(call.body)
         self.tries = 0
 
@@ -108,12 +110,7 @@ class StreamAttempt:
             headers={"content-type": PROBLEM_JSON if problem else "application/json"},
             request=httpx.Request("POST", self._url),
         )
-        return self._call.read(response)
-
-    def follow(self, result: StepResult) -> Call[StepResult] | None:
-        """What to send over HTTP once the step is answered: its image, if it opened a help
-        request (``None``: nothing)."""
-        return None if self._call.follow is None else self._call.follow(result)
+        return self.call.read(response)
 
     def wait_after(self, error: BaseException) -> float | None:
         """Seconds to wait before sending the step again (on a new connection, if ``error``

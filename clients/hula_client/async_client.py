@@ -47,9 +47,19 @@ class AsyncHulaClient(ClientOperations, AsyncShell, AsyncClosing):
         while (pause := tries.wait_after(answer)) is not None:
             await self._pause(pause)
             answer = await self._answer(tries.request)
-        result = tries.result()
-        after = call.follow(result) if call.follow is not None else None
-        return result if after is None else await self._run(after)
+        return await self._followed(call, tries.result())
+
+    async def _followed(self, call: Call[T], answer: T) -> T:
+        """:meth:`HulaClient._followed <hula_client.HulaClient._followed>`, awaited."""
+        if call.follow is None:
+            return answer
+        try:
+            after = call.follow(answer)
+            return answer if after is None else await self._run(after)
+        except Exception as exc:
+            if call.follow_failed is None:
+                raise
+            raise call.follow_failed(answer, exc) from exc
 
     async def _answer(self, request: httpx.Request) -> Answer:
         try:
@@ -90,9 +100,7 @@ class AsyncStepStream(StreamShell[AsyncSession], AsyncClosing):
         """Decide the next step (or step ``index``), as :meth:`AsyncSession.step` does; its
         ``image`` goes over HTTP to the help request the step opens, if it opens one."""
         attempt = self._stream.attempt(observation, index, image, image_type)
-        result = await self._send(attempt)
-        after = attempt.follow(result)
-        return result if after is None else await self.session._run(after)
+        return await self.session.client._followed(attempt.call, await self._send(attempt))
 
     async def _send(self, attempt: StreamAttempt) -> StepResult:
         while True:

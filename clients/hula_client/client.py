@@ -48,9 +48,20 @@ class HulaClient(ClientOperations, SyncShell, Closing):
         exchange = self._core.exchange(call)
         while (wait := exchange.wait_after(self._try(exchange.request))) is not None:
             self._sleep(wait)
-        result = exchange.result()
-        after = call.follow(result) if call.follow is not None else None
-        return result if after is None else self._run(after)
+        return self._followed(call, exchange.result())
+
+    def _followed(self, call: Call[T], answer: T) -> T:
+        """``answer``, once ``call``'s follow-up (if any) is made: that one's answer; where
+        making or sending it fails, ``call.follow_failed``'s error, which keeps ``answer``."""
+        if call.follow is None:
+            return answer
+        try:
+            after = call.follow(answer)
+            return answer if after is None else self._run(after)
+        except Exception as exc:
+            if call.follow_failed is None:
+                raise
+            raise call.follow_failed(answer, exc) from exc
 
     def _try(self, request: httpx.Request) -> Answer:
         try:
@@ -94,9 +105,7 @@ class StepStream(StreamShell[Session], Closing):
         """Decide the next step (or step ``index``), as :meth:`Session.step` does; its
         ``image`` goes over HTTP to the help request the step opens, if it opens one."""
         attempt = self._stream.attempt(observation, index, image, image_type)
-        result = self._send(attempt)
-        after = attempt.follow(result)
-        return result if after is None else self.session._run(after)
+        return self.session.client._followed(attempt.call, self._send(attempt))
 
     def _send(self, attempt: StreamAttempt) -> StepResult:
         while True:

@@ -6,6 +6,8 @@
     ├── ServiceUnreachable    no answer came (refused, reset, dropped), after the retries
     │   └── RequestTimedOut         no answer within the client's timeout
     ├── DecodeError           an answer that is not what the API documents
+    ├── ImageNotAttached      a step was taken but its image was not attached: its answer
+    │                         (``result``) and why (``error``)
     └── APIError              the service answered with an error status (problem+json)
         ├── BadRequest              400
         ├── Unauthorized            401  missing or wrong API key
@@ -25,10 +27,13 @@ purpose: an httpx error never leaves the client, it is raised as the cause of on
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import httpx
 from pydantic import BaseModel, ConfigDict
+
+if TYPE_CHECKING:
+    from hula_client.models import StepResult
 
 
 class HulaError(Exception):
@@ -53,6 +58,26 @@ class RequestTimedOut(ServiceUnreachable):
 
 class DecodeError(HulaError):
     """The service's answer could not be read as the API documents it."""
+
+
+class ImageNotAttached(HulaError):
+    """A step given an ``image`` was taken and opened its help request, but the image was not
+    attached to it: the service refused it (413, 415, 422, 409, ...), it could not be sent, or
+    making it failed (a function's). The step's answer is not lost: it is :attr:`result`, as
+    the step would have returned it; :attr:`error` (also the ``__cause__``) says why. The
+    session moved on as for any answered step; ``session.attach_image`` sends another image."""
+
+    def __init__(self, result: StepResult, error: Exception) -> None:
+        super().__init__(
+            f"step {result.index} was taken (help request {result.help_request}), but its "
+            f"image was not attached: {error}"
+        )
+        self.result = result
+        """The step's answer: act on it as on any step's."""
+        self.error = error
+        """Why the image was not attached: the service's :class:`APIError`, a
+        :class:`ServiceUnreachable`, an :class:`InvalidArgument` of the bytes a function gave,
+        or what that function raised."""
 
 
 class Problem(BaseModel):

@@ -6,7 +6,9 @@ An image is given as its bytes (PNG or JPEG), as the path of a file that holds t
 function that gives either when called (called only once a step did open a help request: a
 robot renders nothing for the steps that do not ask). Its type is read from its first bytes,
 and must be the one ``content_type`` names where that is given. The service checks it again,
-with its own limits (``HULA_MAX_IMAGE_BYTES``, ``HULA_MAX_IMAGE_SIDE``).
+with its own limits (``HULA_MAX_IMAGE_BYTES``, ``HULA_MAX_IMAGE_SIDE``). A step's image that
+is not attached after the step was taken raises :class:`~hula_client.errors.ImageNotAttached`,
+with the step's answer in it.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from typing import Any, Literal, Protocol
 
 from hula_client import _calls as calls
 from hula_client._calls import Call
-from hula_client.errors import InvalidArgument, InvalidArgumentType
+from hula_client.errors import ImageNotAttached, InvalidArgument, InvalidArgumentType
 from hula_client.models import HelpImage, StepResult
 
 ImageType = Literal["image/png", "image/jpeg"]
@@ -115,7 +117,9 @@ def with_image(
     call: Call[StepResult], image: ImageLike, content_type: ImageType | None
 ) -> Call[StepResult]:
     """A step's call that, where its answer opened a help request, attaches ``image`` to it
-    (the step's answer stays the answer)."""
+    (the step's answer stays the answer). Where the image is not attached (refused, not sent,
+    or a function's that failed), :class:`~hula_client.errors.ImageNotAttached` is raised,
+    which carries the step's answer."""
     given = checked(image, content_type)
 
     def attach(result: StepResult) -> Call[StepResult] | None:
@@ -125,7 +129,7 @@ def with_image(
         sent = attach_image(result.help_request, source, content_type=content_type)
         return sent.then(lambda _: result)
 
-    return call.followed_by(attach)
+    return call.followed_by(attach, ImageNotAttached)
 
 
 def encode_png(frame: Frame) -> bytes:

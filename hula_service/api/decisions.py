@@ -293,9 +293,12 @@ class Decider:
         commands = disagreement = None
         try:
             if isinstance(self.policy, ContinuousPolicy):
-                commands, variance, q1, disagreement = self.policy.decide_checked(arr)
+                d = self.policy.decide_checked(arr)
+                commands, variance, disagreement = d.action, d.variance, d.disagreement
                 moves = np.full(len(arr), -1, dtype=np.int64)  # no move: the command
-                greedy, q = np.zeros(len(arr), dtype=np.int64), q1[:, None]
+                # a penalty agent's ask as its call action, for the penalty rule
+                greedy = np.where(d.calls, self.policy.call_action, 0).astype(np.int64)
+                q = d.q[:, None]
             else:
                 greedy, moves, variance, q = self.policy.decide_checked(arr)
         except ValueError as exc:

@@ -150,16 +150,16 @@ def _train_env(args: argparse.Namespace) -> int:
 def _train_continuous(args: argparse.Namespace, spec: Any) -> int:
     """``hula train --env`` on a ``Box`` action space: HULA's actor-critic (TD3 with an M
     critic, :mod:`hula_service.learn.actor_critic`)."""
-    if args.algo != "hula":
-        raise CLIError(
-            "--algo penalty is not available for continuous actions yet: train --algo hula"
-        )
     if args.episodes is not None:
         raise CLIError("--episodes applies to Discrete actions; a Box action space takes --steps")
+    from hula_envs.envargs import expert_for
     from hula_service.learn.actor_critic import ContinuousConfig, train_continuous
 
-    overrides: dict[str, Any] = {"env": spec, "seed": args.seed}
-    for name in ("steps", "num_envs", "return_scale", "variance"):
+    if args.algo == "penalty":  # its expert, before training: the shipped one, or --expert
+        expert_for(args.expert, spec.make_env)
+
+    overrides: dict[str, Any] = {"env": spec, "seed": args.seed, "algo": args.algo}
+    for name in ("steps", "num_envs", "return_scale", "variance", "call_cost", "expert"):
         if getattr(args, name) is not None:
             overrides[name] = getattr(args, name)
     try:

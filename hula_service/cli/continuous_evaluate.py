@@ -1,6 +1,7 @@
 """``hula evaluate`` on a continuous-action policy: the deployment curve of HULA, random asking
-and the twin critics' disagreement matched to mean calls per episode, and the learned
-variance against the Monte Carlo variance (``--truth-states``).
+and the twin critics' disagreement matched to mean calls per episode, the penalty agents of
+``--penalty`` at the calls they make, and the learned variance against the Monte Carlo variance
+(``--truth-states``). A penalty agent's own policy is scored at its own calls.
 
 Evaluating rebuilds the policy's environment, which imports the modules its artifact names.
 """
@@ -32,18 +33,36 @@ def evaluate_continuous(args: argparse.Namespace, policy: Any) -> dict[str, Any]
     expert = expert_for(args.expert, policy.make_env)
     episodes = args.episodes or DEFAULT_EPISODES
     targets = tuple(args.at_calls) or DEFAULT_TARGETS
+    penalties = [_penalty_agent(path, policy) for path in args.penalty or ()]
+    rules: tuple[str, ...]
+    if policy.algo == "penalty":
+        if args.at_calls:
+            raise ValueError("a penalty agent makes its own calls: --at-calls applies to HULA")
+        penalties, rules = [(args.policy, policy), *penalties], ()
+    else:
+        rules = ("hula", "random", "disagreement")
     evaluator = ContinuousEvaluator(policy, expert=expert)
     try:
         curve = evaluator.curve(
-            targets,
+            targets if rules else (),
             episodes=episodes,
             calibration_episodes=max(10, episodes // 2),
             seed=args.seed,
+            rules=rules,
             budget=args.budget,
             progress=True,
         )
     finally:
         evaluator.close()
+    curve["penalty"] = []
+    for path, agent in penalties:  # the same episodes, expert and budget
+        scored = ContinuousEvaluator(agent, expert=expert, call_steps=evaluator.call_steps)
+        try:
+            run = scored.run("penalty", 0.0, episodes=episodes, seed=args.seed, budget=args.budget)
+        finally:
+            scored.close()
+        cost = agent.settings.get("call_cost")
+        curve["penalty"].append({"policy": path, "call_cost": cost, **run.as_dict()})
     truth = None
     if args.truth_states:
         truth = variance_truth(policy, states=args.truth_states, seed=args.seed, progress=True)
@@ -62,6 +81,26 @@ def evaluate_continuous(args: argparse.Namespace, policy: Any) -> dict[str, Any]
     return result
 
 
+def _penalty_agent(path: str, hula: Any) -> tuple[str, Any]:
+    """A ``--penalty`` artifact: a continuous penalty agent of the same environment."""
+    from hula_service.policies.artifact import load_policy
+    from hula_service.policies.continuous import ContinuousPolicy
+    from hula_service.policies.policy import PolicyError
+
+    try:
+        agent = load_policy(path)
+    except (OSError, PolicyError) as exc:
+        raise ValueError(f"--penalty {path}: {exc}") from None
+    if not isinstance(agent, ContinuousPolicy) or agent.algo != "penalty":
+        raise ValueError(f"--penalty {path}: not a continuous penalty agent ({agent.algo})")
+    if agent.env_spec.to_json() != hula.env_spec.to_json():
+        raise ValueError(
+            f"--penalty {path} was trained on {agent.name} {agent.env_spec.to_json()}, "
+            f"not on the evaluated policy's {hula.env_spec.to_json()}"
+        )
+    return path, agent
+
+
 def print_continuous_summary(args: argparse.Namespace, policy: Any, result: dict[str, Any]) -> None:
     alone = result["never"]
     print(
@@ -77,6 +116,12 @@ def print_continuous_summary(args: argparse.Namespace, policy: Any, result: dict
             f"  {p['rule']:<12} at {p['target_calls']:g}  return "
             f"{interval_text(p['mean_return'])}   calls {interval_text(p['mean_calls'])}   "
             f"failures {interval_text(p['failure_rate'])}"
+        )
+    for p in result.get("penalty", []):
+        print(
+            f"  penalty {p['call_cost']:<6g}       return "
+            f"{interval_text(p['mean_return'])}   calls {interval_text(p['mean_calls'])}   "
+            f"failures {interval_text(p['failure_rate'])}   ({p['policy']})"
         )
     truth = result.get("truth")
     if truth is not None:
@@ -107,8 +152,14 @@ def draw(result: dict[str, Any], path: str) -> None:
         (axes[0], "mean_return", "return"),
         (axes[1], "failure_rate", "failure rate"),
     ):
+        labelled = [(p, f"cost {p['call_cost']:g}") for p in result.get("penalty", [])]
         draw_deployment(
-            ax, curves, what=what, baseline=result["never"][what], baseline_at_zero=True
+            ax,
+            curves,
+            what=what,
+            baseline=result["never"][what],
+            baseline_at_zero=True,
+            labelled=labelled,
         )
         ax.set_xlabel("mean calls per episode")
         ax.set_ylabel(label)

@@ -51,6 +51,13 @@ def add_env_evaluate_arguments(p: argparse.ArgumentParser) -> None:
         "(default: none; continuous policies: 1,2, with the critics' disagreement for Q-gap)",
     )
     p.add_argument(
+        "--penalty",
+        action="append",
+        metavar="DIR",
+        help="continuous policies: a penalty agent of the same env (hula train --algo penalty), "
+        "scored on the same episodes at the calls it makes; repeatable, one per call cost",
+    )
+    p.add_argument(
         "--truth-states",
         type=non_negative_int,
         default=0,

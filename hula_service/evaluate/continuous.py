@@ -9,10 +9,11 @@ asks, one call hands control to the expert for ``call_steps`` steps (its command
 without noise: :func:`hula_envs.wrappers.unslipped_step`), counted as one call.
 
 Rules: ``never`` (the robot alone), ``hula`` (the variance at or above a threshold), ``random``
-(probability ``p`` at each step the robot is in control) and ``disagreement`` (``|Q1 - Q2|``
-of TD3's twins at or above a threshold, a heuristic free in TD3). :meth:`matched` finds each
-rule's threshold (or ``p``) for a target of mean calls per episode on calibration episodes, by
-bisection; :meth:`curve` scores the matched rules on other episodes.
+(probability ``p`` at each step the robot is in control), ``disagreement`` (``|Q1 - Q2|``
+of TD3's twins at or above a threshold, a heuristic free in TD3) and ``penalty`` (a penalty
+agent's own ask output, no cut: its calls are what its training made of the call cost).
+:meth:`matched` finds each rule's threshold (or ``p``) for a target of mean calls per episode
+on calibration episodes, by bisection; :meth:`curve` scores the matched rules on other episodes.
 
 An episode's return is the undiscounted sum of its rewards; it fails where it terminated
 without success (an inverted pendulum that fell), succeeds as the discrete evaluator says
@@ -35,7 +36,7 @@ from hula_service.evaluate.montecarlo import Estimate, mean_interval, wilson_int
 from hula_service.policies.continuous import ContinuousPolicy
 from hula_service.progress import progress_bar
 
-CONTINUOUS_RULES = ("never", "hula", "random", "disagreement")
+CONTINUOUS_RULES = ("never", "hula", "random", "disagreement", "penalty")
 _ASK_STREAM = 0xC0A
 BISECTIONS = 12
 
@@ -170,6 +171,10 @@ class ContinuousEvaluator:
     ) -> ContinuousRun:
         if rule not in CONTINUOUS_RULES:
             raise ValueError(f"rule must be one of {list(CONTINUOUS_RULES)}, got {rule!r}")
+        if (rule == "penalty") != (self.policy.algo == "penalty") and rule != "never":
+            raise ValueError(
+                "a penalty agent asks by its own ask output (rule 'penalty'), and only it does"
+            )
         if not isinstance(episodes, int) or episodes < 1:
             raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
         if budget is not None and (not isinstance(budget, int) or budget < 0):
@@ -231,6 +236,8 @@ class ContinuousEvaluator:
             return False
         if rule == "random":
             return bool(slot.rng is not None and slot.rng.random() < cut)
+        if rule == "penalty":
+            return bool(d.calls[j])
         score = d.variance[j] if rule == "hula" else d.disagreement[j]
         return bool(score >= cut)
 
@@ -240,8 +247,8 @@ class ContinuousEvaluator:
         """The cut of ``rule`` whose mean calls per episode on these episodes is closest to
         ``target_calls`` (bisection: on ``p`` for random, on the log of the score's scale
         otherwise), and its run."""
-        if rule == "never":
-            raise ValueError("the 'never' rule makes no calls to match")
+        if rule in ("never", "penalty"):
+            raise ValueError(f"the {rule!r} rule has no cut to match to a number of calls")
         lo, hi = (0.0, 1.0) if rule == "random" else (0.0, self._score_top(rule, seed))
         best: tuple[float, ContinuousRun] | None = None
         for _ in range(BISECTIONS):

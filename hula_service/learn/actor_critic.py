@@ -21,8 +21,19 @@ the command are stacked, so one batched product per layer runs them all:
   Q, whose targets do not carry the ``2 gamma r Q'`` term's noise where |Q| is large.
 
 Every target is zero after a terminal and bootstrapped after a truncation (the episode limit is
-not the task's end). The twins' disagreement ``|Q1 - Q2|`` is served too, a heuristic of
-uncertainty that TD3 gives for free.
+not the task's end).
+
+``algo="penalty"`` trains the penalty baseline, with a hybrid action: the command, and whether
+to call the expert (:class:`~hula_service.learn.continuous_call.ContinuousExpertCall`: the
+expert holds control for ``call_steps`` steps at ``call_cost``). The critics read the call as
+one more input, -1 or +1; the agent calls where the twins' ``min(Q1, Q2)`` is higher with it
+(as a DQN picks its call action), explores the choice epsilon-greedily, and every target takes
+the better choice at the next state. The actor's gradient through a switch at 0 would be
+zero almost everywhere, hence no ask output on the actor. A call is one semi-Markov step whose
+next state is discounted by ``gamma ** steps``.
+
+The twins' disagreement ``|Q1 - Q2|`` is served too, a heuristic of uncertainty that TD3
+gives for free.
 
 Scales: Q is learned in units of a return scale picked from the warm-up (a quantile of its
 discounted returns-to-go), M in its square, so both are of order 1 whatever the rewards; the
@@ -35,24 +46,25 @@ their noise averages out.
 
 from __future__ import annotations
 
-import itertools
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 from gymnasium import spaces
+from numpy.typing import NDArray
 from torch import nn
 
 from hula_envs.envspec import EnvSpec
+from hula_service.learn.actor_critic_networks import StackedCritics, actor_network, soft_update
+from hula_service.learn.continuous_artifact import continuous_policy
 from hula_service.learn.dqn_env import observation_bounds, observation_scaling, return_scale_of
 from hula_service.learn.nstep import TransitionBuffer
 from hula_service.learn.report import TrainingReport
 from hula_service.policies.actionbox import ActionBox
 from hula_service.policies.continuous import CRITICS, VARIANCES, ContinuousPolicy
-from hula_service.policies.spaces import ObservationSpace
 from hula_service.progress import progress_bar
 
 CONTINUOUS_STEPS = 50_000
@@ -109,16 +121,31 @@ class ContinuousConfig:
     return_scale: float | None = None
     """Q's unit; ``None``: picked from the warm-up's returns."""
     call_steps: int | None = None
-    """Steps one expert call lasts at deployment; ``None``: the env's half second of control
-    (``hula_envs.control_experts.call_steps_for``)."""
+    """Steps one expert call lasts (at deployment, and in the penalty agent's training);
+    ``None``: the env's half second of control (``hula_envs.control_experts.call_steps_for``)."""
     algo: str = "hula"
-    """Only ``hula`` for continuous actions."""
+    """``hula``: no expert in training. ``penalty``: an ask output beside the command calls
+    the expert at ``call_cost`` (the baseline HULA is compared with)."""
+    call_cost: float = 1.0
+    """Penalty baseline only: subtracted from the reward of each call in training."""
+    call_exploration: float = 0.1
+    """Penalty baseline only: chance of a random call choice (a coin) after the warm-up,
+    which makes it at random throughout."""
+    expert: str | None = None
+    """Penalty baseline only: the expert, ``module:callable`` (imported); ``None``: the env's
+    shipped one (``hula_envs.experts.default_expert``)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.env, EnvSpec):
             raise ValueError("env must be an EnvSpec")
-        if self.algo != "hula":
-            raise ValueError(f"continuous actions are trained with algo 'hula', not {self.algo!r}")
+        if self.algo not in ("hula", "penalty"):
+            raise ValueError(f"algo must be 'hula' or 'penalty', got {self.algo!r}")
+        if self.algo != "penalty" and (self.expert is not None or self.call_cost != 1.0):
+            raise ValueError("call_cost and expert apply to algo 'penalty' only")
+        if not math.isfinite(self.call_cost):
+            raise ValueError(f"call_cost must be a finite number, got {self.call_cost!r}")
+        if not 0.0 <= self.call_exploration <= 1.0:
+            raise ValueError(f"call_exploration must be in [0, 1], got {self.call_exploration!r}")
         for name in ("steps", "num_envs", "batch_size", "buffer_size", "policy_delay"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
@@ -156,74 +183,25 @@ class ContinuousConfig:
         return max(self.num_envs, given if given is not None else min(10_000, self.steps // 20))
 
 
-def _init(module: nn.Module, generator: torch.Generator) -> None:
-    """PyTorch's default bounds, drawn from our generator."""
-    with torch.no_grad():
-        for layer in module.modules():
-            if isinstance(layer, nn.Linear):
-                bound = 1.0 / math.sqrt(layer.in_features)
-                nn.init.uniform_(layer.weight, -bound, bound, generator=generator)
-                nn.init.uniform_(layer.bias, -bound, bound, generator=generator)
-
-
-def actor_network(sizes: list[int], generator: torch.Generator) -> nn.Sequential:
-    """Linear layers with ReLUs between them (indices 0, 2, ...) and a tanh at the end."""
-    layers: list[nn.Module] = []
-    for i in range(len(sizes) - 1):
-        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
-        layers.append(nn.ReLU() if i < len(sizes) - 2 else nn.Tanh())
-    net = nn.Sequential(*layers)
-    _init(net, generator)
-    return net
-
-
-class StackedCritics(nn.Module):
-    """``k`` MLPs of one shape as stacked weights ``(k, in, out)``: one batched product per
-    layer runs them all."""
-
-    def __init__(self, k: int, sizes: list[int], generator: torch.Generator) -> None:
-        super().__init__()
-        self.weights = nn.ParameterList()
-        self.biases = nn.ParameterList()
-        for i, o in itertools.pairwise(sizes):
-            bound = 1.0 / math.sqrt(i)
-            w = torch.empty(k, i, o).uniform_(-bound, bound, generator=generator)
-            b = torch.empty(k, 1, o).uniform_(-bound, bound, generator=generator)
-            self.weights.append(nn.Parameter(w))
-            self.biases.append(nn.Parameter(b))
-        self.k = k
-
-    def forward(self, x: torch.Tensor, heads: slice = slice(None)) -> torch.Tensor:
-        """The ``heads`` critics at the inputs ``x`` ``(batch, in)``: ``(len(heads), batch)``."""
-        h = x.unsqueeze(0).expand(len(range(self.k)[heads]), *x.shape)
-        last = len(self.weights) - 1
-        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
-            h = torch.baddbmm(b[heads], h, w[heads])
-            if i < last:
-                h = torch.relu(h)
-        return h.squeeze(-1)
-
-
-def _soft_update(target: nn.Module, online: nn.Module, tau: float) -> None:
-    with torch.no_grad():
-        for t, o in zip(target.parameters(), online.parameters(), strict=True):
-            t.lerp_(o, tau)
-
-
 def train_continuous(config: ContinuousConfig, *, progress: bool = True) -> ContinuousPolicy:
     """Train HULA for continuous actions on ``config.env`` and return its policy (builds the
     environment: imports the modules its spec names)."""
     spec = config.env
-    env = spec.make_vec(config.num_envs, flatten=True)  # same-step autoreset
-    space = env.single_action_space
+    penalty = config.algo == "penalty"
+    probe = spec.make_env()
     try:
+        space = probe.action_space
         if not isinstance(space, spaces.Box):
             raise ValueError(f"HULA for continuous actions needs a Box action space, got {space}")
-        box = ActionBox.from_gym(space)
-    except ValueError:
-        env.close()
-        raise
+        box = ActionBox.from_gym(space)  # the commands (a clear error for unbounded ones)
+        call_steps = config.call_steps if config.call_steps is not None else _call_steps(probe)
+    finally:
+        probe.close()
+    wrap = _call_wrapper(config, call_steps) if penalty else None
+    env = spec.make_vec(config.num_envs, flatten=True, wrap=wrap)  # same-step autoreset
+    space = env.single_action_space
     n_envs, act_size = config.num_envs, box.size
+    ask = int(penalty)  # the call, one more input of the critics
     obs_size = math.prod(env.single_observation_space.shape or (1,))
     low, high = observation_bounds(env.single_observation_space, obs_size)
 
@@ -231,15 +209,16 @@ def train_continuous(config: ContinuousConfig, *, progress: bool = True) -> Cont
     gen = torch.Generator().manual_seed(config.seed)
     torch_rng = torch.Generator().manual_seed(config.seed + 1)
     actor = actor_network([obs_size, *config.hidden_actor, act_size], gen)
-    critics = StackedCritics(len(CRITICS), [obs_size + act_size, *config.hidden_critic, 1], gen)
+    sizes = [obs_size + act_size + ask, *config.hidden_critic, 1]
+    critics = StackedCritics(len(CRITICS), sizes, gen)
     actor_t = actor_network([obs_size, *config.hidden_actor, act_size], gen)
-    critics_t = StackedCritics(len(CRITICS), [obs_size + act_size, *config.hidden_critic, 1], gen)
+    critics_t = StackedCritics(len(CRITICS), sizes, gen)
     actor_t.load_state_dict(actor.state_dict())
     critics_t.load_state_dict(critics.state_dict())
-    opt_actor = torch.optim.Adam(actor.parameters(), lr=config.lr_actor)
-    opt_critic = torch.optim.Adam(critics.parameters(), lr=config.lr_critic)
+    opt_actor = torch.optim.Adam(actor.parameters(), lr=config.lr_actor, foreach=True)
+    opt_critic = torch.optim.Adam(critics.parameters(), lr=config.lr_critic, foreach=True)
     capacity = min(config.buffer_size, config.steps + n_envs)
-    buffer = TransitionBuffer(capacity, n_envs, obs_size, action_size=act_size)
+    buffer = TransitionBuffer(capacity, n_envs, obs_size, action_size=act_size + ask)
     report = TrainingReport(n_envs, config.steps, "step")
     gamma, starts = config.gamma, config.starts
     direct = config.variance == "direct"
@@ -261,22 +240,29 @@ def train_continuous(config: ContinuousConfig, *, progress: bool = True) -> Cont
         ) as bar:
             while steps < config.steps and finite:
                 flat = obs.reshape(n_envs, -1).astype(np.float32)
+                x = torch.from_numpy((flat - center) / width)
                 if steps < starts:
                     unit = rng.uniform(-1.0, 1.0, size=(n_envs, act_size))
                 else:
                     with torch.no_grad():
-                        unit = actor(torch.from_numpy((flat - center) / width)).numpy()
+                        unit = actor(x).numpy()
                     unit = np.clip(
                         unit + rng.normal(0.0, config.exploration_noise, unit.shape), -1.0, 1.0
                     )
-                command = box.from_unit(unit).reshape(shaped).astype(space.dtype)
+                command = box.from_unit(unit).reshape(n_envs, -1)
+                if penalty:
+                    calls = _call_choice(critics, x, unit, rng, config, warm=steps < starts)
+                    unit = np.concatenate([unit, calls[:, None]], axis=1)
+                    command = np.concatenate([command, calls[:, None]], axis=1)
+                else:
+                    command = command.reshape(shaped)
                 nxt, reward, terminated, truncated, infos = buffer.step_into(
-                    env, flat, command, unit.astype(np.float32)
+                    env, flat, command.astype(space.dtype), unit.astype(np.float32)
                 )
-                steps += n_envs
+                steps += int(buffer.duration[(buffer.pos - 1) % buffer.rows].sum())
                 report.step(reward, terminated, truncated, infos, learning=steps >= starts)
                 obs = nxt
-                bar.update(n_envs)
+                bar.update(min(steps, config.steps) - bar.n)
                 if steps < starts:
                     continue
                 if updates == 0:  # the warm-up is over: what its random steps tell
@@ -285,34 +271,28 @@ def train_continuous(config: ContinuousConfig, *, progress: bool = True) -> Cont
                     if scale is None:
                         scale = return_scale_of(buffer, gamma, RECENT_ROWS)
                 for _ in range(n_envs):
-                    o, u, r, o2, term = buffer.sample_one_step(config.batch_size, rng)
+                    o, u, r, o2, term, took = buffer.sample_one_step(config.batch_size, rng)
                     xo = torch.from_numpy((o - center) / width)
                     xo2 = torch.from_numpy((o2 - center) / width)
                     ua = torch.from_numpy(u)
                     rs = torch.from_numpy(r / np.float32(scale))
                     live = torch.from_numpy((~term).astype(np.float32))
+                    # gamma per step of the env: a call's next state is ``took`` steps on
+                    gk = torch.from_numpy(np.power(np.float32(gamma), took))
                     with torch.no_grad():
-                        # The twins' target at TD3's smoothed next command (the actor's
-                        # regularizer); the deployed policy's Q and M at the target actor's
-                        # own, which adds no noise: one pass over both.
-                        clean = actor_t(xo2)
-                        noise = torch.randn(u.shape, generator=torch_rng) * config.target_noise
-                        noise = noise.clamp(-config.target_noise_clip, config.target_noise_clip)
-                        u2 = (clean + noise).clamp(-1.0, 1.0)
-                        both = torch.cat([xo2, xo2]), torch.cat([u2, clean])
-                        nxt_all = critics_t(torch.cat(both, dim=1))
-                        nxt, at_clean = nxt_all[:, : len(o)], nxt_all[:, len(o) :]
-                        y = rs + gamma * live * torch.minimum(nxt[0], nxt[1])
-                        q0, m0 = at_clean[2], at_clean[3]
-                        g = rs + gamma * live * q0  # the deployed policy's one-step return
+                        twins, q0, m0 = _next_values(
+                            actor_t, critics_t, xo2, penalty, config, torch_rng
+                        )
+                        y = rs + gk * live * twins
+                        g = rs + gk * live * q0  # the deployed policy's one-step return
                         if not direct:  # the paper's corrected M update
                             z = rs * rs + live * (
-                                2 * gamma * rs * q0 + gamma**2 * torch.maximum(m0, q0 * q0)
+                                2 * gk * rs * q0 + gk * gk * torch.maximum(m0, q0 * q0)
                             )
                     pred = critics(torch.cat([xo, ua], dim=1))
                     if direct:  # the law of total variance, about the current Q(s, a)
                         with torch.no_grad():
-                            z = (g - pred[2]) ** 2 + live * gamma**2 * m0.clamp(min=0.0)
+                            z = (g - pred[2]) ** 2 + live * gk * gk * m0.clamp(min=0.0)
                     lq = ((pred[0] - y) ** 2).mean() + ((pred[1] - y) ** 2).mean()
                     lq = lq + ((pred[2] - g) ** 2).mean()
                     lm = ((pred[3] - z) ** 2).mean()
@@ -325,97 +305,102 @@ def train_continuous(config: ContinuousConfig, *, progress: bool = True) -> Cont
                         finite = False
                         break
                     if updates % config.policy_delay == 0:
-                        q1 = critics(torch.cat([xo, actor(xo)], dim=1), slice(0, 1))
-                        lpi = -q1.mean()
+                        critics.requires_grad_(False)  # the actor's gradient only
+                        inputs = _inputs(xo, actor(xo), -1.0 if penalty else None)
+                        lpi = -critics(inputs, slice(0, 1)).mean()
                         opt_actor.zero_grad()
                         lpi.backward()
+                        critics.requires_grad_(True)
                         opt_actor.step()
                         loss_pi = lpi.item()
-                        _soft_update(actor_t, actor, config.tau)
-                        _soft_update(critics_t, critics, config.tau)
+                        soft_update(actor_t, actor, config.tau)
+                        soft_update(critics_t, critics, config.tau)
                 if report.maybe_point(steps, steps):
                     bar.set_postfix(report.postfix(), refresh=False)
             report.point(steps)
+        made = int(sum(env.get_attr("calls"))) if penalty else 0
     finally:
         torch.set_num_threads(threads)
         env.close()
     wall = time.perf_counter() - start
-    stats: dict[str, Any] = {
-        "env_steps": steps,
-        "episodes": report.episodes,
-        "gradient_updates": updates,
-        "wall_time_s": round(wall, 3),
-        "env_steps_per_s": round(steps / wall, 1) if wall > 0 else None,
-        "expert_calls": 0,
-        "final_loss_q": loss_q,
-        "final_loss_m": loss_m,
-        "final_loss_actor": loss_pi,
-        **report.stats(),
-        "unlearned": report.unlearned(env_steps=steps, updates=updates, finite_loss=finite),
-    }
-    return _policy(config, actor, critics_t, center, width, scale or 1.0, stats, box)
-
-
-def _policy(
-    config: ContinuousConfig,
-    actor: nn.Sequential,
-    critics: StackedCritics,
-    center: np.ndarray,
-    width: np.ndarray,
-    scale: float,
-    stats: dict[str, Any],
-    box: ActionBox,
-) -> ContinuousPolicy:
-    """The serving policy: weights with the observation scaling folded into the first layers
-    (``W (x - c) / w + b = (W / w) x + (b - (W / w) c)``)."""
-    c, w = center.astype(np.float64), width.astype(np.float64)
-    tensors = {
-        f"actor.{k}": v.detach().numpy().astype(np.float64) for k, v in actor.state_dict().items()
-    }
-    w0, b0 = tensors["actor.0.weight"] / w, tensors["actor.0.bias"]
-    tensors["actor.0.weight"], tensors["actor.0.bias"] = w0, b0 - w0 @ c
-    for k, (wk, bk) in enumerate(zip(critics.weights, critics.biases, strict=True)):
-        weight = wk.detach().numpy().astype(np.float64).copy()
-        bias = bk.detach().numpy().astype(np.float64)[:, 0, :].copy()
-        if k == 0:  # the observation's rows of the first layer
-            n = len(c)
-            weight[:, :n, :] /= w[None, :, None]
-            bias -= np.einsum("i,kio->ko", c, weight[:, :n, :])
-        tensors[f"critics.{k}.weight"], tensors[f"critics.{k}.bias"] = weight, bias
-    probe = config.env.make_env()
-    try:
-        obs_space = ObservationSpace.from_gym(probe.observation_space)
-        call_steps = config.call_steps if config.call_steps is not None else _call_steps(probe)
-    finally:
-        probe.close()
-    architecture = {
-        "obs_size": obs_space.flat_size,
-        "action_size": box.size,
-        "hidden_actor": list(config.hidden_actor),
-        "hidden_critic": list(config.hidden_critic),
-        "critics": list(CRITICS),
-        "variance": config.variance,
-        "activation": "relu",
-        "return_scale": float(scale),
-    }
-    settings = asdict(config)
-    settings["env"] = config.env.to_json()
-    settings["return_scale"] = float(scale)
-    settings["learning_starts"] = config.starts
-    settings["hidden_actor"], settings["hidden_critic"] = (
-        architecture["hidden_actor"],
-        architecture["hidden_critic"],
+    losses = {"final_loss_q": loss_q, "final_loss_m": loss_m, "final_loss_actor": loss_pi}
+    stats = report.summary(
+        env_steps=steps,
+        updates=updates,
+        wall=wall,
+        expert_calls=made,
+        finite_loss=finite,
+        losses=losses,
     )
-    return ContinuousPolicy(
-        env=config.env,
-        space=obs_space,
-        action=box,
-        tensors={k: v.astype(np.float32) for k, v in tensors.items()},
-        architecture=architecture,
-        algo="hula",
-        settings=settings,
-        stats=stats,
-        call_steps=call_steps,
+    scaling = (center, width, scale or 1.0)
+    return continuous_policy(config, actor, critics_t, scaling, stats, box, call_steps)
+
+
+def _inputs(x: torch.Tensor, unit: torch.Tensor, call: float | None) -> torch.Tensor:
+    """The critics' input: observation, command and (the penalty agent's) call, -1 or +1."""
+    if call is None:
+        return torch.cat([x, unit], dim=1)
+    return torch.cat([x, unit, torch.full((len(x), 1), call)], dim=1)
+
+
+def _next_values(
+    actor_t: nn.Sequential,
+    critics_t: StackedCritics,
+    x2: torch.Tensor,
+    penalty: bool,
+    config: ContinuousConfig,
+    torch_rng: torch.Generator,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """At the next states: the twins' ``min(Q1, Q2)`` at TD3's smoothed next command (the
+    actor's regularizer), and the deployed policy's Q and M at the target actor's own, which
+    adds no noise; for the penalty agent, each at its better call. One pass over all."""
+    clean = actor_t(x2)
+    noise = torch.randn(clean.shape, generator=torch_rng) * config.target_noise
+    noise = noise.clamp(-config.target_noise_clip, config.target_noise_clip)
+    u2 = (clean + noise).clamp(-1.0, 1.0)
+    if not penalty:  # the twins at the smoothed command, Q and M at the clean one: one pass
+        smoothed, exact = _inputs(x2, u2, None), _inputs(x2, clean, None)
+        out = critics_t(torch.stack([smoothed, smoothed, exact, exact]))
+        return torch.minimum(out[0], out[1]), out[2], out[3]
+    choices = (-1.0, 1.0)
+    rows = [_inputs(x2, u, c) for c in choices for u in (u2, clean)]
+    out = critics_t(torch.cat(rows)).reshape(len(CRITICS), len(choices), 2, len(x2))
+    twins = torch.minimum(out[0], out[1])  # (choices, smoothed|clean, n)
+    pick = (twins[1, 1] > twins[0, 1]).long()[None]  # the call, at the clean command
+    q0 = out[2, :, 1].gather(0, pick)[0]
+    m0 = out[3, :, 1].gather(0, pick)[0]
+    return twins[:, 0].max(dim=0).values, q0, m0
+
+
+def _call_choice(
+    critics: StackedCritics,
+    x: torch.Tensor,
+    unit: NDArray[Any],
+    rng: np.random.Generator,
+    config: ContinuousConfig,
+    *,
+    warm: bool,
+) -> NDArray[np.float64]:
+    """The penalty agent's calls, -1 or +1: where ``min(Q1, Q2)`` is higher with one, with a
+    random choice at a chance of ``call_exploration`` (always during the warm-up)."""
+    with torch.no_grad():
+        u = torch.from_numpy(unit.astype(np.float32))
+        both = critics(torch.cat([_inputs(x, u, -1.0), _inputs(x, u, 1.0)]), slice(0, 2))
+        twins = torch.minimum(both[0], both[1]).reshape(2, len(x))
+        calls = np.where((twins[1] > twins[0]).numpy(), 1.0, -1.0)
+    coin = rng.random(len(x)) < (1.0 if warm else config.call_exploration)
+    calls[coin] = rng.choice([-1.0, 1.0], size=int(coin.sum()))
+    return calls
+
+
+def _call_wrapper(config: ContinuousConfig, call_steps: int) -> Any:
+    """What wraps each copy for the penalty agent: its ask output and the expert."""
+    from hula_service.learn.continuous_call import ContinuousExpertCall
+    from hula_service.learn.expert_call import expert_for
+
+    make_expert = expert_for(config.expert)
+    return lambda e: ContinuousExpertCall(
+        e, make_expert(e), call_cost=config.call_cost, call_steps=call_steps, gamma=config.gamma
     )
 
 

@@ -88,7 +88,8 @@ def fit_env(config: DQNConfig, *, progress: bool) -> tuple[Network, dict[str, An
     net = Network(obs_size, layers, n_actions, shared_trunk=trunk, generator=gen)
     target = Network(obs_size, layers, n_actions, shared_trunk=trunk, generator=gen)
     target.load_state_dict(net.state_dict())
-    optim = torch.optim.Adam(net.parameters(), lr=config.lr, foreach=True)
+    weights = list(net.parameters())  # listed once: a module's walk costs at every update
+    optim = torch.optim.Adam(weights, lr=config.lr, foreach=True)
     buffer = TransitionBuffer(int(config._resolved("buffer_size")), n_envs, obs_size)
     starts = max(int(config._resolved("learning_starts")), n_envs)
     by_steps = config.steps is not None
@@ -190,7 +191,7 @@ def fit_env(config: DQNConfig, *, progress: bool) -> tuple[Network, dict[str, An
                     )
                     optim.zero_grad()
                     (lq + lm).backward()  # type: ignore[no-untyped-call]
-                    nn.utils.clip_grad_norm_(net.parameters(), MAX_GRAD_NORM, foreach=True)
+                    nn.utils.clip_grad_norm_(weights, MAX_GRAD_NORM, foreach=True)
                     optim.step()
                     loss_q, loss_m = lq.item(), lm.item()
                     if not (math.isfinite(loss_q) and math.isfinite(loss_m)):
@@ -211,20 +212,19 @@ def fit_env(config: DQNConfig, *, progress: bool) -> tuple[Network, dict[str, An
     finally:
         torch.set_num_threads(threads)
     wall = time.perf_counter() - start
-    stats: dict[str, Any] = {
-        "env_steps": steps,
-        "episodes": report.episodes,
-        "gradient_updates": updates,
-        "wall_time_s": round(wall, 3),
-        "env_steps_per_s": round(steps / wall, 1) if wall > 0 else None,
-        "expert_calls": int(sum(env.get_attr("calls"))) if config.algo == "penalty" else 0,
-        "final_loss_q": loss_q,
-        "final_loss_m": loss_m,
-        "loss_first_100": float(np.mean(losses[:100])) if losses else float("nan"),
-        "loss_last_100": float(np.mean(losses[-100:])) if losses else float("nan"),
-        **report.stats(),
-        "unlearned": report.unlearned(env_steps=steps, updates=updates, finite_loss=finite),
-    }
+    stats = report.summary(
+        env_steps=steps,
+        updates=updates,
+        wall=wall,
+        expert_calls=int(sum(env.get_attr("calls"))) if config.algo == "penalty" else 0,
+        finite_loss=finite,
+        losses={
+            "final_loss_q": loss_q,
+            "final_loss_m": loss_m,
+            "loss_first_100": float(np.mean(losses[:100])) if losses else float("nan"),
+            "loss_last_100": float(np.mean(losses[-100:])) if losses else float("nan"),
+        },
+    )
     env.close()
     if averaged is not None and int(averaged.n_averaged) > 0:
         stats["weights_averaged"] = int(averaged.n_averaged)

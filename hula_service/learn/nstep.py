@@ -61,6 +61,18 @@ def nstep_variance_targets(
     return q_t, var_t
 
 
+def env_steps_of(infos: dict[str, Any], ended: NDArray[np.bool_]) -> NDArray[np.float32]:
+    """Env steps each copy's vector step took: ``info["env_steps"]`` where a wrapper gives it
+    (an ended copy's in its ``final_info``, same-step autoreset), else 1."""
+    out = np.ones(len(ended), dtype=np.float32)
+    for where, source in ((~ended, infos), (ended, infos.get("final_info") or {})):
+        if "env_steps" in source:
+            given = np.asarray(source.get("_env_steps", np.ones(len(ended), bool)), bool)
+            pick = where & given
+            out[pick] = np.asarray(source["env_steps"], dtype=np.float32)[pick]
+    return out
+
+
 class TransitionBuffer:
     """A ring of vector steps: row ``t`` holds step ``t`` of every copy of the vector env.
 
@@ -87,6 +99,8 @@ class TransitionBuffer:
         self.reward = np.zeros((rows, num_envs), dtype=np.float32)
         self.terminated = np.zeros((rows, num_envs), dtype=np.bool_)
         self.ended = np.zeros((rows, num_envs), dtype=np.bool_)
+        self.duration = np.ones((rows, num_envs), dtype=np.float32)
+        """Env steps each transition took (above 1 for a penalty agent's calls)."""
         self.rows, self.num_envs = rows, num_envs
         self.pos = 0  # the next row to write
         self.filled = 0  # rows written, at most ``rows``
@@ -125,6 +139,7 @@ class TransitionBuffer:
         if "final_obs" in infos and ended.any():  # the ended copies' last observations
             final = nxt.copy()
             final[ended] = np.stack(infos["final_obs"][ended])
+        self.duration[self.pos] = env_steps_of(infos, ended)
         self.add(
             flat,
             stored,
@@ -135,11 +150,10 @@ class TransitionBuffer:
         )
         return nxt, reward, terminated, truncated, infos
 
-    def sample_one_step(
-        self, batch: int, rng: np.random.Generator
-    ) -> tuple[NDArray[Any], NDArray[Any], NDArray[Any], NDArray[Any], NDArray[np.bool_]]:
+    def sample_one_step(self, batch: int, rng: np.random.Generator) -> tuple[NDArray[Any], ...]:
         """``batch`` one-step transitions drawn uniformly: observations, actions, rewards, next
-        observations and whether the episode terminated there (a truncation bootstraps)."""
+        observations, whether the episode terminated there (a truncation bootstraps) and the
+        env steps each took (the next state's discount is ``gamma`` to that power)."""
         t = rng.integers(0, self.filled, size=batch)
         e = rng.integers(0, self.num_envs, size=batch)
         return (
@@ -148,6 +162,7 @@ class TransitionBuffer:
             self.reward[t, e],
             self.next_obs[t, e],
             self.terminated[t, e],
+            self.duration[t, e],
         )
 
     def returns_to_go(self, gamma: float, rows: int | None = None) -> NDArray[np.float64]:

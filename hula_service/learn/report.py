@@ -169,3 +169,29 @@ class TrainingReport:
             "mean_return_last_100": self.mean_return,
             "success_rate_last_100": self.success_rate,
         }
+
+    def summary(
+        self,
+        *,
+        env_steps: int,
+        updates: int,
+        wall: float,
+        expert_calls: int,
+        finite_loss: bool,
+        losses: dict[str, float],
+    ) -> dict[str, Any]:
+        """A run's training statistics, as the artifact stores them: its counts and time,
+        ``losses`` (by name), :meth:`stats` and the :meth:`unlearned` reasons."""
+        return {
+            "env_steps": env_steps,
+            "episodes": self.episodes,
+            "gradient_updates": updates,
+            "wall_time_s": round(wall, 3),
+            "env_steps_per_s": round(env_steps / wall, 1) if wall > 0 else None,
+            "expert_calls": expert_calls,
+            **losses,
+            **self.stats(),
+            "unlearned": self.unlearned(
+                env_steps=env_steps, updates=updates, finite_loss=finite_loss
+            ),
+        }

@@ -8,6 +8,10 @@ and the second moment M of its return (``network.variance == "moment"``: the var
 ``max(M - Q^2, 0)``) or its variance itself (``"direct"``). Q and the variance are in units of
 the return (the networks learn in units of ``return_scale``). Serving needs no torch and
 imports nothing the artifact names.
+
+A penalty agent's (algorithm ``penalty``, ``network.ask_output``) critics read one more input
+after the command, the call (-1 or +1): it calls the expert where the twins' ``min(Q1, Q2)``
+is higher with the call, and its Q and variance are those of the choice it makes.
 """
 
 from __future__ import annotations
@@ -43,6 +47,8 @@ class ContinuousDecisions(NamedTuple):
     """Q at that command ``(n,)``: the deployed policy's (not TD3's twins')."""
     disagreement: NDArray[np.float64]
     """``|Q1 - Q2|``, the twin critics' disagreement (a heuristic of uncertainty)."""
+    calls: NDArray[np.bool_]
+    """Whether a penalty agent's ask output calls the expert (all false for HULA)."""
 
 
 def tensor_shapes(arch: dict[str, Any]) -> dict[str, tuple[int, ...]]:
@@ -50,12 +56,13 @@ def tensor_shapes(arch: dict[str, Any]) -> dict[str, tuple[int, ...]]:
     ``nn.Sequential`` (ReLUs between linear layers, indices 0, 2, ...) and the critics' stacked
     layers ``critics.k.weight (4, in, out)``, ``critics.k.bias (4, out)``."""
     obs, act = int(arch["obs_size"]), int(arch["action_size"])
+    ask = int(arch.get("ask_output", False))
     shapes: dict[str, tuple[int, ...]] = {}
     sizes = [obs, *arch["hidden_actor"], act]
     for k in range(len(sizes) - 1):
         shapes[f"actor.{2 * k}.weight"] = (sizes[k + 1], sizes[k])
         shapes[f"actor.{2 * k}.bias"] = (sizes[k + 1],)
-    sizes = [obs + act, *arch["hidden_critic"], 1]
+    sizes = [obs + act + ask, *arch["hidden_critic"], 1]
     for k in range(len(sizes) - 1):
         shapes[f"critics.{k}.weight"] = (len(CRITICS), sizes[k], sizes[k + 1])
         shapes[f"critics.{k}.bias"] = (len(CRITICS), sizes[k + 1])
@@ -82,6 +89,8 @@ def check_architecture(arch: Any, *, obs_size: int, action_size: int) -> dict[st
         raise PolicyError(f"unsupported activation {arch.get('activation')!r}")
     if arch.get("critics", list(CRITICS)) != list(CRITICS):
         raise PolicyError(f"network.critics must be {list(CRITICS)}")
+    if not isinstance(arch.get("ask_output", False), bool):
+        raise PolicyError("network.ask_output must be true or false")
     if arch.get("variance", "moment") not in VARIANCES:
         raise PolicyError(f"network.variance must be one of {list(VARIANCES)}")
     if arch["obs_size"] != obs_size:
@@ -126,8 +135,8 @@ class ContinuousPolicy(SpaceObservations, PolicyBase):
         call_steps: int = 1,
     ) -> None:
         super().__init__(algo=algo, settings=settings, stats=stats)
-        if self.algo != "hula":
-            raise PolicyError("a continuous policy is HULA's (algorithm 'hula')")
+        if self.algo not in ("hula", "penalty"):
+            raise PolicyError("a continuous policy's algorithm is 'hula' or 'penalty'")
         if not isinstance(call_steps, int) or isinstance(call_steps, bool) or call_steps < 1:
             raise PolicyError(f"call_steps must be a positive integer, got {call_steps!r}")
         self.env_spec, self.space, self.action = env, space, action
@@ -135,6 +144,9 @@ class ContinuousPolicy(SpaceObservations, PolicyBase):
         self.architecture = check_architecture(
             architecture, obs_size=space.flat_size, action_size=action.size
         )
+        self.ask_output = bool(self.architecture.get("ask_output", False))
+        if self.ask_output != (self.algo == "penalty"):
+            raise PolicyError("a penalty agent, and only one, has network.ask_output true")
         expected = tensor_shapes(self.architecture)
         arrays = {k: np.asarray(v, dtype=np.float32) for k, v in tensors.items()}
         if set(arrays) != set(expected):
@@ -206,6 +218,13 @@ class ContinuousPolicy(SpaceObservations, PolicyBase):
         """Commands ``(n, size)`` (the policy's own unless given), and at them, for a checked
         batch: the deployed policy's Q, the twins' disagreement ``|Q1 - Q2|`` and the variance
         (clipped at 0), in units of the return (the variance in its square)."""
+        commands, q, gap, var, _ = self._answers(batch, commands)
+        return commands, q, gap, var
+
+    def _answers(
+        self, batch: NDArray[Any], commands: NDArray[Any] | None
+    ) -> tuple[NDArray[Any], ...]:
+        """:meth:`critics_at`'s answers and whether the penalty agent calls."""
         x = batch.reshape(len(batch), -1)
         if commands is None:
             unit = self._unit_actions(x)
@@ -213,14 +232,24 @@ class ContinuousPolicy(SpaceObservations, PolicyBase):
         else:
             commands = np.asarray(commands, dtype=np.float64)
             unit = self.action.to_unit(commands)
-        v = self._critic_values(x, unit)
+        calls = np.zeros(len(x), dtype=np.bool_)
+        if self.ask_output:  # the critics at both choices; the better one's values
+            n, flags = len(x), np.repeat([[-1.0], [1.0]], len(x), axis=0)
+            both = self._critic_values(
+                np.tile(x, (2, 1)), np.concatenate([np.tile(unit, (2, 1)), flags], axis=1)
+            )
+            twins = np.minimum(both[0], both[1])
+            calls = twins[n:] > twins[:n]
+            v = np.where(calls[None], both[:, n:], both[:, :n])
+        else:
+            v = self._critic_values(x, unit)
         var = v[3] if self.direct else v[3] - v[2] ** 2
         gap = np.abs(v[0] - v[1]) * self.scale
-        return commands, v[2] * self.scale, gap, np.maximum(var, 0.0) * self.scale**2
+        return commands, v[2] * self.scale, gap, np.maximum(var, 0.0) * self.scale**2, calls
 
     def decide_checked(self, batch: NDArray[np.float64]) -> ContinuousDecisions:  # type: ignore[override]
-        commands, q, gap, var = self.critics_at(batch)
-        return ContinuousDecisions(commands, var, q, gap)
+        commands, q, gap, var, calls = self._answers(batch, None)
+        return ContinuousDecisions(commands, var, q, gap, calls.astype(np.bool_))
 
     def decide(self, obs: Any) -> ContinuousDecisions:  # type: ignore[override]
         return self.decide_checked(self.observations(obs, batch=True)[0])
@@ -245,6 +274,13 @@ class ContinuousPolicy(SpaceObservations, PolicyBase):
         batch, single = self.observations(obs)
         q = self.decide_checked(batch).q
         return float(q[0]) if single else q
+
+    def calls(self, obs: Any) -> Any:
+        """Whether a penalty agent calls the expert here (``False`` for HULA, which asks by a
+        threshold of its variance)."""
+        batch, single = self.observations(obs)
+        c = self.decide_checked(batch).calls
+        return bool(c[0]) if single else c
 
     def disagreement(self, obs: Any) -> Any:
         """``|Q1 - Q2|`` at the policy's command: the twin critics' disagreement."""

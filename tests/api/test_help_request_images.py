@@ -5,7 +5,9 @@ PostgreSQL, in process and through a real ``hula serve``."""
 from __future__ import annotations
 
 import base64
+import io
 import json
+import struct
 import threading
 import time
 import zlib
@@ -17,8 +19,10 @@ import httpx
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
+from PIL import Image as PILImage
 
 from hula_client.images import encode_png
+from hula_service.api.experts.images import PNG_SIGNATURE
 from hula_service.api.retention import IMAGES_PER_BATCH, purge
 from tests.support.http import auth, key_entry, problem
 from tests.support.live_server import LiveServer
@@ -193,6 +197,58 @@ def test_what_is_not_a_png_or_a_jpeg_is_refused_naming_why(make: Make, keys_file
     assert "empty" in problem(put(client, rid, b""), 422, "invalid_image")["detail"]
     assert image_rows(client) == 0  # nothing refused was kept
     assert put(client, rid, png(64, 64)).status_code == 200  # at the limits: taken
+
+
+def chunk(kind: bytes, body: bytes) -> bytes:
+    return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+
+
+def header_only(width: int, height: int) -> bytes:
+    """A PNG of nothing but its signature, its IHDR chunk (RGB, 8 bits) and IEND: no data."""
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    return PNG_SIGNATURE + chunk(b"IHDR", ihdr) + chunk(b"IEND", b"")
+
+
+def pillow(kind: str, **options: Any) -> bytes:
+    """An image of 20 by 10 pixels as Pillow writes it (``kind``: its format)."""
+    out = io.BytesIO()
+    PILImage.new("RGB", (20, 10), (200, 30, 30)).save(out, kind, **options)
+    return out.getvalue()
+
+
+def test_pillow_finds_what_is_damaged_and_takes_what_it_writes(make: Make, keys_file: Path) -> None:
+    client = make(keys_file=keys_file, max_image_side=64)
+    rid = ask(client)
+    whole = png(6, 4)
+    idat = whole.index(b"IDAT")
+    damaged = bytearray(whole)
+    damaged[idat + 6] ^= 0xFF  # inside the image data: its chunk's CRC no longer matches
+    for body, why in [
+        (bytes(damaged), "damaged"),  # a header sound, its data not
+        (whole[: idat + 8], "damaged"),  # cut inside its data
+        (whole[:-12] + b"\x00" * 12, "damaged or cut short"),  # no IEND where it should be
+        (whole[:20], "damaged"),  # cut inside its IHDR chunk
+        (header_only(20_000, 20_000), "too many pixels"),  # Pillow's DecompressionBombError
+    ]:
+        refused = problem(put(client, rid, body), 422, "invalid_image")
+        assert why in refused["detail"] and "PNG" in refused["detail"], refused
+    wide = problem(put(client, rid, png(100, 2)), 422, "invalid_image")
+    assert "100x2 pixels" in wide["detail"]
+    cut = problem(put(client, rid, JPEG[:200], "image/jpeg"), 422, "invalid_image")
+    assert "JPEG image is damaged" in cut["detail"]
+    gif = pillow("GIF")  # a real GIF, whatever its Content-Type says
+    for kind in ("image/png", "image/jpeg"):
+        refused = problem(put(client, rid, gif, kind), 415, "unsupported_media_type")
+        assert "neither a PNG nor a JPEG" in refused["detail"]
+    assert image_rows(client) == 0  # nothing refused was kept
+    for body, kind in [
+        (pillow("PNG", optimize=True), "image/png"),
+        (pillow("PNG", bits=4), "image/png"),
+        (pillow("JPEG", progressive=True, quality=80), "image/jpeg"),  # SOF2
+    ]:
+        taken = put(client, rid, body, kind)
+        assert taken.status_code == 200, taken.text
+        assert (taken.json()["width"], taken.json()["height"]) == (20, 10)
 
 
 def test_the_image_has_its_own_body_limit(make: Make, keys_file: Path) -> None:

@@ -255,3 +255,30 @@ def test_openapi_carries_commands(client: TestClient) -> None:
     report = parts["ExpertReport"]["properties"]["action"]["oneOf"]
     assert report[0]["maximum"] == 3 and report[1]["maxItems"] == 1
     assert {"action": [0.0]} in parts["ExpertReport"]["examples"]
+
+
+def test_a_penalty_agent_is_served_asking_by_its_own_calls(
+    tmp_path: Path, database_url: str | None
+) -> None:
+    root = tmp_path / "policies"
+    agent = save_continuous(root / "pendulum", call_steps=CALL_STEPS, penalty=True, seed=3)
+    batch = np.random.default_rng(1).uniform(-1, 1, (64, 3))
+    batch[:, 2] *= 8
+    calls = agent.calls(batch)
+    assert 0 < calls.sum() < len(batch)  # these random weights call at some, not all
+    settings = Settings(data_dir=tmp_path / "data", database_url=database_url)
+    with TestClient(create_app(settings, registry=load_registry(root))) as client:
+        assert client.get("/v1/policies/pendulum").json()["algorithm"] == "penalty"
+        r = client.post("/v1/policies/pendulum/decide", json={"observations": batch.tolist()})
+        assert r.status_code == 200, r.text
+        decisions = r.json()["decisions"]
+        assert [d["decision"] == "ask" for d in decisions] == calls.tolist()
+        assert np.allclose([d["action"] for d in decisions], agent.act(batch))
+        r = client.post("/v1/sessions", json={"policy": "pendulum", "budget": 1, "threshold": 0.5})
+        assert r.status_code == 422 and "decides its own calls" in r.text
+        r = client.post("/v1/sessions", json={"policy": "pendulum", "budget": 1})
+        sid = r.json()["id"]
+        first = int(np.flatnonzero(calls)[0])
+        got = [_step(client, sid, i, batch[first].tolist()) for i in range(CALL_STEPS + 1)]
+        assert [s["decision"] for s in got] == ["ask"] + ["expert"] * (CALL_STEPS - 1) + ["act"]
+        assert got[-1]["budget_exhausted"] is True

@@ -51,10 +51,42 @@ def test_evaluate_a_continuous_policy(
     assert plot.stat().st_size > 0
 
 
+def test_a_penalty_agent_is_trained_and_scored_beside_hula(
+    pendulum: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    agent = tmp_path / "penalty"
+    argv = [
+        "train", "--env", "Pendulum-v1", "--slip", "0.1", "--noise", "0.05",
+        "--max-episode-steps", "50", "--steps", "400", "--algo", "penalty", "--call-cost", "2",
+        "--out", str(agent), "--quiet", "--allow-unlearned",
+    ]  # fmt: skip
+    assert main(argv) == 0
+    meta = json.loads((agent / "policy.json").read_text())
+    assert meta["algorithm"] == "penalty" and meta["network"]["ask_output"] is True
+    assert meta["settings"]["call_cost"] == 2 and meta["training"]["expert_calls"] > 0
+    out = tmp_path / "eval.json"
+    argv = [
+        "evaluate", str(pendulum), "--episodes", "3", "--at-calls", "1", "--penalty", str(agent),
+        "--out", str(out), "--plot", str(tmp_path / "curve.png"),
+    ]  # fmt: skip
+    assert main(argv) == 0
+    assert "penalty 2" in capsys.readouterr().out
+    (scored,) = json.loads(out.read_text())["penalty"]
+    assert scored["call_cost"] == 2 and scored["episodes"] == 3
+    # the agent alone: the robot, and its own calls (no --at-calls)
+    assert main(["evaluate", str(agent), "--episodes", "3", "--out", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["points"] == [] and len(result["penalty"]) == 1
+    assert main(["evaluate", str(agent), "--episodes", "3", "--at-calls", "1"]) == 2
+    assert "makes its own calls" in capsys.readouterr().err
+    assert main(["evaluate", str(pendulum), "--episodes", "3", "--penalty", str(pendulum)]) == 2
+    assert "not a continuous penalty agent" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize(
     ("extra", "message"),
     [
-        (["--algo", "penalty"], "--algo penalty is not available for continuous actions"),
+        (["--call-cost", "2"], "--call-cost and --expert apply to --algo penalty only"),
         (["--episodes", "3"], "--episodes applies to Discrete actions"),
     ],
 )

@@ -1,5 +1,6 @@
 """The client's images of the scene: a step that opens a help request sends its image after it
-(sync and async, HTTP and the stream), ``attach_image`` sends one for the latest ask, and
+(sync and async, HTTP and the stream), an image not attached keeps the step's answer
+(``ImageNotAttached``), ``attach_image`` sends one for the latest ask, and
 :func:`~hula_client.images.encode_png` makes a PNG of an RGB frame without NumPy."""
 
 from __future__ import annotations
@@ -14,7 +15,17 @@ import httpx
 import pytest
 from hula_fakes import NOW, SESSION, problem, step_answer
 
-from hula_client import HulaClient, InvalidArgument, InvalidArgumentType, PayloadTooLarge
+from hula_client import (
+    HulaClient,
+    HulaError,
+    ImageNotAttached,
+    InvalidArgument,
+    InvalidArgumentType,
+    PayloadTooLarge,
+    ServiceUnreachable,
+    StepResult,
+    ValidationFailed,
+)
 from hula_client.images import encode_png, image_bytes
 from tests.support.live_server import LiveServer
 
@@ -99,16 +110,60 @@ def test_no_request_no_image(client_of: Callable[..., tuple[Any, list[float]]]) 
         session.step([2, 1], image_type="image/png")
 
 
-def test_an_image_refused_raises_after_the_step(
+def test_an_image_refused_keeps_the_step_answer(
     client_of: Callable[..., tuple[Any, list[float]]],
 ) -> None:
     seen: list[httpx.Request] = []
     client, _ = client_of(_service(seen, refuse=413))
     session = client.create_session("trap", budget=2, threshold=0.0, expert="service")
-    with pytest.raises(PayloadTooLarge) as refused:
+    with pytest.raises(ImageNotAttached) as refused:
         session.step([2, 1], image=PNG)
-    assert refused.value.problem.code == "image_too_large"
+    error = refused.value
+    assert isinstance(error, HulaError) and error.__cause__ is error.error
+    assert isinstance(error.error, PayloadTooLarge) and error.error.code == "image_too_large"
+    step = error.result  # the answer the step gave, as session.step would have returned it
+    assert isinstance(step, StepResult) and step.ask and step.index == 0
+    assert step.help_request == RID and f"help request {RID}" in str(error)
     assert session.next_index == 1 and session.last_help_request == RID  # the step stands
+    assert len(_puts(seen)) == 1  # a 413 is not sent again
+
+
+def _unreachable_image(seen: list[httpx.Request]) -> Any:
+    """:func:`_service`, whose image uploads never get an answer."""
+    serve = _service(seen)
+
+    def handler(request: httpx.Request) -> httpx.Response:
+        if request.method == "PUT":
+            seen.append(request)
+            raise httpx.ConnectError("refused", request=request)
+        response: httpx.Response = serve(request)
+        return response
+
+    return handler
+
+
+def test_an_image_not_sent_or_not_made_keeps_the_step_answer(
+    client_of: Callable[..., tuple[Any, list[float]]],
+) -> None:
+    seen: list[httpx.Request] = []
+    client, _ = client_of(_unreachable_image(seen))
+    session = client.create_session("trap", budget=2, threshold=0.0, expert="service")
+    with pytest.raises(ImageNotAttached) as unsent:
+        session.step([2, 1], image=PNG)
+    assert isinstance(unsent.value.error, ServiceUnreachable)
+    assert unsent.value.result.index == 0 and unsent.value.result.help_request == RID
+    assert len(_puts(seen)) == 3  # the upload was retried as any call is, then given up
+
+    def render() -> bytes:
+        raise RuntimeError("the camera is off")
+
+    with pytest.raises(ImageNotAttached, match="the camera is off") as failed:
+        session.step([2, 1], image=render)  # a function that fails once it is called
+    assert isinstance(failed.value.error, RuntimeError) and failed.value.result.index == 1
+    with pytest.raises(ImageNotAttached) as bad:
+        session.step([2, 1], image=lambda: b"GIF89a")  # a function's bytes, no PNG or JPEG
+    assert isinstance(bad.value.error, InvalidArgument) and bad.value.result.index == 2
+    assert session.next_index == 3 and len(_puts(seen)) == 3  # nothing more was sent
 
 
 @pytest.mark.parametrize(
@@ -172,6 +227,17 @@ def test_encode_png_of_numpy_frames_reads_back() -> None:
 # --- against a real service ----------------------------------------------------------------------
 
 
+WIDE = encode_png(Frame(1, 4097))
+"""A PNG a side wider than the service takes (``HULA_MAX_IMAGE_SIDE``, 4096)."""
+
+
+def _refused_wide(error: ImageNotAttached, index: int) -> None:
+    """``error`` is step ``index``'s, whose image the service refused (422): the step stands."""
+    assert isinstance(error.error, ValidationFailed) and error.error.code == "invalid_image"
+    assert "4097x1 pixels" in error.error.detail
+    assert error.result.index == index and error.result.ask and error.result.help_request
+
+
 @pytest.mark.slow
 def test_both_clients_send_images_to_a_real_service(live_server: LiveServer) -> None:
     import asyncio
@@ -179,7 +245,7 @@ def test_both_clients_send_images_to_a_real_service(live_server: LiveServer) -> 
     from hula_client import AsyncHulaClient
 
     with HulaClient(base_url=live_server.url) as client:  # no keys: robot and expert alike
-        session = client.create_session("trap", budget=3, threshold=0.0, expert="service")
+        session = client.create_session("trap", budget=4, threshold=0.0, expert="service")
         step = session.step([2, 1], image=PNG)
         assert step.help_request is not None
         (request,) = [r for r in client.list_help_requests() if r.session_id == session.id]
@@ -190,15 +256,28 @@ def test_both_clients_send_images_to_a_real_service(live_server: LiveServer) -> 
         assert streamed.help_request is not None
         data, kind = client.get_help_request_image(streamed.help_request)
         assert kind == "image/png" and data == encode_png(Frame(8, 8))
+        with pytest.raises(ImageNotAttached) as refused:  # over HULA_MAX_IMAGE_SIDE: 422
+            session.step([2, 1], image=WIDE)
+        _refused_wide(refused.value, session.next_index - 1)
+        with session.stream() as stream, pytest.raises(ImageNotAttached) as refused:
+            stream.step([2, 1], image=WIDE)
+        _refused_wide(refused.value, session.next_index - 1)
         session.end(episode_return=0.0, success=False)
 
     async def run() -> None:
         async with AsyncHulaClient(base_url=live_server.url) as client:
-            session = await client.create_session("trap", budget=1, threshold=0.0, expert="service")
+            session = await client.create_session("trap", budget=3, threshold=0.0, expert="service")
             async with session.stream() as stream:
                 step = await stream.step([2, 1], image=PNG)
-            assert step.help_request is not None
-            assert await client.get_help_request_image(step.help_request) == (PNG, "image/png")
+                assert step.help_request is not None
+                got = await client.get_help_request_image(step.help_request)
+                assert got == (PNG, "image/png")
+                with pytest.raises(ImageNotAttached) as refused:
+                    await stream.step([2, 1], image=WIDE)
+                _refused_wide(refused.value, session.next_index - 1)
+            with pytest.raises(ImageNotAttached) as refused:
+                await session.step([2, 1], image=WIDE)
+            _refused_wide(refused.value, session.next_index - 1)
             await session.end(episode_return=0.0, success=False)
 
     asyncio.run(run())

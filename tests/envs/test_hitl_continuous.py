@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from typing import Any
 
 import gymnasium as gym
@@ -9,6 +10,7 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test, seed_test
+from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
 from hula_envs import hitl_continuous_v0, hitl_v0
 from hula_envs.control_experts import PendulumSwingUp
@@ -156,6 +158,20 @@ def test_episode_end_ends_the_call() -> None:
 # --- illegal and bad actions, arguments -----------------------------------------------------------
 
 
+ILLEGAL_LOGGER = "hula_envs.hitl.continuous"
+
+
+def play_out(e: Any) -> dict[str, float]:
+    """Every agent's last reward, stepping None: all agents are done."""
+    returns = {}
+    for agent in e.agent_iter():
+        _, reward, terminated, truncated, _ = e.last()
+        assert terminated and truncated  # as TerminateIllegalWrapper sets both
+        returns[agent] = reward
+        e.step(None)
+    return returns
+
+
 @quiet_api
 def test_asking_with_no_budget_terminates_through_env() -> None:
     e = pendulum_env(budget=0, illegal_reward=-50.0)
@@ -163,6 +179,73 @@ def test_asking_with_no_budget_terminates_through_env() -> None:
     e.step(act(True, ask=1))
     assert e.terminations == {"robot": True, "expert": True}
     assert e.rewards == {"robot": -50.0, "expert": 0.0}
+
+
+@pytest.mark.parametrize("budget", [0, 2])
+def test_illegal_ask_terminates_with_the_default_penalty(
+    budget: int, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Through env(): the robot's ask with its budget spent ends the game, -1 for the robot."""
+    e = pendulum_env(budget=budget, call_cost=0.5, call_steps=1)
+    # Stock wrappers only: env() is OrderEnforcingWrapper(raw_env).
+    assert isinstance(e, OrderEnforcingWrapper) and e.env is e.unwrapped
+    e.reset(seed=0)
+    raw = e.unwrapped
+    for _ in range(budget):  # spend the budget
+        e.step(act(True, ask=1))
+        e.step(act(False))
+    obs, *_ = e.last()
+    assert e.agent_selection == "robot" and obs["ask_mask"].tolist() == [1, 0]
+    steps = raw.world_steps
+    with caplog.at_level(logging.WARNING, logger=ILLEGAL_LOGGER):
+        e.step(act(True, ask=1))
+    assert "Illegal move" in caplog.text
+    # The base did not step, no call was made, and both agents are done.
+    assert (raw.world_steps, raw.budget_left, raw.calls) == (steps, 0, budget)
+    assert e.terminations == {"robot": True, "expert": True}
+    assert e.truncations == {"robot": True, "expert": True}
+    assert e.rewards == {"robot": -1.0, "expert": 0.0}
+    for agent in ("robot", "expert"):
+        assert e.observe(agent).get("ask_mask", np.zeros(2)).tolist() == [0, 0]
+    assert e.infos["robot"]["action_mask"]["ask"].tolist() == [0, 0]
+    assert e.infos["expert"]["suggested_action"] is None
+    assert e.agent_selection == "robot"
+    assert play_out(e)["robot"] == -1.0  # the expert still collects its pending rewards
+    assert e.agents == []
+    e.reset(seed=1)  # a new episode starts normally
+    assert e.agents == ["robot", "expert"] and raw.budget_left == budget
+    assert not e.terminations["robot"] and not e.truncations["robot"]
+
+
+def test_raw_env_terminates_on_request_and_raises_by_default() -> None:
+    raw = raw_env(base=gym.make("Pendulum-v1"), budget=0, illegal="terminate", illegal_reward=-3)
+    assert raw.illegal_reward == -3.0
+    raw.reset(seed=0)
+    with pytest.raises(ValueError, match="'ask' must be 0 or 1"):  # malformed: still an error
+        raw.step({"command": [0.0], "ask": 2})
+    assert not raw.terminations["robot"]
+    raw.step(act(True, ask=1))
+    assert raw.rewards == {"robot": -3.0, "expert": 0.0}
+    assert raw.terminations == raw.truncations == {"robot": True, "expert": True}
+    strict = raw_env(base=gym.make("Pendulum-v1"), budget=0)
+    assert strict.illegal == "raise" and strict.illegal_reward is None
+    strict.reset(seed=0)
+    with pytest.raises(ValueError, match="budget of 0 calls is spent"):
+        strict.step(act(True, ask=1))
+    assert not strict.terminations["robot"]
+    with pytest.raises(ValueError, match="illegal_reward applies only"):
+        raw_env(base=gym.make("Pendulum-v1"), illegal_reward=-3)
+
+
+def test_parallel_env_illegal_ask_ends_the_episode() -> None:
+    p = hitl_continuous_v0.parallel_env(base=noisy(), budget=0)
+    p.reset(seed=0)
+    _, rewards, terminations, truncations, _ = p.step(
+        {"robot": act(True, ask=1), "expert": act(False)}
+    )
+    assert rewards == {"robot": -1.0, "expert": 0.0}
+    assert terminations == truncations == {"robot": True, "expert": True}
+    assert p.agents == []
 
 
 def test_illegal_raise_and_bad_commands() -> None:

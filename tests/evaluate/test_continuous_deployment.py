@@ -77,8 +77,10 @@ def test_bad_rules_and_episodes_are_clear_errors() -> None:
             ev.run("qgap", 0.0, episodes=1)
         with pytest.raises(ValueError, match="episodes must be a positive integer"):
             ev.run("never", 0.0, episodes=0)
-        with pytest.raises(ValueError, match="makes no calls"):
+        with pytest.raises(ValueError, match="has no cut to match"):
             ev.matched("never", 1.0, episodes=2, seed=0)
+        with pytest.raises(ValueError, match="own ask output"):
+            ev.run("penalty", 0.0, episodes=1)  # a HULA policy has no calls of its own
     finally:
         ev.close()
 

@@ -77,7 +77,9 @@ def test_the_unbounded_and_discrete_action_spaces_are_refused() -> None:
     [
         ("steps", 0, "steps must be a positive integer"),
         ("gamma", 1.0, "gamma must be in"),
-        ("algo", "penalty", "algo 'hula'"),
+        ("algo", "dqn", "algo must be 'hula' or 'penalty'"),
+        ("call_cost", 2.0, "apply to algo 'penalty' only"),
+        ("call_exploration", 1.5, "call_exploration must be in"),
         ("hidden_actor", (), "hidden_actor must list"),
         ("return_scale", -1.0, "return_scale"),
         ("variance", "both", "variance must be one of"),

@@ -38,8 +38,10 @@ def continuous_policy(
     call_steps: int = 3,
     hidden: tuple[int, ...] = (16,),
     seed: int = 0,
+    penalty: bool = False,
 ) -> ContinuousPolicy:
-    """A Pendulum policy (a torque in [-2, 2]) unless told otherwise: random weights."""
+    """A Pendulum policy (a torque in [-2, 2]) unless told otherwise: random weights (a
+    penalty agent's, whose critics read the call too, with ``penalty``)."""
     space = ObservationSpace.from_json(observation or PENDULUM_OBSERVATION)
     box = action or ActionBox.of((1,), -2.0, 2.0)
     arch = {
@@ -50,6 +52,7 @@ def continuous_policy(
         "return_scale": 100.0,
         "activation": "relu",
         "critics": ["q1", "q2", "q", "m"],
+        "ask_output": penalty,
     }
     rng = np.random.default_rng(seed)
     tensors = {
@@ -61,7 +64,7 @@ def continuous_policy(
         action=box,
         tensors=tensors,
         architecture=arch,
-        algo="hula",
+        algo="penalty" if penalty else "hula",
         settings={"gamma": 0.99},
         stats=dict(STATS),
         call_steps=call_steps,

@@ -64,10 +64,17 @@ as a command (clipped to the bounds; `None` where no `expert` was given or the e
 
 #### Illegal moves
 
-Asking with no budget left (and the expert's ask when shared) ends the episode through `env()`
-(PettingZoo's `TerminateIllegalWrapper`, reading `"ask_mask"`, and `OrderEnforcingWrapper`),
-the offender receiving `illegal_reward`; `env(illegal="raise")` and `raw_env` raise
-`ValueError` and change nothing.
+An ask that `"ask_mask"` forbids (asking with no budget left, and the expert's ask when shared)
+is illegal. Through `env()` (`illegal="terminate"`, the default) it ends the episode as
+PettingZoo's `TerminateIllegalWrapper` ends `hitl_v0`'s: nothing else happens (no base step, no
+call), the offender receives `illegal_reward` and the other agent `0`, both agents get
+`terminations` and `truncations`, and a warning is logged (`"Illegal move made ..."`, logger
+`hula_envs.hitl.continuous`). `raw_env` does this itself (its `illegal` argument), since that
+wrapper reads a mask of a `Discrete` action; `env()` adds PettingZoo's `OrderEnforcingWrapper`
+only (no `AssertOutOfBoundsWrapper`: `raw_env` checks and clips commands itself).
+`env(illegal="raise")` and `raw_env()` raise `ValueError` and change nothing. A malformed action
+(not a dict of `"command"` and `"ask"`, an ask other than `0` or `1`, a bad command) raises
+`ValueError` in either mode.
 
 ### Arguments
 
@@ -80,7 +87,8 @@ hitl_continuous_v0.env(base, expert=None, budget=3, call_cost=0.0, max_cycles=No
 As `hitl_v0.env`'s, with a base with a floating `Box` action space with finite bounds.
 `call_steps`: the expert's moves per call, a positive integer; `None` (the default):
 :func:`hula_envs.control_experts.call_steps_for` of the base, half a second of control
-(Pendulum-v1: 10 steps).
+(Pendulum-v1: 10 steps). `hitl_continuous_v0.raw_env(...)` takes the same arguments, with
+`illegal="raise"` by default.
 
 ### Version History
 
@@ -90,6 +98,7 @@ As `hitl_v0.env`'s, with a base with a floating `Box` action space with finite b
 from __future__ import annotations
 
 import copy
+import logging
 from collections.abc import Mapping
 from typing import Any
 
@@ -111,23 +120,24 @@ from hula_envs.hitl_common import EXPERT, ROBOT, IllegalMode, check_illegal, int
 __all__ = ["EXPERT", "ROBOT", "env", "parallel_env", "raw_env"]
 
 _ASK = object()  # the checked action of a robot that asks
+_logger = logging.getLogger(__name__)
 
 
 def env(
     *, illegal: IllegalMode = "terminate", illegal_reward: float | None = None, **kwargs: Any
 ) -> AECEnv:
-    """The wrapped environment: :class:`raw_env` in ``TerminateIllegalWrapper(illegal_reward)``
-    (``None``: ``-1.0``; reading ``"ask_mask"``) and ``OrderEnforcingWrapper`` for
-    ``illegal="terminate"`` (the default), in ``OrderEnforcingWrapper`` only for ``"raise"``.
+    """The wrapped environment: :class:`raw_env` (``illegal`` and ``illegal_reward`` passed on)
+    in PettingZoo's ``OrderEnforcingWrapper``.
 
-    There is no ``AssertOutOfBoundsWrapper``: :class:`raw_env` checks and clips commands itself.
+    ``illegal="terminate"`` (the default) ends the episode at an illegal ask, the offender
+    receiving ``illegal_reward`` (``None``: ``-1.0``), as ``hitl_v0.env()`` does with PettingZoo's
+    ``TerminateIllegalWrapper``; ``illegal="raise"`` raises ``ValueError``. There is no
+    ``AssertOutOfBoundsWrapper``: :class:`raw_env` checks and clips commands itself.
     """
     check_illegal(illegal, illegal_reward)
-    reward = DEFAULT_ILLEGAL_REWARD if illegal_reward is None else float(illegal_reward)
-    environment: AECEnv = raw_env(**kwargs)
-    if illegal == "terminate":
-        environment = _TerminateIllegalAsk(environment, reward)
-    return wrappers.OrderEnforcingWrapper(environment)
+    return wrappers.OrderEnforcingWrapper(
+        raw_env(illegal=illegal, illegal_reward=illegal_reward, **kwargs)
+    )
 
 
 def parallel_env(**kwargs: Any) -> ParallelEnv:
@@ -139,7 +149,9 @@ class raw_env(BaseEnvHitl):  # PettingZoo's naming
     """The robot/expert AEC environment over a continuous-control base; see the module's
     documentation.
 
-    Every illegal action raises ``ValueError`` and changes nothing.
+    By default (``illegal="raise"``) every illegal action raises ``ValueError`` and changes
+    nothing; with ``illegal="terminate"`` (what :func:`env` passes by default) an illegal ask
+    ends the episode instead.
 
     Arguments:
         base: a Gymnasium environment with a floating ``Box`` action space with finite bounds.
@@ -150,6 +162,11 @@ class raw_env(BaseEnvHitl):  # PettingZoo's naming
         shared_observation_space: give both agents the robot's spaces (ask masked for the
             expert).
         call_steps: the expert's moves per call; ``None``: ``call_steps_for(base)``.
+        illegal: ``"raise"`` (the default): an illegal ask raises ``ValueError``;
+            ``"terminate"``: it ends the episode for both agents (``terminations`` and
+            ``truncations``), the offender receiving ``illegal_reward`` and the other agent
+            ``0``, and logs a warning, as PettingZoo's ``TerminateIllegalWrapper`` does.
+        illegal_reward: the offender's reward under ``"terminate"``; ``None``: ``-1.0``.
     """
 
     def __init__(
@@ -161,12 +178,23 @@ class raw_env(BaseEnvHitl):  # PettingZoo's naming
         max_cycles: int | None = None,
         shared_observation_space: bool = False,
         call_steps: int | None = None,
+        illegal: IllegalMode = "raise",
+        illegal_reward: float | None = None,
     ) -> None:
+        check_illegal(illegal, illegal_reward)
         super().__init__(base, expert, budget, call_cost, max_cycles, shared_observation_space)
         steps = call_steps_for(base) if call_steps is None else call_steps
         if not is_int(steps) or steps < 1:
             raise ValueError(f"call_steps must be None or a positive integer, got {call_steps!r}")
         self.call_steps = int(steps)
+        self.illegal: IllegalMode = illegal
+        self.illegal_reward: float | None = None
+        """The offender's reward for an illegal ask under ``"terminate"``; ``None`` under
+        ``"raise"``."""
+        if illegal == "terminate":
+            self.illegal_reward = (
+                DEFAULT_ILLEGAL_REWARD if illegal_reward is None else float(illegal_reward)
+            )
 
     def _check_space(self, base: gymnasium.Env[Any, Any]) -> spaces.Box:
         return box_actions(base, "hitl_continuous_v0")
@@ -209,10 +237,9 @@ class raw_env(BaseEnvHitl):  # PettingZoo's naming
             return {}
         return {"ask_mask": self._ask_mask(agent, live)}
 
-    def _check_action(self, agent: str, action: object) -> Any:
-        """The command (an array), or ``_ASK``; ``ValueError`` if the action is not legal now."""
-        if agent == EXPERT and not self.shared_observation_space:
-            return as_box_action(action, self._command_space, "the expert's command")
+    def _read_ask(self, agent: str, action: object) -> int:
+        """The ``"ask"`` (``0`` or ``1``) of a ``Dict`` action; ``ValueError`` if it is
+        malformed."""
         if not isinstance(action, Mapping) or set(action) - {"command", "ask"}:
             raise ValueError(
                 f"the {agent}'s action must be a dict with 'command' and 'ask', got {action!r}"
@@ -220,6 +247,13 @@ class raw_env(BaseEnvHitl):  # PettingZoo's naming
         ask = integer_action(agent, action.get("ask", 0))
         if ask not in (0, 1):
             raise ValueError(f"the {agent}'s 'ask' must be 0 or 1, got {ask}")
+        return ask
+
+    def _check_action(self, agent: str, action: object) -> Any:
+        """The command (an array), or ``_ASK``; ``ValueError`` if the action is not legal now."""
+        if agent == EXPERT and not self.shared_observation_space:
+            return as_box_action(action, self._command_space, "the expert's command")
+        ask = self._read_ask(agent, action)
         if ask and agent == EXPERT:
             raise ValueError("the expert cannot ask ('ask' is masked out for the expert)")
         if ask and self._budget_left == 0:
@@ -229,7 +263,45 @@ class raw_env(BaseEnvHitl):  # PettingZoo's naming
             )
         if ask:
             return _ASK
+        assert isinstance(action, Mapping)  # _read_ask checked it
         return as_box_action(action.get("command"), self._command_space, f"the {agent}'s command")
+
+    def _illegal_ask(self, agent: str, action: object) -> bool:
+        """Whether the live ``agent``'s ``action`` asks where its ``"ask_mask"`` forbids it;
+        ``ValueError`` if the action is malformed."""
+        if agent == EXPERT and not self.shared_observation_space:
+            return False  # a command, never an ask
+        return self._read_ask(agent, action) == 1 and not self._ask_mask(agent, True)[1]
+
+    def step(self, action: Any) -> None:
+        self._check_reset("step")
+        agent = self.agent_selection
+        live = not self.terminations.get(agent, True) and not self.truncations.get(agent, True)
+        if self.illegal == "terminate" and live and self._illegal_ask(agent, action):
+            self._end_on_illegal_ask(agent)
+            return
+        super().step(action)
+
+    def _end_on_illegal_ask(self, agent: str) -> None:
+        """End the episode for both agents, ``agent`` receiving :attr:`illegal_reward`, as
+        PettingZoo's ``TerminateIllegalWrapper`` does."""
+        assert self.illegal_reward is not None
+        _logger.warning(
+            "Illegal move made: the %s asked, which its ask_mask forbids; the game ends with "
+            "the %s receiving illegal_reward %s",
+            agent,
+            agent,
+            self.illegal_reward,
+        )
+        self._expert_moves_left = 0
+        self._cumulative_rewards[agent] = 0.0
+        self.terminations = dict.fromkeys(self.agents, True)
+        self.truncations = dict.fromkeys(self.agents, True)
+        self.rewards = dict.fromkeys(self.agents, 0.0)
+        self.rewards[agent] = self.illegal_reward
+        self._accumulate_rewards()
+        self._update_infos()
+        self._deads_step_first()
 
     def _suggested_action(self) -> NDArray[Any] | None:
         if self.expert is None or self.terminations[ROBOT] or self.truncations[ROBOT]:
@@ -245,31 +317,3 @@ class raw_env(BaseEnvHitl):  # PettingZoo's naming
                     self.terminations[agent] or self.truncations[agent]
                 )
                 info["action_mask"] = {"command": None, "ask": self._ask_mask(agent, live)}
-
-
-class _AskMask:
-    """What ``TerminateIllegalWrapper`` indexes with an action: whether its ``"ask"`` is
-    allowed. An action it cannot read passes, for :class:`raw_env` to refuse."""
-
-    def __init__(self, mask: Any) -> None:
-        self.mask = mask
-
-    def __getitem__(self, action: Any) -> bool:
-        if self.mask is None or not isinstance(action, Mapping):
-            return True
-        try:
-            ask = integer_action(ROBOT, action.get("ask", 0))
-        except ValueError:
-            return True
-        return not 0 <= ask < len(self.mask) or bool(self.mask[ask])
-
-
-class _TerminateIllegalAsk(wrappers.TerminateIllegalWrapper):  # type: ignore[misc]
-    """PettingZoo's ``TerminateIllegalWrapper`` for a ``Dict`` action with an ``"ask"``: it
-    reads the observation's ``"ask_mask"`` (the expert's Box command is always legal)."""
-
-    def observe(self, agent: str) -> Any:
-        obs = super().observe(agent)
-        if agent == self.agent_selection:
-            self._prev_obs = {"action_mask": _AskMask(obs.get("ask_mask"))}
-        return obs

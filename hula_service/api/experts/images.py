@@ -5,9 +5,10 @@ The robot sends the image's bytes with ``PUT /v1/help-requests/{id}/image`` (``C
 image/png`` or ``image/jpeg``) once its step asked and opened the request, whichever channel
 carried the step (HTTP or the step stream). Before anything is stored it is checked here:
 at most ``HULA_MAX_IMAGE_BYTES`` (413), of the type its Content-Type names, which its first
-bytes must match (415), and with a header that gives its size in pixels, each side 1 to
-``HULA_MAX_IMAGE_SIDE`` (422; PNG's IHDR chunk, JPEG's frame header, read here without any
-image library: nothing is decoded).
+bytes must match (415), and read by Pillow (``PIL.Image.open``, that type's reader alone) as
+a sound image with each side 1 to ``HULA_MAX_IMAGE_SIDE`` pixels (422). Nothing is decoded:
+a PNG's chunks are all read and their CRCs checked (``verify()``), to its IEND; a JPEG's
+headers, up to its first scan.
 
 One image per request, in ``help_request_images``: a new one replaces it. It is taken while the
 request waits for an answer (open or claimed), and deleted with its request, which is deleted
@@ -17,9 +18,11 @@ same path); another key's request is 404, as one that does not exist.
 
 from __future__ import annotations
 
-import struct
-import zlib
+import io
 from dataclasses import dataclass
+
+from PIL import Image as PILImage
+from PIL import UnidentifiedImageError
 
 from hula_service.api.errors import InvalidInput, NotFound, ServiceError, UnsupportedMediaType
 from hula_service.api.experts import help_requests as hr
@@ -30,19 +33,14 @@ from hula_service.api.sql import Connection
 PNG, JPEG = "image/png", "image/jpeg"
 TYPES: tuple[str, ...] = (PNG, JPEG)
 NAMES = {PNG: "PNG", JPEG: "JPEG"}
+"""Each type's name, as Pillow's ``format`` says it."""
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-PNG_END = b"\x00\x00\x00\x00IEND\xaeB`\x82"
-"""The last chunk of every PNG (IEND, empty, and its CRC): a PNG without it is cut short."""
 JPEG_START = b"\xff\xd8\xff"
-_JPEG_FRAMES = frozenset({*range(0xC0, 0xC4), *range(0xC5, 0xC8), *range(0xC9, 0xCC)}) | {
-    0xCD,
-    0xCE,
-    0xCF,
+HEADERS = {
+    "PNG": "its chunks before its data (IHDR first, each with its CRC)",
+    "JPEG": "its segments before its first scan (with its frame header, SOF)",
 }
-"""The start-of-frame markers (SOF0 to SOF15 less DHT, JPG and DAC), whose segment gives the
-image's height and width."""
-_JPEG_ALONE = frozenset({0x01, *range(0xD0, 0xD9)})
-"""Markers without a segment (TEM, RST0-7, SOI)."""
+"""What Pillow reads of each type when it opens an image: its header."""
 
 
 class ImageTooLarge(ServiceError, status=413, code="image_too_large"):
@@ -50,7 +48,8 @@ class ImageTooLarge(ServiceError, status=413, code="image_too_large"):
 
 
 class InvalidImage(InvalidInput, code="invalid_image"):
-    """An image of the right type whose header is broken, or whose size is out of bounds."""
+    """An image of the right type that is damaged or cut short, or whose size is out of
+    bounds."""
 
 
 class NoImage(NotFound, code="no_image"):
@@ -89,8 +88,8 @@ def sniffed(data: bytes) -> str | None:
 
 def check(data: bytes, declared: str, *, max_bytes: int, max_side: int) -> Image:
     """``data`` as an :class:`Image` of the ``declared`` type; or why not: 413 over
-    ``max_bytes``, 415 where its bytes are not that type, 422 for a broken header or a side
-    past ``max_side`` pixels."""
+    ``max_bytes``, 415 where its bytes are not that type, 422 where it is damaged or cut
+    short, or a side is past ``max_side`` pixels."""
     if len(data) > max_bytes:
         raise ImageTooLarge(
             f"the image is {len(data)} bytes, more than the {max_bytes} an image may be "
@@ -109,7 +108,7 @@ def check(data: bytes, declared: str, *, max_bytes: int, max_side: int) -> Image
             f"the body is a {NAMES[found]} image, but its Content-Type says {declared}: "
             f"send it as {found}"
         )
-    width, height = png_size(data) if found == PNG else jpeg_size(data)
+    width, height = opened_size(data, NAMES[found])
     if not (1 <= width <= max_side and 1 <= height <= max_side):
         raise InvalidImage(
             f"the image is {width}x{height} pixels: each side is 1 to {max_side} pixels "
@@ -118,48 +117,24 @@ def check(data: bytes, declared: str, *, max_bytes: int, max_side: int) -> Image
     return Image(content_type=found, data=data, width=width, height=height)
 
 
-def png_size(data: bytes) -> tuple[int, int]:
-    """A PNG's width and height, from its first chunk (IHDR), which must be whole and sound."""
-    if len(data) < 33 or data[8:16] != b"\x00\x00\x00\x0dIHDR":
-        raise InvalidImage("the PNG image has no IHDR chunk after its signature")
-    width, height, depth, color = struct.unpack(">IIBB", data[16:26])
-    (crc,) = struct.unpack(">I", data[29:33])
-    if zlib.crc32(data[12:29]) != crc:
-        raise InvalidImage("the PNG image's IHDR chunk is damaged (its CRC does not match)")
-    if depth not in (1, 2, 4, 8, 16) or color not in (0, 2, 3, 4, 6):
-        raise InvalidImage(f"the PNG image has bit depth {depth} and colour type {color}")
-    if not data.endswith(PNG_END):
-        raise InvalidImage("the PNG image is cut short: it does not end with its IEND chunk")
-    return width, height
-
-
-def jpeg_size(data: bytes) -> tuple[int, int]:
-    """A JPEG's width and height, from its frame header (SOF), found by walking the segments
-    before the first scan."""
-    i, n = 2, len(data)
-    while i < n:
-        if data[i] != 0xFF:
-            raise InvalidImage(f"the JPEG image is broken: no marker at byte {i}")
-        while i < n and data[i] == 0xFF:  # fill bytes
-            i += 1
-        if i + 2 >= n:
-            break
-        marker = data[i]
-        i += 1
-        if marker in _JPEG_ALONE:
-            continue
-        if marker in (0xD9, 0xDA):  # the end, or a scan: no frame header came first
-            break
-        (length,) = struct.unpack(">H", data[i : i + 2])
-        if length < 2:
-            raise InvalidImage(f"the JPEG image is broken: a segment of length {length}")
-        if marker in _JPEG_FRAMES:
-            if length < 7 or i + 7 > n:
-                raise InvalidImage("the JPEG image's frame header is cut short")
-            height, width = struct.unpack(">HH", data[i + 3 : i + 7])
-            return width, height
-        i += length
-    raise InvalidImage("the JPEG image has no frame header (SOF) before its first scan")
+def opened_size(data: bytes, name: str) -> tuple[int, int]:
+    """The width and height of ``data``, a ``name`` image (``PNG`` or ``JPEG``) as Pillow
+    reads it, with the reader of that type alone and without decoding it; 422 where Pillow
+    finds it damaged, cut short or too large to open."""
+    try:
+        with PILImage.open(io.BytesIO(data), formats=[name]) as image:
+            found, size = image.format, image.size
+            image.verify()  # a PNG's chunks and their CRCs, to IEND
+    except PILImage.DecompressionBombError as exc:
+        raise InvalidImage(f"the {name} image has too many pixels to open: {exc}") from None
+    except UnidentifiedImageError:  # its reader gave up on its header
+        raise InvalidImage(f"the {name} image is damaged: {HEADERS[name]} cannot be read") from None
+    except Exception as exc:  # what else the reader raises of bytes that are not sound
+        why = str(exc) or type(exc).__name__
+        raise InvalidImage(f"the {name} image is damaged or cut short ({why})") from None
+    if found != name:  # never so: only the reader of name was asked
+        raise InvalidImage(f"the image is {found}, not {name}")
+    return size
 
 
 # --- storage (each runs inside the caller's transaction) -----------------------------------------

@@ -15,6 +15,7 @@ from functools import partial
 from typing import Any
 
 from fastapi import APIRouter, Request, Response
+from starlette.concurrency import run_in_threadpool
 
 from hula_service.api.deps import ServiceDep, caller
 from hula_service.api.experts import images
@@ -57,12 +58,15 @@ async def put_help_request_image(
     who = caller(request, service, "step")
     declared = images.media_type(request.headers.get("content-type"))
     settings = service.settings
-    image = images.check(
-        await request.body(),
+    body = await request.body()
+    check = partial(
+        images.check,
+        body,
         declared,
         max_bytes=settings.max_image_bytes,
         max_side=settings.max_image_side,
     )
+    image = await run_in_threadpool(check)  # Pillow walks every chunk: off the event loop
     limits = service.store.limits
     row = await service.storage.write(  # the clock read in the transaction
         lambda c: images.put(c, request_id, who, image, now=time.time(), limits=limits)
