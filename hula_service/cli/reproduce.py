@@ -28,6 +28,12 @@ when the command is run again (an interrupted run loses nothing that had finishe
 and the Q-gap heuristic at matched calls: writes minigrid.json, minigrid.md and a figure to --out
 (and a MiniGrid section in --out/report.md when a paper run is there); its training runs and
 evaluations are kept in --out/minigrid and skipped when the command is run again.
+
+--suite continuous trains HULA for continuous actions over seeds and the penalty baseline over a
+sweep of call costs on Pendulum-v1 and InvertedPendulum-v5 with actuator noise (MuJoCo's: pip
+install mujoco), and compares HULA with random asking and the twin critics' disagreement at 1 and
+2 mean calls per episode: writes continuous.json, continuous.md and a figure per env to --out;
+its runs are kept in --out/continuous.
 """
 
 PAPER_ONLY = {
@@ -38,7 +44,9 @@ PAPER_ONLY = {
 }
 """Options of the paper suite (``dest``: flag), refused under ``--suite minigrid``."""
 MINIGRID_ONLY = {"envs": "--envs", "eval_episodes": "--eval-episodes"}
-"""Options of the minigrid suite, refused under ``--suite paper``."""
+"""Options of the minigrid (and continuous) suite, refused under ``--suite paper``."""
+CONTINUOUS_ONLY = {"steps": "--steps"}
+"""Options of the continuous suite only."""
 
 
 def _worlds(text: str) -> tuple[str, ...]:
@@ -66,23 +74,25 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="folder for results and runs")
     p.add_argument(
         "--suite",
-        choices=["paper", "minigrid"],
+        choices=["paper", "minigrid", "continuous"],
         default="paper",
         help="paper: the paper's experiments (default); minigrid: HULA against random asking "
-        "and the Q-gap on MiniGrid, and the penalty baseline",
+        "and the Q-gap on MiniGrid, and the penalty baseline; continuous: the same for "
+        "continuous actions, against the twin critics' disagreement",
     )
     p.add_argument(
         "--quick",
         action="store_true",
         help="2 seeds and 600-episode DQN runs: a few minutes (the tabular runs are the same); "
         "2 seeds are too few for intervals, so it reports means only (minigrid suite: 2 seeds, "
-        "600 training and 60 evaluation episodes)",
+        "600 training and 60 evaluation episodes; continuous: 1 seed, 600-step runs, 4 "
+        "evaluation episodes)",
     )
     p.add_argument(
         "--seeds",
         type=positive_int,
         metavar="N",
-        help="seeds per agent (default 5, quick 2; minigrid 3, quick 2)",
+        help="seeds per agent (default 5, quick 2; minigrid 3, quick 2; continuous 3, quick 1)",
     )
     p.add_argument(
         "--jobs", type=positive_int, metavar="K", help="runs at once (default: the CPUs here)"
@@ -123,13 +133,21 @@ def configure(p: argparse.ArgumentParser) -> None:
         metavar="ID[,ID...]",
         default=None,
         help="minigrid suite: the environments (default MiniGrid-LavaGapS7-v0; also "
-        "MiniGrid-LavaCrossingS9N1-v0)",
+        "MiniGrid-LavaCrossingS9N1-v0); continuous suite: Gymnasium ids with Box actions "
+        "(default Pendulum-v1,InvertedPendulum-v5)",
+    )
+    p.add_argument(
+        "--steps",
+        type=positive_int,
+        metavar="N",
+        help="continuous suite: env steps of each training (default: the learner's 50,000)",
     )
     p.add_argument(
         "--eval-episodes",
         type=positive_int,
         metavar="E",
-        help="minigrid suite: evaluation episodes per policy and rule (default 500, quick 60)",
+        help="minigrid suite: evaluation episodes per policy and rule (default 500, quick 60; "
+        "continuous 200, quick 4)",
     )
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -164,7 +182,12 @@ def _refuse(args: argparse.Namespace, options: dict[str, str], suite: str) -> No
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    if getattr(args, "suite", "paper") == "minigrid":
+    suite = getattr(args, "suite", "paper")
+    if suite == "continuous":
+        _refuse(args, {**PAPER_ONLY, "episodes": "--episodes"}, "continuous")
+        return cmd_continuous(args)
+    _refuse(args, CONTINUOUS_ONLY, suite)
+    if suite == "minigrid":
         _refuse(args, PAPER_ONLY, "minigrid")
         return cmd_minigrid(args)
     _refuse(args, MINIGRID_ONLY, "paper")
@@ -260,6 +283,46 @@ def cmd_minigrid(args: argparse.Namespace) -> int:
     if suite.quick:
         print("  quick mode: too few seeds and episodes to support the comparison")
     print(f"  report: {done.out / 'minigrid.md'}")
+    return 0
+
+
+def cmd_continuous(args: argparse.Namespace) -> int:
+    from hula_service.reproduce import continuous_suite as cs
+
+    suite = cs.ContinuousSuite.make(
+        quick=bool(args.quick),
+        envs=cs.parse_envs(args.envs) if args.envs is not None else None,
+        seeds=args.seeds,
+        steps=args.steps,
+        eval_episodes=args.eval_episodes,
+    )
+    jobs = args.jobs if args.jobs is not None else default_jobs()
+    done = cs.run_suite(
+        suite, args.out, jobs=jobs, progress=not args.quiet, figures=not args.no_figures
+    )
+    if done.result is None:
+        summary = done.trained
+        total = len(summary.failed) + len(summary.records)
+        print(
+            f"reproduce: {len(summary.failed)} of {total} runs failed (see above); the finished "
+            f"ones are kept in {done.out / 'continuous'} - run the same command again to retry "
+            "the rest",
+            file=sys.stderr,
+        )
+        return EXIT_FAILED_RUNS
+    print(
+        f"reproduce continuous: {len(done.trained.computed)} runs trained, "
+        f"{len(done.trained.cached)} reused, {done.wall_s:.0f} s -> {done.out}"
+    )
+    for env_id, r in done.result["envs"].items():
+        print(f"  {env_id}: robot alone {_ci(r['never']['mean_return'])}")
+        for row in r["matched"]:
+            cells = [f"{k} {_ci(row[k]['mean_return'])}" for k in cs.RULES]
+            cells.append(f"hula - random {_ci(row['hula_minus_random'], '+.2f')}")
+            print(f"    at {row['target_calls']:g} calls: " + "; ".join(cells))
+    if suite.quick:
+        print("  quick mode: too few steps, seeds and episodes to support the comparison")
+    print(f"  report: {done.out / 'continuous.md'}")
     return 0
 
 

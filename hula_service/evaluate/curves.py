@@ -20,6 +20,12 @@ CURVE_STYLE: dict[str, dict[str, Any]] = {
     "hula": {"color": "tab:blue", "marker": "o", "label": "HULA (variance threshold)"},
     "random": {"color": "tab:olive", "marker": ".", "ls": ":", "label": "random asking"},
     "qgap": {"color": "tab:purple", "marker": "v", "ls": "-.", "label": "Q-gap heuristic"},
+    "disagreement": {
+        "color": "tab:green",
+        "marker": "^",
+        "ls": "--",
+        "label": "twin critics' disagreement",
+    },
     "penalty": {"color": "tab:red", "marker": "s", "lw": 0, "label": "penalty"},
 }
 """Each rule's line in a deployment curve (by the rules' names)."""

@@ -26,6 +26,7 @@ from typing import Any
 
 from hula_envs.envspec import EnvSpec, WrapperSpec
 from hula_service.evaluate.env_deployment import DEFAULT_FRACTIONS
+from hula_service.learn.actor_critic import ContinuousConfig
 from hula_service.learn.dqn import DQNConfig
 from hula_service.reproduce.minigrid import CALIBRATION_SEED, RULES
 from hula_service.reproduce.plan import AlgoName, check_choice, run_label, spec_digest
@@ -150,13 +151,14 @@ class MiniGridSuite:
 
 @dataclass(frozen=True)
 class TrainRun:
-    """One training: its environment, algorithm, seed and call cost, and the full config."""
+    """One training: its environment, algorithm, seed and call cost, and the full config (a
+    DQN's, or HULA's actor-critic's for the continuous suite)."""
 
     env_id: str
     algo: AlgoName
     seed: int
     call_cost: float | None
-    config: DQNConfig = field(repr=False)
+    config: DQNConfig | ContinuousConfig = field(repr=False)
 
     def config_json(self) -> dict[str, Any]:
         out = asdict(self.config)

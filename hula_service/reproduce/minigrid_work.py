@@ -67,13 +67,17 @@ def train_one(run: TrainRun, root: str) -> dict[str, Any]:
     """Train ``run`` and store it under ``root/<key>`` (a temporary folder, then a rename)."""
     from threadpoolctl import threadpool_limits  # type: ignore[import-untyped]
 
+    from hula_service.learn.actor_critic import ContinuousConfig, train_continuous
     from hula_service.learn.dqn import train_env
 
     base = Path(root)
     base.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     with threadpool_limits(limits=1, user_api="blas"):
-        policy = train_env(run.config, progress=False)
+        if isinstance(run.config, ContinuousConfig):  # the continuous suite's runs
+            policy: Any = train_continuous(run.config, progress=False)
+        else:
+            policy = train_env(run.config, progress=False)
     wall = time.perf_counter() - start
     record = clean_json(
         {
