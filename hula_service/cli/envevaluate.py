@@ -14,6 +14,7 @@ from typing import Any
 
 from hula_service.cli.argtypes import non_negative_int, positive_int
 from hula_service.evaluate.curves import interval_text
+from hula_service.policies.continuous import ContinuousPolicy
 
 DEFAULT_EPISODES = 500
 DEFAULT_SHOW_FILE = "variance.png"
@@ -83,7 +84,8 @@ def add_env_show_arguments(p: argparse.ArgumentParser) -> None:
         "--out",
         metavar="PNG",
         default=DEFAULT_SHOW_FILE,
-        help=f"env policies: the MiniGrid variance map to write (default {DEFAULT_SHOW_FILE})",
+        help=f"env policies: the MiniGrid variance map to write, or a continuous policy's "
+        f"variance along one episode (default {DEFAULT_SHOW_FILE})",
     )
     p.add_argument(
         "--curve",
@@ -92,7 +94,10 @@ def add_env_show_arguments(p: argparse.ArgumentParser) -> None:
         "beside --out)",
     )
     p.add_argument(
-        "--seed", type=non_negative_int, default=0, help="env policies: the layout's seed"
+        "--seed",
+        type=non_negative_int,
+        default=0,
+        help="env policies: the layout's seed (a continuous policy's: the episode's)",
     )
 
 
@@ -260,6 +265,8 @@ def show_env(args: argparse.Namespace, policy: Any) -> int:
     if curve_path.resolve() == out_path.resolve():
         raise ValueError(f"--curve and --out both name {out_path}: give them different files")
     drew = _show_curve(args.policy, policy, curve_path)
+    if isinstance(policy, ContinuousPolicy):
+        return _show_trace(policy, out_path, seed=args.seed)
     try:
         vmap = minigrid_variance_map(policy, seed=args.seed)
     except Exception as exc:  # the env's own code runs here: whatever it raises skips the map
@@ -271,6 +278,25 @@ def show_env(args: argparse.Namespace, policy: Any) -> int:
     print(
         f"wrote {out}: learned variance of {policy.name} over the free cells of the layout of "
         f"seed {args.seed} (largest over the 4 directions: {float(_nanmax(vmap.variance)):.3g})"
+    )
+    return 0
+
+
+def _show_trace(policy: ContinuousPolicy, path: Path, *, seed: int) -> int:
+    """A continuous policy's episode: reward, variance and disagreement by step."""
+    from hula_service.evaluate.continuous_figures import (
+        describe,
+        draw_episode_trace,
+        episode_trace,
+    )
+
+    trace = episode_trace(policy, seed=seed)
+    out = draw_episode_trace(trace, path, title=f"{policy.name}, episode of seed {seed}")
+    d = describe(trace)
+    print(
+        f"wrote {out}: one episode of {policy.name} alone (seed {seed}, {d['steps']} steps, "
+        f"return {d['return']:.1f}); learned variance by step, median {d['median_variance']:.3g}, "
+        f"highest {d['peak_variance']:.3g} at step {d['peak_step']}"
     )
     return 0
 

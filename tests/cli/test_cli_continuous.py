@@ -51,6 +51,17 @@ def test_evaluate_a_continuous_policy(
     assert plot.stat().st_size > 0
 
 
+def test_show_draws_the_variance_along_an_episode(
+    pendulum: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    trace, curve = tmp_path / "trace.png", tmp_path / "curve.png"
+    argv = ["show", str(pendulum), "--out", str(trace), "--curve", str(curve), "--seed", "3"]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert "one episode of Pendulum-v1 alone (seed 3, 50 steps" in text
+    assert trace.stat().st_size > 0 and curve.stat().st_size > 0
+
+
 def test_a_penalty_agent_is_trained_and_scored_beside_hula(
     pendulum: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
