@@ -38,6 +38,11 @@ def evaluate_continuous(args: argparse.Namespace, policy: Any) -> dict[str, Any]
     if policy.algo == "penalty":
         if args.at_calls:
             raise ValueError("a penalty agent makes its own calls: --at-calls applies to HULA")
+        if args.truth_states:
+            raise ValueError(
+                "--truth-states compares the robot alone's return with HULA's variance; a "
+                "penalty agent's Q and variance include its calls: evaluate a HULA policy"
+            )
         penalties, rules = [(args.policy, policy), *penalties], ()
     else:
         rules = ("hula", "random", "disagreement")
@@ -93,6 +98,11 @@ def _penalty_agent(path: str, hula: Any) -> tuple[str, Any]:
         raise ValueError(f"--penalty {path}: {exc}") from None
     if not isinstance(agent, ContinuousPolicy) or agent.algo != "penalty":
         raise ValueError(f"--penalty {path}: not a continuous penalty agent ({agent.algo})")
+    if agent.call_steps != hula.call_steps:
+        raise ValueError(
+            f"--penalty {path} learned calls of {agent.call_steps} steps, the evaluated "
+            f"policy's last {hula.call_steps}: train both with the same --call-steps"
+        )
     if agent.env_spec.to_json() != hula.env_spec.to_json():
         raise ValueError(
             f"--penalty {path} was trained on {agent.name} {agent.env_spec.to_json()}, "

@@ -266,7 +266,13 @@ def show_env(args: argparse.Namespace, policy: Any) -> int:
         raise ValueError(f"--curve and --out both name {out_path}: give them different files")
     drew = _show_curve(args.policy, policy, curve_path)
     if isinstance(policy, ContinuousPolicy):
-        return _show_trace(policy, out_path, seed=args.seed)
+        try:
+            return _show_trace(policy, out_path, seed=args.seed)
+        except Exception as exc:  # the env's own code runs here: whatever it raises
+            if not drew:
+                raise ValueError(f"nothing to draw for {args.policy}: {exc}") from None
+            print(f"no episode drawn: {exc}")
+            return 0
     try:
         vmap = minigrid_variance_map(policy, seed=args.seed)
     except Exception as exc:  # the env's own code runs here: whatever it raises skips the map

@@ -42,7 +42,7 @@ PAPER_ONLY = {
     "backend": "--backend",
     "ray_address": "--ray-address",
 }
-"""Options of the paper suite (``dest``: flag), refused under ``--suite minigrid``."""
+"""Options of the paper suite (``dest``: flag), refused under the other suites."""
 MINIGRID_ONLY = {"envs": "--envs", "eval_episodes": "--eval-episodes"}
 """Options of the minigrid (and continuous) suite, refused under ``--suite paper``."""
 CONTINUOUS_ONLY = {"steps": "--steps"}
@@ -304,9 +304,9 @@ def cmd_continuous(args: argparse.Namespace) -> int:
         summary = done.trained
         total = len(summary.failed) + len(summary.records)
         print(
-            f"reproduce: {len(summary.failed)} of {total} runs failed (see above); the finished "
-            f"ones are kept in {done.out / 'continuous'} - run the same command again to retry "
-            "the rest",
+            f"reproduce: {len(summary.failed)} of {total} {done.what} failed (see above); the "
+            f"finished ones are kept in {done.out / 'continuous'} - run the same command again "
+            "to retry the rest",
             file=sys.stderr,
         )
         return EXIT_FAILED_RUNS

@@ -11,7 +11,7 @@ without noise: :func:`hula_envs.wrappers.unslipped_step`), counted as one call.
 Rules: ``never`` (the robot alone), ``hula`` (the variance at or above a threshold), ``random``
 (probability ``p`` at each step the robot is in control), ``disagreement`` (``|Q1 - Q2|``
 of TD3's twins at or above a threshold, a heuristic free in TD3) and ``penalty`` (a penalty
-agent's own ask output, no cut: its calls are what its training made of the call cost).
+agent's own calls, no cut: what its training made of the call cost).
 :meth:`matched` finds each rule's threshold (or ``p``) for a target of mean calls per episode
 on calibration episodes, by bisection; :meth:`curve` scores the matched rules on other episodes.
 
@@ -173,7 +173,7 @@ class ContinuousEvaluator:
             raise ValueError(f"rule must be one of {list(CONTINUOUS_RULES)}, got {rule!r}")
         if (rule == "penalty") != (self.policy.algo == "penalty") and rule != "never":
             raise ValueError(
-                "a penalty agent asks by its own ask output (rule 'penalty'), and only it does"
+                "a penalty agent asks by its own calls (rule 'penalty'), and only it does"
             )
         if not isinstance(episodes, int) or episodes < 1:
             raise ValueError(f"episodes must be a positive integer, got {episodes!r}")

@@ -61,7 +61,7 @@ from hula_envs.envspec import EnvSpec
 from hula_service.learn.actor_critic_networks import StackedCritics, actor_network, soft_update
 from hula_service.learn.continuous_artifact import continuous_policy
 from hula_service.learn.dqn_env import observation_bounds, observation_scaling, return_scale_of
-from hula_service.learn.nstep import TransitionBuffer
+from hula_service.learn.nstep import TransitionBuffer, info_values
 from hula_service.learn.report import TrainingReport
 from hula_service.policies.actionbox import ActionBox
 from hula_service.policies.continuous import CRITICS, VARIANCES, ContinuousPolicy
@@ -124,8 +124,8 @@ class ContinuousConfig:
     """Steps one expert call lasts (at deployment, and in the penalty agent's training);
     ``None``: the env's half second of control (``hula_envs.control_experts.call_steps_for``)."""
     algo: str = "hula"
-    """``hula``: no expert in training. ``penalty``: an ask output beside the command calls
-    the expert at ``call_cost`` (the baseline HULA is compared with)."""
+    """``hula``: no expert in training. ``penalty``: the baseline HULA is compared with, whose
+    action is the command and whether to call the expert, at ``call_cost``."""
     call_cost: float = 1.0
     """Penalty baseline only: subtracted from the reward of each call in training."""
     call_exploration: float = 0.1
@@ -140,8 +140,14 @@ class ContinuousConfig:
             raise ValueError("env must be an EnvSpec")
         if self.algo not in ("hula", "penalty"):
             raise ValueError(f"algo must be 'hula' or 'penalty', got {self.algo!r}")
-        if self.algo != "penalty" and (self.expert is not None or self.call_cost != 1.0):
-            raise ValueError("call_cost and expert apply to algo 'penalty' only")
+        for name in ("call_cost", "call_exploration"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ValueError(f"{name} must be a number, got {value!r}")
+        if self.algo != "penalty" and (
+            self.expert is not None or self.call_cost != 1.0 or self.call_exploration != 0.1
+        ):
+            raise ValueError("call_cost, call_exploration and expert apply to algo 'penalty'")
         if not math.isfinite(self.call_cost):
             raise ValueError(f"call_cost must be a finite number, got {self.call_cost!r}")
         if not 0.0 <= self.call_exploration <= 1.0:
@@ -259,7 +265,10 @@ def train_continuous(config: ContinuousConfig, *, progress: bool = True) -> Cont
                 nxt, reward, terminated, truncated, infos = buffer.step_into(
                     env, flat, command.astype(space.dtype), unit.astype(np.float32)
                 )
-                steps += int(buffer.duration[(buffer.pos - 1) % buffer.rows].sum())
+                taken = int(buffer.duration[(buffer.pos - 1) % buffer.rows].sum())
+                steps += taken
+                if penalty:  # the env's own rewards, not the call's discounted sum less its cost
+                    reward = info_values(infos, terminated | truncated, "env_reward", reward)
                 report.step(reward, terminated, truncated, infos, learning=steps >= starts)
                 obs = nxt
                 bar.update(min(steps, config.steps) - bar.n)
@@ -270,7 +279,7 @@ def train_continuous(config: ContinuousConfig, *, progress: bool = True) -> Cont
                         center, width = observation_scaling(buffer.obs[: buffer.filled], low, high)
                     if scale is None:
                         scale = return_scale_of(buffer, gamma, RECENT_ROWS)
-                for _ in range(n_envs):
+                for _ in range(taken):  # one update per env step, a call's steps included
                     o, u, r, o2, term, took = buffer.sample_one_step(config.batch_size, rng)
                     xo = torch.from_numpy((o - center) / width)
                     xo2 = torch.from_numpy((o2 - center) / width)
@@ -278,7 +287,10 @@ def train_continuous(config: ContinuousConfig, *, progress: bool = True) -> Cont
                     rs = torch.from_numpy(r / np.float32(scale))
                     live = torch.from_numpy((~term).astype(np.float32))
                     # gamma per step of the env: a call's next state is ``took`` steps on
-                    gk = torch.from_numpy(np.power(np.float32(gamma), took))
+                    # (powers in float64, rounded once: gamma**2 is HULA's float32(0.9801))
+                    powers = took.astype(np.float64)
+                    gk = torch.from_numpy((gamma**powers).astype(np.float32))
+                    gk2 = torch.from_numpy((gamma ** (2 * powers)).astype(np.float32))
                     with torch.no_grad():
                         twins, q0, m0 = _next_values(
                             actor_t, critics_t, xo2, penalty, config, torch_rng
@@ -287,12 +299,12 @@ def train_continuous(config: ContinuousConfig, *, progress: bool = True) -> Cont
                         g = rs + gk * live * q0  # the deployed policy's one-step return
                         if not direct:  # the paper's corrected M update
                             z = rs * rs + live * (
-                                2 * gk * rs * q0 + gk * gk * torch.maximum(m0, q0 * q0)
+                                2 * gk * rs * q0 + gk2 * torch.maximum(m0, q0 * q0)
                             )
                     pred = critics(torch.cat([xo, ua], dim=1))
                     if direct:  # the law of total variance, about the current Q(s, a)
                         with torch.no_grad():
-                            z = (g - pred[2]) ** 2 + live * gk * gk * m0.clamp(min=0.0)
+                            z = (g - pred[2]) ** 2 + live * gk2 * m0.clamp(min=0.0)
                     lq = ((pred[0] - y) ** 2).mean() + ((pred[1] - y) ** 2).mean()
                     lq = lq + ((pred[2] - g) ** 2).mean()
                     lm = ((pred[3] - z) ** 2).mean()
@@ -394,7 +406,7 @@ def _call_choice(
 
 
 def _call_wrapper(config: ContinuousConfig, call_steps: int) -> Any:
-    """What wraps each copy for the penalty agent: its ask output and the expert."""
+    """What wraps each copy for the penalty agent: its call and the expert."""
     from hula_service.learn.continuous_call import ContinuousExpertCall
     from hula_service.learn.expert_call import expert_for
 

@@ -59,7 +59,7 @@ def continuous_policy(
         "variance": config.variance,
         "activation": "relu",
         "return_scale": float(scale),
-        "ask_output": config.algo == "penalty",
+        "call_input": config.algo == "penalty",
     }
     settings = asdict(config)
     settings["env"] = config.env.to_json()

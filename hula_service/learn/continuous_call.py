@@ -1,12 +1,13 @@
 """The penalty baseline's call for an environment with continuous (``Box``) actions.
 
-:class:`ContinuousExpertCall` puts one number beside the command, the *ask* output in
-``[-1, 1]``: above 0 it calls the expert, who then holds control for ``call_steps`` steps (its
-commands through the actuator noise wrapper's ``step_without_noise``: never perturbed), as one
-call does at deployment. The call is one step of the wrapped env, a temporally extended one:
-its reward is the discounted sum of the call's rewards less ``call_cost``, and ``info["env_steps"]``
-says how many steps of the env it took, so that the learner discounts what follows by
-``gamma ** env_steps`` (a semi-Markov step). A step that does not call is one step of the env.
+:class:`ContinuousExpertCall` takes one number after the command, the call: above 0 it calls
+the expert, who then holds control for ``call_steps`` steps (its commands through the actuator
+noise wrapper's ``step_without_noise``: never perturbed), as one call does at deployment. The
+call is one step of the wrapped env, a temporally extended one: its reward is the discounted
+sum of the call's rewards less ``call_cost``; ``info["env_steps"]`` says how many steps of the
+env it took, so that the learner discounts what follows by ``gamma ** env_steps`` (a
+semi-Markov step), and ``info["env_reward"]`` what the env paid (undiscounted, no cost), for
+the training's record of returns. A step that does not call is one step of the env.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from hula_service.learn.expert_call import Expert
 
 
 class ContinuousExpertCall(gymnasium.Wrapper[Any, Any, Any, Any]):
-    """Commands with an ask number after them: ``(*command, ask)``, flattened; ``ask > 0`` calls
+    """Commands with a call number after them: ``(*command, call)``, flattened; ``call > 0`` calls
     ``expert(env)`` for ``call_steps`` steps at ``call_cost``. :attr:`calls` counts the calls.
 
     Arguments:
@@ -45,9 +46,9 @@ class ContinuousExpertCall(gymnasium.Wrapper[Any, Any, Any, Any]):
     ) -> None:
         space = env.action_space
         if not isinstance(space, spaces.Box):
-            raise ValueError(f"the ask output needs a Box action space, got {space}")
+            raise ValueError(f"the call wrapper needs a Box action space, got {space}")
         if not (np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))):
-            raise ValueError("the ask output needs an action space with finite bounds")
+            raise ValueError("the call wrapper needs an action space with finite bounds")
         if not math.isfinite(call_cost):
             raise ValueError(f"call_cost must be a finite number, got {call_cost!r}")
         if not isinstance(call_steps, int) or isinstance(call_steps, bool) or call_steps < 1:
@@ -69,23 +70,25 @@ class ContinuousExpertCall(gymnasium.Wrapper[Any, Any, Any, Any]):
         flat = np.asarray(action, dtype=np.float32).reshape(-1)
         if flat.size != self._size:
             raise ValueError(
-                f"expected {self._size} numbers (the command and the ask), got {flat.size}"
+                f"expected {self._size} numbers (the command and the call), got {flat.size}"
             )
         shape, dtype = self.command_space.shape, self.command_space.dtype
         if flat[-1] <= 0.0:
             obs, reward, terminated, truncated, info = self.env.step(
                 flat[:-1].reshape(shape).astype(dtype)
             )
-            return obs, reward, terminated, truncated, {**info, "env_steps": 1}
+            info = {**info, "env_steps": 1, "env_reward": reward}
+            return obs, reward, terminated, truncated, info
         self.calls += 1
-        total, discount, taken = 0.0, 1.0, 0
+        total, paid, discount, taken = 0.0, 0.0, 1.0, 0
         while True:
             command = np.asarray(self.expert(self.env), dtype=dtype).reshape(shape)
             obs, reward, terminated, truncated, info = self._without_noise(command)
             total += discount * float(reward)
+            paid += float(reward)
             discount *= self.gamma
             taken += 1
             if terminated or truncated or taken >= self.call_steps:
                 break
-        info = {**info, "expert_called": True, "env_steps": taken}
+        info = {**info, "expert_called": True, "env_steps": taken, "env_reward": paid}
         return obs, total - self.call_cost, terminated, truncated, info

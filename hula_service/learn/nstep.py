@@ -61,16 +61,24 @@ def nstep_variance_targets(
     return q_t, var_t
 
 
+def info_values(
+    infos: dict[str, Any], ended: NDArray[np.bool_], key: str, default: Any
+) -> NDArray[np.float64]:
+    """Each copy's ``info[key]`` of a vector step (an ended copy's from its ``final_info``,
+    same-step autoreset), ``default`` (a number or one per copy) where a copy has none."""
+    out = np.array(np.broadcast_to(np.asarray(default, dtype=np.float64), ended.shape))
+    for where, source in ((~ended, infos), (ended, infos.get("final_info") or {})):
+        if key in source:
+            given = np.asarray(source.get(f"_{key}", np.ones(len(ended), bool)), bool)
+            pick = where & given
+            out[pick] = np.asarray(source[key], dtype=np.float64)[pick]
+    return out
+
+
 def env_steps_of(infos: dict[str, Any], ended: NDArray[np.bool_]) -> NDArray[np.float32]:
     """Env steps each copy's vector step took: ``info["env_steps"]`` where a wrapper gives it
-    (an ended copy's in its ``final_info``, same-step autoreset), else 1."""
-    out = np.ones(len(ended), dtype=np.float32)
-    for where, source in ((~ended, infos), (ended, infos.get("final_info") or {})):
-        if "env_steps" in source:
-            given = np.asarray(source.get("_env_steps", np.ones(len(ended), bool)), bool)
-            pick = where & given
-            out[pick] = np.asarray(source["env_steps"], dtype=np.float32)[pick]
-    return out
+    (:class:`~hula_service.learn.continuous_call.ContinuousExpertCall`), else 1."""
+    return info_values(infos, ended, "env_steps", 1.0).astype(np.float32)
 
 
 class TransitionBuffer:

@@ -9,7 +9,7 @@ and the second moment M of its return (``network.variance == "moment"``: the var
 the return (the networks learn in units of ``return_scale``). Serving needs no torch and
 imports nothing the artifact names.
 
-A penalty agent's (algorithm ``penalty``, ``network.ask_output``) critics read one more input
+A penalty agent's (algorithm ``penalty``, ``network.call_input``) critics read one more input
 after the command, the call (-1 or +1): it calls the expert where the twins' ``min(Q1, Q2)``
 is higher with the call, and its Q and variance are those of the choice it makes.
 """
@@ -48,7 +48,7 @@ class ContinuousDecisions(NamedTuple):
     disagreement: NDArray[np.float64]
     """``|Q1 - Q2|``, the twin critics' disagreement (a heuristic of uncertainty)."""
     calls: NDArray[np.bool_]
-    """Whether a penalty agent's ask output calls the expert (all false for HULA)."""
+    """Whether a penalty agent calls the expert (all false for HULA)."""
 
 
 def tensor_shapes(arch: dict[str, Any]) -> dict[str, tuple[int, ...]]:
@@ -56,13 +56,13 @@ def tensor_shapes(arch: dict[str, Any]) -> dict[str, tuple[int, ...]]:
     ``nn.Sequential`` (ReLUs between linear layers, indices 0, 2, ...) and the critics' stacked
     layers ``critics.k.weight (4, in, out)``, ``critics.k.bias (4, out)``."""
     obs, act = int(arch["obs_size"]), int(arch["action_size"])
-    ask = int(arch.get("ask_output", False))
+    call = int(arch.get("call_input", False))
     shapes: dict[str, tuple[int, ...]] = {}
     sizes = [obs, *arch["hidden_actor"], act]
     for k in range(len(sizes) - 1):
         shapes[f"actor.{2 * k}.weight"] = (sizes[k + 1], sizes[k])
         shapes[f"actor.{2 * k}.bias"] = (sizes[k + 1],)
-    sizes = [obs + act + ask, *arch["hidden_critic"], 1]
+    sizes = [obs + act + call, *arch["hidden_critic"], 1]
     for k in range(len(sizes) - 1):
         shapes[f"critics.{k}.weight"] = (len(CRITICS), sizes[k], sizes[k + 1])
         shapes[f"critics.{k}.bias"] = (len(CRITICS), sizes[k + 1])
@@ -89,8 +89,8 @@ def check_architecture(arch: Any, *, obs_size: int, action_size: int) -> dict[st
         raise PolicyError(f"unsupported activation {arch.get('activation')!r}")
     if arch.get("critics", list(CRITICS)) != list(CRITICS):
         raise PolicyError(f"network.critics must be {list(CRITICS)}")
-    if not isinstance(arch.get("ask_output", False), bool):
-        raise PolicyError("network.ask_output must be true or false")
+    if not isinstance(arch.get("call_input", False), bool):
+        raise PolicyError("network.call_input must be true or false")
     if arch.get("variance", "moment") not in VARIANCES:
         raise PolicyError(f"network.variance must be one of {list(VARIANCES)}")
     if arch["obs_size"] != obs_size:
@@ -144,9 +144,9 @@ class ContinuousPolicy(SpaceObservations, PolicyBase):
         self.architecture = check_architecture(
             architecture, obs_size=space.flat_size, action_size=action.size
         )
-        self.ask_output = bool(self.architecture.get("ask_output", False))
-        if self.ask_output != (self.algo == "penalty"):
-            raise PolicyError("a penalty agent, and only one, has network.ask_output true")
+        self.call_input = bool(self.architecture.get("call_input", False))
+        if self.call_input != (self.algo == "penalty"):
+            raise PolicyError("a penalty agent, and only one, has network.call_input true")
         expected = tensor_shapes(self.architecture)
         arrays = {k: np.asarray(v, dtype=np.float32) for k, v in tensors.items()}
         if set(arrays) != set(expected):
@@ -233,7 +233,7 @@ class ContinuousPolicy(SpaceObservations, PolicyBase):
             commands = np.asarray(commands, dtype=np.float64)
             unit = self.action.to_unit(commands)
         calls = np.zeros(len(x), dtype=np.bool_)
-        if self.ask_output:  # the critics at both choices; the better one's values
+        if self.call_input:  # the critics at both choices; the better one's values
             n, flags = len(x), np.repeat([[-1.0], [1.0]], len(x), axis=0)
             both = self._critic_values(
                 np.tile(x, (2, 1)), np.concatenate([np.tile(unit, (2, 1)), flags], axis=1)

@@ -49,7 +49,7 @@ def _above(stat: dict[str, Any]) -> bool:
     return low is not None and low > 0
 
 
-def assemble(env_id: str, records: list[dict[str, Any]], *, root: Path) -> dict[str, Any]:
+def assemble(env_id: str, records: list[dict[str, Any]]) -> dict[str, Any]:
     """One env's pooled result from its HULA seeds' evaluations."""
     never = [r["never"] for r in records]
     matched = []
@@ -76,7 +76,7 @@ def assemble(env_id: str, records: list[dict[str, Any]], *, root: Path) -> dict[
     for r in records:
         for p in r["penalty"]:
             point = {"call_cost": p["call_cost"], **_pool([p])}
-            point["policy"] = str(Path(p["policy"]).relative_to(root))
+            point["policy"] = f"continuous/runs/{p['run']}/policy"
             penalty.append(point)
     return {
         "env": env_id,
@@ -140,10 +140,11 @@ def markdown(result: dict[str, Any]) -> str:
         "# Continuous actions: HULA against random asking, the critics' disagreement and the "
         "penalty baseline",
         "",
-        f"{settings['seeds']} HULA seeds a env, {settings['eval_episodes']} scored episodes a "
-        "seed and rule (pooled), each rule matched to the mean calls on calibration episodes; "
-        "a call holds control for the env's `call_steps`. Mean return [95% interval] (mean "
-        "calls). The differences are paired, episode by episode.",
+        f"{settings['seeds']} HULA seeds an env, {settings['eval_episodes']} scored episodes a "
+        "seed and rule (pooled over the seeds: the intervals leave out the seeds' spread, "
+        "shown by each seed's mean in continuous.json), each rule matched to the mean calls "
+        "on calibration episodes; a call holds control for the env's `call_steps`. Mean "
+        "return [95% interval] (mean calls). The differences are paired, episode by episode.",
         "",
     ]
     if settings.get("quick"):

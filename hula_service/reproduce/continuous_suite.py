@@ -82,6 +82,24 @@ def env_spec(env_id: str) -> EnvSpec:
     return EnvSpec(id=env_id, slip=setting.slip, noise=setting.noise)
 
 
+def check_env(env_id: str) -> None:
+    """``ValueError`` unless ``env_id`` builds and has bounded ``Box`` actions: before any run."""
+    from gymnasium import spaces
+
+    try:
+        probe = env_spec(env_id).make_env()
+    except Exception as exc:  # whatever the env's own code raises
+        raise ValueError(f"--envs: cannot build {env_id!r}: {exc}") from None
+    try:
+        if not isinstance(probe.action_space, spaces.Box):
+            raise ValueError(
+                f"--envs: {env_id} has {probe.action_space} actions; the continuous suite needs "
+                "a Box (the minigrid suite takes Discrete ones)"
+            )
+    finally:
+        probe.close()
+
+
 def parse_envs(text: str) -> tuple[str, ...]:
     envs = tuple(e.strip() for e in text.split(",") if e.strip())
     if not envs:
@@ -181,6 +199,7 @@ class EvalTask:
             "episodes": self.episodes,
             "calibration": self.calibration,
             "at_calls": list(AT_CALLS),
+            "rules": list(RULES),
             "seed": EVAL_SEED,
         }
         return f"{Path(self.hula).parent.name}-{spec_digest(content, EVAL_FORMAT)}"
@@ -248,7 +267,8 @@ def evaluate_one(task: EvalTask) -> dict[str, Any]:
                 run = scored.run("penalty", 0.0, episodes=task.episodes, seed=EVAL_SEED)
             finally:
                 scored.close()
-            out["penalty"].append({"call_cost": cost, "policy": path, **_episodes(run)})
+            run_key = Path(path).parent.name  # not the path: --out may be spelled otherwise
+            out["penalty"].append({"call_cost": cost, "run": run_key, **_episodes(run)})
     out["seconds"] = time.perf_counter() - start
     return clean_json(out)  # type: ignore[no-any-return]
 
@@ -274,6 +294,8 @@ class SuiteResult:
     result: dict[str, Any] | None
     trained: RunSummary
     wall_s: float
+    what: str = "runs"
+    """What :attr:`trained` counts: the trainings, or the evaluations that failed."""
 
 
 def run_suite(
@@ -291,6 +313,8 @@ def run_suite(
     say = log or (lambda msg: print(msg, file=sys.stderr))
     start = time.perf_counter()
     root = Path(out)
+    for env_id in suite.envs:
+        check_env(env_id)
     runs = build_runs(suite)
     runs_dir = runs_root(root)
     trained = cache_or_run(
@@ -322,11 +346,11 @@ def run_suite(
         say=say,
     )
     if evaluated.failed:
-        return SuiteResult(root, None, evaluated, time.perf_counter() - start)
+        return SuiteResult(root, None, evaluated, time.perf_counter() - start, "evaluations")
     envs: dict[str, Any] = {}
     for env_id in suite.envs:
         records = [evaluated.records[t.key] for t in tasks if t.env_id == env_id]
-        env_result = assemble(env_id, records, root=root)
+        env_result = assemble(env_id, records)
         if figures:
             name = re.sub(r"[^A-Za-z0-9]+", "_", env_id)
             path = draw_figure(env_result, root / "figures" / f"continuous_{name}.png")

@@ -73,7 +73,7 @@ def test_a_penalty_agent_is_trained_and_scored_beside_hula(
     ]  # fmt: skip
     assert main(argv) == 0
     meta = json.loads((agent / "policy.json").read_text())
-    assert meta["algorithm"] == "penalty" and meta["network"]["ask_output"] is True
+    assert meta["algorithm"] == "penalty" and meta["network"]["call_input"] is True
     assert meta["settings"]["call_cost"] == 2 and meta["training"]["expert_calls"] > 0
     out = tmp_path / "eval.json"
     argv = [
@@ -90,6 +90,8 @@ def test_a_penalty_agent_is_trained_and_scored_beside_hula(
     assert result["points"] == [] and len(result["penalty"]) == 1
     assert main(["evaluate", str(agent), "--episodes", "3", "--at-calls", "1"]) == 2
     assert "makes its own calls" in capsys.readouterr().err
+    assert main(["evaluate", str(agent), "--episodes", "3", "--truth-states", "4"]) == 2
+    assert "include its calls" in capsys.readouterr().err
     assert main(["evaluate", str(pendulum), "--episodes", "3", "--penalty", str(pendulum)]) == 2
     assert "not a continuous penalty agent" in capsys.readouterr().err
 

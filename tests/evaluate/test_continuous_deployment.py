@@ -79,7 +79,7 @@ def test_bad_rules_and_episodes_are_clear_errors() -> None:
             ev.run("never", 0.0, episodes=0)
         with pytest.raises(ValueError, match="has no cut to match"):
             ev.matched("never", 1.0, episodes=2, seed=0)
-        with pytest.raises(ValueError, match="own ask output"):
+        with pytest.raises(ValueError, match="by its own calls"):
             ev.run("penalty", 0.0, episodes=1)  # a HULA policy has no calls of its own
     finally:
         ev.close()

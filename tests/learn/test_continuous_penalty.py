@@ -57,10 +57,12 @@ def test_a_call_is_call_steps_steps_of_the_expert_at_its_cost() -> None:
     env.reset(seed=0)
     obs, reward, terminated, _, info = env.step(np.array([1.0, -1.0], np.float32))
     assert (obs[0], reward, info["env_steps"], env.calls) == (1.0, 1.0, 1, 0)
+    assert info["env_reward"] == 1.0
     obs, reward, terminated, _, info = env.step(np.array([-1.0, 1.0], np.float32))
     # the expert's 0.5 three times, discounted by 0.5 a step, less the cost
     assert obs[0] == 4.0 and info["env_steps"] == 3 and info["expert_called"]
     assert reward == pytest.approx(0.5 * (1 + 0.5 + 0.25) - 0.25)
+    assert info["env_reward"] == pytest.approx(1.5)  # what the env paid: no discount, no cost
     assert env.calls == 1 and not terminated
     # the episode ends one step into the next call: the call is cut short
     obs, reward, terminated, _, info = env.step(np.array([0.0, 0.5], np.float32))
@@ -78,6 +80,13 @@ def test_the_call_wrapper_refuses_what_it_cannot_run() -> None:
     env.reset(seed=0)
     with pytest.raises(ValueError, match="expected 2 numbers"):
         env.step(np.array([1.0], np.float32))
+
+
+def test_the_penalty_settings_are_checked() -> None:
+    with pytest.raises(ValueError, match=r"call_exploration must be in \[0, 1\]"):
+        ContinuousConfig(env=HIDDEN, algo="penalty", call_exploration=1.5)
+    with pytest.raises(ValueError, match="call_cost must be a finite number"):
+        ContinuousConfig(env=HIDDEN, algo="penalty", call_cost=float("inf"))
 
 
 def test_the_env_steps_of_a_vector_step_come_from_ended_copies_too() -> None:
@@ -144,7 +153,7 @@ def test_a_penalty_agent_round_trips_and_deploys_by_its_own_calls(
     ev = ContinuousEvaluator(loaded, expert=expert, parallel=2)
     try:
         run = ev.run("penalty", 0.0, episodes=40, seed=0)
-        with pytest.raises(ValueError, match="own ask output"):
+        with pytest.raises(ValueError, match="by its own calls"):
             ev.run("hula", 0.0, episodes=2, seed=0)
         with pytest.raises(ValueError, match="no cut"):
             ev.matched("penalty", 1.0, episodes=2, seed=0)

@@ -41,7 +41,8 @@ def test_a_tiny_suite_writes_everything(tiny: tuple[Path, dict[str, Any]]) -> No
     assert "## Pendulum-v1" in text and "penalty agent, cost 10" in text and "Quick tier" in text
     runs = result["runs"]
     assert [r["algo"] for r in runs] == ["hula", "penalty"]
-    assert all(r["training"]["env_steps"] == 300 for r in runs)
+    # a call that begins before the budget ends may run past it by up to call_steps - 1
+    assert all(300 <= r["training"]["env_steps"] < 300 + 10 for r in runs)
 
 
 def test_a_rerun_reuses_the_runs_and_evaluations(
@@ -89,7 +90,7 @@ def test_pooling_is_paired_episode_by_episode(tmp_path: Path) -> None:
         ],
         "penalty": [],
     }
-    r = assemble("X", [record], root=tmp_path)
+    r = assemble("X", [record])
     assert r["never"]["mean_return"]["mean"] == pytest.approx(np.mean([1.0, 4.0]))
     row = r["matched"][0]
     assert row["verdict"]["hula_above_alone"] == (row["hula_minus_alone"]["low"] > 0)

@@ -52,7 +52,7 @@ def continuous_policy(
         "return_scale": 100.0,
         "activation": "relu",
         "critics": ["q1", "q2", "q", "m"],
-        "ask_output": penalty,
+        "call_input": penalty,
     }
     rng = np.random.default_rng(seed)
     tensors = {

@@ -263,7 +263,8 @@ class raw_env(BaseEnvHitl):  # PettingZoo's naming
             )
         if ask:
             return _ASK
-        assert isinstance(action, Mapping)  # _read_ask checked it
+        if not isinstance(action, Mapping):  # _read_ask refused it already
+            raise ValueError(f"the {agent}'s action must be a dict of 'command' and 'ask'")
         return as_box_action(action.get("command"), self._command_space, f"the {agent}'s command")
 
     def _illegal_ask(self, agent: str, action: object) -> bool:
@@ -285,20 +286,20 @@ class raw_env(BaseEnvHitl):  # PettingZoo's naming
     def _end_on_illegal_ask(self, agent: str) -> None:
         """End the episode for both agents, ``agent`` receiving :attr:`illegal_reward`, as
         PettingZoo's ``TerminateIllegalWrapper`` does."""
-        assert self.illegal_reward is not None
+        penalty = DEFAULT_ILLEGAL_REWARD if self.illegal_reward is None else self.illegal_reward
         _logger.warning(
             "Illegal move made: the %s asked, which its ask_mask forbids; the game ends with "
             "the %s receiving illegal_reward %s",
             agent,
             agent,
-            self.illegal_reward,
+            penalty,
         )
         self._expert_moves_left = 0
         self._cumulative_rewards[agent] = 0.0
         self.terminations = dict.fromkeys(self.agents, True)
         self.truncations = dict.fromkeys(self.agents, True)
         self.rewards = dict.fromkeys(self.agents, 0.0)
-        self.rewards[agent] = self.illegal_reward
+        self.rewards[agent] = penalty
         self._accumulate_rewards()
         self._update_infos()
         self._deads_step_first()
