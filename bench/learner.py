@@ -721,7 +721,8 @@ def table(summary: dict[str, Any], budgets: dict[str, int], speed: dict[str, Any
         o, b = speed["ours"], speed["sb3"]
         text += (
             f"\nSame settings (SB3's DQN defaults: batch 32, 1 update per 4 steps, target sync "
-            f"10,000 steps, net [64, 64]; {ENVS[speed['env']].spec.name}, "
+            f"10,000 steps, net [64, 64], one-step targets without double Q or weight "
+            f"averaging; ours learns M beside Q; {ENVS[speed['env']].spec.name}, "
             f"{speed['budget']:,} steps, seed 0): ours {o['steps_per_s']:,.0f} steps/s "
             f"({o['train'].get('gradient_updates', 0):,} updates, 8 copies), SB3 "
             f"{b['steps_per_s']:,.0f} steps/s ({b['train'].get('gradient_updates', 0):,} "
