@@ -182,21 +182,38 @@ class PendulumSwingUp:
 
 
 class MountainCarPush:
-    """Drives Gymnasium's continuous mountain car (``MountainCarContinuous-v0``) to the flag,
-    as an ``Expert``.
+    """Drives Gymnasium's mountain cars to the flag, as an ``Expert``: the continuous one
+    (``MountainCarContinuous-v0``) and the discrete one (``MountainCar-v0``).
 
     ``expert(env)`` reads ``env.unwrapped.state`` (``[position, velocity]``) and pushes with
     full force along the velocity, to the left where it is ``0``: each swing adds as much energy
-    as it can. It reaches the flag from every start, in about 80 steps.
+    as it can. It reaches the flag from every start, in about 80 steps (continuous) or
+    within the discrete one's 200 (action 2 pushes right, 0 left).
     """
 
-    def __call__(self, env: gymnasium.Env[Any, Any]) -> NDArray[np.floating[Any]]:
+    def __call__(self, env: gymnasium.Env[Any, Any]) -> Any:
+        from gymnasium.envs.classic_control.mountain_car import MountainCarEnv
+
+        if isinstance(env.unwrapped, MountainCarEnv):
+            return self._discrete(env, env.unwrapped)
         base, space = _base_space(env, _mountain_car_class(), "MountainCarPush")
         state = getattr(base, "state", None)
         if state is None:
             raise ValueError("call reset() before asking the expert")
         push = space.high if float(state[1]) > 0.0 else space.low
         return as_box_action(push, space, "MountainCarPush's action")
+
+    @staticmethod
+    def _discrete(env: gymnasium.Env[Any, Any], base: Any) -> int:
+        if env.action_space != base.action_space:
+            raise ValueError(
+                f"MountainCarPush acts in MountainCar-v0's actions {base.action_space}, but env "
+                f"has {env.action_space}: a wrapper changes the actions"
+            )
+        state = getattr(base, "state", None)
+        if state is None:
+            raise ValueError("call reset() before asking the expert")
+        return 2 if float(state[1]) > 0.0 else 0
 
 
 class InvertedPendulumBalance:

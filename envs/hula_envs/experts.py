@@ -23,8 +23,8 @@ Shipped experts:
   (``env.unwrapped.P``: FrozenLake, CliffWalking, Taxi).
 - :class:`~hula_envs.control_experts.PendulumSwingUp` (``Pendulum-v1``): energy pumping, then
   a linear quadratic regulator near the top.
-- :class:`~hula_envs.control_experts.MountainCarPush` (``MountainCarContinuous-v0``): full
-  force along the velocity.
+- :class:`~hula_envs.control_experts.MountainCarPush` (``MountainCarContinuous-v0``,
+  ``MountainCar-v0``): full force along the velocity.
 - :class:`~hula_envs.control_experts.InvertedPendulumBalance` (``InvertedPendulum-v5``,
   ``InvertedDoublePendulum-v5``; needs ``mujoco`` and ``scipy``): a linear quadratic regulator
   of the MuJoCo model linearized upright.
@@ -85,7 +85,7 @@ SHIPPED_EXPERTS = {
         "environments with a transition table P: FrozenLake, CliffWalking, Taxi"
     ),
     "hula_envs.control_experts:PendulumSwingUp": "Pendulum-v1",
-    "hula_envs.control_experts:MountainCarPush": "MountainCarContinuous-v0",
+    "hula_envs.control_experts:MountainCarPush": "MountainCarContinuous-v0, MountainCar-v0",
     "hula_envs.control_experts:InvertedPendulumBalance": (
         "InvertedPendulum-v5, InvertedDoublePendulum-v5 (MuJoCo)"
     ),
@@ -339,10 +339,11 @@ def default_expert(env: gymnasium.Env[Any, Any]) -> Expert:
     """The shipped expert for ``env``: :func:`gridworld_expert` for the HULA grid worlds,
     a :class:`MiniGridPlanner` for MiniGrid, a :class:`TransitionTablePlanner` for an env that
     publishes its transition table (Gymnasium's toy text), and those of
-    :mod:`hula_envs.control_experts` for Pendulum-v1, MountainCarContinuous-v0 and the MuJoCo
+    :mod:`hula_envs.control_experts` for Pendulum-v1, the mountain cars and the MuJoCo
     InvertedPendulum-v5 and InvertedDoublePendulum-v5 (by the unwrapped env's class);
     :class:`NoShippedExpert` (a ``ValueError``) for other environments."""
     from gymnasium.envs.classic_control.continuous_mountain_car import Continuous_MountainCarEnv
+    from gymnasium.envs.classic_control.mountain_car import MountainCarEnv
     from gymnasium.envs.classic_control.pendulum import PendulumEnv
 
     from hula_envs import control_experts
@@ -362,7 +363,7 @@ def default_expert(env: gymnasium.Env[Any, Any]) -> Expert:
         return TransitionTablePlanner()
     if isinstance(base, PendulumEnv):
         return control_experts.PendulumSwingUp()
-    if isinstance(base, Continuous_MountainCarEnv):
+    if isinstance(base, Continuous_MountainCarEnv | MountainCarEnv):
         return control_experts.MountainCarPush()
     # A MuJoCo env has imported Gymnasium's MuJoCo package (and mujoco): no import for others.
     if "gymnasium.envs.mujoco" in sys.modules:

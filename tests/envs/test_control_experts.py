@@ -173,3 +173,16 @@ def test_call_steps_for_mujoco() -> None:
     pytest.importorskip("mujoco")
     assert call_steps_for(gym.make("InvertedPendulum-v5")) == round(0.5 / 0.04)
     assert call_steps_for(gym.make("InvertedDoublePendulum-v5")) == 10  # dt 0.05
+
+
+def test_the_mountain_car_push_drives_the_discrete_car_to_the_flag() -> None:
+    env, expert = gym.make("MountainCar-v0"), MountainCarPush()
+    for seed in range(5):
+        env.reset(seed=seed)
+        for steps in range(1, 201):
+            _, _, terminated, truncated, _ = env.step(expert(env))
+            if terminated or truncated:
+                break
+        assert terminated and steps < 200, (seed, steps)
+    assert isinstance(default_expert(env), MountainCarPush)
+    env.close()
