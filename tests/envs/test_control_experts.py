@@ -179,10 +179,9 @@ def test_the_mountain_car_push_drives_the_discrete_car_to_the_flag() -> None:
     env, expert = gym.make("MountainCar-v0"), MountainCarPush()
     for seed in range(5):
         env.reset(seed=seed)
-        for steps in range(1, 201):
+        terminated = truncated = False
+        while not (terminated or truncated):  # the time limit ends it at 200 steps
             _, _, terminated, truncated, _ = env.step(expert(env))
-            if terminated or truncated:
-                break
-        assert terminated and steps < 200, (seed, steps)
+        assert terminated, seed  # the flag, before the time limit
     assert isinstance(default_expert(env), MountainCarPush)
     env.close()
