@@ -147,35 +147,15 @@ def print_continuous_summary(args: argparse.Namespace, policy: Any, result: dict
 
 
 def draw(result: dict[str, Any], path: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from hula_service.evaluate.curves import draw_deployment
+    from hula_service.evaluate.continuous_figures import draw_calls_figure
 
     curves: dict[str, list[dict[str, Any]]] = {}
     for p in result["points"]:
         curves.setdefault(p["rule"], []).append(p)
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
-    for ax, what, label in (
-        (axes[0], "mean_return", "return"),
-        (axes[1], "failure_rate", "failure rate"),
-    ):
-        labelled = [(p, f"cost {p['call_cost']:g}") for p in result.get("penalty", [])]
-        draw_deployment(
-            ax,
-            curves,
-            what=what,
-            baseline=result["never"][what],
-            baseline_at_zero=True,
-            labelled=labelled,
-        )
-        ax.set_xlabel("mean calls per episode")
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
-    fig.suptitle(f"{result['env']}: calls of {result['call_steps']} steps")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    draw_calls_figure(
+        curves,
+        result["never"],
+        path,
+        title=f"{result['env']}: calls of {result['call_steps']} steps",
+        penalty=result.get("penalty", []),
+    )

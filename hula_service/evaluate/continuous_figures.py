@@ -3,11 +3,14 @@
 :func:`episode_trace` runs one seeded episode with the robot alone and records, at each step,
 the reward, the learned variance of the return, Q and the twin critics' disagreement;
 :func:`draw_episode_trace` draws them over the steps, so a person sees where HULA would ask
-(where the variance is high) against what happens.
+(where the variance is high) against what happens. :func:`draw_calls_figure` is the
+deployment figure of ``hula evaluate`` and of the continuous suite: return and failure rate
+against mean calls.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -107,3 +110,50 @@ def describe(trace: EpisodeTrace) -> dict[str, Any]:
         "peak_variance": float(trace.variance[peak]) if trace.steps else 0.0,
         "median_variance": float(np.median(trace.variance)) if trace.steps else 0.0,
     }
+
+
+def draw_calls_figure(
+    curves: dict[str, list[dict[str, Any]]],
+    never: dict[str, Any],
+    path: str | Path,
+    *,
+    title: str,
+    penalty: Sequence[dict[str, Any]] = (),
+    penalty_name: str = "penalty",
+) -> Path:
+    """Return and failure rate against mean calls per episode, side by side: each rule's
+    points (``curves``, 95% intervals), the penalty agents labelled with their cost, the robot
+    alone (``never``) at 0 calls."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from hula_service.evaluate.curves import draw_deployment
+
+    labelled = [(p, f"cost {p['call_cost']:g}") for p in penalty]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for ax, what, label in (
+        (axes[0], "mean_return", "return"),
+        (axes[1], "failure_rate", "failure rate"),
+    ):
+        draw_deployment(
+            ax,
+            curves,
+            what=what,
+            baseline=never[what],
+            baseline_at_zero=True,
+            labelled=labelled,
+            labelled_name=penalty_name,
+        )
+        ax.set_xlabel("mean calls per episode")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

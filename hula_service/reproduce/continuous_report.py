@@ -92,45 +92,21 @@ def assemble(env_id: str, records: list[dict[str, Any]]) -> dict[str, Any]:
 def draw_figure(env_result: dict[str, Any], path: Path) -> Path:
     """Return and failure rate against mean calls: the matched rules (95% intervals), the
     penalty agents labelled with their cost, the robot alone at 0 calls."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from hula_service.evaluate.curves import draw_deployment
+    from hula_service.evaluate.continuous_figures import draw_calls_figure
 
     curves = {
         rule: [{**row[rule], "target_calls": row["target_calls"]} for row in env_result["matched"]]
         for rule in RULES
     }
-    labelled = [(p, f"c={p['call_cost']:g}") for p in env_result["penalty"]]
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
-    for ax, what, label in (
-        (axes[0], "mean_return", "return"),
-        (axes[1], "failure_rate", "failure rate"),
-    ):
-        draw_deployment(
-            ax,
-            curves,
-            what=what,
-            baseline=env_result["never"][what],
-            baseline_at_zero=True,
-            labelled=labelled,
-            labelled_name="penalty agent (seed 0)",
-        )
-        ax.set_xlabel("mean calls per episode")
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
-    fig.suptitle(
-        f"{env_result['env']}: {env_result['seeds']} seeds pooled, calls of "
-        f"{env_result['call_steps']} steps, 95% intervals"
+    return draw_calls_figure(
+        curves,
+        env_result["never"],
+        path,
+        title=f"{env_result['env']}: {env_result['seeds']} seeds pooled, calls of "
+        f"{env_result['call_steps']} steps, 95% intervals",
+        penalty=env_result["penalty"],
+        penalty_name="penalty agent (seed 0)",
     )
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
 
 
 def markdown(result: dict[str, Any]) -> str:
