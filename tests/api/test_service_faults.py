@@ -86,11 +86,12 @@ class Robot:
             self.acked[index] = r.json()
         return r
 
-    def check_all_stored(self, url: str) -> None:
-        """Every acknowledged step is stored: it replays, the same, and spends nothing."""
+    def check_all_stored(self, url: str, *, unacknowledged: int = 0) -> None:
+        """Every acknowledged step is stored: it replays, the same, and spends nothing
+        (``unacknowledged``: stored steps whose answer was refused, known to the caller)."""
         with httpx.Client(base_url=url, headers={"X-API-Key": KEY}, timeout=30) as http:
             info = http.get(f"/v1/sessions/{self.sid}").json()
-            assert info["steps"] == len(self.acked), info
+            assert info["steps"] == len(self.acked) + unacknowledged, info
             for index, answer in self.acked.items():
                 again = http.post(
                     f"/v1/sessions/{self.sid}/steps",
@@ -334,7 +335,7 @@ def test_a_deleted_database_acknowledges_nothing_more(tmp_path: Path) -> None:
         (data / f"sessions.sqlite3{suffix}").unlink(missing_ok=True)
     os.replace(rescued[0], data / "sessions.sqlite3")
     with LiveServer(data_dir=data, env=FAST_CHECKS) as again:
-        robot.check_all_stored(again.url)
+        robot.check_all_stored(again.url, unacknowledged=len(stored - set(robot.acked)))
 
 
 # --- locked by another process ------------------------------------------------------------------
