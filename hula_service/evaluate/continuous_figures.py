@@ -92,12 +92,7 @@ def draw_episode_trace(trace: EpisodeTrace, path: str | Path, *, title: str) -> 
         ax.grid(alpha=0.3)
     end = "terminated" if trace.terminated else "ended by its time limit"
     fig.suptitle(f"{title}: {trace.steps} steps, return {trace.rewards.sum():.1f}, {end}")
-    fig.tight_layout()
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save(fig, path)
 
 
 def describe(trace: EpisodeTrace) -> dict[str, Any]:
@@ -151,6 +146,13 @@ def draw_calls_figure(
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.suptitle(title)
+    return _save(fig, path)
+
+
+def _save(fig: Any, path: str | Path) -> Path:
+    """Lay out, write (making the folder) and close a figure."""
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
