@@ -4,7 +4,7 @@ against Stable-Baselines3's TD3 on Pendulum-v1 with actuator noise.
 Usage::
 
     .venv/bin/pip install -e '.[bench]' torch==2.13.0   # SB3: a benchmark-only dependency
-    .venv/bin/python bench/continuous.py                # 3 seeds x 2 learners, side by side
+    .venv/bin/python bench/continuous.py                # 3 seeds x 2 learners, in one run
     .venv/bin/python bench/continuous.py --quick --seeds 1   # a smoke check
     .venv/bin/python bench/continuous.py --docs         # also fills docs/benchmarks/continuous.md
 
@@ -24,8 +24,11 @@ Each trained agent is evaluated greedily on ``--eval-episodes`` episodes (reset 
 1,000,000 + i, the same for both, the noise on). For ours, the learned variance is compared with
 the Monte Carlo variance of the discounted return at 200 states sampled along its own episodes
 (``hula_service.evaluate.continuous_truth``; 32 rollouts each, past the time limit until
-gamma^H < 1e-3): the Spearman correlation. Jobs run in ``--jobs`` processes, one torch thread
-each; each job's result is cached under ``--out`` (``bench/results/continuous``, committed:
+gamma^H < 1e-3): the Spearman correlation, beside that of the Monte Carlo's two halves of
+rollouts with each other (the ground truth's reliability: no estimate can rank the states much
+better than its own halves agree). Jobs run one at a time, each with the machine's cores (as a
+user's ``hula train``; ours takes at most 2 torch threads), or in ``--jobs`` processes
+sharing them; each job's result is cached under ``--out`` (``bench/results/continuous``, committed:
 a new checkout resumes a run that did not finish).
 """
 
@@ -34,6 +37,7 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -55,9 +59,11 @@ from learner import (  # the learner benchmark's report helpers
 
 from hula_envs.envspec import EnvSpec
 
-FORMAT = 1
+FORMAT = 2
 EVAL_SEED = 1_000_000
 EVAL_EPISODES = 50
+ROLLOUTS = 32
+"""Monte Carlo rollouts from each state of the variance's ground truth."""
 SPEC = EnvSpec(id="Pendulum-v1", slip=0.1)
 ZOO_TD3 = {
     "gamma": 0.98,
@@ -98,13 +104,14 @@ def run_ours(job: dict[str, Any]) -> dict[str, Any]:
     policy = train_continuous(config, progress=False)
     s = policy.stats
     returns = evaluate(policy.act, job["eval_episodes"])
-    truth = variance_truth(policy, states=job["states"], rollouts=32, seed=job["seed"])
+    truth = variance_truth(policy, states=job["states"], rollouts=ROLLOUTS, seed=job["seed"])
     curve = s["curve"]
     return {
         "train": {k: s[k] for k in ("env_steps", "wall_time_s")},
         "curve": {"env_steps": curve["env_steps"], "mean_return": curve["mean_return"]},
         "returns": returns,
         "spearman": truth["spearman_variance"],
+        "spearman_mc_halves": truth["spearman_mc_halves"],
         "states": truth["states"],
     }
 
@@ -150,10 +157,10 @@ def run_sb3(job: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def run_job(job: dict[str, Any], path: str) -> dict[str, Any]:
+def run_job(job: dict[str, Any], path: str, threads: int) -> dict[str, Any]:
     import torch
 
-    torch.set_num_threads(1)
+    torch.set_num_threads(threads)  # ours takes at most 2 of them, as ``hula train`` does
     start = time.perf_counter()
     result = run_ours(job) if job["learner"] == "ours" else run_sb3(job)
     result.update(format=FORMAT, job=job, job_wall_s=round(time.perf_counter() - start, 1))
@@ -180,8 +187,9 @@ def run_all(jobs: list[dict[str, Any]], out: Path, workers: int) -> list[dict[st
             todo.append((job, str(path)))
     print(f"{len(jobs)} jobs: {len(jobs) - len(todo)} cached, {len(todo)} to run", flush=True)
     ctx = multiprocessing.get_context("spawn")
+    threads = max(1, len(os.sched_getaffinity(0)) // max(1, workers))  # the cores, shared
     with ProcessPoolExecutor(max(1, workers), mp_context=ctx, max_tasks_per_child=1) as pool:
-        futures = {pool.submit(run_job, job, path): job for job, path in todo}
+        futures = {pool.submit(run_job, job, path, threads): job for job, path in todo}
         for future in as_completed(futures):
             job = futures[future]
             r = future.result()
@@ -207,23 +215,28 @@ def table(results: list[dict[str, Any]]) -> str:
 
     mean_o = [float(np.mean(r["returns"])) for r in ours]
     mean_s = [float(np.mean(r["returns"])) for r in sb3]
-    spearmans = ", ".join("n/a" if r["spearman"] is None else f"{r['spearman']:.3f}" for r in ours)
+
+    def rho(value: float | None) -> str:
+        return "n/a" if value is None else f"{value:.3f}"
+
+    spearmans = ", ".join(rho(r["spearman"]) for r in ours)
+    halves = ", ".join(rho(r.get("spearman_mc_halves")) for r in ours)
     lines = [
         f"Pendulum-v1, actuator noise p = 0.1, {budget:,} env steps, {len(ours)} seeds; greedy "
         f"evaluation on {ours[0]['job']['eval_episodes'] if ours else '-'} episodes a seed "
         "(mean [95% t-interval of the per-seed means]).",
         "",
         "| learner | return | per seed | training wall time (s) | env steps/s | "
-        "variance Spearman (MC, per seed) |",
-        "|---|---|---|---|---|---|",
+        "variance Spearman (MC, per seed) | MC halves' Spearman (reliability) |",
+        "|---|---|---|---|---|---|---|",
         f"| HULA TD3 (ours, defaults) | {_ci(mean_o, '.1f')} | "
         f"{', '.join(f'{m:.1f}' for m in mean_o)} | "
         f"{walls(ours)} | "
-        f"{_ci(rate(ours), '.0f')} | {spearmans} |",
+        f"{_ci(rate(ours), '.0f')} | {spearmans} | {halves} |",
         f"| SB3 TD3 (RL Zoo's settings) | {_ci(mean_s, '.1f')} | "
         f"{', '.join(f'{m:.1f}' for m in mean_s)} | "
         f"{walls(sb3)} | "
-        f"{_ci(rate(sb3), '.0f')} | - |",
+        f"{_ci(rate(sb3), '.0f')} | - | - |",
         "",
         f"Verdict (return): {verdict(mean_o, mean_s)}; "
         f"ours' longest training {max(r['train']['wall_time_s'] for r in ours) / 60:.1f} min.",
@@ -270,7 +283,13 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--budget", type=int, help=f"env steps (ours' default, {CONTINUOUS_STEPS:,})")
     p.add_argument("--eval-episodes", type=int, default=EVAL_EPISODES, help="per agent (50)")
     p.add_argument("--states", type=int, default=200, help="Monte Carlo states for ours (200)")
-    p.add_argument("--jobs", type=int, default=2, help="worker processes (2)")
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="worker processes, sharing the cores out (1: each job has the machine, as a user's "
+        "hula train does; its time is the one the issue bounds)",
+    )
     p.add_argument(
         "--out",
         type=Path,

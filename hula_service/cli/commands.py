@@ -415,7 +415,8 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["moment", "direct"],
         help="how HULA learns the variance: moment (the second moment M, read as M - Q^2, as "
         "in the paper) or direct (the variance itself, by TD; with --env by the law of total "
-        "variance; not for a world seen through a window) (default: moment)",
+        "variance; not for a world seen through a window) (default: moment; direct for an env "
+        "with continuous actions, whose returns are large beside their spread)",
     )
     p.add_argument(
         "--call-cost",

@@ -70,7 +70,13 @@ def evaluate_continuous(args: argparse.Namespace, policy: Any) -> dict[str, Any]
         curve["penalty"].append({"policy": path, "call_cost": cost, **run.as_dict()})
     truth = None
     if args.truth_states:
-        truth = variance_truth(policy, states=args.truth_states, seed=args.seed, progress=True)
+        truth = variance_truth(
+            policy,
+            states=args.truth_states,
+            rollouts=args.truth_rollouts,
+            seed=args.seed,
+            progress=True,
+        )
     result = {
         "policy": args.policy,
         "env": policy.name,
@@ -135,11 +141,14 @@ def print_continuous_summary(args: argparse.Namespace, policy: Any, result: dict
         )
     truth = result.get("truth")
     if truth is not None:
-        rho = truth["spearman_variance"]
+        rho, ceiling = truth["spearman_variance"], truth.get("spearman_mc_halves")
         print(
             f"  variance vs Monte Carlo over {truth['states']} states "
             f"({truth['rollouts']} rollouts each): Spearman "
             + ("n/a" if rho is None else f"{rho:.3f}")
+            + "; the Monte Carlo's two halves with each other "
+            + ("n/a" if ceiling is None else f"{ceiling:.3f}")
+            + " (its reliability)"
         )
     for flag, what in ((args.out, "result"), (args.plot, "deployment curve")):
         if flag:

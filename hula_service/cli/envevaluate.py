@@ -12,7 +12,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from hula_service.cli.argtypes import non_negative_int, positive_int
+from hula_service.cli.argtypes import non_negative_int, positive_int, whole
 from hula_service.evaluate.curves import interval_text
 from hula_service.policies.continuous import ContinuousPolicy
 
@@ -66,6 +66,14 @@ def add_env_evaluate_arguments(p: argparse.ArgumentParser) -> None:
         help="continuous policies: also the learned variance's Spearman correlation with the "
         "Monte Carlo variance at N states along the policy's episodes (default: 0, none; 200 "
         "takes minutes)",
+    )
+    p.add_argument(
+        "--truth-rollouts",
+        type=whole(4),
+        default=32,
+        metavar="K",
+        help="continuous policies, with --truth-states: rollouts from each state (default: 32; "
+        "at least 4: the two halves' agreement is printed as the Monte Carlo's reliability)",
     )
 
 

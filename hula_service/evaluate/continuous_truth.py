@@ -18,6 +18,7 @@ import math
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy import stats
 
 from hula_service.evaluate.env_deployment import flat_batch
@@ -85,7 +86,7 @@ def sample_states(
     return out
 
 
-def rollout_moments(
+def rollout_returns(
     policy: ContinuousPolicy,
     obs: Any,
     state: Any,
@@ -93,9 +94,9 @@ def rollout_moments(
     rollouts: int,
     seed: int,
     envs: list[Any],
-) -> tuple[float, float]:
-    """Mean and variance of the discounted return from ``state`` over ``rollouts`` rollouts
-    of the policy (``envs``: that many copies without a binding time limit)."""
+) -> NDArray[np.float64]:
+    """The discounted returns from ``state`` of ``rollouts`` rollouts of the policy
+    (``envs``: that many copies without a binding time limit)."""
     gamma = float(policy.settings.get("gamma", 0.99))
     steps = horizon(gamma)
     for i, env in enumerate(envs[:rollouts]):
@@ -118,7 +119,7 @@ def rollout_moments(
             if terminated or truncated:
                 alive[i] = False
         discount *= gamma
-    return float(ret.mean()), float(ret.var(ddof=1))
+    return ret
 
 
 def variance_truth(
@@ -131,8 +132,8 @@ def variance_truth(
 ) -> dict[str, Any]:
     """The learned variance against the Monte Carlo variance at ``states`` sampled states: the
     Spearman correlation, and each state's numbers."""
-    if states < 3 or rollouts < 2:
-        raise ValueError("needs at least 3 states and 2 rollouts each")
+    if states < 3 or rollouts < 4:
+        raise ValueError("needs at least 3 states and 4 rollouts each")
     from threadpoolctl import threadpool_limits  # type: ignore[import-untyped]
 
     with threadpool_limits(limits=1, user_api="blas"):  # batches of a few dozen: one thread
@@ -146,17 +147,19 @@ def _variance_truth(
     sampled = sample_states(policy, states=states, seed=seed)
     spec = dataclasses.replace(policy.env_spec, max_episode_steps=horizon(gamma) + 1)
     envs = [spec.make_env() for _ in range(rollouts)]
-    mc_mean, mc_var = [], []
+    mc_mean, mc_var, halves = [], [], []
     try:
         with progress_bar(
             total=len(sampled), desc="rollouts", enabled=progress, unit="state"
         ) as bar:
             for k, (obs, state) in enumerate(sampled):
-                m, v = rollout_moments(
+                ret = rollout_returns(
                     policy, obs, state, rollouts=rollouts, seed=seed + 7919 * (k + 1), envs=envs
                 )
-                mc_mean.append(m)
-                mc_var.append(v)
+                mc_mean.append(float(ret.mean()))
+                mc_var.append(float(ret.var(ddof=1)))
+                half = rollouts // 2
+                halves.append((float(ret[:half].var(ddof=1)), float(ret[half:].var(ddof=1))))
                 bar.update(1)
     finally:
         for env in envs:
@@ -164,12 +167,16 @@ def _variance_truth(
     decided = policy.decide_checked(flat_batch(policy, [o for o, _ in sampled]))
     learned_var, learned_q = decided.variance, decided.q
     rho, rho_q = _spearman(learned_var, mc_var), _spearman(learned_q, mc_mean)
+    first, second = zip(*halves, strict=True)
     return {
         "states": len(sampled),
         "rollouts": rollouts,
         "horizon": horizon(gamma),
         "spearman_variance": rho,
         "spearman_q": rho_q,
+        # the ground truth's own reliability, a ceiling for any estimate: the Spearman of
+        # the variances of two halves of the rollouts with each other
+        "spearman_mc_halves": _spearman(first, second),
         "learned_variance": learned_var.tolist(),
         "mc_variance": mc_var,
         "learned_q": learned_q.tolist(),

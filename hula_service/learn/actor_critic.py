@@ -16,9 +16,12 @@ the command are stacked, so one batched product per layer runs them all:
   the paper's corrected M update (its printed one squares the wrong term:
   ``../shared/reference``), its Q' being the Q that the variance ``max(M - Q^2, 0)`` subtracts:
   both are moments of one return. ``max(M', Q'^2)`` keeps the bootstrapped variance
-  non-negative. ``variance="direct"`` learns the variance itself instead, by the law of total
-  variance, ``V <- (r + gamma Q' - Q(s, a))^2 + gamma^2 V'``: the same recursion written about
-  Q, whose targets do not carry the ``2 gamma r Q'`` term's noise where |Q| is large.
+  non-negative. ``variance="direct"`` (the default) learns the variance ``V = M - Q^2`` itself,
+  by the law of total variance, ``V <- (r + gamma Q'(s', a') - Qt(s, a))^2 + gamma^2 V'``: M's
+  update less ``Q(s, a)^2``, without its term ``2 Q delta`` that is zero on average but large
+  where |Q| is. ``Qt(s, a)`` is the target network's, as ``Q'``: the two share their errors
+  between neighbouring states, which cancel in the difference (with the online Q(s, a), a
+  balanced pendulum's learned variance had a median of 215, the Monte Carlo's 5).
 
 Every target is zero after a terminal and bootstrapped after a truncation (the episode limit is
 not the task's end).
@@ -58,7 +61,12 @@ from numpy.typing import NDArray
 from torch import nn
 
 from hula_envs.envspec import EnvSpec
-from hula_service.learn.actor_critic_networks import StackedCritics, actor_network, soft_update
+from hula_service.learn.actor_critic_networks import (
+    StackedCritics,
+    actor_network,
+    scale_head,
+    soft_update,
+)
 from hula_service.learn.continuous_artifact import continuous_policy
 from hula_service.learn.dqn_env import observation_bounds, observation_scaling, return_scale_of
 from hula_service.learn.nstep import TransitionBuffer, info_values
@@ -71,6 +79,11 @@ CONTINUOUS_STEPS = 50_000
 """The budget in env steps when ``steps`` is not given."""
 RECENT_ROWS = 2_500
 """Vector steps of the warm-up whose returns-to-go set the return scale."""
+UNIT_RATE = 1e-3
+"""Step of the running mean square of the fourth critic's targets, which sets its unit."""
+MAX_THREADS = 2
+"""Torch threads by default: four critics of [256, 256] update 1.35x faster on two than on
+one (measured on 2 cores); a pool's workers get one (``OMP_NUM_THREADS=1``)."""
 
 
 @dataclass(frozen=True)
@@ -97,8 +110,9 @@ class ContinuousConfig:
     """Adam's step size for the actor."""
     lr_critic: float = 1e-3
     """Adam's step size for the critics."""
-    batch_size: int = 256
-    """Transitions per gradient update."""
+    batch_size: int = 128
+    """Transitions per gradient update (TD3's paper: 100; CleanRL's 256 doubles the critics'
+    work for the same return on Pendulum)."""
     buffer_size: int = 1_000_000
     """Replay capacity in transitions (capped at the budget)."""
     learning_starts: int | None = None
@@ -113,9 +127,10 @@ class ContinuousConfig:
     """TD3's smoothing noise of the target's next command ..."""
     target_noise_clip: float = 0.5
     """... clipped to this."""
-    variance: str = "moment"
-    """What the third critic learns: ``moment``, the second moment M by the paper's corrected
-    update; ``direct``, the variance itself by the law of total variance."""
+    variance: str = "direct"
+    """What the fourth critic learns: ``direct``, the variance itself by the law of total
+    variance about the target Q (M = Q^2 + V); ``moment``, the second moment M by the paper's
+    corrected update, whose ``M - Q^2`` is a small difference of large numbers."""
     normalize: bool = True
     """Map observations into [-1, 1] over the warm-up's range."""
     return_scale: float | None = None
@@ -134,6 +149,9 @@ class ContinuousConfig:
     expert: str | None = None
     """Penalty baseline only: the expert, ``module:callable`` (imported); ``None``: the env's
     shipped one (``hula_envs.experts.default_expert``)."""
+    threads: int | None = None
+    """Torch threads of the updates; ``None``: torch's count (the cores, or
+    ``OMP_NUM_THREADS``), at most ``MAX_THREADS``. Results are seeded for a given count."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.env, EnvSpec):
@@ -158,6 +176,10 @@ class ContinuousConfig:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
         if not 0.0 <= self.gamma < 1.0:
             raise ValueError(f"gamma must be in [0, 1), got {self.gamma!r}")
+        if self.threads is not None and (
+            not isinstance(self.threads, int) or isinstance(self.threads, bool) or self.threads < 1
+        ):
+            raise ValueError(f"threads must be a positive integer or None, got {self.threads!r}")
         if self.variance not in VARIANCES:
             raise ValueError(f"variance must be one of {list(VARIANCES)}, got {self.variance!r}")
         for name in ("lr_actor", "lr_critic", "tau"):
@@ -221,14 +243,15 @@ def train_continuous(config: ContinuousConfig, *, progress: bool = True) -> Cont
     critics_t = StackedCritics(len(CRITICS), sizes, gen)
     actor_t.load_state_dict(actor.state_dict())
     critics_t.load_state_dict(critics.state_dict())
-    opt_actor = torch.optim.Adam(actor.parameters(), lr=config.lr_actor, foreach=True)
-    opt_critic = torch.optim.Adam(critics.parameters(), lr=config.lr_critic, foreach=True)
+    opt_actor = torch.optim.Adam(actor.parameters(), lr=config.lr_actor, fused=True)
+    opt_critic = torch.optim.Adam(critics.parameters(), lr=config.lr_critic, fused=True)
     capacity = min(config.buffer_size, config.steps + n_envs)
     buffer = TransitionBuffer(capacity, n_envs, obs_size, action_size=act_size + ask)
     report = TrainingReport(n_envs, config.steps, "step")
     gamma, starts = config.gamma, config.starts
     direct = config.variance == "direct"
     scale = config.return_scale
+    unit_v, mean_square = 1.0, None  # the fourth critic's unit (in the return scale's square)
     center = np.zeros(obs_size, dtype=np.float32)
     width = np.ones(obs_size, dtype=np.float32)
     shaped = (n_envs, *box.shape)
@@ -238,7 +261,7 @@ def train_continuous(config: ContinuousConfig, *, progress: bool = True) -> Cont
     finite = True
     loss_q = loss_m = loss_pi = float("nan")
     threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # small networks: threads cost more than they give
+    torch.set_num_threads(config.threads or min(MAX_THREADS, threads))
     start = time.perf_counter()
     try:
         with progress_bar(
@@ -295,6 +318,7 @@ def train_continuous(config: ContinuousConfig, *, progress: bool = True) -> Cont
                         twins, q0, m0 = _next_values(
                             actor_t, critics_t, xo2, penalty, config, torch_rng
                         )
+                        m0 = m0 * unit_v
                         y = rs + gk * live * twins
                         g = rs + gk * live * q0  # the deployed policy's one-step return
                         if not direct:  # the paper's corrected M update
@@ -302,16 +326,20 @@ def train_continuous(config: ContinuousConfig, *, progress: bool = True) -> Cont
                                 2 * gk * rs * q0 + gk2 * torch.maximum(m0, q0 * q0)
                             )
                     pred = critics(torch.cat([xo, ua], dim=1))
-                    if direct:  # the law of total variance, about the current Q(s, a)
+                    if direct:  # the law of total variance, about the target Q(s, a)
                         with torch.no_grad():
-                            z = (g - pred[2]) ** 2 + live * gk2 * m0.clamp(min=0.0)
+                            q_here = critics_t(torch.cat([xo, ua], dim=1), slice(2, 3))[0]
+                            z = (g - q_here) ** 2 + live * gk2 * m0.clamp(min=0.0)
                     lq = ((pred[0] - y) ** 2).mean() + ((pred[1] - y) ** 2).mean()
                     lq = lq + ((pred[2] - g) ** 2).mean()
-                    lm = ((pred[3] - z) ** 2).mean()
+                    lm = ((pred[3] - z / unit_v) ** 2).mean()
                     opt_critic.zero_grad()
                     (lq + lm).backward()
                     opt_critic.step()
-                    loss_q, loss_m = lq.item() / 3, lm.item()
+                    loss_q, loss_m = lq.item() / 3, lm.item() * unit_v**2
+                    unit_v, mean_square = _rescaled_unit(
+                        critics, critics_t, unit_v, mean_square, float((z * z).mean())
+                    )
                     updates += 1
                     if not (math.isfinite(loss_q) and math.isfinite(loss_m)):
                         finite = False
@@ -344,8 +372,30 @@ def train_continuous(config: ContinuousConfig, *, progress: bool = True) -> Cont
         finite_loss=finite,
         losses=losses,
     )
+    scale_head(critics_t, len(CRITICS) - 1, unit_v)  # the saved M (or V): the scale's square
     scaling = (center, width, scale or 1.0)
     return continuous_policy(config, actor, critics_t, scaling, stats, box, call_steps)
+
+
+def _rescaled_unit(
+    critics: StackedCritics,
+    critics_t: StackedCritics,
+    unit: float,
+    mean_square: float | None,
+    batch_square: float,
+) -> tuple[float, float]:
+    """The fourth critic's new unit, the root of its targets' running mean square, its
+    outputs kept as they were (PopArt's scale, van Hasselt et al. 2016). A variance far below
+    the return's square would otherwise be regressed on targets near 0, which an Adam step
+    reaches by silencing the critic's ReLUs: a pendulum's kept 2 of 256 alive."""
+    mean_square = batch_square if mean_square is None else mean_square
+    mean_square += UNIT_RATE * (batch_square - mean_square)
+    new = math.sqrt(mean_square) + 1e-8
+    if math.isfinite(new):
+        for net in (critics, critics_t):
+            scale_head(net, len(CRITICS) - 1, unit / new)
+        unit = new
+    return unit, mean_square
 
 
 def _inputs(x: torch.Tensor, unit: torch.Tensor, call: float | None) -> torch.Tensor:

@@ -59,6 +59,13 @@ class StackedCritics(nn.Module):
         return h.squeeze(-1)
 
 
+def scale_head(critics: StackedCritics, head: int, factor: float) -> None:
+    """Multiply one critic's output by ``factor`` (its last layer), in place."""
+    with torch.no_grad():
+        critics.weights[-1][head].mul_(factor)
+        critics.biases[-1][head].mul_(factor)
+
+
 def soft_update(target: nn.Module, online: nn.Module, tau: float) -> None:
     with torch.no_grad():
         for t, o in zip(target.parameters(), online.parameters(), strict=True):

@@ -39,15 +39,17 @@ def test_evaluate_a_continuous_policy(
     out, plot = tmp_path / "eval.json", tmp_path / "curve.png"
     argv = [
         "evaluate", str(pendulum), "--episodes", "4", "--at-calls", "1", "--truth-states", "4",
-        "--out", str(out), "--plot", str(plot),
+        "--truth-rollouts", "6", "--out", str(out), "--plot", str(plot),
     ]  # fmt: skip
     assert main(argv) == 0
     text = capsys.readouterr().out
-    assert "robot alone" in text and "Spearman" in text
+    assert "robot alone" in text and "Spearman" in text and "reliability" in text
     result = json.loads(out.read_text())
     assert {p["rule"] for p in result["points"]} == {"hula", "random", "disagreement"}
     assert result["never"]["mean_calls"]["mean"] == 0
-    assert result["truth"]["states"] == 4
+    assert result["truth"]["states"] == 4 and result["truth"]["rollouts"] == 6
+    halves = result["truth"]["spearman_mc_halves"]  # None where a half is constant
+    assert halves is None or -1.0 <= halves <= 1.0
     assert plot.stat().st_size > 0
 
 

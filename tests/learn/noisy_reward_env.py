@@ -36,6 +36,15 @@ class NoisyRewardEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self.s, self.t = 0.0, 0
 
+    @property
+    def state(self) -> np.ndarray:
+        """``[s, t]``, public as a classic-control env's: what the Monte Carlo truth sets."""
+        return np.array([self.s, self.t], dtype=np.float64)
+
+    @state.setter
+    def state(self, value: Any) -> None:
+        self.s, self.t = float(value[0]), int(value[1])
+
     def _obs(self) -> np.ndarray:
         return np.array([self.s, self.t / HORIZON], dtype=np.float32)
 

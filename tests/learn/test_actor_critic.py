@@ -84,6 +84,8 @@ def test_the_unbounded_and_discrete_action_spaces_are_refused() -> None:
         ("hidden_actor", (), "hidden_actor must list"),
         ("return_scale", -1.0, "return_scale"),
         ("variance", "both", "variance must be one of"),
+        ("threads", 0, "threads must be a positive integer or None"),
+        ("threads", True, "threads must be a positive integer or None"),
     ],
 )
 def test_bad_settings_are_clear_errors(field: str, value: object, message: str) -> None:
